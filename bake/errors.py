@@ -1,0 +1,27 @@
+"""Every exception the library raises on purpose.
+
+A `BakeError` carries a one-line message for the user that names the file or
+argument, what was expected and what was found; the CLI prints it and exits 3.
+"""
+
+__all__ = ["BakeError", "MeshError", "UVError", "MissError", "DependencyError"]
+
+
+class BakeError(Exception):
+    """Refused input or result; the message is meant for the user."""
+
+
+class MeshError(BakeError, ValueError):
+    """Empty, non-triangle, non-finite, out-of-range or unreadable mesh."""
+
+
+class UVError(BakeError, ValueError):
+    """Missing, non-finite or unusable texture coordinates."""
+
+
+class MissError(BakeError):
+    """The low-poly surface lies too far from the dense mesh for rays to find it."""
+
+
+class DependencyError(BakeError, ImportError):
+    """An optional package is missing."""

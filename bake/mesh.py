@@ -1,0 +1,192 @@
+"""The Mesh dataclass, its validation and its smooth normals.
+
+A Mesh is plain arrays: positions (V, 3) float64, faces (F, 3) int64, and
+optional per-vertex uvs (V, 2) and normals (V, 3). Vertices may be split at UV
+seams (one vertex per position and UV pair, as OBJ loaders and xatlas give);
+smooth normals are therefore computed on vertices welded by position, so they
+do not crack at seams (Blender's smooth vertex normals: each face normal
+weighted by its corner angle, Thürmer and Wüthrich 1998).
+"""
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bake.errors import MeshError, UVError
+
+__all__ = [
+    "Mesh",
+    "Cleaning",
+    "validate",
+    "clean",
+    "weld_by_position",
+    "smooth_normals",
+    "face_normals",
+    "with_smooth_normals",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class Mesh:
+    positions: NDArray[np.float64]  # (V, 3)
+    faces: NDArray[np.int64]  # (F, 3) counter-clockwise seen from outside
+    uvs: NDArray[np.float64] | None = None  # (V, 2) v = 1 is the top image row
+    normals: NDArray[np.float64] | None = None  # (V, 3) unit, smooth
+
+    @property
+    def face_count(self) -> int:
+        return int(self.faces.shape[0])
+
+    @property
+    def vertex_count(self) -> int:
+        return int(self.positions.shape[0])
+
+
+@dataclass(frozen=True, slots=True)
+class Cleaning:
+    """What `clean` dropped."""
+
+    degenerate_faces: int  # a repeated vertex, or zero area
+    duplicate_faces: int  # same three positions as an earlier face, either winding
+    unreferenced_vertices: int
+
+
+def validate(mesh: Mesh, name: str) -> Mesh:
+    """Check shapes, finiteness and index range; return the mesh with canonical dtypes.
+
+    Raises `MeshError` (or `UVError` for texture coordinates) naming `name`.
+    """
+    positions = np.asarray(mesh.positions)
+    faces = np.asarray(mesh.faces)
+    if positions.ndim != 2 or positions.shape[1] != 3:
+        raise MeshError(f"{name}: positions must be (V, 3), found shape {positions.shape}")
+    if faces.size == 0:
+        raise MeshError(f"{name}: the mesh has no faces")
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise MeshError(f"{name}: faces must be triangles (F, 3), found shape {faces.shape}")
+    if not np.issubdtype(faces.dtype, np.integer):
+        raise MeshError(f"{name}: face indices must be integers, found {faces.dtype}")
+    positions = positions.astype(np.float64, copy=False)
+    faces = faces.astype(np.int64, copy=False)
+    bad = ~np.isfinite(positions).all(axis=1)
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        raise MeshError(
+            f"{name}: {int(bad.sum())} vertices have non-finite coordinates "
+            f"(first: vertex {first} at {positions[first].tolist()})"
+        )
+    out_of_range = (faces < 0) | (faces >= positions.shape[0])
+    if out_of_range.any():
+        f, c = (int(i[0]) for i in np.nonzero(out_of_range))
+        raise MeshError(
+            f"{name}: face {f} uses vertex {int(faces[f, c])}, but the mesh has {positions.shape[0]} vertices"
+        )
+    uvs = mesh.uvs
+    if uvs is not None:
+        uvs = np.asarray(uvs, dtype=np.float64)
+        if uvs.shape != (positions.shape[0], 2):
+            raise UVError(f"{name}: uvs must be (V, 2) = {(positions.shape[0], 2)}, found {uvs.shape}")
+        if not np.isfinite(uvs[np.unique(faces)]).all():
+            raise UVError(f"{name}: some texture coordinates are not finite")
+    normals = mesh.normals
+    if normals is not None:
+        normals = np.asarray(normals, dtype=np.float64)
+        length = np.linalg.norm(normals, axis=1) if normals.shape == positions.shape else None
+        if length is None or not np.isfinite(length).all() or (length[np.unique(faces)] < 1e-12).any():
+            # Unusable file normals are recomputed rather than trusted.
+            normals = None
+        else:
+            normals = normals / length[:, None]
+    return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals)
+
+
+def face_normals(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:
+    """(F, 3) unnormalised face normals: the cross product of two edges, twice the area."""
+    p = positions[faces]
+    return np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+
+
+def clean(mesh: Mesh) -> tuple[Mesh, Cleaning]:
+    """Drop degenerate faces, duplicate faces and unreferenced vertices; keep the order of the rest.
+
+    A face is degenerate when it repeats a vertex (after welding by position) or its area is
+    zero; it is a duplicate when an earlier face has the same three positions in either winding
+    (fast-simplification leaves such back-to-back pairs).
+    """
+    welded = weld_by_position(mesh.positions)
+    wf = welded[mesh.faces]
+    repeated = (wf[:, 0] == wf[:, 1]) | (wf[:, 1] == wf[:, 2]) | (wf[:, 0] == wf[:, 2])
+    area2 = np.linalg.norm(face_normals(mesh.positions, mesh.faces), axis=1)
+    degenerate = repeated | (area2 == 0.0)
+    keys = np.sort(wf, axis=1)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    is_first = np.zeros(len(keys), dtype=bool)
+    is_first[first] = True
+    # A duplicate of a degenerate face is counted as degenerate only.
+    duplicate = ~is_first & ~degenerate
+    keep = ~degenerate & ~duplicate
+    faces = mesh.faces[keep]
+    used = np.zeros(mesh.vertex_count, dtype=bool)
+    used[faces.ravel()] = True
+    remap = np.cumsum(used) - 1
+    out = Mesh(
+        positions=mesh.positions[used],
+        faces=remap[faces],
+        uvs=None if mesh.uvs is None else mesh.uvs[used],
+        normals=None if mesh.normals is None else mesh.normals[used],
+    )
+    return out, Cleaning(
+        degenerate_faces=int(degenerate.sum()),
+        duplicate_faces=int(duplicate.sum()),
+        unreferenced_vertices=int((~used).sum()),
+    )
+
+
+def weld_by_position(positions: NDArray[np.float64]) -> NDArray[np.int64]:
+    """(V,) index of the first vertex with bit-identical position, for each vertex."""
+    _, first, inverse = np.unique(positions, axis=0, return_index=True, return_inverse=True)
+    return first[inverse.ravel()].astype(np.int64)
+
+
+def _corner_angles(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:
+    p = positions[faces]
+    angles = np.zeros(faces.shape, dtype=np.float64)
+    for c in range(3):
+        a = p[:, (c + 1) % 3] - p[:, c]
+        b = p[:, (c + 2) % 3] - p[:, c]
+        angles[:, c] = np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b))
+    return angles
+
+
+def smooth_normals(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:
+    """(V, 3) unit vertex normals, corner-angle weighted, welded across split vertices.
+
+    Vertices with the same position get the same normal. A vertex whose faces cancel
+    (or have zero area) falls back to the unweighted sum of its face normals, then +z.
+    """
+    welded = weld_by_position(positions)
+    fn = face_normals(positions, faces)
+    length = np.linalg.norm(fn, axis=1)
+    unit = np.divide(fn, length[:, None], out=np.zeros_like(fn), where=length[:, None] > 0)
+    weights = _corner_angles(positions, faces)
+    acc = np.zeros((positions.shape[0], 3), dtype=np.float64)
+    fallback = np.zeros_like(acc)
+    for c in range(3):
+        np.add.at(acc, welded[faces[:, c]], unit * weights[:, c : c + 1])
+        np.add.at(fallback, welded[faces[:, c]], fn)
+    acc = acc[welded]
+    fallback = fallback[welded]
+    n = np.linalg.norm(acc, axis=1)
+    weak = n < 1e-12
+    acc[weak] = fallback[weak]
+    n = np.linalg.norm(acc, axis=1)
+    acc[n < 1e-300] = (0.0, 0.0, 1.0)
+    return acc / np.linalg.norm(acc, axis=1)[:, None]
+
+
+def with_smooth_normals(mesh: Mesh) -> Mesh:
+    """The mesh with `normals` filled in (kept as they are when it already has them)."""
+    if mesh.normals is not None:
+        return mesh
+    return replace(mesh, normals=smooth_normals(mesh.positions, mesh.faces))

@@ -1,0 +1,383 @@
+"""BakeSettings and the stages in order: load, simplify, unwrap, sample, trace, pad, write.
+
+`run` bakes a dense mesh onto its own simplification; `bake_onto` bakes onto an
+artist's low-poly. Both write into a staging folder beside `out` and move the
+finished files into place only when every stage has succeeded, so a failed run
+leaves no partial output.
+"""
+
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field, replace
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bake.errors import BakeError, MeshError
+from bake.io import load_mesh, sha256, umask, write_exr, write_obj, write_png16, write_text
+from bake.maps import MAP_NAMES, Deviation, Maps, bake_maps, dilate, measure_deviation
+from bake.mesh import Cleaning, Mesh, clean, with_smooth_normals
+from bake.raycast import build_scene, default_threads
+from bake.report import MANIFEST_SCHEMA, MAP_ENCODINGS, TANGENT_CONVENTION, manifest_text, versions
+from bake.simplify import simplify, target_face_count
+from bake.texels import samples_per_side, texel_samples
+from bake.unwrap import check_uvs, unwrap
+
+__all__ = ["BakeSettings", "BakeResult", "run", "bake_onto", "simplify_file", "unwrap_file"]
+
+Progress = Callable[[str, int, int], None]
+
+DEFAULT_FACES = 5_000
+
+
+@dataclass(frozen=True, slots=True)
+class BakeSettings:
+    faces: int | None = None  # target face count of the simplification
+    ratio: float | None = None  # or a fraction of the dense face count
+    size_px: int = 2048
+    samples: int = 4  # per texel, a square number
+    maps: tuple[str, ...] = MAP_NAMES
+    padding_px: int = 8
+    max_front: float | None = None  # None: derived from the measured deviation
+    max_back: float | None = None
+    flip_green: bool = False  # DirectX-style tangent-space maps (-Y)
+    unwrap: bool = False  # bake_onto: make a new atlas even if the low-poly has uvs
+    max_miss_fraction: float = 0.05
+    threads: int = field(default_factory=default_threads)
+
+    def check(self) -> None:
+        if self.faces is not None and self.ratio is not None:
+            raise ValueError("give --faces or --ratio, not both")
+        if not 16 <= self.size_px <= 16384:
+            raise ValueError(f"--size: expected 16 to 16384 px, found {self.size_px}")
+        samples_per_side(self.samples)
+        if not 0 <= self.padding_px <= 256:
+            raise ValueError(f"--padding: expected 0 to 256 px, found {self.padding_px}")
+        unknown = [m for m in self.maps if m not in MAP_NAMES]
+        if unknown or not self.maps:
+            raise ValueError(
+                f"--maps: expected a comma-separated subset of {','.join(MAP_NAMES)}, found {','.join(self.maps)}"
+            )
+        for name, value in (("--max-front", self.max_front), ("--max-back", self.max_back)):
+            if value is not None and not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}: expected a distance >= 0, found {value}")
+
+
+@dataclass(frozen=True, slots=True)
+class BakeResult:
+    out: Path
+    manifest: dict[str, Any]
+    maps: Maps
+    low: Mesh
+
+
+class _Clock:
+    def __init__(self, progress: Progress | None) -> None:
+        self.seconds: dict[str, float] = {}
+        self.progress = progress
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        if self.progress is not None:
+            self.progress(name, 0, 1)
+        start = time.perf_counter()
+        yield
+        self.seconds[name] = round(time.perf_counter() - start, 4)
+        if self.progress is not None:
+            self.progress(name, 1, 1)
+
+
+def _input_record(path: Path, mesh: Mesh, cleaning: Cleaning) -> dict[str, Any]:
+    return {
+        "path": str(path),
+        "sha256": sha256(path),
+        "faces": mesh.face_count + cleaning.degenerate_faces + cleaning.duplicate_faces,
+        "vertices": mesh.vertex_count + cleaning.unreferenced_vertices,
+        "dropped": asdict(cleaning),
+        "has_uvs": mesh.uvs is not None,
+        "has_normals": mesh.normals is not None,
+    }
+
+
+def _load_clean(path: Path) -> tuple[Mesh, Cleaning]:
+    mesh, cleaning = clean(load_mesh(path))
+    if mesh.face_count == 0:
+        raise MeshError(f"{path}: every face is degenerate or a duplicate")
+    return mesh, cleaning
+
+
+@contextmanager
+def _staging(out: Path) -> Iterator[Path]:
+    """A fresh folder beside `out`; its files replace those in `out` when the block succeeds."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise BakeError(f"{out}: exists and is not a folder")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    os.chmod(stage, 0o777 & ~umask())
+    try:
+        yield stage
+        if not out.exists():
+            os.rename(stage, out)
+            return
+        names = sorted(p.name for p in stage.iterdir())
+        # The manifest goes last: a reader that finds it finds the files it lists.
+        names.sort(key=lambda n: n == "manifest.json")
+        for name in names:
+            os.replace(stage / name, out / name)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+def run(
+    dense_path: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    settings: BakeSettings,
+    progress: Progress | None = None,
+) -> BakeResult:
+    """Load, simplify, unwrap and bake `dense_path` into `out`."""
+    settings.check()
+    clock = _Clock(progress)
+    dense_path = Path(dense_path)
+    with clock.stage("load"):
+        dense, cleaning = _load_clean(dense_path)
+    if settings.faces is None and settings.ratio is None:
+        target = min(DEFAULT_FACES, dense.face_count)
+    else:
+        target = target_face_count(dense.face_count, faces=settings.faces, ratio=settings.ratio)
+    with clock.stage("simplify"):
+        simplified = simplify(dense, target_faces=target)
+    with clock.stage("unwrap"):
+        unwrapped = unwrap(simplified.mesh, size_px=settings.size_px, padding_px=settings.padding_px)
+    inputs = {"dense": _input_record(dense_path, dense, cleaning)}
+    low_info = {
+        "source": "simplified and unwrapped",
+        "target_faces": target,
+        "dropped_after_simplify": asdict(simplified.cleaning),
+        "charts": unwrapped.charts,
+        "atlas_px": list(unwrapped.atlas_px),
+    }
+    return _bake_and_write("run", dense, unwrapped.mesh, out, settings, clock, inputs, low_info)
+
+
+def bake_onto(
+    dense_path: str | os.PathLike[str],
+    low_path: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    settings: BakeSettings,
+    progress: Progress | None = None,
+) -> BakeResult:
+    """Bake `dense_path` onto the artist's low-poly `low_path` (its own uvs, or a new atlas)."""
+    settings.check()
+    clock = _Clock(progress)
+    dense_path, low_path = Path(dense_path), Path(low_path)
+    with clock.stage("load"):
+        dense, dense_cleaning = _load_clean(dense_path)
+        low, low_cleaning = _load_clean(low_path)
+    inputs = {
+        "dense": _input_record(dense_path, dense, dense_cleaning),
+        "low": _input_record(low_path, low, low_cleaning),
+    }
+    if settings.unwrap:
+        with clock.stage("unwrap"):
+            unwrapped = unwrap(
+                Mesh(low.positions, low.faces, normals=low.normals),
+                size_px=settings.size_px,
+                padding_px=settings.padding_px,
+            )
+        low = unwrapped.mesh
+        low_info: dict[str, Any] = {
+            "source": f"{low_path}, unwrapped",
+            "charts": unwrapped.charts,
+            "atlas_px": list(unwrapped.atlas_px),
+        }
+    else:
+        low = check_uvs(low, str(low_path))
+        low_info = {"source": f"{low_path}, its own uvs"}
+    return _bake_and_write("maps", dense, low, out, settings, clock, inputs, low_info, low_name=str(low_path))
+
+
+def _bake_and_write(
+    command: str,
+    dense: Mesh,
+    low: Mesh,
+    out: str | os.PathLike[str],
+    settings: BakeSettings,
+    clock: _Clock,
+    inputs: dict[str, Any],
+    low_info: dict[str, Any],
+    low_name: str = "low-poly",
+) -> BakeResult:
+    out = Path(out)
+    low = with_smooth_normals(low)
+    with clock.stage("texels"):
+        samples = texel_samples(low, size_px=settings.size_px, samples=settings.samples)
+    if len(samples.face) == 0:
+        raise BakeError(f"{low_name}: no texel centre lies inside any UV face at {settings.size_px} px")
+    with clock.stage("scene"):
+        scene = build_scene(with_smooth_normals(dense))
+    deviation: Deviation | None = None
+    front, back = settings.max_front, settings.max_back
+    if front is None or back is None:
+        with clock.stage("deviation"):
+            deviation = measure_deviation(scene, low, samples, threads=settings.threads)
+        front = deviation.max_distance if front is None else front
+        back = deviation.max_distance if back is None else back
+    start = time.perf_counter()
+    with clock.stage("rays"):
+        maps = bake_maps(
+            scene,
+            low,
+            samples,
+            max_front=front,
+            max_back=back,
+            maps=settings.maps,
+            max_miss_fraction=settings.max_miss_fraction,
+            threads=settings.threads,
+            progress=clock.progress,
+            name=low_name,
+        )
+    ray_seconds = time.perf_counter() - start
+    with clock.stage("padding"):
+        images = _padded(maps, settings)
+    height_range = None
+    if maps.height is not None:
+        values = maps.height[maps.covered]
+        lo, hi = (float(values.min()), float(values.max())) if values.size else (0.0, 0.0)
+        if hi <= lo:
+            lo, hi = lo - 0.5, lo + 0.5
+        height_range = [lo, hi]
+    outputs = _outputs(settings, height_range)
+    manifest: dict[str, Any] = {
+        "schema": MANIFEST_SCHEMA,
+        "command": command,
+        "inputs": inputs,
+        "settings": _settings_record(settings),
+        "low_poly": {
+            **low_info,
+            "faces": low.face_count,
+            "vertices": low.vertex_count,
+            "atlas_coverage": round(float(maps.in_atlas.mean()), 6),
+            "overlapping_samples": samples.overlapping,
+        },
+        "rays": {
+            "max_front": front,
+            "max_back": back,
+            "derived_from": None if deviation is None else asdict(deviation),
+            "samples": maps.samples,
+            "missed": maps.missed_samples,
+            "miss_fraction": round(maps.miss_fraction, 8),
+            "rays_per_second": round(2 * maps.samples / max(ray_seconds, 1e-9)),
+        },
+        "height_range": height_range,
+        "tangent_space": {
+            **TANGENT_CONVENTION,
+            "green": "-Y (DirectX)" if settings.flip_green else "+Y (OpenGL, glTF)",
+        },
+        "uv_convention": "v = 1 is image row 0 (OBJ, Blender)",
+        "outputs": outputs,
+        "versions": versions(),
+        "seconds": clock.seconds,
+    }
+    with _staging(out) as stage:
+        with clock.stage("write"):
+            _write_all(stage, images, low, settings, height_range)
+        manifest["seconds"] = dict(clock.seconds)
+        write_text(stage / "manifest.json", manifest_text(manifest))
+    return BakeResult(out=out, manifest=manifest, maps=maps, low=low)
+
+
+def _settings_record(settings: BakeSettings) -> dict[str, Any]:
+    record = asdict(settings)
+    record["maps"] = list(settings.maps)
+    record.pop("threads")  # does not change the output
+    return record
+
+
+def _outputs(settings: BakeSettings, height_range: list[float] | None) -> dict[str, Any]:
+    files: dict[str, Any] = {
+        "low.obj": {"content": "low-poly positions, uvs and the smooth normals the maps were baked with"}
+    }
+    if "normal_ts" in settings.maps:
+        files["normal_ts.png"] = {
+            "map": "normal_ts",
+            "encoding": MAP_ENCODINGS["normal_ts"],
+            "green": "-Y" if settings.flip_green else "+Y",
+        }
+    if "normal_os" in settings.maps:
+        files["normal_os.png"] = {"map": "normal_os", "encoding": MAP_ENCODINGS["normal_os"]}
+    if "height" in settings.maps:
+        files["height.exr"] = {"map": "height", "encoding": MAP_ENCODINGS["height_exr"], "channel": "Y"}
+        files["height.png"] = {"map": "height", "encoding": MAP_ENCODINGS["height_png"], "range": height_range}
+    files["manifest.json"] = {"content": "this file"}
+    return files
+
+
+def _padded(maps: Maps, settings: BakeSettings) -> dict[str, np.ndarray]:
+    images: dict[str, np.ndarray] = {}
+    pad = settings.padding_px
+    if maps.normal_ts is not None:
+        ts = dilate(maps.normal_ts, maps.covered, pad, renormalise=True)
+        if settings.flip_green:
+            ts[..., 1] *= -1.0
+        images["normal_ts"] = ts
+    if maps.normal_os is not None:
+        images["normal_os"] = dilate(maps.normal_os, maps.covered, pad, renormalise=True)
+    if maps.height is not None:
+        images["height"] = dilate(maps.height, maps.covered, pad)
+    return images
+
+
+def _write_all(
+    stage: Path, images: dict[str, np.ndarray], low: Mesh, settings: BakeSettings, height_range: list[float] | None
+) -> None:
+    jobs: list[Callable[[], None]] = [
+        lambda: write_obj(stage / "low.obj", low, header="bake low-poly: v, vt, vn in baked face order")
+    ]
+    for name in ("normal_ts", "normal_os"):
+        if name in images:
+            jobs.append(partial(write_png16, stage / f"{name}.png", images[name] * 0.5 + 0.5))
+    if "height" in images:
+        h = images["height"]
+        assert height_range is not None
+        lo, hi = height_range
+        jobs.append(lambda: write_exr(stage / "height.exr", h, channels=("Y",)))
+        jobs.append(lambda: write_png16(stage / "height.png", (h - lo) / (hi - lo)))
+    with ThreadPoolExecutor(max(1, settings.threads)) as pool:
+        for future in [pool.submit(job) for job in jobs]:
+            future.result()
+
+
+def simplify_file(
+    dense_path: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    faces: int | None = None,
+    ratio: float | None = None,
+) -> dict[str, Any]:
+    """`bake simplify`: write the cleaned simplification of `dense_path` as OBJ."""
+    dense, _ = _load_clean(Path(dense_path))
+    if faces is None and ratio is None:
+        faces = min(DEFAULT_FACES, dense.face_count)
+    target = target_face_count(dense.face_count, faces=faces, ratio=ratio)
+    result = simplify(dense, target_faces=target)
+    low = with_smooth_normals(result.mesh)
+    write_obj(out, low, header=f"bake simplify: {dense.face_count} -> {low.face_count} faces")
+    return {"faces_in": dense.face_count, "faces_out": low.face_count}
+
+
+def unwrap_file(
+    low_path: str | os.PathLike[str], out: str | os.PathLike[str], *, size_px: int = 2048, padding_px: int = 8
+) -> dict[str, Any]:
+    """`bake unwrap`: write `low_path` with a new xatlas atlas as OBJ."""
+    low, _ = _load_clean(Path(low_path))
+    result = unwrap(replace(low, uvs=None), size_px=size_px, padding_px=padding_px)
+    write_obj(out, result.mesh, header=f"bake unwrap: {result.charts} charts for {size_px} px")
+    return {"faces": result.mesh.face_count, "charts": result.charts}

@@ -1,0 +1,117 @@
+"""Ray queries against the dense mesh: (R, 3) rays in, Hits out, one row per ray.
+
+Embree works in float32, so the scene is built around the bounds' centre and
+hit points are rebuilt in float64 from face ids and barycentrics. Triangles are
+hit from both sides. One `EmbreeScene.run` traces serially but releases the
+GIL, so `cast` splits large batches over threads.
+"""
+
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from bake.mesh import Mesh
+
+__all__ = ["Hits", "Scene", "build_scene", "cast", "hit_points", "default_threads"]
+
+# Rays per Embree call when a batch is split across threads.
+THREAD_CHUNK = 262_144
+
+
+def default_threads() -> int:
+    import os
+
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+
+
+@dataclass(frozen=True, slots=True)
+class Hits:
+    face: NDArray[np.int64]  # (R,) -1 where the ray missed
+    distance: NDArray[np.float64]  # (R,) inf where the ray missed
+    barycentric: NDArray[np.float64]  # (R, 2) weights of the face's 2nd and 3rd vertex
+
+
+@dataclass(frozen=True, slots=True)
+class Scene:
+    mesh: Mesh
+    centre: NDArray[np.float64]  # (3,) subtracted before the float32 cast
+    embree: object
+
+
+def build_scene(mesh: Mesh) -> Scene:
+    """Embree scene of `mesh`, built once and shared by every query."""
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+
+    lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    scene = rtcore_scene.EmbreeScene()
+    TriangleMesh(
+        scene=scene,
+        vertices=np.ascontiguousarray(mesh.positions - centre, dtype=np.float32),
+        indices=np.ascontiguousarray(mesh.faces, dtype=np.int32),
+    )
+    return Scene(mesh=mesh, centre=centre, embree=scene)
+
+
+def _run(
+    scene: Scene, origins: NDArray[np.float32], directions: NDArray[np.float32], dists: NDArray[np.float32]
+) -> tuple[NDArray[np.int32], NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
+    out = scene.embree.run(origins, directions, dists=dists, output=1)  # type: ignore[attr-defined]
+    return out["primID"], out["tfar"], out["u"], out["v"]
+
+
+def cast(
+    scene: Scene,
+    origins: ArrayLike,
+    directions: ArrayLike,
+    *,
+    max_distance: ArrayLike = np.inf,
+    threads: int | None = None,
+) -> Hits:
+    """Nearest hit along each ray; a miss is a row with face == -1, not an error.
+
+    Parameters
+    ----------
+    origins, directions : (R, 3) float
+        Directions must be unit length, so distances are in object units.
+    max_distance : float or (R,) float
+        Hits beyond it count as misses.
+    """
+    o = np.ascontiguousarray(np.asarray(origins, dtype=np.float64) - scene.centre, dtype=np.float32)
+    d = np.ascontiguousarray(directions, dtype=np.float32)
+    r = o.shape[0]
+    limit = np.broadcast_to(np.asarray(max_distance, dtype=np.float64), (r,))
+    dists = np.ascontiguousarray(np.minimum(limit, np.finfo(np.float32).max), dtype=np.float32)
+    threads = default_threads() if threads is None else threads
+    bounds = list(range(0, r, THREAD_CHUNK)) + [r]
+    spans = list(zip(bounds[:-1], bounds[1:], strict=False))
+    if threads > 1 and len(spans) > 1:
+        with ThreadPoolExecutor(threads) as pool:
+            parts = list(pool.map(lambda s: _run(scene, o[s[0] : s[1]], d[s[0] : s[1]], dists[s[0] : s[1]]), spans))
+    else:
+        parts = [_run(scene, o[a:b], d[a:b], dists[a:b]) for a, b in spans]
+    prim = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int32)
+    tfar = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0, np.float32)
+    u = np.concatenate([p[2] for p in parts]) if parts else np.zeros(0, np.float32)
+    v = np.concatenate([p[3] for p in parts]) if parts else np.zeros(0, np.float32)
+    face = prim.astype(np.int64)
+    missed = face < 0
+    face[missed] = -1
+    distance = tfar.astype(np.float64)
+    distance[missed] = np.inf
+    bary = np.stack([u, v], axis=1).astype(np.float64)
+    bary[missed] = 0.0
+    return Hits(face=face, distance=distance, barycentric=bary)
+
+
+def hit_points(scene: Scene, hits: Hits) -> NDArray[np.float64]:
+    """(R, 3) float64 hit positions rebuilt from faces and barycentrics (zeros at misses)."""
+    face = np.where(hits.face < 0, 0, hits.face)
+    p = scene.mesh.positions[scene.mesh.faces[face]]
+    u, v = hits.barycentric[:, 0:1], hits.barycentric[:, 1:2]
+    points = p[:, 0] * (1.0 - u - v) + p[:, 1] * u + p[:, 2] * v
+    points[hits.face < 0] = 0.0
+    return points

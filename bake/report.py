@@ -1,0 +1,43 @@
+"""manifest.json: what a bake read, did and wrote, for pipelines to read.
+
+Everything in it is deterministic for the same inputs and settings except the
+`seconds` block (wall times) and `rays.rays_per_second`.
+"""
+
+import json
+import platform
+from importlib import metadata
+from typing import Any
+
+__all__ = ["MANIFEST_SCHEMA", "versions", "manifest_text", "TANGENT_CONVENTION", "MAP_ENCODINGS"]
+
+MANIFEST_SCHEMA = 1
+
+TANGENT_CONVENTION = {
+    "basis": "MikkTSpace (Mikkelsen 2008), as Blender 5.0 computes it",
+    "tangent": "per corner, follows +u; interpolated per pixel, not renormalised",
+    "bitangent": "sign * cross(n, t) per pixel; sign from the interpolated corner signs",
+    "normal": "the low-poly's interpolated smooth vertex normal (low.obj's vn)",
+    "decode": "n_object = normalize(T * x + B * y + N * z)",
+}
+
+MAP_ENCODINGS = {
+    "normal_ts": "rgb = n_tangent * 0.5 + 0.5, 16-bit linear",
+    "normal_os": "rgb = n_object * 0.5 + 0.5, 16-bit linear",
+    "height_exr": "32-bit float, object units, signed distance along the low-poly normal, positive outward",
+    "height_png": "16-bit linear, value = (height - range[0]) / (range[1] - range[0])",
+}
+
+
+def versions() -> dict[str, str]:
+    found = {"python": platform.python_version()}
+    for package in ("bake", "numpy", "trimesh", "embreex", "xatlas", "fast-simplification", "OpenImageIO", "numba"):
+        try:
+            found[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            found[package] = "not installed"
+    return found
+
+
+def manifest_text(manifest: dict[str, Any]) -> str:
+    return json.dumps(manifest, indent=2, sort_keys=False, allow_nan=False) + "\n"

@@ -1,0 +1,176 @@
+"""Texel centres -> (face, barycentric) samples on the low-poly surface.
+
+Convention (written once, here): texture coordinate (u, v) lands at pixel
+coordinates x = u * size, y = (1 - v) * size, so v = 1 is image row 0, as in
+OBJ files and Blender. Texel (row, col) has its centre at (col + 0.5, row + 0.5).
+
+With `samples` = k * k, each texel is split into a k x k stratified grid of
+sub-texels and each sub-texel centre is a sample; the maps average them.
+
+Rasterisation uses edge functions with a top-left rule, each shared edge
+evaluated in one canonical vertex order, so a sample on an edge between two
+faces belongs to exactly one of them. Where UV faces overlap (existing UVs
+with stacked or mirrored islands), the first face in face order keeps the
+sample and the overlap is counted.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from bake.mesh import Mesh
+
+__all__ = ["TexelSamples", "texel_samples", "samples_per_side"]
+
+
+@dataclass(frozen=True, slots=True)
+class TexelSamples:
+    size_px: int
+    per_side: int  # k: each texel holds k * k sub-texel samples
+    texel: NDArray[np.int64]  # (N,) row * size_px + col of the texel each sample belongs to
+    face: NDArray[np.int64]  # (N,) low-poly face under the sample
+    barycentric: NDArray[np.float64]  # (N, 3) weights of the face's three corners
+    overlapping: int  # samples claimed by more than one face; the first face kept them
+
+    @property
+    def covered(self) -> NDArray[np.bool_]:
+        """(size_px, size_px) texels holding at least one sample."""
+        mask = np.zeros(self.size_px * self.size_px, dtype=bool)
+        mask[self.texel] = True
+        return mask.reshape(self.size_px, self.size_px)
+
+
+def samples_per_side(samples: int) -> int:
+    k = math.isqrt(samples)
+    if samples < 1 or k * k != samples:
+        raise ValueError(f"--samples: expected a square number (1, 4, 9, 16, ...), found {samples}")
+    return k
+
+
+@numba.njit(cache=True)
+def _edge(ax: float, ay: float, bx: float, by: float, px: float, py: float) -> float:
+    return (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+
+
+@numba.njit(cache=True)
+def _rasterise(xy: NDArray[np.float64], width: int, owner: NDArray[np.int32]) -> int:
+    """Write the face index of each covered sub-texel into owner (-1 elsewhere)."""
+    overlaps = 0
+    for f in range(xy.shape[0]):
+        x0, y0 = xy[f, 0, 0], xy[f, 0, 1]
+        x1, y1 = xy[f, 1, 0], xy[f, 1, 1]
+        x2, y2 = xy[f, 2, 0], xy[f, 2, 1]
+        area = _edge(x0, y0, x1, y1, x2, y2)
+        if area == 0.0 or not math.isfinite(area):
+            continue
+        orient = 1.0 if area > 0 else -1.0
+        lo_x = max(int(math.floor(min(x0, x1, x2) - 0.5)), 0)
+        hi_x = min(int(math.ceil(max(x0, x1, x2) - 0.5)), width - 1)
+        lo_y = max(int(math.floor(min(y0, y1, y2) - 0.5)), 0)
+        hi_y = min(int(math.ceil(max(y0, y1, y2) - 0.5)), width - 1)
+        for py in range(lo_y, hi_y + 1):
+            cy = py + 0.5
+            for px in range(lo_x, hi_x + 1):
+                cx = px + 0.5
+                inside = True
+                for e in range(3):
+                    ax, ay = xy[f, e, 0], xy[f, e, 1]
+                    bx, by = xy[f, (e + 1) % 3, 0], xy[f, (e + 1) % 3, 1]
+                    # Evaluate in a canonical order so both faces of an edge get
+                    # exactly opposite values.
+                    if ax < bx or (ax == bx and ay < by):
+                        w = _edge(ax, ay, bx, by, cx, cy)
+                    else:
+                        w = -_edge(bx, by, ax, ay, cx, cy)
+                    w *= orient
+                    if w < 0.0:
+                        inside = False
+                        break
+                    if w == 0.0:
+                        # Top-left rule on the edge direction, seen with the face
+                        # turned counter-clockwise.
+                        dx = (bx - ax) * orient
+                        dy = (by - ay) * orient
+                        if not (dy < 0.0 or (dy == 0.0 and dx > 0.0)):
+                            inside = False
+                            break
+                if inside:
+                    i = py * width + px
+                    if owner[i] < 0:
+                        owner[i] = f
+                    else:
+                        overlaps += 1
+    return overlaps
+
+
+def texel_samples(mesh: Mesh, *, size_px: int, samples: int = 1) -> TexelSamples:
+    """Every (sub-)texel centre inside a UV face, as a point on that face, in texel order.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Must have uvs.
+    size_px : int
+        Side of the square texture.
+    samples : int
+        Samples per texel, a square number (1, 4, 9, ...).
+    """
+    if mesh.uvs is None:
+        raise ValueError("texel_samples needs a mesh with uvs")
+    k = samples_per_side(samples)
+    width = size_px * k
+    corner_uv = mesh.uvs[mesh.faces]  # (F, 3, 2)
+    xy = np.zeros_like(corner_uv)
+    xy[..., 0] = corner_uv[..., 0] * width
+    xy[..., 1] = (1.0 - corner_uv[..., 1]) * width
+    owner = np.full(width * width, -1, dtype=np.int32)
+    overlaps = _rasterise(np.ascontiguousarray(xy), width, owner)
+    count = int(np.count_nonzero(owner >= 0))
+    texel = np.zeros(count, dtype=np.int64)
+    face = np.zeros(count, dtype=np.int64)
+    barycentric = np.zeros((count, 3), dtype=np.float64)
+    _gather(owner, np.ascontiguousarray(xy), size_px, k, texel, face, barycentric)
+    return TexelSamples(size_px, k, texel, face, barycentric, int(overlaps))
+
+
+@numba.njit(cache=True)
+def _gather(
+    owner: NDArray[np.int32],
+    xy: NDArray[np.float64],
+    size_px: int,
+    k: int,
+    texel: NDArray[np.int64],
+    face: NDArray[np.int64],
+    barycentric: NDArray[np.float64],
+) -> None:
+    """Collect the covered sub-texels in texel order, with barycentrics of their centres."""
+    width = size_px * k
+    n = 0
+    for row in range(size_px):
+        for col in range(size_px):
+            for j in range(k):
+                for i in range(k):
+                    sy = row * k + j
+                    sx = col * k + i
+                    f = owner[sy * width + sx]
+                    if f < 0:
+                        continue
+                    x, y = sx + 0.5, sy + 0.5
+                    ax, ay = xy[f, 0, 0], xy[f, 0, 1]
+                    bx, by = xy[f, 1, 0], xy[f, 1, 1]
+                    cx, cy = xy[f, 2, 0], xy[f, 2, 1]
+                    area = _edge(ax, ay, bx, by, cx, cy)
+                    # Samples on an edge can come out a rounding error outside the face.
+                    w0 = max(_edge(bx, by, cx, cy, x, y) / area, 0.0)
+                    w1 = max(_edge(cx, cy, ax, ay, x, y) / area, 0.0)
+                    w2 = max(_edge(ax, ay, bx, by, x, y) / area, 0.0)
+                    total = w0 + w1 + w2
+                    texel[n] = row * size_px + col
+                    face[n] = f
+                    barycentric[n, 0] = w0 / total
+                    barycentric[n, 1] = w1 / total
+                    barycentric[n, 2] = w2 / total
+                    n += 1

@@ -1,0 +1,116 @@
+"""UV atlas for the low-poly mesh (xatlas), or the UVs the mesh already has.
+
+xatlas packs charts in texel units. A fixed `resolution` makes it choose a
+small scale (a 1024 request packs into about 350 x 380 texels) and can give a
+non-square atlas, so the scale is searched instead: the largest texels-per-unit
+whose packed atlas fits `size_px` in both directions. UVs are texel coordinates
+divided by `size_px`, so texels stay square and the gutter between charts is at
+least `padding_px` texels.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bake.errors import UVError
+from bake.mesh import Mesh, with_smooth_normals
+
+__all__ = ["Unwrapped", "unwrap", "check_uvs"]
+
+# The search stops once the atlas fills this much of the texture's side.
+FILL_TARGET = 0.97
+
+
+@dataclass(frozen=True, slots=True)
+class Unwrapped:
+    mesh: Mesh  # vertices split at chart seams; normals carried over
+    source_vertex: NDArray[np.int64]  # (V',) vertex of the input mesh each output vertex came from
+    charts: int
+    atlas_px: tuple[int, int]  # packed width and height in texels
+
+
+def _pack(mesh: Mesh, texels_per_unit: float, padding_px: int) -> tuple[object, int, int]:
+    import xatlas
+
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(
+        mesh.positions.astype(np.float32),
+        mesh.faces.astype(np.uint32),
+        None if mesh.normals is None else mesh.normals.astype(np.float32),
+    )
+    pack = xatlas.PackOptions()
+    pack.padding = int(padding_px)
+    pack.bilinear = True
+    pack.texels_per_unit = float(texels_per_unit)
+    pack.resolution = 0
+    atlas.generate(pack_options=pack)
+    return atlas, int(atlas.width), int(atlas.height)
+
+
+def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4) -> Unwrapped:
+    """Charts and packing by xatlas into a square `size_px` texture.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Low-poly mesh; its smooth normals are computed first (welded) if it has none,
+        so the split vertices keep the normals of the unsplit mesh.
+    size_px : int
+        Side of the texture the atlas is packed for.
+    padding_px : int
+        Minimum gutter between charts, in texels.
+    """
+    mesh = with_smooth_normals(mesh)
+    area = (
+        0.5
+        * np.linalg.norm(
+            np.cross(
+                mesh.positions[mesh.faces[:, 1]] - mesh.positions[mesh.faces[:, 0]],
+                mesh.positions[mesh.faces[:, 2]] - mesh.positions[mesh.faces[:, 0]],
+            ),
+            axis=1,
+        ).sum()
+    )
+    # First guess: charts cover about half of the texture.
+    tpu = float(np.sqrt(0.5 * size_px * size_px / max(area, 1e-300)))
+    best = None
+    for _ in range(12):
+        atlas, width, height = _pack(mesh, tpu, padding_px)
+        side = max(width, height)
+        if side <= size_px:
+            best = (atlas, width, height)
+            if side >= FILL_TARGET * size_px:
+                break
+        # Chart size grows linearly with texels per unit, the gutters do not.
+        tpu *= min(2.0, (size_px - 0.5) / side) if side > 0 else 2.0
+    if best is None:
+        raise UVError(
+            f"the atlas does not fit {size_px} px with a {padding_px} px gutter; "
+            "use a larger --size or a smaller --padding"
+        )
+    atlas, width, height = best
+    vmapping, indices, uv = atlas[0]  # type: ignore[index]
+    source = np.asarray(vmapping, dtype=np.int64)
+    texel = np.asarray(uv, dtype=np.float64) * np.array([width, height], dtype=np.float64)
+    uvs = texel / float(size_px)
+    out = Mesh(
+        positions=mesh.positions[source],
+        faces=np.asarray(indices, dtype=np.int64).reshape(-1, 3),
+        uvs=uvs,
+        normals=None if mesh.normals is None else mesh.normals[source],
+    )
+    return Unwrapped(out, source, int(atlas.chart_count), (width, height))  # type: ignore[attr-defined]
+
+
+def check_uvs(mesh: Mesh, name: str) -> Mesh:
+    """The mesh if it has usable UVs, else `UVError` naming `name`."""
+    if mesh.uvs is None:
+        raise UVError(f"{name}: the mesh has no texture coordinates (use --unwrap to make an atlas)")
+    corner_uvs = mesh.uvs[mesh.faces]
+    e1 = corner_uvs[:, 1] - corner_uvs[:, 0]
+    e2 = corner_uvs[:, 2] - corner_uvs[:, 0]
+    signed = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    if not (signed != 0).any():
+        raise UVError(f"{name}: every face has zero UV area")
+    return mesh

@@ -1,0 +1,257 @@
+"""Blender (Cycles, CPU) as a benchmark peer: bake selected-to-active the way a technical
+artist would, headless, and time each step.
+
+Run with the Python that has the ``bpy`` module (Blender 5.0.1 as a module), not the project's:
+
+    /work/bpyvenv/bin/python bench/blender_peer.py --dense DENSE.obj --low LOW.obj \
+        --out DIR --size 2048 [--samples 1] [--extrusion D] [--max-ray-distance D] \
+        [--threads N] [--smooth-dense]
+
+Writes into DIR, as .npy (maps float32, masks bool; alpha is dropped, it varies from run to
+run). Row 0 is the top of the image (v = 1), column 0 is u = 0: texel (r, c) is sampled at its
+centre u = (c + 0.5) / S, v = 1 - (r + 0.5) / S. Texels with no data are 0.
+
+* ``normal_ts.npy``  (S, S, 3): tangent-space normal as Blender stores it, ``0.5 * n + 0.5``
+  (swizzle +X +Y +Z, i.e. OpenGL-style green up), linear (no colour transform).
+* ``normal_os.npy``  (S, S, 3): object-space normal of the dense surface, ``0.5 * n + 0.5``.
+* ``height.npy``     (S, S): signed distance along the low-poly's normal from the low-poly to
+  the dense surface, in object units; positive where the dense surface is outside. Exact on
+  ``hit`` texels, then padded 4 px here (mean of already-filled 8-neighbours, ring by ring).
+* ``hit.npy``        (S, S) bool: texel centre inside a UV triangle of the low-poly and the
+  ray from the cage found the dense surface (no margin): compare maps on these texels.
+* ``covered.npy``    (S, S) bool: texels of the normal maps Blender wrote: ``hit`` plus its
+  4 px margin ('Adjacent Faces'), which also fills holes where a ray missed. Elsewhere 0.
+
+Cycles has no height bake: height comes from three more bakes, the dense surface's position
+selected-to-active, and the low-poly's own position and object-space normal, combined as
+``dot(p_dense - p_low, n_low)``.
+
+Prints one JSON line with the timings (seconds) on stdout; Blender's own chatter goes to stderr.
+"""
+
+import time
+
+T0 = time.perf_counter()
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import os  # noqa: E402
+import sys  # noqa: E402
+
+import bpy  # noqa: E402
+import numpy as np  # noqa: E402
+
+MARGIN_PX = 4
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--dense", required=True, help="dense (high-poly) OBJ")
+    p.add_argument("--low", required=True, help="low-poly OBJ with vt (and vn)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--size", type=int, default=2048, help="map width and height in texels")
+    p.add_argument("--samples", type=int, default=1, help="Cycles samples per texel")
+    p.add_argument("--extrusion", type=float, default=0.0, help="cage_extrusion (object units)")
+    p.add_argument("--max-ray-distance", type=float, default=0.0, help="max_ray_distance (0: unlimited)")
+    p.add_argument("--threads", type=int, default=0, help="render threads (0: all cores)")
+    p.add_argument(
+        "--smooth-dense",
+        action="store_true",
+        help="shade the dense mesh smooth (an OBJ without vn or 's 1' imports flat)",
+    )
+    return p.parse_args(argv)
+
+
+def import_obj(path: str) -> bpy.types.Object:
+    """Import one OBJ with object space = file space; join it into one object if it splits."""
+    before = set(bpy.data.objects)
+    bpy.ops.wm.obj_import(filepath=path, forward_axis="Y", up_axis="Z")
+    new = [o for o in bpy.data.objects if o not in before and o.type == "MESH"]
+    if not new:
+        raise SystemExit(f"no mesh imported from {path}")
+    if len(new) > 1:
+        bpy.ops.object.select_all(action="DESELECT")
+        for o in new:
+            o.select_set(True)
+        bpy.context.view_layer.objects.active = new[0]
+        bpy.ops.object.join()
+    return new[0]
+
+
+def new_image(name: str, size: int) -> bpy.types.Image:
+    img = bpy.data.images.new(name, width=size, height=size, alpha=True, float_buffer=True)
+    img.colorspace_settings.name = "Non-Color"  # raw values, no view or colour transform
+    # NaN marks texels the bake never writes (Blender only writes inside its mask).
+    img.pixels.foreach_set(np.full(size * size * 4, np.nan, dtype=np.float32))
+    return img
+
+
+def select(objects: list[bpy.types.Object], active: bpy.types.Object) -> None:
+    for o in bpy.context.view_layer.objects:
+        o.select_set(o in objects)
+    bpy.context.view_layer.objects.active = active
+
+
+def bake(
+    image: bpy.types.Image,
+    node: bpy.types.ShaderNodeTexImage,
+    kind: str,
+    args: argparse.Namespace,
+    selected_to_active: bool,
+    normal_space: str = "TANGENT",
+    margin: int = MARGIN_PX,
+) -> np.ndarray:
+    """Bake one map into ``image``; return its RGB as (S, S, 3) float32, row 0 at the top."""
+    node.image = image
+    kw: dict = dict(
+        type=kind,
+        width=args.size,
+        height=args.size,
+        margin=margin,
+        margin_type="ADJACENT_FACES",
+        use_selected_to_active=selected_to_active,
+        use_clear=False,
+        target="IMAGE_TEXTURES",
+        save_mode="INTERNAL",
+    )
+    if selected_to_active:
+        kw.update(
+            cage_extrusion=args.extrusion,
+            max_ray_distance=args.max_ray_distance,
+            use_cage=False,
+        )
+    if kind == "NORMAL":
+        kw.update(normal_space=normal_space, normal_r="POS_X", normal_g="POS_Y", normal_b="POS_Z")
+    result = bpy.ops.object.bake(**kw)
+    if "FINISHED" not in result:
+        raise SystemExit(f"bake {kind} failed: {result}")
+    px = np.zeros(args.size * args.size * 4, dtype=np.float32)
+    image.pixels.foreach_get(px)
+    # Blender's rows run bottom (v = 0) to top; the alpha channel is not reliable: drop it.
+    return px.reshape(args.size, args.size, 4)[::-1, :, :3].copy()
+
+
+def pad(img: np.ndarray, valid: np.ndarray, margin: int) -> np.ndarray:
+    """Grow ``img`` by ``margin`` texels out of ``valid``: each ring takes the mean of its
+    valid 8-neighbours (Blender's 'Extend' margin, roughly). Texels left over are 0."""
+    out = np.where(valid, img, 0.0).astype(np.float32)
+    valid = valid.copy()
+    h, w = img.shape
+    for _ in range(margin):
+        vp = np.pad(valid, 1)
+        op = np.pad(out, 1)
+        acc = np.zeros((h, w), dtype=np.float32)
+        cnt = np.zeros((h, w), dtype=np.float32)
+        for dy in (0, 1, 2):
+            for dx in (0, 1, 2):
+                if dy == 1 and dx == 1:
+                    continue
+                m = vp[dy : dy + h, dx : dx + w]
+                acc += np.where(m, op[dy : dy + h, dx : dx + w], 0.0)
+                cnt += m
+        grow = ~valid & (cnt > 0)
+        out[grow] = acc[grow] / cnt[grow]
+        valid |= grow
+    return out
+
+
+def main(argv: list[str]) -> None:
+    args = parse_args(argv)
+    # Blender prints progress on stdout (from C): send it to stderr, keep stdout for the JSON.
+    sys.stdout.flush()
+    json_out = os.fdopen(os.dup(1), "w")
+    os.dup2(2, 1)
+    os.makedirs(args.out, exist_ok=True)
+    if args.extrusion <= 0.0:
+        print(
+            "warning: --extrusion 0: rays start on the low-poly and only go inward, so detail "
+            "outside it is missed (the ray hits whatever lies behind)",
+            file=sys.stderr,
+        )
+    t: dict[str, float] = {}
+
+    s = time.perf_counter()
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    dense = import_obj(args.dense)
+    low = import_obj(args.low)
+    t["import"] = time.perf_counter() - s
+
+    s = time.perf_counter()
+    if not low.data.uv_layers:
+        raise SystemExit(f"{args.low} has no UVs (vt)")
+    if args.smooth_dense:
+        dense.data.shade_smooth()
+    scene = bpy.context.scene
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = args.samples
+    scene.cycles.use_adaptive_sampling = False
+    scene.cycles.use_denoising = False
+    scene.cycles.seed = 0
+    if args.threads > 0:
+        scene.render.threads_mode = "FIXED"
+        scene.render.threads = args.threads
+    else:
+        scene.render.threads_mode = "AUTO"
+    threads = scene.render.threads
+
+    # The low-poly gets one material whose active node is the image to bake into.
+    mat = bpy.data.materials.new("bake_target")
+    if mat.node_tree is None:  # Blender < 5 creates materials without nodes
+        mat.use_nodes = True
+    node = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    mat.node_tree.nodes.active = node
+    low.data.materials.clear()
+    low.data.materials.append(mat)
+    images = {name: new_image(name, args.size) for name in ("normal_ts", "normal_os", "p_dense", "p_low", "n_low")}
+    t["setup"] = time.perf_counter() - s
+
+    select([dense, low], low)
+    s = time.perf_counter()
+    normal_ts = bake(images["normal_ts"], node, "NORMAL", args, True, "TANGENT")
+    t["bake_normal_ts"] = time.perf_counter() - s
+
+    s = time.perf_counter()
+    normal_os = bake(images["normal_os"], node, "NORMAL", args, True, "OBJECT")
+    t["bake_normal_os"] = time.perf_counter() - s
+
+    s = time.perf_counter()
+    # Margin 0 here: Blender's margin also fills the holes where a ray missed, from other
+    # texels, so a padded p_dense no longer lines up with p_low. Pad the height afterwards.
+    p_dense = bake(images["p_dense"], node, "POSITION", args, True, margin=0)
+    select([low], low)
+    p_low = bake(images["p_low"], node, "POSITION", args, False, margin=0)
+    n_low = bake(images["n_low"], node, "NORMAL", args, False, "OBJECT", margin=0)
+    hit = np.isfinite(p_dense).all(axis=2) & np.isfinite(p_low).all(axis=2)
+    n = np.where(hit[..., None], 2.0 * n_low - 1.0, 0.0)
+    n /= np.maximum(np.linalg.norm(n, axis=2, keepdims=True), 1e-12)
+    d = np.where(hit[..., None], p_dense - p_low, 0.0)
+    height = pad(np.einsum("ijk,ijk->ij", d, n).astype(np.float32), hit, MARGIN_PX)
+    t["bake_height"] = time.perf_counter() - s
+    covered = np.isfinite(normal_os).all(axis=2)
+
+    s = time.perf_counter()
+    for name, arr in (("normal_ts", normal_ts), ("normal_os", normal_os)):
+        np.save(os.path.join(args.out, name + ".npy"), np.where(np.isfinite(arr), arr, 0.0))
+    np.save(os.path.join(args.out, "height.npy"), height)
+    np.save(os.path.join(args.out, "covered.npy"), covered)
+    np.save(os.path.join(args.out, "hit.npy"), hit)
+    t["save"] = time.perf_counter() - s
+
+    t["total"] = time.perf_counter() - T0
+    print(
+        json.dumps(
+            {
+                "seconds": {k: round(v, 4) for k, v in t.items()},
+                "size": args.size,
+                "blender": bpy.app.version_string,
+                "threads": threads,
+            }
+        ),
+        file=json_out,
+        flush=True,
+    )
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

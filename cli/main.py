@@ -1,0 +1,236 @@
+"""`bake`: parse arguments, call bake.pipeline, map errors to exit codes.
+
+Exit codes: 0 success, 2 bad arguments, 3 bad input (a BakeError: one line,
+`bake: error: FILE: what is wrong`). A bug keeps its traceback.
+"""
+
+import argparse
+import math
+import sys
+import time
+from collections.abc import Sequence
+
+from bake import __version__
+from bake.errors import BakeError
+from bake.maps import MAP_NAMES
+from bake.pipeline import BakeSettings, bake_onto, run, simplify_file, unwrap_file
+
+EXIT_ARGUMENTS = 2
+EXIT_INPUT = 3
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, found {text!r}") from None
+    if value < 4:
+        raise argparse.ArgumentTypeError(f"expected at least 4, found {value}")
+    return value
+
+
+def _ratio(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a fraction, found {text!r}") from None
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a fraction in (0, 1], found {value}")
+    return value
+
+
+def _size(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected pixels, found {text!r}") from None
+    if not 16 <= value <= 16384:
+        raise argparse.ArgumentTypeError(f"expected 16 to 16384 px, found {value}")
+    return value
+
+
+def _samples(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a square number, found {text!r}") from None
+    if value < 1 or math.isqrt(value) ** 2 != value:
+        raise argparse.ArgumentTypeError(f"expected a square number (1, 4, 9, 16, ...), found {value}")
+    return value
+
+
+def _padding(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected pixels, found {text!r}") from None
+    if not 0 <= value <= 256:
+        raise argparse.ArgumentTypeError(f"expected 0 to 256 px, found {value}")
+    return value
+
+
+def _distance(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a distance, found {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a finite distance >= 0, found {value}")
+    return value
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a fraction, found {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a fraction in [0, 1], found {value}")
+    return value
+
+
+def _maps(text: str) -> tuple[str, ...]:
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in MAP_NAMES]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"expected a comma-separated subset of {','.join(MAP_NAMES)}, found {text!r}")
+    return tuple(n for n in MAP_NAMES if n in names)
+
+
+def _target(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--faces", type=_count, help="target face count of the low-poly (default 5000)")
+    group.add_argument("--ratio", type=_ratio, help="target face count as a fraction of the dense mesh's")
+
+
+def _map_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, help="output folder (created; files in it are replaced)")
+    parser.add_argument("--size", type=_size, default=2048, help="map side in pixels (default 2048)")
+    parser.add_argument("--samples", type=_samples, default=4, help="samples per texel, a square number (default 4)")
+    parser.add_argument("--maps", type=_maps, default=MAP_NAMES, help=f"maps to bake (default {','.join(MAP_NAMES)})")
+    parser.add_argument("--padding", type=_padding, default=8, help="gutter and dilation in pixels (default 8)")
+    parser.add_argument("--max-front", type=_distance, help="ray length outward from the low-poly (default: measured)")
+    parser.add_argument("--max-back", type=_distance, help="ray length inward from the low-poly (default: measured)")
+    parser.add_argument("--flip-green", action="store_true", help="DirectX tangent-space maps (-Y green)")
+    parser.add_argument(
+        "--max-miss",
+        type=_fraction,
+        default=0.05,
+        help="fail when a larger fraction of rays misses the dense mesh (default 0.05)",
+    )
+    parser.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="bake", description="Simplify a dense mesh and bake its detail into maps.")
+    parser.add_argument("--version", action="version", version=f"bake {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="simplify, unwrap and bake a dense mesh")
+    p.add_argument("dense", help="dense mesh (OBJ, PLY, STL, OFF, GLB, glTF)")
+    _target(p)
+    _map_options(p)
+
+    p = sub.add_parser("maps", help="bake a dense mesh onto an existing low-poly")
+    p.add_argument("dense", help="dense mesh")
+    p.add_argument("low", help="low-poly mesh with uvs (or use --unwrap)")
+    p.add_argument("--unwrap", action="store_true", help="make a new atlas for the low-poly")
+    _map_options(p)
+
+    p = sub.add_parser("simplify", help="write a simplified mesh")
+    p.add_argument("dense")
+    p.add_argument("-o", "--output", required=True, help="output OBJ")
+    _target(p)
+
+    p = sub.add_parser("unwrap", help="write a mesh with a new UV atlas")
+    p.add_argument("low")
+    p.add_argument("-o", "--output", required=True, help="output OBJ")
+    p.add_argument("--size", type=_size, default=2048, help="atlas side in pixels (default 2048)")
+    p.add_argument("--padding", type=_padding, default=8, help="gutter between charts in pixels (default 8)")
+    return parser
+
+
+class _Reporter:
+    """Stage lines on stderr; the ray count updates in place on a terminal."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.tty = sys.stderr.isatty()
+        self.started: dict[str, float] = {}
+        self.last = 0.0
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if self.quiet:
+            return
+        now = time.perf_counter()
+        if stage == "rays" and 0 < done < total:
+            if self.tty and now - self.last > 0.2:
+                self.last = now
+                print(
+                    f"\rbake: rays {100 * done // total:3d}% of {total:,} samples", end="", file=sys.stderr, flush=True
+                )
+            return
+        if done == 0:
+            self.started[stage] = now
+        elif stage in self.started:
+            clear = "\r\033[K" if self.tty and stage == "rays" else ""
+            print(f"{clear}bake: {stage} {now - self.started.pop(stage):.2f} s", file=sys.stderr, flush=True)
+
+
+def _settings(args: argparse.Namespace) -> BakeSettings:
+    fields = dict(
+        size_px=args.size,
+        samples=args.samples,
+        maps=args.maps,
+        padding_px=args.padding,
+        max_front=args.max_front,
+        max_back=args.max_back,
+        flip_green=args.flip_green,
+        max_miss_fraction=args.max_miss,
+    )
+    if args.threads is not None:
+        fields["threads"] = max(1, args.threads)
+    if args.command == "run":
+        fields.update(faces=args.faces, ratio=args.ratio)
+    else:
+        fields.update(unwrap=args.unwrap)
+    return BakeSettings(**fields)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command in ("run", "maps"):
+            settings = _settings(args)
+            report = _Reporter(args.quiet)
+            if args.command == "run":
+                result = run(args.dense, args.out, settings, progress=report)
+            else:
+                result = bake_onto(args.dense, args.low, args.out, settings, progress=report)
+            if not args.quiet:
+                m = result.manifest
+                print(f"{result.out}: {', '.join(m['outputs'])}")
+                print(
+                    f"  low-poly {m['low_poly']['faces']:,} faces, atlas coverage "
+                    f"{100 * m['low_poly']['atlas_coverage']:.1f}%, rays missed {100 * m['rays']['miss_fraction']:.3f}%"
+                )
+        elif args.command == "simplify":
+            info = simplify_file(args.dense, args.output, faces=args.faces, ratio=args.ratio)
+            print(f"{args.output}: {info['faces_in']:,} -> {info['faces_out']:,} faces")
+        else:
+            info = unwrap_file(args.low, args.output, size_px=args.size, padding_px=args.padding)
+            print(f"{args.output}: {info['faces']:,} faces, {info['charts']} charts")
+    except BakeError as exc:
+        print(f"bake: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    return 0
+
+
+def entry() -> None:
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    entry()
