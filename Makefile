@@ -1,0 +1,44 @@
+# bake: `make demo` and `make test` work on a fresh clone; `make help` lists the targets.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+DEMO := out/demo
+
+.PHONY: help install demo test check fmt bench clean
+
+help: ## list the targets
+	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | expand -t 10
+
+install: $(STAMP) ## make .venv and install bake with its dependencies
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+demo: $(STAMP) ## bake the bundled bumpy torus into out/demo
+	mkdir -p out
+	$(BIN)/python -m fixtures.shapes torus out/bumpy-torus.obj --faces 300000
+	$(BIN)/bake run out/bumpy-torus.obj --out $(DEMO) --faces 3000 --size 1024 --samples 4
+	@echo "maps, low.obj and manifest.json are in $(DEMO)/"
+
+test: $(STAMP) ## run the whole test suite
+	$(BIN)/python -m pytest -q
+
+check: $(STAMP) ## formatting, lint, types and tests
+	$(BIN)/ruff format --check bake cli fixtures tests bench
+	$(BIN)/ruff check bake cli fixtures tests bench
+	$(BIN)/mypy
+	$(BIN)/python -m pytest -q
+
+fmt: $(STAMP) ## format the code
+	$(BIN)/ruff format bake cli fixtures tests bench
+	$(BIN)/ruff check --fix bake cli fixtures tests bench
+
+bench: $(STAMP) ## timings against Blender's Cycles baker (installs bpy into .venv-blender)
+	$(BIN)/python bench/bench.py
+
+clean: ## remove outputs and caches (keeps .venv)
+	rm -rf out build .pytest_cache .ruff_cache .mypy_cache

@@ -1,0 +1,151 @@
+"""Maps against analytic truth: the bumpy torus, the bumpy plane, a mesh baked onto itself."""
+
+import numpy as np
+import pytest
+from conftest import angle_deg
+
+from bake.maps import bake_maps, dilate, low_poly_tangents, measure_deviation
+from bake.mesh import Mesh, with_smooth_normals
+from bake.raycast import build_scene
+from bake.simplify import simplify
+from bake.texels import texel_samples
+from bake.unwrap import unwrap
+from fixtures import shapes
+
+
+@pytest.fixture(scope="module")
+def torus_bake():
+    """The issue's case: about 300k analytic faces onto about 3k, 1024 px, 1 sample."""
+    bumps = shapes.TorusBumps()
+    dense = with_smooth_normals(shapes.bumpy_torus(faces=300_000, bumps=bumps))
+    low = unwrap(simplify(dense, target_faces=3000).mesh, size_px=1024, padding_px=4).mesh
+    samples = texel_samples(low, size_px=1024, samples=1)
+    scene = build_scene(dense)
+    dev = measure_deviation(scene, low, samples)
+    maps = bake_maps(scene, low, samples, max_front=dev.max_distance, max_back=dev.max_distance, keep_hit_points=True)
+    return bumps, low, samples, maps
+
+
+def _decode_tangent_space(low: Mesh, samples, maps) -> np.ndarray:
+    """Object-space normals from the tangent-space map, with the frame the bake used."""
+    t = low_poly_tangents(low)
+    w = samples.barycentric[:, :, None]
+    tangent = (t.tangent[samples.face] * w).sum(axis=1)
+    normal = (low.normals[low.faces[samples.face]] * w).sum(axis=1)
+    sign = np.where((t.sign[samples.face] * w[:, :, 0]).sum(axis=1) < 0, -1.0, 1.0)
+    bitangent = sign[:, None] * np.cross(normal, tangent)
+    ts = maps.normal_ts.reshape(-1, 3)[samples.texel].astype(np.float64)
+    n = tangent * ts[:, 0:1] + bitangent * ts[:, 1:2] + normal * ts[:, 2:3]
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def test_torus_object_space_normals_match_the_analytic_normal(torus_bake):
+    bumps, _, _, maps = torus_bake
+    c = maps.covered
+    err = angle_deg(maps.normal_os[c], shapes.torus_truth(bumps, maps.hit_points[c]))
+    p50, p99 = np.percentile(err, [50, 99])
+    # Bounds from the issue; Blender 5.0.1 reaches 0.37 / 0.69 deg on such a torus.
+    assert p50 <= 0.4 and p99 <= 0.8, f"object-space error p50 {p50:.3f} p99 {p99:.3f} deg"
+    print(f"object-space normal error p50 {p50:.3f} p99 {p99:.3f} max {err.max():.3f} deg")
+
+
+def test_torus_tangent_space_map_decodes_to_the_analytic_normal(torus_bake):
+    bumps, low, samples, maps = torus_bake
+    assert samples.per_side == 1  # one sample per texel: the sample is the texel centre
+    hit = maps.covered.reshape(-1)[samples.texel]
+    decoded = _decode_tangent_space(low, samples, maps)[hit]
+    truth = shapes.torus_truth(bumps, maps.hit_points.reshape(-1, 3)[samples.texel[hit]])
+    err = angle_deg(decoded, truth)
+    p50, p99 = np.percentile(err, [50, 99])
+    assert p50 <= 0.4 and p99 <= 0.8, f"tangent-space error p50 {p50:.3f} p99 {p99:.3f} deg"
+    print(f"tangent-space normal error p50 {p50:.3f} p99 {p99:.3f} deg")
+
+
+def test_torus_height_is_the_distance_to_the_analytic_surface(torus_bake):
+    bumps, low, samples, maps = torus_bake
+    hit = maps.covered.reshape(-1)[samples.texel]
+    w = samples.barycentric[hit, :, None]
+    f = low.faces[samples.face[hit]]
+    p = (low.positions[f] * w).sum(axis=1)
+    n = (low.normals[f] * w).sum(axis=1)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    measured = maps.height.reshape(-1)[samples.texel[hit]].astype(np.float64)
+    # Secant iterations on the analytic surface along the same ray, from the baked height.
+    t0, t1 = measured - 1e-4, measured + 1e-4
+    g0, g1 = bumps.radial_gap(p + n * t0[:, None]), bumps.radial_gap(p + n * t1[:, None])
+    for _ in range(8):
+        step = np.where(g1 != g0, g1 * (t1 - t0) / np.where(g1 != g0, g1 - g0, 1.0), 0.0)
+        t0, g0 = t1, g1
+        t1 = t1 - step
+        g1 = bumps.radial_gap(p + n * t1[:, None])
+    err = np.abs(measured - t1) / bumps.amplitude
+    p99 = np.percentile(err, 99)
+    assert p99 <= 0.01, f"height error p99 {100 * p99:.3f}% of the amplitude"
+    assert maps.missed_samples == 0, f"{maps.missed_samples} rays missed"
+    print(f"height error p50 {100 * np.median(err):.3f}% p99 {100 * p99:.3f}% of the amplitude; no misses")
+
+
+def test_a_mesh_baked_onto_itself_gives_a_flat_tangent_space_map():
+    dense = unwrap(shapes.bumpy_torus(faces=4000), size_px=256, padding_px=2).mesh
+    samples = texel_samples(dense, size_px=256, samples=4)
+    scene = build_scene(with_smooth_normals(dense))
+    maps = bake_maps(scene, dense, samples, max_front=0.01, max_back=0.01)
+    err = angle_deg(maps.normal_ts[maps.covered], np.array([0.0, 0.0, 1.0]))
+    assert err.max() < 0.5, f"self-bake max {err.max():.4f} deg from +Z"
+    assert np.abs(maps.height[maps.covered]).max() < 1e-5
+    print(f"self-bake: max {err.max():.5f} deg from +Z over {maps.covered.sum()} texels")
+
+
+def test_bumpy_plane_height_within_one_percent_of_the_amplitude():
+    amplitude = 0.02
+    dense = shapes.bumpy_plane(cells=400, amplitude=amplitude, waves=3)
+    low = shapes.plane(cells=4)
+    samples = texel_samples(low, size_px=256, samples=1)
+    maps = bake_maps(build_scene(dense), low, samples, max_front=0.05, max_back=0.05, maps=("height",))
+    col, row = np.meshgrid(np.arange(256), np.arange(256))
+    x, y = (col + 0.5) / 256, 1.0 - (row + 0.5) / 256
+    truth = shapes.plane_height(x, y, amplitude=amplitude, waves=3)
+    err = np.abs(maps.height - truth)[maps.covered] / amplitude
+    assert maps.covered.all()
+    assert err.max() < 0.01, f"max height error {100 * err.max():.3f}% of the amplitude"
+    print(f"bumpy plane: height error max {100 * err.max():.3f}% of the amplitude")
+
+
+def test_flat_low_poly_under_a_tilted_plane_sees_the_tilt():
+    # A dense plane tilted by 10 deg about y, above a flat low-poly: every normal is tilted by 10 deg.
+    tilt = np.radians(10.0)
+    dense = shapes.plane(cells=8)
+    p = dense.positions.copy()
+    p[:, 2] = 0.1 + (p[:, 0] - 0.5) * np.tan(tilt)
+    dense = Mesh(p, dense.faces)
+    low = shapes.plane(cells=2)
+    samples = texel_samples(low, size_px=64, samples=1)
+    maps = bake_maps(build_scene(dense), low, samples, max_front=0.3, max_back=0.3)
+    expect = np.array([-np.sin(tilt), 0.0, np.cos(tilt)])
+    assert angle_deg(maps.normal_os[maps.covered], expect).max() < 1e-4
+    # On a plane with uvs = (x, y) the tangent frame is the identity.
+    assert angle_deg(maps.normal_ts[maps.covered], expect).max() < 1e-4
+    h = maps.height[maps.covered]
+    assert h.min() > 0.0 and np.isclose(h.mean(), 0.1, atol=1e-3)
+
+
+def test_nearest_hit_wins_over_a_farther_one():
+    # Two dense sheets, at +0.02 and -0.05: the nearer one (in front) gives the height.
+    a, b = shapes.plane(cells=2), shapes.plane(cells=2)
+    pa, pb = a.positions.copy(), b.positions.copy()
+    pa[:, 2], pb[:, 2] = 0.02, -0.05
+    dense = Mesh(np.concatenate([pa, pb]), np.concatenate([a.faces, b.faces + len(pa)]))
+    low = shapes.plane(cells=1)
+    maps = bake_maps(build_scene(dense), low, texel_samples(low, size_px=32), max_front=0.1, max_back=0.1)
+    assert np.allclose(maps.height[maps.covered], 0.02, atol=1e-6)
+
+
+def test_dilate_fills_exactly_the_padding_rings():
+    img = np.zeros((16, 16), np.float32)
+    covered = np.zeros((16, 16), bool)
+    covered[6:10, 6:10] = True
+    img[covered] = 5.0
+    out = dilate(img, covered, 2)
+    assert (out[4:12, 4:12] == 5.0).all()
+    assert (out[:3] == 0).all() and (out[13:] == 0).all()
+    assert out is not img and (img[~covered] == 0).all()
