@@ -1,0 +1,159 @@
+"""The `bake` command: success, determinism, each bad-input path, exit codes, no partial output."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bake.io import read_image, write_obj
+from bake.mesh import Mesh
+from cli.main import main
+from fixtures import shapes
+
+
+@pytest.fixture(scope="module")
+def torus_obj(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("in") / "torus.obj"
+    write_obj(path, shapes.bumpy_torus(faces=20_000))
+    return path
+
+
+def _run(*args: str) -> int:
+    return main([str(a) for a in args])
+
+
+def _fast(out: Path) -> list[str]:
+    return ["--out", str(out), "--size", "128", "--samples", "1", "--padding", "2"]
+
+
+def test_run_writes_every_output_and_a_readable_manifest(torus_obj, tmp_path, capsys):
+    out = tmp_path / "bake"
+    assert _run("run", torus_obj, "--faces", "800", *_fast(out)) == 0
+    names = {p.name for p in out.iterdir()}
+    assert names == {"low.obj", "normal_ts.png", "normal_os.png", "height.exr", "height.png", "manifest.json"}
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["inputs"]["dense"]["faces"] == shapes.bumpy_torus(faces=20_000).face_count and len(m["inputs"]["dense"]["sha256"]) == 64
+    assert m["low_poly"]["faces"] <= 800 and 0.2 < m["low_poly"]["atlas_coverage"] < 1.0
+    assert m["rays"]["missed"] == 0 and m["rays"]["max_front"] > 0
+    assert m["tangent_space"]["basis"].startswith("MikkTSpace")
+    assert set(m["seconds"]) >= {"load", "simplify", "unwrap", "texels", "rays", "write"}
+    lo, hi = m["height_range"]
+    png = read_image(out / "height.png")[..., 0]
+    exr = read_image(out / "height.exr")[..., 0]
+    assert png.shape == (128, 128) and exr.shape == (128, 128)
+    covered = exr != 0
+    # The 16-bit PNG decodes to the EXR within its quantisation step.
+    assert np.abs(lo + png[covered] * (hi - lo) - exr[covered]).max() <= (hi - lo) / 65535 * 1.01
+    ts = read_image(out / "normal_ts.png") * 2 - 1
+    assert np.allclose(np.linalg.norm(ts, axis=2), 1.0, atol=1e-3)  # padded and unit everywhere
+    assert not list(tmp_path.glob(".*partial*"))
+    assert "atlas coverage" in capsys.readouterr().out
+
+
+def test_two_runs_give_the_same_bytes(torus_obj, tmp_path):
+    for name in ("a", "b"):
+        assert _run("run", torus_obj, "--faces", "600", *_fast(tmp_path / name), "--samples", "4", "--quiet") == 0
+    for f in sorted((tmp_path / "a").iterdir()):
+        other = tmp_path / "b" / f.name
+        if f.name == "manifest.json":
+            # Wall times and the ray rate differ from run to run; nothing else may.
+            a, b = json.loads(f.read_text()), json.loads(other.read_text())
+            for m in (a, b):
+                m.pop("seconds")
+                m["rays"].pop("rays_per_second")
+            assert a == b
+        else:
+            assert f.read_bytes() == other.read_bytes(), f.name
+
+
+def test_maps_onto_an_artist_low_poly_and_flip_green(torus_obj, tmp_path):
+    low = tmp_path / "low.obj"
+    assert _run("simplify", torus_obj, "-o", low, "--faces", "500") == 0
+    assert _run("unwrap", low, "-o", tmp_path / "low_uv.obj", "--size", "128", "--padding", "2") == 0
+    assert _run("maps", torus_obj, tmp_path / "low_uv.obj", *_fast(tmp_path / "gl"), "--quiet") == 0
+    assert _run("maps", torus_obj, tmp_path / "low_uv.obj", *_fast(tmp_path / "dx"), "--flip-green", "--quiet") == 0
+    gl, dx = read_image(tmp_path / "gl" / "normal_ts.png"), read_image(tmp_path / "dx" / "normal_ts.png")
+    assert np.abs(gl[..., 1] + dx[..., 1] - 1.0).max() < 2e-5 and np.array_equal(gl[..., 0], dx[..., 0])
+    # The baked low.obj carries the uvs it was given.
+    m = json.loads((tmp_path / "gl" / "manifest.json").read_text())
+    assert m["inputs"]["low"]["has_uvs"] and m["command"] == "maps"
+
+
+def _broken(tmp_path: Path, kind: str) -> Path:
+    path = tmp_path / f"{kind}.obj"
+    if kind == "empty":
+        path.write_text("# nothing here\n")
+    elif kind == "nan":
+        path.write_text("v 0 0 0\nv 1 0 0\nv nan 1 0\nf 1 2 3\n")
+    elif kind == "index":
+        path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n")
+    elif kind == "degenerate":
+        path.write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n")
+    elif kind == "garbage":
+        path = tmp_path / "garbage.ply"
+        path.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 99\x00\xff")
+    elif kind == "missing":
+        path = tmp_path / "missing.obj"
+    elif kind == "format":
+        path = tmp_path / "mesh.xyz"
+        path.write_text("0 0 0\n")
+    return path
+
+
+@pytest.mark.parametrize("kind", ["empty", "nan", "index", "degenerate", "garbage", "missing", "format"])
+def test_bad_dense_mesh_exits_3_with_one_line_and_no_output(kind, tmp_path, capsys):
+    path = _broken(tmp_path, kind)
+    out = tmp_path / "out"
+    assert _run("run", path, *_fast(out)) == 3
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("bake: error: ") and str(path) in err and "\n" not in err, err
+    assert not out.exists() and not list(tmp_path.glob(".*partial*"))
+
+
+def test_low_poly_without_uvs_exits_3(torus_obj, tmp_path, capsys):
+    low = tmp_path / "low.obj"
+    write_obj(low, shapes.bumpy_torus(faces=500))
+    assert _run("maps", torus_obj, low, *_fast(tmp_path / "out")) == 3
+    err = capsys.readouterr().err
+    assert str(low) in err and "texture coordinates" in err and "--unwrap" in err
+    assert not (tmp_path / "out").exists()
+    assert _run("maps", torus_obj, low, *_fast(tmp_path / "out"), "--unwrap", "--quiet") == 0
+
+
+def test_low_poly_far_from_the_dense_mesh_exits_3(torus_obj, tmp_path, capsys):
+    far = shapes.uv_sphere(rings=12)
+    low = tmp_path / "far.obj"
+    write_obj(low, Mesh(far.positions * 0.1 + 40.0, far.faces, uvs=far.uvs))
+    assert _run("maps", torus_obj, low, *_fast(tmp_path / "out")) == 3
+    err = capsys.readouterr().err
+    assert "rays found no dense surface" in err and str(low) in err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--samples", "3"],
+        ["--size", "8"],
+        ["--maps", "albedo"],
+        ["--faces", "10", "--ratio", "0.5"],
+        ["--ratio", "1.5"],
+        ["--max-front", "-1"],
+        ["--padding", "x"],
+    ],
+)
+def test_bad_arguments_exit_2(torus_obj, tmp_path, args):
+    with pytest.raises(SystemExit) as stop:
+        _run("run", torus_obj, "--out", tmp_path / "out", *args)
+    assert stop.value.code == 2
+    assert not (tmp_path / "out").exists()
+
+
+def test_rerun_replaces_files_in_an_existing_folder(torus_obj, tmp_path):
+    out = tmp_path / "out"
+    assert _run("run", torus_obj, "--faces", "500", *_fast(out), "--maps", "height", "--quiet") == 0
+    assert {p.name for p in out.iterdir()} == {"low.obj", "height.exr", "height.png", "manifest.json"}
+    assert _run("run", torus_obj, "--faces", "500", *_fast(out), "--maps", "normal_os", "--quiet") == 0
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["settings"]["maps"] == ["normal_os"] and (out / "normal_os.png").exists()
