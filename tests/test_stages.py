@@ -1,0 +1,154 @@
+"""Stage by stage on tiny hand-built meshes: mesh, io, simplify, unwrap, texels, raycast."""
+
+import numpy as np
+import pytest
+import trimesh
+from conftest import angle_deg
+
+from bake.errors import MeshError, UVError
+from bake.io import load_mesh, read_image, write_exr, write_obj, write_png16
+from bake.mesh import Mesh, clean, smooth_normals, validate
+from bake.raycast import build_scene, cast, hit_points
+from bake.simplify import simplify, target_face_count
+from bake.texels import texel_samples
+from bake.unwrap import check_uvs, unwrap
+from fixtures import shapes
+
+TRI = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+
+
+@pytest.mark.parametrize(
+    ("positions", "faces", "message"),
+    [
+        (TRI, np.zeros((0, 3), np.int64), "no faces"),
+        (TRI, np.array([[0, 1]]), "triangles"),
+        (np.where(np.arange(9).reshape(3, 3) == 4, np.inf, TRI), np.array([[0, 1, 2]]), "non-finite"),
+        (TRI, np.array([[0, 1, 3]]), "face 0 uses vertex 3, but the mesh has 3 vertices"),
+    ],
+)
+def test_validate_names_the_problem(positions, faces, message):
+    with pytest.raises(MeshError, match=message):
+        validate(Mesh(positions, faces), "m.obj")
+
+
+def test_clean_drops_degenerate_and_back_to_back_faces_and_keeps_order():
+    p = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [2, 0, 0]])
+    f = np.array([[0, 1, 2], [1, 3, 2], [2, 1, 0], [0, 1, 4], [1, 1, 3]])
+    out, info = clean(Mesh(p, f))
+    assert info.degenerate_faces == 2 and info.duplicate_faces == 1 and info.unreferenced_vertices == 1
+    assert out.faces.tolist() == [[0, 1, 2], [1, 3, 2]]
+
+
+def test_smooth_normals_do_not_crack_at_uv_seams():
+    sphere = shapes.uv_sphere(rings=24)  # split along the u = 0 seam
+    n = smooth_normals(sphere.positions, sphere.faces)
+    seam = np.isclose(sphere.positions[:, 1], 0.0) & (sphere.positions[:, 0] > 0)
+    left, right = seam & (sphere.uvs[:, 0] == 0.0), seam & (sphere.uvs[:, 0] == 1.0)
+    assert left.sum() == right.sum() > 10
+    assert np.array_equal(n[left], n[right])  # the two sides of the seam: identical normals
+    # A unit sphere's normal is its point; one diagonal per quad tilts it by up to half a ring (3.75 deg).
+    assert angle_deg(n, sphere.positions).max() < 3.76
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".ply", ".stl", ".off", ".glb"])
+def test_every_format_loads_in_file_order(tmp_path, suffix):
+    torus = shapes.bumpy_torus(faces=600)
+    path = tmp_path / f"t{suffix}"
+    trimesh.Trimesh(torus.positions, torus.faces, process=False).export(path)
+    mesh = load_mesh(path)
+    if suffix == ".stl":  # STL stores corners, not shared vertices
+        assert np.allclose(mesh.positions[mesh.faces], torus.positions[torus.faces], atol=1e-6)
+    else:
+        assert np.array_equal(mesh.faces, torus.faces)
+        assert np.allclose(mesh.positions, torus.positions, atol=1e-6)
+
+
+def test_obj_round_trip_is_exact(tmp_path):
+    sphere = shapes.uv_sphere(rings=8)
+    mesh = Mesh(sphere.positions, sphere.faces, sphere.uvs, smooth_normals(sphere.positions, sphere.faces))
+    write_obj(tmp_path / "s.obj", mesh)
+    back = load_mesh(tmp_path / "s.obj")
+    assert np.array_equal(back.positions, mesh.positions) and np.array_equal(back.uvs, mesh.uvs)
+    assert np.allclose(back.normals, mesh.normals, atol=1e-15)
+
+
+def test_images_round_trip_with_row_zero_on_top(tmp_path):
+    img = np.zeros((4, 6, 3), np.float32)
+    img[0, :, 0] = 1.0  # top row red
+    write_png16(tmp_path / "a.png", img)
+    back = read_image(tmp_path / "a.png")
+    assert back.shape == (4, 6, 3) and np.array_equal(back, img)
+    h = np.arange(24, dtype=np.float32).reshape(4, 6) / 7
+    write_exr(tmp_path / "h.exr", h, channels=("Y",))
+    data = (tmp_path / "h.exr").read_bytes()
+    write_exr(tmp_path / "h.exr", h, channels=("Y",))
+    assert (tmp_path / "h.exr").read_bytes() == data  # no time stamp
+    assert np.array_equal(read_image(tmp_path / "h.exr")[..., 0], h)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_simplify_reaches_the_target_and_leaves_no_duplicates():
+    dense = shapes.bumpy_torus(faces=20_000)
+    low = simplify(dense, target_faces=1000).mesh
+    assert 900 <= low.face_count <= 1000
+    _, info = clean(low)
+    assert info.degenerate_faces == info.duplicate_faces == 0
+    assert target_face_count(20_000, ratio=0.05) == 1000
+    with pytest.raises(MeshError, match="--ratio"):
+        target_face_count(100, ratio=2.0)
+
+
+def test_unwrap_fits_the_texture_with_square_texels_and_a_gutter():
+    low = simplify(shapes.bumpy_torus(faces=20_000), target_faces=1000).mesh
+    result = unwrap(low, size_px=256, padding_px=4)
+    uv = result.mesh.uvs
+    assert uv.min() >= 0 and uv.max() <= 1
+    assert max(result.atlas_px) <= 256 and max(result.atlas_px) >= 0.9 * 256
+    # Split vertices keep the position and normal of the vertex they came from.
+    assert np.array_equal(result.mesh.positions, low.positions[result.source_vertex])
+    check_uvs(result.mesh, "low")
+    with pytest.raises(UVError, match="no texture coordinates"):
+        check_uvs(low, "low.obj")
+
+
+def test_texels_of_a_tiled_square_are_each_claimed_exactly_once():
+    # 32 x 32 quads, each split in two, tile [0, 1]^2; texel centres fall on shared edges.
+    grid = shapes.plane(cells=32)
+    samples = texel_samples(grid, size_px=64, samples=1)
+    assert len(samples.texel) == 64 * 64 and len(np.unique(samples.texel)) == 64 * 64
+    assert samples.overlapping == 0
+    ss = texel_samples(grid, size_px=64, samples=4)
+    assert len(ss.texel) == 4 * 64 * 64 and np.bincount(ss.texel).max() == 4
+    # Barycentrics rebuild the texel centre.
+    uv = (grid.uvs[grid.faces[samples.face]] * samples.barycentric[:, :, None]).sum(axis=1)
+    row, col = np.divmod(samples.texel, 64)
+    assert np.allclose(uv, np.stack([(col + 0.5) / 64, 1 - (row + 0.5) / 64], axis=1), atol=1e-12)
+
+
+def test_texels_overlap_is_counted_and_given_to_the_first_face():
+    stacked = shapes.plane(cells=1)
+    twice = Mesh(stacked.positions, np.concatenate([stacked.faces, stacked.faces]), stacked.uvs)
+    samples = texel_samples(twice, size_px=16)
+    assert samples.overlapping == 256 and samples.face.max() == 1
+
+
+def test_every_ray_from_inside_a_closed_sphere_hits_even_at_vertices():
+    rng = np.random.default_rng(7)
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    jitter = sphere.vertices * (1 + 0.02 * rng.standard_normal((len(sphere.vertices), 1)))
+    mesh = Mesh(jitter, np.asarray(sphere.faces, np.int64))
+    scene = build_scene(mesh)
+    directions = jitter / np.linalg.norm(jitter, axis=1, keepdims=True)  # aimed at every vertex
+    hits = cast(scene, np.zeros_like(directions), directions)
+    assert (hits.face >= 0).all()
+    points = hit_points(scene, hits)
+    assert np.abs(np.linalg.norm(points, axis=1) - np.linalg.norm(jitter, axis=1)).max() < 1e-5
+
+
+def test_a_ray_leaving_a_hit_point_misses_its_own_face():
+    plane = shapes.plane(cells=1)
+    scene = build_scene(plane)
+    hits = cast(scene, [[0.3, 0.4, 0.0 + 1e-6]], [[0.0, 0.0, 1.0]])
+    assert hits.face[0] == -1 and np.isinf(hits.distance[0])
+    hits = cast(scene, [[0.3, 0.4, 1.0]], [[0.0, 0.0, -1.0]], max_distance=0.5)
+    assert hits.face[0] == -1
