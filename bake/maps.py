@@ -30,9 +30,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from bake import _kernels
 from bake.errors import MissError
 from bake.mesh import Mesh, with_smooth_normals
-from bake.raycast import Scene, cast, default_threads
+from bake.raycast import Scene, default_threads
 from bake.tangents import CornerTangents, mikktspace
 from bake.texels import TexelSamples
 
@@ -73,6 +74,7 @@ class Deviation:
     back_max: float  # largest distance to a nearest hit behind (-n)
     p99: float  # 99th percentile of the nearest-hit distance
     max_distance: float  # the derived default for max_front and max_back
+    retry_distance: float  # samples missing within max_distance are traced again up to this
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,53 +107,82 @@ def _diagonal(mesh: Mesh) -> float:
     return float(np.linalg.norm(mesh.positions.max(axis=0) - mesh.positions.min(axis=0)))
 
 
-def _surface(low: Mesh, samples: TexelSamples, a: int, b: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+@dataclass(frozen=True, slots=True)
+class _Traced:
+    point: NDArray[np.float64]  # (R, 3) sample on the low-poly
+    normal: NDArray[np.float64]  # (R, 3) its unit interpolated normal
+    face: NDArray[np.int64]  # (R,) dense face hit, -1 for none
+    signed: NDArray[np.float64]  # (R,) distance along normal to the hit, positive outward
+    uv: NDArray[np.float64]  # (R, 2) barycentrics of the hit's 2nd and 3rd vertex
+
+
+def _trace(
+    scene: Scene,
+    low: Mesh,
+    face: NDArray[np.int64],
+    bary: NDArray[np.float64],
+    front: float,
+    back: float,
+    offset: float,
+    retry: float | None = None,
+) -> _Traced:
+    """Both rays of each sample, nearest hit kept (one thread; callers run chunks in parallel)."""
     assert low.normals is not None
-    f = low.faces[samples.face[a:b]]
-    w = samples.barycentric[a:b, :, None]
-    p = (low.positions[f] * w).sum(axis=1)
-    n = (low.normals[f] * w).sum(axis=1)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    # Opposite corner normals can cancel; such a sample keeps its face normal.
-    weak = length[:, 0] < 1e-12
-    if weak.any():
-        q = low.positions[f[weak]]
-        fn = np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0])
-        n[weak] = fn
-        length[weak] = np.linalg.norm(fn, axis=1, keepdims=True)
-    return p, n / np.maximum(length, 1e-300)
-
-
-def _nearest(
-    scene: Scene, p: NDArray[np.float64], n: NDArray[np.float64], front: float, back: float, offset: float, threads: int
-) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
-    """Face, signed distance and (R, 2) barycentrics of the hit nearest p along +-n."""
-    ahead = cast(scene, p - n * offset, n, max_distance=front + offset, threads=threads)
-    behind = cast(scene, p + n * offset, -n, max_distance=back + offset, threads=threads)
-    d_ahead = ahead.distance - offset
-    d_behind = behind.distance - offset
-    use_ahead = np.abs(d_ahead) <= np.abs(d_behind)
-    face = np.where(use_ahead, ahead.face, behind.face)
-    signed = np.where(use_ahead, d_ahead, -d_behind)
-    bary = np.where(use_ahead[:, None], ahead.barycentric, behind.barycentric)
-    return face, signed, bary
+    r = face.shape[0]
+    point = np.zeros((r, 3), np.float64)
+    normal = np.zeros((r, 3), np.float64)
+    rays = [np.zeros((r, 3), np.float32) for _ in range(4)]
+    _kernels.surface_rays(low.positions, low.normals, low.faces, face, bary, scene.centre, offset, point, normal, *rays)
+    top = float(np.finfo(np.float32).max)
+    ahead = scene.embree.run(
+        rays[0],
+        rays[2],
+        dists=np.full(r, min(front + offset, top), np.float32),  # type: ignore[attr-defined]
+        output=1,
+    )
+    behind = scene.embree.run(
+        rays[1],
+        rays[3],
+        dists=np.full(r, min(back + offset, top), np.float32),  # type: ignore[attr-defined]
+        output=1,
+    )
+    hit = np.zeros(r, np.int64)
+    signed = np.zeros(r, np.float64)
+    uv = np.zeros((r, 2), np.float64)
+    missed = _kernels.nearest(
+        ahead["primID"],
+        ahead["tfar"],
+        ahead["u"],
+        ahead["v"],
+        behind["primID"],
+        behind["tfar"],
+        behind["u"],
+        behind["v"],
+        offset,
+        hit,
+        signed,
+        uv,
+    )
+    if missed and retry is not None:
+        # A derived limit is an estimate; a sample beyond it gets one more, longer try.
+        again = np.flatnonzero(hit < 0)
+        second = _trace(scene, low, face[again], bary[again], retry, retry, offset)
+        hit[again], signed[again], uv[again] = second.face, second.signed, second.uv
+    return _Traced(point, normal, hit, signed, uv)
 
 
 def measure_deviation(scene: Scene, low: Mesh, samples: TexelSamples, *, threads: int | None = None) -> Deviation:
     """Trace every PILOT_STRIDE-th sample with no distance limit and summarise the distances.
 
     The derived limit is twice the largest nearest-hit distance (margin for the samples
-    not traced), at most a tenth of the dense mesh's diagonal, at least 1e-4 of it.
+    not traced), at most a tenth of the dense mesh's diagonal, at least 1e-4 of it;
+    samples that miss within it are traced again up to a tenth of the diagonal.
     """
     low = with_smooth_normals(low)
-    threads = default_threads() if threads is None else threads
     pick = np.arange(0, len(samples.face), PILOT_STRIDE)
-    sub = TexelSamples(
-        samples.size_px, samples.per_side, samples.texel[pick], samples.face[pick], samples.barycentric[pick], 0
-    )
     diag = _diagonal(scene.mesh)
-    p, n = _surface(low, sub, 0, len(pick))
-    face, signed, _ = _nearest(scene, p, n, np.inf, np.inf, START_OFFSET * diag, threads)
+    traced = _trace(scene, low, samples.face[pick], samples.barycentric[pick], np.inf, np.inf, START_OFFSET * diag)
+    face, signed = traced.face, traced.signed
     hit = face >= 0
     d = np.abs(signed[hit])
     front = signed[hit & (signed >= 0)] if hit.any() else np.zeros(0)
@@ -165,6 +196,7 @@ def measure_deviation(scene: Scene, low: Mesh, samples: TexelSamples, *, threads
         back_max=float(back.max()) if back.size else 0.0,
         p99=float(np.percentile(d, 99)) if d.size else 0.0,
         max_distance=limit,
+        retry_distance=0.1 * diag,
     )
 
 
@@ -179,6 +211,7 @@ def bake_maps(
     tangents: CornerTangents | None = None,
     keep_hit_points: bool = False,
     max_miss_fraction: float = 1.0,
+    retry_distance: float | None = None,
     threads: int | None = None,
     progress: Progress | None = None,
     name: str = "low-poly",
@@ -197,6 +230,8 @@ def bake_maps(
         Ray lengths outward and inward from the low-poly surface, object units.
     max_miss_fraction : float
         Raise `MissError` when a larger fraction of samples finds no hit.
+    retry_distance : float, optional
+        Samples with no hit within the limits are traced again up to this distance both ways.
     """
     unknown = set(maps) - set(MAP_NAMES)
     if unknown:
@@ -213,34 +248,46 @@ def bake_maps(
     offset = START_OFFSET * _diagonal(dense)
     count = len(samples.face)
 
-    sum_os = np.zeros((texels, 3), np.float64) if "normal_os" in maps else None
-    sum_ts = np.zeros((texels, 3), np.float64) if "normal_ts" in maps else None
-    sum_h = np.zeros(texels, np.float64) if "height" in maps else None
-    sum_p = np.zeros((texels, 3), np.float64) if keep_hit_points else None
+    want = {"os": "normal_os" in maps, "ts": "normal_ts" in maps, "h": "height" in maps, "p": keep_hit_points}
+    sum_os = np.zeros((texels if want["os"] else 0, 3), np.float64)
+    sum_ts = np.zeros((texels if want["ts"] else 0, 3), np.float64)
+    sum_h = np.zeros(texels if want["h"] else 0, np.float64)
+    sum_p = np.zeros((texels if want["p"] else 0, 3), np.float64)
     hits_per_texel = np.zeros(texels, np.int64)
+    corner_tangent = tangents.tangent if tangents is not None else np.zeros((0, 3, 3))
+    corner_sign = tangents.sign if tangents is not None else np.zeros((0, 3))
 
-    def work(span: tuple[int, int]) -> dict[str, NDArray[np.float64]]:
+    def work(span: tuple[int, int]) -> None:
         a, b = span
-        p, n = _surface(low, samples, a, b)
-        face, signed, bary = _nearest(scene, p, n, max_front, max_back, offset, 1)
-        hit = face >= 0
-        fh = dense.faces[np.where(hit, face, 0)]
-        w1, w2 = bary[:, 0:1], bary[:, 1:2]
-        nd = dense_normals[fh[:, 0]] * (1.0 - w1 - w2) + dense_normals[fh[:, 1]] * w1 + dense_normals[fh[:, 2]] * w2
-        nd /= np.maximum(np.linalg.norm(nd, axis=1, keepdims=True), 1e-300)
-        out: dict[str, NDArray[np.float64]] = {"hit": hit.astype(np.float64)}
-        if sum_os is not None:
-            out["os"] = nd
-        if sum_ts is not None:
-            assert tangents is not None
-            out["ts"] = _to_tangent_space(low, tangents, samples, a, b, nd)
-        if sum_h is not None:
-            out["h"] = signed
-        if sum_p is not None:
-            out["p"] = p + n * signed[:, None]
-        return out
+        face, bary = samples.face[a:b], samples.barycentric[a:b]
+        traced = _trace(scene, low, face, bary, max_front, max_back, offset, retry_distance)
+        _kernels.accumulate(
+            samples.texel[a:b],
+            face,
+            bary,
+            traced.point,
+            traced.normal,
+            traced.face,
+            traced.signed,
+            traced.uv,
+            low.faces,
+            low.normals,
+            corner_tangent,
+            corner_sign,
+            dense.faces,
+            dense_normals,
+            want["os"],
+            want["ts"],
+            want["h"],
+            want["p"],
+            sum_os,
+            sum_ts,
+            sum_h,
+            sum_p,
+            hits_per_texel,
+        )
 
-    # Chunk bounds fall on texel boundaries, so each texel is summed by one chunk.
+    # Chunk bounds fall on texel boundaries, so no two threads add to one texel.
     bounds = [0]
     while bounds[-1] < count:
         end = min(bounds[-1] + CHUNK, count)
@@ -250,17 +297,7 @@ def bake_maps(
     spans = list(zip(bounds[:-1], bounds[1:], strict=False))
     done = 0
     with ThreadPoolExecutor(max(1, threads)) as pool:
-        for (a, b), out in zip(spans, pool.map(work, spans), strict=False):
-            t = samples.texel[a:b]
-            hit = out["hit"] > 0
-            th = t[hit]
-            hits_per_texel += np.bincount(th, minlength=texels)
-            for key, acc in (("os", sum_os), ("ts", sum_ts), ("p", sum_p)):
-                if acc is not None:
-                    for c in range(3):
-                        acc[:, c] += np.bincount(th, weights=out[key][hit, c], minlength=texels)
-            if sum_h is not None:
-                sum_h += np.bincount(th, weights=out["h"][hit], minlength=texels)
+        for (a, b), _ in zip(spans, pool.map(work, spans), strict=False):
             done += b - a
             if progress is not None:
                 progress("rays", done, count)
@@ -276,8 +313,8 @@ def bake_maps(
     in_atlas = np.zeros(texels, dtype=bool)
     in_atlas[samples.texel] = True
 
-    def unit(acc: NDArray[np.float64] | None, fill: tuple[float, float, float]) -> NDArray[np.float32] | None:
-        if acc is None:
+    def unit(acc: NDArray[np.float64], fill: tuple[float, float, float]) -> NDArray[np.float32] | None:
+        if not acc.size:
             return None
         img = np.zeros((texels, 3), np.float64)
         img[:] = fill
@@ -286,12 +323,12 @@ def bake_maps(
         return img.reshape(size, size, 3).astype(np.float32)
 
     height = None
-    if sum_h is not None:
+    if want["h"]:
         h = np.zeros(texels, np.float64)
         h[covered] = sum_h[covered] / hits_per_texel[covered]
         height = h.reshape(size, size).astype(np.float32)
     points = None
-    if sum_p is not None:
+    if want["p"]:
         mean_p = np.zeros((texels, 3), np.float64)
         mean_p[covered] = sum_p[covered] / hits_per_texel[covered, None]
         points = mean_p.reshape(size, size, 3)

@@ -240,6 +240,7 @@ def _bake_and_write(
             max_back=back,
             maps=settings.maps,
             max_miss_fraction=settings.max_miss_fraction,
+            retry_distance=None if deviation is None else deviation.retry_distance,
             threads=settings.threads,
             progress=clock.progress,
             name=low_name,

@@ -1,0 +1,181 @@
+"""Per-sample loops of the bake, compiled with numba (nogil, so worker threads run in parallel).
+
+Kept apart from maps.py so the math there reads as the docstring says; each
+kernel here is a plain loop over samples with the same formulas.
+"""
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["surface_rays", "nearest", "accumulate"]
+
+
+@numba.njit(nogil=True, cache=True)
+def surface_rays(
+    positions: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    face: NDArray[np.int64],
+    bary: NDArray[np.float64],
+    centre: NDArray[np.float64],
+    offset: float,
+    point: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    ahead_origin: NDArray[np.float32],
+    behind_origin: NDArray[np.float32],
+    ahead_dir: NDArray[np.float32],
+    behind_dir: NDArray[np.float32],
+) -> None:
+    """Sample points, unit interpolated normals, and both rays (float32, centred for Embree)."""
+    for i in range(face.shape[0]):
+        f = face[i]
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        w0, w1, w2 = bary[i, 0], bary[i, 1], bary[i, 2]
+        nx = w0 * normals[a, 0] + w1 * normals[b, 0] + w2 * normals[c, 0]
+        ny = w0 * normals[a, 1] + w1 * normals[b, 1] + w2 * normals[c, 1]
+        nz = w0 * normals[a, 2] + w1 * normals[b, 2] + w2 * normals[c, 2]
+        length = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if length < 1e-12:
+            # Opposite corner normals cancel: use the face normal.
+            e1 = positions[b] - positions[a]
+            e2 = positions[c] - positions[a]
+            nx = e1[1] * e2[2] - e1[2] * e2[1]
+            ny = e1[2] * e2[0] - e1[0] * e2[2]
+            nz = e1[0] * e2[1] - e1[1] * e2[0]
+            length = max(math.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
+        nx, ny, nz = nx / length, ny / length, nz / length
+        for k, nk in ((0, nx), (1, ny), (2, nz)):
+            pk = w0 * positions[a, k] + w1 * positions[b, k] + w2 * positions[c, k]
+            point[i, k] = pk
+            normal[i, k] = nk
+            ahead_origin[i, k] = pk - nk * offset - centre[k]
+            behind_origin[i, k] = pk + nk * offset - centre[k]
+            ahead_dir[i, k] = nk
+            behind_dir[i, k] = -nk
+
+
+@numba.njit(nogil=True, cache=True)
+def nearest(
+    ahead_prim: NDArray[np.int32],
+    ahead_t: NDArray[np.float32],
+    ahead_u: NDArray[np.float32],
+    ahead_v: NDArray[np.float32],
+    behind_prim: NDArray[np.int32],
+    behind_t: NDArray[np.float32],
+    behind_u: NDArray[np.float32],
+    behind_v: NDArray[np.float32],
+    offset: float,
+    face: NDArray[np.int64],
+    signed: NDArray[np.float64],
+    uv: NDArray[np.float64],
+) -> int:
+    """The hit nearest the sample of the two rays; returns the number of samples with none."""
+    missed = 0
+    for i in range(face.shape[0]):
+        da = (ahead_t[i] - offset) if ahead_prim[i] >= 0 else np.inf
+        db = (behind_t[i] - offset) if behind_prim[i] >= 0 else np.inf
+        if ahead_prim[i] < 0 and behind_prim[i] < 0:
+            face[i] = -1
+            signed[i] = 0.0
+            uv[i, 0] = 0.0
+            uv[i, 1] = 0.0
+            missed += 1
+        elif abs(da) <= abs(db):
+            face[i] = ahead_prim[i]
+            signed[i] = da
+            uv[i, 0] = ahead_u[i]
+            uv[i, 1] = ahead_v[i]
+        else:
+            face[i] = behind_prim[i]
+            signed[i] = -db
+            uv[i, 0] = behind_u[i]
+            uv[i, 1] = behind_v[i]
+    return missed
+
+
+@numba.njit(nogil=True, cache=True)
+def accumulate(
+    texel: NDArray[np.int64],
+    low_face: NDArray[np.int64],
+    bary: NDArray[np.float64],
+    point: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    hit_face: NDArray[np.int64],
+    signed: NDArray[np.float64],
+    uv: NDArray[np.float64],
+    low_faces: NDArray[np.int64],
+    low_normals: NDArray[np.float64],
+    corner_tangent: NDArray[np.float64],
+    corner_sign: NDArray[np.float64],
+    dense_faces: NDArray[np.int64],
+    dense_normals: NDArray[np.float64],
+    want_os: bool,
+    want_ts: bool,
+    want_h: bool,
+    want_p: bool,
+    sum_os: NDArray[np.float64],
+    sum_ts: NDArray[np.float64],
+    sum_h: NDArray[np.float64],
+    sum_p: NDArray[np.float64],
+    count: NDArray[np.int64],
+) -> None:
+    """Add each hit's maps to its texel's sums (callers give each thread whole texels)."""
+    for i in range(texel.shape[0]):
+        g = hit_face[i]
+        if g < 0:
+            continue
+        t = texel[i]
+        count[t] += 1
+        u, v = uv[i, 0], uv[i, 1]
+        a, b, c = dense_faces[g, 0], dense_faces[g, 1], dense_faces[g, 2]
+        w0 = 1.0 - u - v
+        dx = w0 * dense_normals[a, 0] + u * dense_normals[b, 0] + v * dense_normals[c, 0]
+        dy = w0 * dense_normals[a, 1] + u * dense_normals[b, 1] + v * dense_normals[c, 1]
+        dz = w0 * dense_normals[a, 2] + u * dense_normals[b, 2] + v * dense_normals[c, 2]
+        length = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-300)
+        dx, dy, dz = dx / length, dy / length, dz / length
+        if want_os:
+            sum_os[t, 0] += dx
+            sum_os[t, 1] += dy
+            sum_os[t, 2] += dz
+        if want_h:
+            sum_h[t] += signed[i]
+        if want_p:
+            for k in range(3):
+                sum_p[t, k] += point[i, k] + normal[i, k] * signed[i]
+        if want_ts:
+            f = low_face[i]
+            tx = ty = tz = nx = ny = nz = s = 0.0
+            for corner in range(3):
+                w = bary[i, corner]
+                vtx = low_faces[f, corner]
+                tx += w * corner_tangent[f, corner, 0]
+                ty += w * corner_tangent[f, corner, 1]
+                tz += w * corner_tangent[f, corner, 2]
+                nx += w * low_normals[vtx, 0]
+                ny += w * low_normals[vtx, 1]
+                nz += w * low_normals[vtx, 2]
+                s += w * corner_sign[f, corner]
+            sign = -1.0 if s < 0.0 else 1.0
+            # B = sign * (N x T), not renormalised, as Blender's baker builds it.
+            bx = sign * (ny * tz - nz * ty)
+            by = sign * (nz * tx - nx * tz)
+            bz = sign * (nx * ty - ny * tx)
+            # inv([T B N]) has rows (B x N, N x T, T x B) / det, det = T . (B x N).
+            r0x, r0y, r0z = by * nz - bz * ny, bz * nx - bx * nz, bx * ny - by * nx
+            r1x, r1y, r1z = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
+            r2x, r2y, r2z = ty * bz - tz * by, tz * bx - tx * bz, tx * by - ty * bx
+            det = tx * r0x + ty * r0y + tz * r0z
+            if abs(det) > 1e-300:
+                lx = (r0x * dx + r0y * dy + r0z * dz) / det
+                ly = (r1x * dx + r1y * dy + r1z * dz) / det
+                lz = (r2x * dx + r2y * dy + r2z * dz) / det
+                ll = max(math.sqrt(lx * lx + ly * ly + lz * lz), 1e-300)
+                sum_ts[t, 0] += lx / ll
+                sum_ts[t, 1] += ly / ll
+                sum_ts[t, 2] += lz / ll
+            else:
+                sum_ts[t, 2] += 1.0
