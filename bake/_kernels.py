@@ -179,3 +179,80 @@ def accumulate(
                 sum_ts[t, 2] += lz / ll
             else:
                 sum_ts[t, 2] += 1.0
+
+
+@numba.njit(nogil=True, cache=True)
+def mean_unit(total: NDArray[np.float64], count: NDArray[np.int64], fill: NDArray[np.float64]) -> NDArray[np.float32]:
+    """(T, 3) float32: each texel's summed vectors, renormalised; `fill` where count is 0 or the sum is."""
+    out = np.zeros((count.shape[0], 3), np.float32)
+    for t in range(count.shape[0]):
+        x, y, z = total[t, 0], total[t, 1], total[t, 2]
+        length = math.sqrt(x * x + y * y + z * z)
+        if count[t] == 0 or length == 0.0:
+            x, y, z, length = fill[0], fill[1], fill[2], 1.0
+        out[t, 0] = x / length
+        out[t, 1] = y / length
+        out[t, 2] = z / length
+    return out
+
+
+@numba.njit(nogil=True, cache=True)
+def ring(filled: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """Flat indices of the unfilled texels with at least one filled 8-neighbour."""
+    h, w = filled.shape
+    marks = np.zeros(h * w, np.bool_)
+    n = 0
+    for y in range(h):
+        for x in range(w):
+            if filled[y, x]:
+                continue
+            for dy in range(-1, 2):
+                yy = y + dy
+                if yy < 0 or yy >= h:
+                    continue
+                for dx in range(-1, 2):
+                    xx = x + dx
+                    if 0 <= xx < w and filled[yy, xx]:
+                        marks[y * w + x] = True
+                if marks[y * w + x]:
+                    break
+            if marks[y * w + x]:
+                n += 1
+    out = np.zeros(n, np.int64)
+    k = 0
+    for i in range(h * w):
+        if marks[i]:
+            out[k] = i
+            k += 1
+    return out
+
+
+@numba.njit(nogil=True, cache=True)
+def fill_ring(
+    image: NDArray[np.float32], filled: NDArray[np.bool_], indices: NDArray[np.int64], renormalise: bool
+) -> None:
+    """Set each ring texel to the mean of its filled 8-neighbours (read before any is written)."""
+    h, w, c = image.shape
+    values = np.zeros((indices.shape[0], c), np.float64)
+    for k in range(indices.shape[0]):
+        y, x = indices[k] // w, indices[k] % w
+        count = 0
+        for dy in range(-1, 2):
+            for dx in range(-1, 2):
+                yy, xx = y + dy, x + dx
+                if 0 <= yy < h and 0 <= xx < w and filled[yy, xx]:
+                    count += 1
+                    for ch in range(c):
+                        values[k, ch] += image[yy, xx, ch]
+        length = 0.0
+        for ch in range(c):
+            values[k, ch] /= count
+            length += values[k, ch] * values[k, ch]
+        if renormalise and length > 0.0:
+            length = math.sqrt(length)
+            for ch in range(c):
+                values[k, ch] /= length
+    for k in range(indices.shape[0]):
+        y, x = indices[k] // w, indices[k] % w
+        for ch in range(c):
+            image[y, x, ch] = values[k, ch]

@@ -44,6 +44,7 @@ __all__ = [
     "measure_deviation",
     "bake_maps",
     "dilate",
+    "padding_rings",
     "low_poly_tangents",
 ]
 
@@ -316,11 +317,7 @@ def bake_maps(
     def unit(acc: NDArray[np.float64], fill: tuple[float, float, float]) -> NDArray[np.float32] | None:
         if not acc.size:
             return None
-        img = np.zeros((texels, 3), np.float64)
-        img[:] = fill
-        length = np.linalg.norm(acc[covered], axis=1, keepdims=True)
-        img[covered] = np.where(length > 0, acc[covered] / np.maximum(length, 1e-300), fill)
-        return img.reshape(size, size, 3).astype(np.float32)
+        return _kernels.mean_unit(acc, hits_per_texel, np.array(fill)).reshape(size, size, 3)
 
     height = None
     if want["h"]:
@@ -373,43 +370,37 @@ def _to_tangent_space(
     return local / np.maximum(length, 1e-300)
 
 
+def padding_rings(covered: NDArray[np.bool_], padding_px: int) -> list[NDArray[np.int64]]:
+    """Flat texel indices of each of the `padding_px` rings that grow outward from `covered`."""
+    filled = covered.copy()
+    rings = []
+    for _ in range(int(padding_px)):
+        indices = _kernels.ring(filled)
+        if indices.size == 0:
+            break
+        rings.append(indices)
+        filled.ravel()[indices] = True
+    return rings
+
+
 def dilate(
-    image: NDArray[np.float32], covered: NDArray[np.bool_], padding_px: int, *, renormalise: bool = False
+    image: NDArray[np.float32],
+    covered: NDArray[np.bool_],
+    padding_px: int,
+    *,
+    renormalise: bool = False,
+    rings: list[NDArray[np.int64]] | None = None,
 ) -> NDArray[np.float32]:
     """Grow `image` outward from `covered` texels by `padding_px` rings.
 
     Each ring takes the mean of its already-filled 8-neighbours, so values flow
-    outward from chart borders; texels further out keep their value. Only the
-    ring's texels are touched, so the cost follows the chart borders, not the image.
+    outward from chart borders; texels further out keep their value. Pass the
+    `padding_rings` of `covered` to share them between maps.
     """
     img = np.array(image, dtype=np.float32, copy=True)
-    flat = img.reshape(img.shape[0] * img.shape[1], -1)
+    view = img[:, :, None] if img.ndim == 2 else img
     filled = covered.copy()
-    h, w = filled.shape
-    offsets = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
-    for _ in range(int(padding_px)):
-        grown = filled.copy()
-        grown[1:, :] |= filled[:-1, :]
-        grown[:-1, :] |= filled[1:, :]
-        grown[:, 1:] |= grown[:, :-1].copy()
-        grown[:, :-1] |= grown[:, 1:].copy()
-        ring = np.flatnonzero(grown & ~filled)
-        if ring.size == 0:
-            break
-        ys, xs = np.divmod(ring, w)
-        total = np.zeros((ring.size, flat.shape[1]), np.float64)
-        count = np.zeros(ring.size, np.float64)
-        filled_flat = filled.ravel()
-        for dy, dx in offsets:
-            ny, nx = ys + dy, xs + dx
-            ok = (ny >= 0) & (ny < h) & (nx >= 0) & (nx < w)
-            j = np.where(ok, ny * w + nx, 0)
-            ok &= filled_flat[j]
-            total[ok] += flat[j[ok]]
-            count[ok] += 1.0
-        values = total / count[:, None]
-        if renormalise:
-            values /= np.maximum(np.linalg.norm(values, axis=1, keepdims=True), 1e-30)
-        flat[ring] = values
-        filled.ravel()[ring] = True
+    for indices in padding_rings(covered, padding_px) if rings is None else rings:
+        _kernels.fill_ring(view, filled, indices, renormalise)
+        filled.ravel()[indices] = True
     return img

@@ -22,7 +22,7 @@ import numpy as np
 
 from bake.errors import BakeError, MeshError
 from bake.io import load_mesh, sha256, umask, write_exr, write_obj, write_png16, write_text
-from bake.maps import MAP_NAMES, Deviation, Maps, bake_maps, dilate, measure_deviation
+from bake.maps import MAP_NAMES, Deviation, Maps, bake_maps, dilate, measure_deviation, padding_rings
 from bake.mesh import Cleaning, Mesh, clean, with_smooth_normals
 from bake.raycast import build_scene, default_threads
 from bake.report import MANIFEST_SCHEMA, MAP_ENCODINGS, TANGENT_CONVENTION, manifest_text, versions
@@ -324,15 +324,16 @@ def _outputs(settings: BakeSettings, height_range: list[float] | None) -> dict[s
 def _padded(maps: Maps, settings: BakeSettings) -> dict[str, np.ndarray]:
     images: dict[str, np.ndarray] = {}
     pad = settings.padding_px
+    rings = padding_rings(maps.covered, pad)
     if maps.normal_ts is not None:
-        ts = dilate(maps.normal_ts, maps.covered, pad, renormalise=True)
+        ts = dilate(maps.normal_ts, maps.covered, pad, renormalise=True, rings=rings)
         if settings.flip_green:
             ts[..., 1] *= -1.0
         images["normal_ts"] = ts
     if maps.normal_os is not None:
-        images["normal_os"] = dilate(maps.normal_os, maps.covered, pad, renormalise=True)
+        images["normal_os"] = dilate(maps.normal_os, maps.covered, pad, renormalise=True, rings=rings)
     if maps.height is not None:
-        images["height"] = dilate(maps.height, maps.covered, pad)
+        images["height"] = dilate(maps.height, maps.covered, pad, rings=rings)
     return images
 
 
