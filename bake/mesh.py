@@ -120,7 +120,12 @@ def clean(mesh: Mesh) -> tuple[Mesh, Cleaning]:
     area2 = np.linalg.norm(face_normals(mesh.positions, mesh.faces), axis=1)
     degenerate = repeated | (area2 == 0.0)
     keys = np.sort(wf, axis=1)
-    _, first = np.unique(keys, axis=0, return_index=True)
+    if mesh.vertex_count < 1 << 21:
+        # Three 21-bit indices pack into one int64: a 1-D unique is much faster than axis=0.
+        packed = (keys[:, 0] << 42) | (keys[:, 1] << 21) | keys[:, 2]
+        _, first = np.unique(packed, return_index=True)
+    else:
+        _, first = np.unique(keys, axis=0, return_index=True)
     is_first = np.zeros(len(keys), dtype=bool)
     is_first[first] = True
     # A duplicate of a degenerate face is counted as degenerate only.
@@ -170,11 +175,14 @@ def smooth_normals(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> 
     length = np.linalg.norm(fn, axis=1)
     unit = np.divide(fn, length[:, None], out=np.zeros_like(fn), where=length[:, None] > 0)
     weights = _corner_angles(positions, faces)
-    acc = np.zeros((positions.shape[0], 3), dtype=np.float64)
+    v = positions.shape[0]
+    acc = np.zeros((v, 3), dtype=np.float64)
     fallback = np.zeros_like(acc)
     for c in range(3):
-        np.add.at(acc, welded[faces[:, c]], unit * weights[:, c : c + 1])
-        np.add.at(fallback, welded[faces[:, c]], fn)
+        target = welded[faces[:, c]]
+        for k in range(3):
+            acc[:, k] += np.bincount(target, weights=unit[:, k] * weights[:, c], minlength=v)
+            fallback[:, k] += np.bincount(target, weights=fn[:, k], minlength=v)
     acc = acc[welded]
     fallback = fallback[welded]
     n = np.linalg.norm(acc, axis=1)
