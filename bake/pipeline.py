@@ -155,7 +155,9 @@ def run(
     with clock.stage("simplify"):
         simplified = simplify(dense, target_faces=target)
     with clock.stage("unwrap"):
-        unwrapped = unwrap(simplified.mesh, size_px=settings.size_px, padding_px=settings.padding_px)
+        unwrapped = unwrap(
+            simplified.mesh, size_px=settings.size_px, padding_px=settings.padding_px, name=f"{dense_path} (simplified)"
+        )
     inputs = {"dense": _input_record(dense_path, dense, cleaning)}
     low_info = {
         "source": "simplified and unwrapped",

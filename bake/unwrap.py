@@ -48,7 +48,7 @@ def _pack(mesh: Mesh, texels_per_unit: float, padding_px: int) -> tuple[object, 
     return atlas, int(atlas.width), int(atlas.height)
 
 
-def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4) -> Unwrapped:
+def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4, name: str = "low-poly") -> Unwrapped:
     """Charts and packing by xatlas into a square `size_px` texture.
 
     Parameters
@@ -86,7 +86,7 @@ def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4) -> Unwrapped:
         tpu *= min(2.0, (size_px - 0.5) / side) if side > 0 else 2.0
     if best is None:
         raise UVError(
-            f"the atlas does not fit {size_px} px with a {padding_px} px gutter; "
+            f"{name}: the atlas does not fit {size_px} px with a {padding_px} px gutter; "
             "use a larger --size or a smaller --padding"
         )
     atlas, width, height = best

@@ -33,7 +33,10 @@ def test_run_writes_every_output_and_a_readable_manifest(torus_obj, tmp_path, ca
     names = {p.name for p in out.iterdir()}
     assert names == {"low.obj", "normal_ts.png", "normal_os.png", "height.exr", "height.png", "manifest.json"}
     m = json.loads((out / "manifest.json").read_text())
-    assert m["inputs"]["dense"]["faces"] == shapes.bumpy_torus(faces=20_000).face_count and len(m["inputs"]["dense"]["sha256"]) == 64
+    assert (
+        m["inputs"]["dense"]["faces"] == shapes.bumpy_torus(faces=20_000).face_count
+        and len(m["inputs"]["dense"]["sha256"]) == 64
+    )
     assert m["low_poly"]["faces"] <= 800 and 0.2 < m["low_poly"]["atlas_coverage"] < 1.0
     assert m["rays"]["missed"] == 0 and m["rays"]["max_front"] > 0
     assert m["tangent_space"]["basis"].startswith("MikkTSpace")

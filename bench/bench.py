@@ -1,0 +1,198 @@
+"""`make bench`: bake's speed against Blender 5.0.1's Cycles baker, and per-mesh figures.
+
+1. Writes the benchmark inputs: the bumpy torus (about 300k faces) and its 3k-face
+   simplification unwrapped for 2048 px (bake simplify + bake unwrap).
+2. Times `bake maps` for all three maps at 2048 px and 1 sample, and Blender's Cycles
+   bake of the same three maps (bench/blender_peer.py), alternating, ROUNDS times each,
+   as whole processes (wall time, start-up included).
+3. Prints bake's stage times, its rays per second against the raw Embree rate for the
+   same rays, and the peak memory of a 4096 px bake.
+4. Bakes each mesh of ../shared/meshes (when present) and prints faces, seconds, rays/s, misses.
+
+Blender comes from the Python named by BAKE_BLENDER_PYTHON, else from .venv-blender
+(made here with `pip install bpy==5.0.1` when missing). Timings are reported, never asserted.
+"""
+
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "out" / "bench"
+BIN = Path(sys.executable).parent
+ROUNDS = int(os.environ.get("BAKE_BENCH_ROUNDS", "3"))
+SHARED = ROOT.parent / "shared" / "meshes"
+
+
+def sh(*args: object, **kw: object) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([str(a) for a in args], check=True, text=True, capture_output=True, **kw)  # type: ignore[call-overload]
+
+
+def timed(*args: object) -> tuple[float, str]:
+    start = time.perf_counter()
+    done = sh(*args)
+    return time.perf_counter() - start, done.stdout
+
+
+def blender_python() -> Path | None:
+    named = os.environ.get("BAKE_BLENDER_PYTHON")
+    if named:
+        return Path(named)
+    venv = ROOT / ".venv-blender"
+    python = venv / "bin" / "python"
+    if not python.exists():
+        print("installing bpy==5.0.1 into .venv-blender (once) ...", flush=True)
+        try:
+            sh("python3", "-m", "venv", venv)
+            sh(python, "-m", "pip", "install", "--quiet", "bpy==5.0.1")
+        except subprocess.CalledProcessError as exc:
+            print(f"Blender is not available ({exc.stderr.strip()[-200:]}); skipping the comparison")
+            return None
+    return python
+
+
+def inputs() -> tuple[Path, Path]:
+    OUT.mkdir(parents=True, exist_ok=True)
+    dense, low, low_uv = OUT / "torus-300k.obj", OUT / "torus-3k.obj", OUT / "torus-3k-uv.obj"
+    if not low_uv.exists():
+        sh(BIN / "python", "-m", "fixtures.shapes", "torus", dense, "--faces", "300000", cwd=ROOT)
+        sh(BIN / "bake", "simplify", dense, "-o", low, "--faces", "3000")
+        sh(BIN / "bake", "unwrap", low, "-o", low_uv, "--size", "2048", "--padding", "8")
+    return dense, low_uv
+
+
+def raw_embree_rate(dense: Path, low_uv: Path) -> float:
+    """Rays per second of bare EmbreeScene.run on the bake's own forward rays, on every core."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from bake import _kernels
+    from bake.io import load_mesh
+    from bake.mesh import with_smooth_normals
+    from bake.raycast import build_scene, default_threads
+    from bake.texels import texel_samples
+
+    low = with_smooth_normals(load_mesh(low_uv))
+    scene = build_scene(load_mesh(dense))
+    s = texel_samples(low, size_px=2048)
+    r = len(s.face)
+    point, normal = np.zeros((r, 3)), np.zeros((r, 3))
+    rays = [np.zeros((r, 3), np.float32) for _ in range(4)]
+    _kernels.surface_rays(
+        low.positions, low.normals, low.faces, s.face, s.barycentric, scene.centre, 1e-5, point, normal, *rays
+    )
+    dists = np.full(r, 0.05, np.float32)
+    chunks = np.array_split(np.arange(r), 64)
+    best = 0.0
+    for _ in range(3):
+        start = time.perf_counter()
+        with ThreadPoolExecutor(default_threads()) as pool:
+            list(pool.map(lambda c: scene.embree.run(rays[0][c], rays[2][c], dists=dists[c], output=1), chunks))
+        best = max(best, r / (time.perf_counter() - start))
+    return best
+
+
+def peak_memory_mb(*args: object) -> float:
+    """Peak resident memory of one child process, in MB (ru_maxrss of the largest child so far)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    sh(*args)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return max(before, after) / 1024.0
+
+
+def main() -> None:
+    dense, low_uv = inputs()
+    ours_out, peer_out = OUT / "bake-2048", OUT / "blender-2048"
+    ours_cmd = [BIN / "bake", "maps", dense, low_uv, "--out", ours_out, "--size", "2048", "--samples", "1", "--quiet"]
+    sh(*ours_cmd)  # warm the numba cache and the file cache
+    manifest = json.loads((ours_out / "manifest.json").read_text())
+    front, back = manifest["rays"]["max_front"], manifest["rays"]["max_back"]
+    peer = blender_python()
+    peer_cmd = [
+        peer,
+        ROOT / "bench" / "blender_peer.py",
+        "--dense",
+        dense,
+        "--low",
+        low_uv,
+        "--out",
+        peer_out,
+        "--size",
+        "2048",
+        "--samples",
+        "1",
+        "--extrusion",
+        front,
+        "--max-ray-distance",
+        front + back,
+        "--smooth-dense",
+    ]
+    ours, theirs, stages = [], [], []
+    for i in range(ROUNDS):
+        seconds, _ = timed(*ours_cmd)
+        ours.append(seconds)
+        stages.append(json.loads((ours_out / "manifest.json").read_text())["seconds"])
+        if peer is not None:
+            seconds, stdout = timed(*peer_cmd)
+            theirs.append(seconds)
+        print(f"round {i + 1}: bake {ours[-1]:.2f} s" + (f", Blender {theirs[-1]:.2f} s" if theirs else ""), flush=True)
+    print("\nbake maps, 300k -> 3k faces, 2048 px, 1 sample, normal_ts + normal_os + height (wall, whole process)")
+    print(f"  bake     median {statistics.median(ours):.2f} s  (runs: {', '.join(f'{s:.2f}' for s in ours)})")
+    if theirs:
+        print(f"  Blender  median {statistics.median(theirs):.2f} s  (runs: {', '.join(f'{s:.2f}' for s in theirs)})")
+        print(f"  speed-up {statistics.median(theirs) / statistics.median(ours):.1f}x")
+    print(
+        "  bake stages (median s): "
+        + ", ".join(f"{k} {statistics.median(s[k] for s in stages):.2f}" for k in stages[0])
+    )
+    rate = manifest["rays"]["rays_per_second"]
+    raw = raw_embree_rate(dense, low_uv)
+    print(
+        f"  rays/s in the bake {rate / 1e6:.2f} M (two rays per sample, shading included); "
+        f"raw Embree on the same rays {raw / 1e6:.2f} M"
+    )
+
+    big = OUT / "bake-4096"
+    mb = peak_memory_mb(
+        BIN / "bake", "maps", dense, low_uv, "--out", big, "--size", "4096", "--samples", "1", "--quiet"
+    )
+    print(f"  peak memory at 4096 px, 1 sample: {mb:.0f} MB")
+
+    if SHARED.is_dir():
+        print("\nshared meshes, bake run --faces 3000 --size 1024 --samples 1")
+        print(f"  {'mesh':30s} {'faces in':>9s} {'out':>6s} {'seconds':>8s} {'rays/s':>8s} {'missed':>8s}")
+        for mesh in sorted(SHARED.iterdir()):
+            if mesh.suffix not in (".obj", ".ply", ".glb"):
+                continue
+            out = OUT / "shared" / mesh.stem
+            seconds, _ = timed(
+                BIN / "bake",
+                "run",
+                mesh,
+                "--out",
+                out,
+                "--faces",
+                "3000",
+                "--size",
+                "1024",
+                "--samples",
+                "1",
+                "--quiet",
+                "--max-miss",
+                "1",
+            )
+            m = json.loads((out / "manifest.json").read_text())
+            print(
+                f"  {mesh.name:30s} {m['inputs']['dense']['faces']:9,d} {m['low_poly']['faces']:6,d} "
+                f"{seconds:8.2f} {m['rays']['rays_per_second'] / 1e6:7.2f}M {m['rays']['miss_fraction']:8.4%}"
+            )
+
+
+if __name__ == "__main__":
+    main()

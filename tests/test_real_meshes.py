@@ -1,0 +1,74 @@
+"""`bake run` on the real meshes of ../shared/meshes, with figures asserted on the bunny and the armadillo."""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import angle_deg, shared_mesh
+
+from bake.io import read_image
+from cli.main import main
+
+CLOSED = ["armadillo.obj", "turbineblade.ply", "nefertiti.obj", "spot.obj", "fandisk.obj", "bumpy-cube.obj"]
+OPEN = ["stanford-bunny.obj", "NormalTangentTest.glb", "NormalTangentMirrorTest.glb"]
+
+
+def _bake(name: str, out, size: int = 256) -> dict:
+    path = shared_mesh(name)
+    args = [
+        "run",
+        str(path),
+        "--out",
+        str(out),
+        "--faces",
+        "3000",
+        "--size",
+        str(size),
+        "--samples",
+        "1",
+        "--padding",
+        "2",
+    ]
+    assert main([*args, "--quiet", "--max-miss", "0.02"]) == 0
+    return json.loads((out / "manifest.json").read_text())
+
+
+@pytest.mark.parametrize("name", CLOSED)
+def test_closed_meshes_bake_with_no_ray_misses(name, tmp_path):
+    m = _bake(name, tmp_path / "out")
+    assert m["rays"]["missed"] == 0, f"{name}: {m['rays']['missed']} of {m['rays']['samples']} rays missed"
+
+
+@pytest.mark.parametrize("name", OPEN)
+def test_open_meshes_bake(name, tmp_path):
+    m = _bake(name, tmp_path / "out")
+    # Rays near the holes of an open scan can find nothing; a few tenths of a percent is expected.
+    assert m["rays"]["miss_fraction"] < 0.01, f"{name}: {100 * m['rays']['miss_fraction']:.3f}% missed"
+
+
+@pytest.mark.parametrize(("name", "max_miss"), [("stanford-bunny.obj", 0.01), ("armadillo.obj", 0.0)])
+def test_bunny_and_armadillo_figures(name, max_miss, tmp_path):
+    m = _bake(name, tmp_path / "out", size=512)
+    rays, low = m["rays"], m["low_poly"]
+    assert rays["miss_fraction"] <= max_miss
+    assert low["faces"] <= 3000 and low["atlas_coverage"] > 0.2
+    # The derived ray length covers the measured deviation with a margin of two.
+    dev = rays["derived_from"]
+    assert rays["max_front"] >= min(2 * max(dev["front_max"], dev["back_max"]), dev["retry_distance"]) * 0.999
+    lo, hi = m["height_range"]
+    assert lo < 0 < hi and hi - lo < 2 * rays["max_front"]
+    # Charts and their padding hold unit normals; normal_os is (0, 0, 0) beyond the padding.
+    for f in ("normal_os.png", "normal_ts.png"):
+        n = read_image(tmp_path / "out" / f) * 2 - 1
+        length = np.linalg.norm(n, axis=2)
+        unit = np.abs(length - 1) < 2e-3
+        assert np.isfinite(n).all() and (unit | (length < 1e-4)).all()
+        assert unit.mean() > low["atlas_coverage"]
+    ts = read_image(tmp_path / "out" / "normal_ts.png") * 2 - 1
+    tilt = angle_deg(ts.reshape(-1, 3), np.array([0.0, 0.0, 1.0]))
+    # Most texels of a 3000-face simplification stay close to the low-poly normal.
+    assert np.percentile(tilt, 50) < 20, f"median tangent-space tilt {np.percentile(tilt, 50):.1f} deg"
+    print(
+        f"{name}: missed {100 * rays['miss_fraction']:.3f}%, coverage {100 * low['atlas_coverage']:.1f}%, "
+        f"height {lo:.4g}..{hi:.4g}, median tilt {np.percentile(tilt, 50):.2f} deg"
+    )
