@@ -10,7 +10,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["surface_rays", "nearest", "accumulate"]
+__all__ = ["surface_rays", "nearest", "accumulate", "finish", "ring", "fill_ring"]
 
 
 @numba.njit(nogil=True, cache=True)
@@ -182,21 +182,6 @@ def accumulate(
 
 
 @numba.njit(nogil=True, cache=True)
-def mean_unit(total: NDArray[np.float64], count: NDArray[np.int64], fill: NDArray[np.float64]) -> NDArray[np.float32]:
-    """(T, 3) float32: each texel's summed vectors, renormalised; `fill` where count is 0 or the sum is."""
-    out = np.zeros((count.shape[0], 3), np.float32)
-    for t in range(count.shape[0]):
-        x, y, z = total[t, 0], total[t, 1], total[t, 2]
-        length = math.sqrt(x * x + y * y + z * z)
-        if count[t] == 0 or length == 0.0:
-            x, y, z, length = fill[0], fill[1], fill[2], 1.0
-        out[t, 0] = x / length
-        out[t, 1] = y / length
-        out[t, 2] = z / length
-    return out
-
-
-@numba.njit(nogil=True, cache=True)
 def ring(filled: NDArray[np.bool_]) -> NDArray[np.int64]:
     """Flat indices of the unfilled texels with at least one filled 8-neighbour."""
     h, w = filled.shape
@@ -256,3 +241,56 @@ def fill_ring(
         y, x = indices[k] // w, indices[k] % w
         for ch in range(c):
             image[y, x, ch] = values[k, ch]
+
+
+@numba.njit(nogil=True, cache=True)
+def finish(
+    base: int,
+    count: NDArray[np.int64],
+    sum_os: NDArray[np.float64],
+    sum_ts: NDArray[np.float64],
+    sum_h: NDArray[np.float64],
+    sum_p: NDArray[np.float64],
+    out_count: NDArray[np.int32],
+    out_os: NDArray[np.float32],
+    out_ts: NDArray[np.float32],
+    out_h: NDArray[np.float32],
+    out_p: NDArray[np.float64],
+) -> None:
+    """Write one chunk's texel means (normals renormalised) into the full images at `base`.
+
+    Texels with no hit keep the images' fill; empty sum arrays mean "map not asked for".
+    """
+    for i in range(count.shape[0]):
+        n = count[i]
+        if n == 0:
+            continue
+        t = base + i
+        out_count[t] = n
+        if sum_os.shape[0]:
+            length = math.sqrt(sum_os[i, 0] ** 2 + sum_os[i, 1] ** 2 + sum_os[i, 2] ** 2)
+            if length > 0.0:
+                for k in range(3):
+                    out_os[t, k] = sum_os[i, k] / length
+        if sum_ts.shape[0]:
+            length = math.sqrt(sum_ts[i, 0] ** 2 + sum_ts[i, 1] ** 2 + sum_ts[i, 2] ** 2)
+            if length > 0.0:
+                for k in range(3):
+                    out_ts[t, k] = sum_ts[i, k] / length
+        if sum_h.shape[0]:
+            out_h[t] = sum_h[i] / n
+        if sum_p.shape[0]:
+            for k in range(3):
+                out_p[t, k] = sum_p[i, k] / n
+
+
+@numba.njit(nogil=True, cache=True)
+def encode16(image: NDArray[np.float32], scale: float, offset: float) -> NDArray[np.uint16]:
+    """round(clip(image * scale + offset, 0, 1) * 65535) as uint16, in one pass and one allocation."""
+    flat = image.reshape(-1)
+    out = np.zeros(flat.shape[0], np.uint16)
+    for i in range(flat.shape[0]):
+        v = flat[i] * scale + offset
+        v = min(max(v, 0.0), 1.0)
+        out[i] = np.uint16(math.floor(v * 65535.0 + 0.5))
+    return out.reshape(image.shape)

@@ -228,12 +228,15 @@ PNG_LEVEL = 1
 PNG_FILTER_SUB = 16
 
 
-def write_png16(path: str | os.PathLike[str], pixels: NDArray[np.floating]) -> None:
-    """16-bit PNG from (H, W[, C]) values in [0, 1]; row 0 is the top row; linear, no gamma."""
+def write_png16(
+    path: str | os.PathLike[str], pixels: NDArray[np.floating], *, scale: float = 1.0, offset: float = 0.0
+) -> None:
+    """16-bit PNG of clip(pixels * scale + offset, 0, 1); (H, W[, C]); row 0 is the top row; linear."""
     import OpenImageIO as oiio
 
-    scaled = np.clip(np.asarray(pixels, dtype=np.float32), 0.0, 1.0) * np.float32(65535.0)
-    quantised = np.rint(scaled).astype(np.uint16)
+    from bake._kernels import encode16
+
+    quantised = encode16(np.ascontiguousarray(pixels, dtype=np.float32), float(scale), float(offset))
     attributes = {"png:compressionLevel": PNG_LEVEL, "png:filter": PNG_FILTER_SUB, "oiio:ColorSpace": "lin_rec709"}
     _write_image(Path(path), quantised, oiio.UINT16, attributes)
 

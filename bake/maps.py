@@ -250,20 +250,31 @@ def bake_maps(
     count = len(samples.face)
 
     want = {"os": "normal_os" in maps, "ts": "normal_ts" in maps, "h": "height" in maps, "p": keep_hit_points}
-    sum_os = np.zeros((texels if want["os"] else 0, 3), np.float64)
-    sum_ts = np.zeros((texels if want["ts"] else 0, 3), np.float64)
-    sum_h = np.zeros(texels if want["h"] else 0, np.float64)
-    sum_p = np.zeros((texels if want["p"] else 0, 3), np.float64)
-    hits_per_texel = np.zeros(texels, np.int64)
+    # Full-size results in float32, filled; each chunk sums its own texels in float64.
+    out_os = np.zeros((texels if want["os"] else 0, 3), np.float32)
+    out_ts = np.zeros((texels if want["ts"] else 0, 3), np.float32)
+    out_ts[:, 2] = 1.0
+    out_h = np.zeros(texels if want["h"] else 0, np.float32)
+    out_p = np.zeros((texels if want["p"] else 0, 3), np.float64)
+    hits_per_texel = np.zeros(texels, np.int32)
     corner_tangent = tangents.tangent if tangents is not None else np.zeros((0, 3, 3))
     corner_sign = tangents.sign if tangents is not None else np.zeros((0, 3))
 
     def work(span: tuple[int, int]) -> None:
         a, b = span
         face, bary = samples.face[a:b], samples.barycentric[a:b]
+        base = int(samples.texel[a])
+        local = int(samples.texel[b - 1]) - base + 1
         traced = _trace(scene, low, face, bary, max_front, max_back, offset, retry_distance)
+        sums = [
+            np.zeros((local if want["os"] else 0, 3)),
+            np.zeros((local if want["ts"] else 0, 3)),
+            np.zeros(local if want["h"] else 0),
+            np.zeros((local if want["p"] else 0, 3)),
+        ]
+        count = np.zeros(local, np.int64)
         _kernels.accumulate(
-            samples.texel[a:b],
+            samples.texel[a:b] - base,
             face,
             bary,
             traced.point,
@@ -281,12 +292,10 @@ def bake_maps(
             want["ts"],
             want["h"],
             want["p"],
-            sum_os,
-            sum_ts,
-            sum_h,
-            sum_p,
-            hits_per_texel,
+            *sums,
+            count,
         )
+        _kernels.finish(base, count, *sums, hits_per_texel, out_os, out_ts, out_h, out_p)
 
     # Chunk bounds fall on texel boundaries, so no two threads add to one texel.
     bounds = [0]
@@ -303,7 +312,7 @@ def bake_maps(
             if progress is not None:
                 progress("rays", done, count)
 
-    missed = count - int(hits_per_texel.sum())
+    missed = count - int(hits_per_texel.sum(dtype=np.int64))
     if count and missed / count > max_miss_fraction:
         raise MissError(
             f"{name}: {100.0 * missed / count:.1f}% of rays found no dense surface within "
@@ -314,29 +323,14 @@ def bake_maps(
     in_atlas = np.zeros(texels, dtype=bool)
     in_atlas[samples.texel] = True
 
-    def unit(acc: NDArray[np.float64], fill: tuple[float, float, float]) -> NDArray[np.float32] | None:
-        if not acc.size:
-            return None
-        return _kernels.mean_unit(acc, hits_per_texel, np.array(fill)).reshape(size, size, 3)
-
-    height = None
-    if want["h"]:
-        h = np.zeros(texels, np.float64)
-        h[covered] = sum_h[covered] / hits_per_texel[covered]
-        height = h.reshape(size, size).astype(np.float32)
-    points = None
-    if want["p"]:
-        mean_p = np.zeros((texels, 3), np.float64)
-        mean_p[covered] = sum_p[covered] / hits_per_texel[covered, None]
-        points = mean_p.reshape(size, size, 3)
     return Maps(
         size_px=size,
         covered=covered.reshape(size, size),
         in_atlas=in_atlas.reshape(size, size),
-        normal_os=unit(sum_os, (0.0, 0.0, 0.0)),
-        normal_ts=unit(sum_ts, (0.0, 0.0, 1.0)),
-        height=height,
-        hit_points=points,
+        normal_os=out_os.reshape(size, size, 3) if want["os"] else None,
+        normal_ts=out_ts.reshape(size, size, 3) if want["ts"] else None,
+        height=out_h.reshape(size, size) if want["h"] else None,
+        hit_points=out_p.reshape(size, size, 3) if want["p"] else None,
         samples=count,
         missed_samples=missed,
         max_front=float(max_front),
@@ -390,14 +384,16 @@ def dilate(
     *,
     renormalise: bool = False,
     rings: list[NDArray[np.int64]] | None = None,
+    in_place: bool = False,
 ) -> NDArray[np.float32]:
     """Grow `image` outward from `covered` texels by `padding_px` rings.
 
     Each ring takes the mean of its already-filled 8-neighbours, so values flow
     outward from chart borders; texels further out keep their value. Pass the
-    `padding_rings` of `covered` to share them between maps.
+    `padding_rings` of `covered` to share them between maps; `in_place` pads a
+    float32 `image` itself instead of a copy.
     """
-    img = np.array(image, dtype=np.float32, copy=True)
+    img = image if in_place and image.dtype == np.float32 else np.array(image, dtype=np.float32, copy=True)
     view = img[:, :, None] if img.ndim == 2 else img
     filled = covered.copy()
     for indices in padding_rings(covered, padding_px) if rings is None else rings:

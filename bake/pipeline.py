@@ -328,14 +328,14 @@ def _padded(maps: Maps, settings: BakeSettings) -> dict[str, np.ndarray]:
     pad = settings.padding_px
     rings = padding_rings(maps.covered, pad)
     if maps.normal_ts is not None:
-        ts = dilate(maps.normal_ts, maps.covered, pad, renormalise=True, rings=rings)
+        ts = dilate(maps.normal_ts, maps.covered, pad, renormalise=True, rings=rings, in_place=True)
         if settings.flip_green:
             ts[..., 1] *= -1.0
         images["normal_ts"] = ts
     if maps.normal_os is not None:
-        images["normal_os"] = dilate(maps.normal_os, maps.covered, pad, renormalise=True, rings=rings)
+        images["normal_os"] = dilate(maps.normal_os, maps.covered, pad, renormalise=True, rings=rings, in_place=True)
     if maps.height is not None:
-        images["height"] = dilate(maps.height, maps.covered, pad, rings=rings)
+        images["height"] = dilate(maps.height, maps.covered, pad, rings=rings, in_place=True)
     return images
 
 
@@ -347,13 +347,14 @@ def _write_all(
     ]
     for name in ("normal_ts", "normal_os"):
         if name in images:
-            jobs.append(partial(write_png16, stage / f"{name}.png", images[name] * 0.5 + 0.5))
+            jobs.append(partial(write_png16, stage / f"{name}.png", images[name], scale=0.5, offset=0.5))
     if "height" in images:
         h = images["height"]
         assert height_range is not None
         lo, hi = height_range
         jobs.append(lambda: write_exr(stage / "height.exr", h, channels=("Y",)))
-        jobs.append(lambda: write_png16(stage / "height.png", (h - lo) / (hi - lo)))
+        span = hi - lo
+        jobs.append(partial(write_png16, stage / "height.png", h, scale=1.0 / span, offset=-lo / span))
     with ThreadPoolExecutor(max(1, settings.threads)) as pool:
         for future in [pool.submit(job) for job in jobs]:
             future.result()

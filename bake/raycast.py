@@ -8,6 +8,7 @@ GIL, so `cast` splits large batches over threads.
 
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -37,7 +38,7 @@ class Hits:
 class Scene:
     mesh: Mesh
     centre: NDArray[np.float64]  # (3,) subtracted before the float32 cast
-    embree: object
+    embree: Any  # embreex.rtcore_scene.EmbreeScene
 
 
 def build_scene(mesh: Mesh) -> Scene:
