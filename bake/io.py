@@ -1,6 +1,7 @@
 """Meshes in (trimesh, processing off), images and meshes out (OpenImageIO, OBJ), atomically.
 
-Loading keeps vertex and face order. glTF's flipped v is converted by trimesh on
+Loading keeps vertex and face order; plain OBJ files take a fast reader (_obj.py)
+that gives what trimesh gives, everything else goes through trimesh. glTF's flipped v is converted by trimesh on
 load, so every Mesh here uses the OBJ convention (v = 1 is the top image row).
 Every writer goes through a temporary file in the target folder and a rename, so
 a reader never sees half a file.
@@ -55,13 +56,23 @@ def load_mesh(path: str | os.PathLike[str]) -> Mesh:
     MeshError
         Unreadable or unsupported file, no faces, non-finite coordinates, bad indices.
     """
-    import trimesh
-
     path = Path(path)
     if not path.is_file():
         raise MeshError(f"{path}: no such file")
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise MeshError(f"{path}: unsupported mesh format {path.suffix!r} (expected one of {', '.join(MESH_SUFFIXES)})")
+    if path.suffix.lower() == ".obj":
+        from bake._obj import read_plain_obj
+
+        try:
+            plain = read_plain_obj(path.read_bytes())
+        except OSError as exc:
+            raise MeshError(f"{path}: cannot read the file: {_one_line(exc)}") from None
+        if plain is not None:
+            positions, faces, uvs, normals = plain
+            return validate(Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals), str(path))
+    import trimesh
+
     try:
         loaded = trimesh.load(path, process=False)
     except Exception as exc:  # trimesh raises many types for a broken file

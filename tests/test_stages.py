@@ -152,3 +152,24 @@ def test_a_ray_leaving_a_hit_point_misses_its_own_face():
     assert hits.face[0] == -1 and np.isinf(hits.distance[0])
     hits = cast(scene, [[0.3, 0.4, 1.0]], [[0.0, 0.0, -1.0]], max_distance=0.5)
     assert hits.face[0] == -1
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n",
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nvt 1 1\nf 1/1 2/2 3/3\nf -3/-3 -1/-1 -2/-2\n",
+        "# c\no a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nvn 0 0 1\ns 1\nf 1//1 2//1 3//1\ng b\nf 2//1 4//1 3//1\n",
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nvn 0 0 1\nf 1/1/1 2/2/1 3/3/1\nf 2/2/1 4/1/1 3/3/1\n",
+        "v 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv 0 1 0 0 0 1\nv 1 1 0 1 1 1\nf 1 2 4 3\n",  # colours and a quad: trimesh
+    ],
+)
+def test_the_fast_obj_reader_gives_what_trimesh_gives(tmp_path, text):
+    path = tmp_path / "m.obj"
+    path.write_text(text)
+    ours = load_mesh(path)
+    theirs = trimesh.load(path, process=False)
+    # Same corners in the same order; split vertices may be numbered differently.
+    assert np.array_equal(ours.positions[ours.faces], theirs.vertices[theirs.faces])
+    if ours.uvs is not None:
+        assert np.array_equal(ours.uvs[ours.faces], theirs.visual.uv[theirs.faces])

@@ -1,0 +1,200 @@
+"""A fast reader for plain Wavefront OBJ files (v, vt, vn and f lines).
+
+trimesh reads a 300k-face OBJ in about 0.5 s, after 0.4 s of importing itself;
+this reader takes about 0.1 s. A numba pass sorts the lines and parses face
+indices; numbers are parsed by numpy's C parser, so values round exactly as
+trimesh's do. It keeps what `trimesh.load(path, process=False)` keeps: face
+order, corner order, and one vertex per distinct (v, vt, vn) triple, in v
+order. Anything it does not handle returns None, and the caller falls
+back to trimesh: `v` lines with colours or w, polygons, `l`/`p` elements,
+corners with and without vt in one file, out-of-range indices.
+"""
+
+import warnings
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["read_plain_obj"]
+
+_SPACE, _TAB, _CR, _LF, _HASH = 32, 9, 13, 10, 35
+
+
+@numba.njit(cache=True)
+def _is_space(c: int) -> bool:
+    return c == _SPACE or c == _TAB or c == _CR
+
+
+@numba.njit(cache=True)
+def _scan(data: NDArray[np.uint8], numbers: NDArray[np.uint8], corners: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Copy the numbers of v, vt and vn lines into `numbers` (by kind), parse f lines into `corners`.
+
+    Returns counts: [v lines, vt lines, vn lines, faces, bytes of v, of vt, of vn, status],
+    status 0 when the file is plain, 1 when the caller must fall back.
+    """
+    n = data.shape[0]
+    counts = np.zeros(8, np.int64)
+    # Three regions of `numbers`, one per kind, each as large as the file.
+    heads = np.array([0, n, 2 * n], np.int64)
+    i = 0
+    while i < n:
+        while i < n and _is_space(data[i]):
+            i += 1
+        start = i
+        while i < n and data[i] != _LF:
+            i += 1
+        end = i
+        i += 1
+        if start >= end or data[start] == _HASH:
+            continue
+        c0 = data[start]
+        c1 = data[start + 1] if start + 1 < end else _SPACE
+        c2 = data[start + 2] if start + 2 < end else _SPACE
+        kind = -1
+        if c0 == 118:  # v
+            if _is_space(c1):
+                kind, skip, want = 0, 1, 3
+            elif c1 == 116 and _is_space(c2):  # vt
+                kind, skip, want = 1, 2, 2
+            elif c1 == 110 and _is_space(c2):  # vn
+                kind, skip, want = 2, 2, 3
+            else:
+                counts[7] = 1  # vp or unknown
+                return counts
+        elif c0 == 102 and _is_space(c1):  # f
+            j = start + 1
+            corner = 0
+            base = counts[3] * 9
+            while j < end:
+                while j < end and _is_space(data[j]):
+                    j += 1
+                if j >= end or data[j] == _HASH:
+                    break
+                if corner == 3:
+                    counts[7] = 1  # a polygon: trimesh triangulates it
+                    return counts
+                # "i", "i/j", "i//k", "i/j/k", each possibly negative.
+                for part in range(3):
+                    value = 0
+                    sign = 1
+                    digits = 0
+                    if j < end and data[j] == 45:
+                        sign = -1
+                        j += 1
+                    while j < end and 48 <= data[j] <= 57:
+                        value = value * 10 + (data[j] - 48)
+                        digits += 1
+                        j += 1
+                    corners[base + corner * 3 + part] = sign * value if digits else 0
+                    if digits == 0 and part == 0:
+                        counts[7] = 1
+                        return counts
+                    if j < end and data[j] == 47:  # '/'
+                        j += 1
+                    else:
+                        for rest in range(part + 1, 3):
+                            corners[base + corner * 3 + rest] = 0
+                        break
+                if j < end and not _is_space(data[j]):
+                    counts[7] = 1
+                    return counts
+                corner += 1
+            if corner != 3:
+                counts[7] = 1
+                return counts
+            counts[3] += 1
+            continue
+        elif (c0 == 108 or c0 == 112) and _is_space(c1):  # l, p
+            counts[7] = 1
+            return counts
+        if kind < 0:
+            continue  # o, g, s, usemtl, mtllib: nothing to keep
+        # Copy exactly `want` numbers; more (colours, w) means fall back.
+        j = start + skip
+        got = 0
+        head = heads[kind] + counts[4 + kind]
+        while j < end:
+            while j < end and _is_space(data[j]):
+                j += 1
+            if j >= end or data[j] == _HASH:
+                break
+            if got == want:
+                counts[7] = 1
+                return counts
+            while j < end and not _is_space(data[j]):
+                numbers[head] = data[j]
+                head += 1
+                j += 1
+            numbers[head] = _SPACE
+            head += 1
+            got += 1
+        if got != want:
+            counts[7] = 1
+            return counts
+        counts[4 + kind] = head - heads[kind]
+        counts[kind] += 1
+    return counts
+
+
+def _floats(raw: NDArray[np.uint8], count: int, width: int) -> NDArray[np.float64] | None:
+    if count == 0:
+        return np.zeros((0, width), np.float64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            values = np.fromstring(raw.tobytes().decode("ascii"), dtype=np.float64, sep=" ")
+        except (ValueError, UnicodeDecodeError, DeprecationWarning):
+            return None
+    if values.size != count * width:
+        return None
+    return values.reshape(count, width)
+
+
+def _resolve(index: NDArray[np.int64], count: int) -> NDArray[np.int64] | None:
+    """1-based and negative (relative) OBJ indices to 0-based; None if any is out of range."""
+    out = np.where(index < 0, index + count, index - 1)
+    if out.size and (out.min() < 0 or out.max() >= count):
+        return None
+    return out
+
+
+def read_plain_obj(
+    data: bytes,
+) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64] | None, NDArray[np.float64] | None] | None:
+    """(positions, faces, uvs or None, normals or None), or None when trimesh must read the file."""
+    buffer = np.frombuffer(data, dtype=np.uint8)
+    n = buffer.shape[0]
+    numbers = np.zeros(3 * n + 1, np.uint8)
+    corners = np.zeros(max(9, (n // 2) * 9 // 3 + 9), np.int64)
+    counts = _scan(buffer, numbers, corners)
+    if counts[7]:
+        return None
+    nv, nt, nn, nf = (int(c) for c in counts[:4])
+    v = _floats(numbers[: counts[4]], nv, 3)
+    vt = _floats(numbers[n : n + counts[5]], nt, 2)
+    vn = _floats(numbers[2 * n : 2 * n + counts[6]], nn, 3)
+    if v is None or vt is None or vn is None or nf == 0:
+        return None
+    corner = corners[: nf * 9].reshape(nf * 3, 3)
+    vi = _resolve(corner[:, 0], nv)
+    has_t, has_n = corner[:, 1] != 0, corner[:, 2] != 0
+    if vi is None or has_t.any() != has_t.all() or has_n.any() != has_n.all():
+        return None
+    use_t, use_n = bool(has_t.all()) and nt > 0, bool(has_n.all()) and nn > 0
+    if not use_t and not use_n:
+        return v, vi.reshape(nf, 3), None, None
+    ti = _resolve(corner[:, 1], nt) if use_t else np.zeros(nf * 3, np.int64)
+    ni = _resolve(corner[:, 2], nn) if use_n else np.zeros(nf * 3, np.int64)
+    if ti is None or ni is None:
+        return None
+    # One vertex per distinct (v, vt, vn), in v order as trimesh keeps them (ties by first use),
+    # so a file whose corners read i/i/i keeps its vertex order.
+    key = (vi * max(nt, 1) + ti) * max(nn, 1) + ni
+    unique, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    order = np.lexsort((first, vi[first]))
+    rank = np.zeros(unique.size, np.int64)
+    rank[order] = np.arange(unique.size)
+    faces = rank[inverse.ravel()].reshape(nf, 3)
+    pick = first[order]
+    return v[vi[pick]], faces, vt[ti[pick]] if use_t else None, vn[ni[pick]] if use_n else None
