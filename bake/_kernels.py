@@ -294,3 +294,38 @@ def encode16(image: NDArray[np.float32], scale: float, offset: float) -> NDArray
         v = min(max(v, 0.0), 1.0)
         out[i] = np.uint16(math.floor(v * 65535.0 + 0.5))
     return out.reshape(image.shape)
+
+
+@numba.njit(nogil=True, cache=True)
+def angle_weighted_sums(
+    positions: NDArray[np.float64], faces: NDArray[np.int64], welded: NDArray[np.int64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per welded vertex: sum of unit face normals times corner angle, and of raw face normals."""
+    v = positions.shape[0]
+    weighted = np.zeros((v, 3), np.float64)
+    raw = np.zeros((v, 3), np.float64)
+    q = np.zeros((3, 3), np.float64)
+    for f in range(faces.shape[0]):
+        for c in range(3):
+            for k in range(3):
+                q[c, k] = positions[faces[f, c], k]
+        e1x, e1y, e1z = q[1, 0] - q[0, 0], q[1, 1] - q[0, 1], q[1, 2] - q[0, 2]
+        e2x, e2y, e2z = q[2, 0] - q[0, 0], q[2, 1] - q[0, 1], q[2, 2] - q[0, 2]
+        nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+        length = math.sqrt(nx * nx + ny * ny + nz * nz)
+        for c in range(3):
+            c1, c2 = (c + 1) % 3, (c + 2) % 3
+            ax, ay, az = q[c1, 0] - q[c, 0], q[c1, 1] - q[c, 1], q[c1, 2] - q[c, 2]
+            bx, by, bz = q[c2, 0] - q[c, 0], q[c2, 1] - q[c, 1], q[c2, 2] - q[c, 2]
+            xx, xy, xz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+            angle = math.atan2(math.sqrt(xx * xx + xy * xy + xz * xz), ax * bx + ay * by + az * bz)
+            w = welded[faces[f, c]]
+            raw[w, 0] += nx
+            raw[w, 1] += ny
+            raw[w, 2] += nz
+            if length > 0.0:
+                scale = angle / length
+                weighted[w, 0] += nx * scale
+                weighted[w, 1] += ny * scale
+                weighted[w, 2] += nz * scale
+    return weighted, raw

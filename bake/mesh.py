@@ -154,35 +154,18 @@ def weld_by_position(positions: NDArray[np.float64]) -> NDArray[np.int64]:
     return first[inverse.ravel()].astype(np.int64)
 
 
-def _corner_angles(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:
-    p = positions[faces]
-    angles = np.zeros(faces.shape, dtype=np.float64)
-    for c in range(3):
-        a = p[:, (c + 1) % 3] - p[:, c]
-        b = p[:, (c + 2) % 3] - p[:, c]
-        angles[:, c] = np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b))
-    return angles
-
-
 def smooth_normals(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:
     """(V, 3) unit vertex normals, corner-angle weighted, welded across split vertices.
 
     Vertices with the same position get the same normal. A vertex whose faces cancel
     (or have zero area) falls back to the unweighted sum of its face normals, then +z.
     """
+    from bake._kernels import angle_weighted_sums
+
     welded = weld_by_position(positions)
-    fn = face_normals(positions, faces)
-    length = np.linalg.norm(fn, axis=1)
-    unit = np.divide(fn, length[:, None], out=np.zeros_like(fn), where=length[:, None] > 0)
-    weights = _corner_angles(positions, faces)
-    v = positions.shape[0]
-    acc = np.zeros((v, 3), dtype=np.float64)
-    fallback = np.zeros_like(acc)
-    for c in range(3):
-        target = welded[faces[:, c]]
-        for k in range(3):
-            acc[:, k] += np.bincount(target, weights=unit[:, k] * weights[:, c], minlength=v)
-            fallback[:, k] += np.bincount(target, weights=fn[:, k], minlength=v)
+    acc, fallback = angle_weighted_sums(
+        np.ascontiguousarray(positions, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64), welded
+    )
     acc = acc[welded]
     fallback = fallback[welded]
     n = np.linalg.norm(acc, axis=1)
