@@ -60,7 +60,7 @@ START_OFFSET = 1e-5
 
 # Every PILOT_STRIDE-th sample is traced without a distance limit to measure how
 # far the dense surface lies from the low-poly.
-PILOT_STRIDE = 16
+PILOT_STRIDE = 64
 
 Progress = Callable[[str, int, int], None]
 
@@ -89,6 +89,7 @@ class Maps:
     hit_points: NDArray[np.float64] | None  # (S, S, 3) mean hit point, if asked for
     samples: int
     missed_samples: int
+    retried_samples: int  # found no hit within the limits and were traced again
     max_front: float
     max_back: float
 
@@ -115,6 +116,7 @@ class _Traced:
     face: NDArray[np.int64]  # (R,) dense face hit, -1 for none
     signed: NDArray[np.float64]  # (R,) distance along normal to the hit, positive outward
     uv: NDArray[np.float64]  # (R, 2) barycentrics of the hit's 2nd and 3rd vertex
+    retried: int  # samples traced a second time, up to the retry distance
 
 
 def _trace(
@@ -138,15 +140,15 @@ def _trace(
     ahead = scene.embree.run(
         rays[0],
         rays[2],
-        dists=np.full(r, min(front + offset, top), np.float32),  # type: ignore[attr-defined]
+        dists=np.full(r, min(front + offset, top), np.float32),
         output=1,
     )
-    behind = scene.embree.run(
-        rays[1],
-        rays[3],
-        dists=np.full(r, min(back + offset, top), np.float32),  # type: ignore[attr-defined]
-        output=1,
-    )
+    # A hit behind wins only if nearer than the hit in front: shorter rays trace faster.
+    behind_limit = np.full(r, min(back + offset, top), np.float32)
+    found = ahead["primID"] >= 0
+    nearer = np.abs(ahead["tfar"][found] - np.float32(offset)) + np.float32(offset)
+    behind_limit[found] = np.minimum(behind_limit[found], nearer * np.float32(1.0 + 1e-6))
+    behind = scene.embree.run(rays[1], rays[3], dists=behind_limit, output=1)
     hit = np.zeros(r, np.int64)
     signed = np.zeros(r, np.float64)
     uv = np.zeros((r, 2), np.float64)
@@ -164,12 +166,14 @@ def _trace(
         signed,
         uv,
     )
+    if retry is not None and retry <= max(front, back):
+        retry = None  # nothing farther to look
     if missed and retry is not None:
         # A derived limit is an estimate; a sample beyond it gets one more, longer try.
         again = np.flatnonzero(hit < 0)
         second = _trace(scene, low, face[again], bary[again], retry, retry, offset)
         hit[again], signed[again], uv[again] = second.face, second.signed, second.uv
-    return _Traced(point, normal, hit, signed, uv)
+    return _Traced(point, normal, hit, signed, uv, int(missed) if retry is not None else 0)
 
 
 def measure_deviation(scene: Scene, low: Mesh, samples: TexelSamples, *, threads: int | None = None) -> Deviation:
@@ -260,12 +264,15 @@ def bake_maps(
     corner_tangent = tangents.tangent if tangents is not None else np.zeros((0, 3, 3))
     corner_sign = tangents.sign if tangents is not None else np.zeros((0, 3))
 
+    retried: list[int] = []
+
     def work(span: tuple[int, int]) -> None:
         a, b = span
         face, bary = samples.face[a:b], samples.barycentric[a:b]
         base = int(samples.texel[a])
         local = int(samples.texel[b - 1]) - base + 1
         traced = _trace(scene, low, face, bary, max_front, max_back, offset, retry_distance)
+        retried.append(traced.retried)
         sums = [
             np.zeros((local if want["os"] else 0, 3)),
             np.zeros((local if want["ts"] else 0, 3)),
@@ -333,6 +340,7 @@ def bake_maps(
         hit_points=out_p.reshape(size, size, 3) if want["p"] else None,
         samples=count,
         missed_samples=missed,
+        retried_samples=sum(retried),
         max_front=float(max_front),
         max_back=float(max_back),
     )

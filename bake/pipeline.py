@@ -275,6 +275,7 @@ def _bake_and_write(
             "max_back": back,
             "derived_from": None if deviation is None else asdict(deviation),
             "samples": maps.samples,
+            "retried": maps.retried_samples,
             "missed": maps.missed_samples,
             "miss_fraction": round(maps.miss_fraction, 8),
             "rays_per_second": round(2 * maps.samples / max(ray_seconds, 1e-9)),

@@ -55,8 +55,12 @@ def test_bunny_and_armadillo_figures(name, max_miss, tmp_path):
     # The derived ray length covers the measured deviation with a margin of two.
     dev = rays["derived_from"]
     assert rays["max_front"] >= min(2 * max(dev["front_max"], dev["back_max"]), dev["retry_distance"]) * 0.999
+    # Every height lies within the distance its ray was traced: the limit, or the retry distance
+    # for the few samples that found nothing within the limit.
     lo, hi = m["height_range"]
-    assert lo < 0 < hi and hi - lo < 2 * rays["max_front"]
+    reach = rays["max_front"] if rays["retried"] == 0 else dev["retry_distance"]
+    assert lo < 0 < hi and max(-lo, hi) <= reach * (1 + 1e-6)
+    assert rays["retried"] < 0.001 * rays["samples"]
     # Charts and their padding hold unit normals; normal_os is (0, 0, 0) beyond the padding.
     for f in ("normal_os.png", "normal_ts.png"):
         n = read_image(tmp_path / "out" / f) * 2 - 1
