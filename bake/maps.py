@@ -60,7 +60,7 @@ START_OFFSET = 1e-5
 
 # Every PILOT_STRIDE-th sample is traced without a distance limit to measure how
 # far the dense surface lies from the low-poly.
-PILOT_STRIDE = 64
+PILOT_STRIDE = 128
 
 Progress = Callable[[str, int, int], None]
 

@@ -149,9 +149,20 @@ def clean(mesh: Mesh) -> tuple[Mesh, Cleaning]:
 
 
 def weld_by_position(positions: NDArray[np.float64]) -> NDArray[np.int64]:
-    """(V,) index of the first vertex with bit-identical position, for each vertex."""
-    _, first, inverse = np.unique(positions, axis=0, return_index=True, return_inverse=True)
-    return first[inverse.ravel()].astype(np.int64)
+    """(V,) index of the first vertex with an equal position, for each vertex."""
+    v = positions.shape[0]
+    if v == 0:
+        return np.zeros(0, np.int64)
+    # A lexicographic sort and a neighbour comparison: several times faster than np.unique(axis=0).
+    order = np.lexsort((positions[:, 2], positions[:, 1], positions[:, 0]))
+    ordered = positions[order]
+    starts = np.ones(v, dtype=bool)
+    starts[1:] = (ordered[1:] != ordered[:-1]).any(axis=1)
+    group = np.cumsum(starts) - 1
+    first = np.minimum.reduceat(order, np.flatnonzero(starts))
+    welded = np.zeros(v, np.int64)
+    welded[order] = first[group]
+    return welded
 
 
 def smooth_normals(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:

@@ -74,7 +74,7 @@ class BakeSettings:
 class BakeResult:
     out: Path
     manifest: dict[str, Any]
-    maps: Maps
+    maps: Maps  # as written: padded in place
     low: Mesh
 
 
@@ -248,8 +248,6 @@ def _bake_and_write(
             name=low_name,
         )
     ray_seconds = time.perf_counter() - start
-    with clock.stage("padding"):
-        images = _padded(maps, settings)
     height_range = None
     if maps.height is not None:
         values = maps.height[maps.covered]
@@ -292,7 +290,7 @@ def _bake_and_write(
     }
     with _staging(out) as stage:
         with clock.stage("write"):
-            _write_all(stage, images, low, settings, height_range)
+            _pad_and_write(stage, maps, low, settings, height_range)
         manifest["seconds"] = dict(clock.seconds)
         write_text(stage / "manifest.json", manifest_text(manifest))
     return BakeResult(out=out, manifest=manifest, maps=maps, low=low)
@@ -324,38 +322,31 @@ def _outputs(settings: BakeSettings, height_range: list[float] | None) -> dict[s
     return files
 
 
-def _padded(maps: Maps, settings: BakeSettings) -> dict[str, np.ndarray]:
-    images: dict[str, np.ndarray] = {}
+def _pad_and_write(
+    stage: Path, maps: Maps, low: Mesh, settings: BakeSettings, height_range: list[float] | None
+) -> None:
+    """Grow each map outward by the padding and write it; the big PNGs go first, in parallel."""
     pad = settings.padding_px
     rings = padding_rings(maps.covered, pad)
+
+    def normal_png(name: str, image: np.ndarray, flip_green: bool) -> None:
+        dilate(image, maps.covered, pad, renormalise=True, rings=rings, in_place=True)
+        if flip_green:
+            image[..., 1] *= -1.0
+        write_png16(stage / f"{name}.png", image, scale=0.5, offset=0.5)
+
+    jobs: list[Callable[[], None]] = []
     if maps.normal_ts is not None:
-        ts = dilate(maps.normal_ts, maps.covered, pad, renormalise=True, rings=rings, in_place=True)
-        if settings.flip_green:
-            ts[..., 1] *= -1.0
-        images["normal_ts"] = ts
+        jobs.append(partial(normal_png, "normal_ts", maps.normal_ts, settings.flip_green))
     if maps.normal_os is not None:
-        images["normal_os"] = dilate(maps.normal_os, maps.covered, pad, renormalise=True, rings=rings, in_place=True)
+        jobs.append(partial(normal_png, "normal_os", maps.normal_os, False))
     if maps.height is not None:
-        images["height"] = dilate(maps.height, maps.covered, pad, rings=rings, in_place=True)
-    return images
-
-
-def _write_all(
-    stage: Path, images: dict[str, np.ndarray], low: Mesh, settings: BakeSettings, height_range: list[float] | None
-) -> None:
-    jobs: list[Callable[[], None]] = [
-        lambda: write_obj(stage / "low.obj", low, header="bake low-poly: v, vt, vn in baked face order")
-    ]
-    for name in ("normal_ts", "normal_os"):
-        if name in images:
-            jobs.append(partial(write_png16, stage / f"{name}.png", images[name], scale=0.5, offset=0.5))
-    if "height" in images:
-        h = images["height"]
+        h = dilate(maps.height, maps.covered, pad, rings=rings, in_place=True)
         assert height_range is not None
-        lo, hi = height_range
-        jobs.append(lambda: write_exr(stage / "height.exr", h, channels=("Y",)))
-        span = hi - lo
+        lo, span = height_range[0], height_range[1] - height_range[0]
         jobs.append(partial(write_png16, stage / "height.png", h, scale=1.0 / span, offset=-lo / span))
+        jobs.append(partial(write_exr, stage / "height.exr", h, channels=("Y",)))
+    jobs.append(partial(write_obj, stage / "low.obj", low, header="bake low-poly: v, vt, vn in baked face order"))
     with ThreadPoolExecutor(max(1, settings.threads)) as pool:
         for future in [pool.submit(job) for job in jobs]:
             future.result()
