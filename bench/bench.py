@@ -133,20 +133,34 @@ def main() -> None:
         front + back,
         "--smooth-dense",
     ]
-    ours, theirs, stages = [], [], []
+    ours: list[float] = []
+    theirs: dict[str, list[float]] = {"images": [], "npy": []}
+    stages = []
     for i in range(ROUNDS):
         seconds, _ = timed(*ours_cmd)
         ours.append(seconds)
         stages.append(json.loads((ours_out / "manifest.json").read_text())["seconds"])
+        line = f"round {i + 1}: bake {ours[-1]:.2f} s"
         if peer is not None:
-            seconds, stdout = timed(*peer_cmd)
-            theirs.append(seconds)
-        print(f"round {i + 1}: bake {ours[-1]:.2f} s" + (f", Blender {theirs[-1]:.2f} s" if theirs else ""), flush=True)
+            for save in theirs:
+                seconds, _ = timed(*peer_cmd, "--save", save)
+                theirs[save].append(seconds)
+                line += f", Blender ({save}) {seconds:.2f} s"
+        print(line, flush=True)
     print("\nbake maps, 300k -> 3k faces, 2048 px, 1 sample, normal_ts + normal_os + height (wall, whole process)")
-    print(f"  bake     median {statistics.median(ours):.2f} s  (runs: {', '.join(f'{s:.2f}' for s in ours)})")
-    if theirs:
-        print(f"  Blender  median {statistics.median(theirs):.2f} s  (runs: {', '.join(f'{s:.2f}' for s in theirs)})")
-        print(f"  speed-up {statistics.median(theirs) / statistics.median(ours):.1f}x")
+    print(
+        f"  bake                          median {statistics.median(ours):.2f} s  "
+        f"(runs: {', '.join(f'{s:.2f}' for s in ours)})"
+    )
+    for save, runs in theirs.items():
+        if not runs:
+            continue
+        what = "the same files as bake" if save == "images" else "raw .npy arrays"
+        print(
+            f"  Blender, saving {what:22s} median {statistics.median(runs):.2f} s  "
+            f"(runs: {', '.join(f'{s:.2f}' for s in runs)}); bake is "
+            f"{statistics.median(runs) / statistics.median(ours):.1f}x faster"
+        )
     print(
         "  bake stages (median s): "
         + ", ".join(f"{k} {statistics.median(s[k] for s in stages):.2f}" for k in stages[0])

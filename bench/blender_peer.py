@@ -5,10 +5,13 @@ Run with the Python that has the ``bpy`` module (Blender 5.0.1 as a module), not
 
     /work/bpyvenv/bin/python bench/blender_peer.py --dense DENSE.obj --low LOW.obj \
         --out DIR --size 2048 [--samples 1] [--extrusion D] [--max-ray-distance D] \
-        [--threads N] [--smooth-dense]
+        [--threads N] [--smooth-dense] [--save npy|images]
 
-Writes into DIR, as .npy (maps float32, masks bool; alpha is dropped, it varies from run to
-run). Row 0 is the top of the image (v = 1), column 0 is u = 0: texel (r, c) is sampled at its
+With ``--save images`` it writes what bake writes and nothing else: ``normal_ts.png`` and
+``normal_os.png`` (16-bit, linear), ``height.exr`` (float) and ``height.png`` (16-bit,
+normalised to the height's range). By default (``--save npy``) it writes into DIR, as .npy
+(maps float32, masks bool; alpha is dropped, it varies from run to run). Row 0 is the top of
+the image (v = 1), column 0 is u = 0: texel (r, c) is sampled at its
 centre u = (c + 0.5) / S, v = 1 - (r + 0.5) / S. Texels with no data are 0.
 
 * ``normal_ts.npy``  (S, S, 3): tangent-space normal as Blender stores it, ``0.5 * n + 0.5``
@@ -55,6 +58,13 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--max-ray-distance", type=float, default=0.0, help="max_ray_distance (0: unlimited)")
     p.add_argument("--threads", type=int, default=0, help="render threads (0: all cores)")
     p.add_argument(
+        "--save",
+        choices=["npy", "images"],
+        default="npy",
+        help="npy: float arrays and masks for comparison; images: 16-bit PNG normals, EXR and "
+        "16-bit PNG height, the files bake writes",
+    )
+    p.add_argument(
         "--smooth-dense",
         action="store_true",
         help="shade the dense mesh smooth (an OBJ without vn or 's 1' imports flat)",
@@ -90,6 +100,36 @@ def select(objects: list[bpy.types.Object], active: bpy.types.Object) -> None:
     for o in bpy.context.view_layer.objects:
         o.select_set(o in objects)
     bpy.context.view_layer.objects.active = active
+
+
+def save_images(images: dict, height: np.ndarray, args: argparse.Namespace) -> None:
+    """Write what a user keeps, as bake writes it: 16-bit PNG normals, EXR and 16-bit PNG height.
+
+    Colour management is overridden (Standard view, Non-Color) so values are written as baked.
+    """
+    scene = bpy.context.scene
+    settings = scene.render.image_settings
+    settings.color_management = "OVERRIDE"
+    settings.view_settings.view_transform = "Standard"
+    settings.linear_colorspace_settings.name = "Non-Color"
+    settings.file_format, settings.color_depth, settings.color_mode = "PNG", "16", "RGB"
+    for name in ("normal_ts", "normal_os"):
+        images[name].save_render(os.path.join(args.out, name + ".png"), scene=scene)
+    size = args.size
+    lo, hi = float(height.min()), float(height.max())
+    span = hi - lo if hi > lo else 1.0
+    for name, values, fmt, depth in (
+        ("height.exr", height, "OPEN_EXR", "32"),
+        ("height.png", (height - lo) / span, "PNG", "16"),
+    ):
+        image = bpy.data.images.new(name, size, size, alpha=False, float_buffer=True)
+        image.colorspace_settings.name = "Non-Color"
+        rgba = np.ones((size, size, 4), np.float32)
+        rgba[..., :3] = values[::-1, :, None]  # Blender's rows run bottom to top
+        image.pixels.foreach_set(rgba.ravel())
+        settings.file_format, settings.color_depth = fmt, depth
+        settings.color_mode = "BW"
+        image.save_render(os.path.join(args.out, name), scene=scene)
 
 
 def bake(
@@ -231,13 +271,15 @@ def main(argv: list[str]) -> None:
     covered = np.isfinite(normal_os).all(axis=2)
 
     s = time.perf_counter()
-    for name, arr in (("normal_ts", normal_ts), ("normal_os", normal_os)):
-        np.save(os.path.join(args.out, name + ".npy"), np.where(np.isfinite(arr), arr, 0.0))
-    np.save(os.path.join(args.out, "height.npy"), height)
-    np.save(os.path.join(args.out, "covered.npy"), covered)
-    np.save(os.path.join(args.out, "hit.npy"), hit)
+    if args.save == "images":
+        save_images(images, height, args)
+    else:
+        for name, arr in (("normal_ts", normal_ts), ("normal_os", normal_os)):
+            np.save(os.path.join(args.out, name + ".npy"), np.where(np.isfinite(arr), arr, 0.0))
+        np.save(os.path.join(args.out, "height.npy"), height)
+        np.save(os.path.join(args.out, "covered.npy"), covered)
+        np.save(os.path.join(args.out, "hit.npy"), hit)
     t["save"] = time.perf_counter() - s
-
     t["total"] = time.perf_counter() - T0
     print(
         json.dumps(

@@ -91,6 +91,10 @@ def _broken(tmp_path: Path, kind: str) -> Path:
         path.write_text("v 0 0 0\nv 1 0 0\nv nan 1 0\nf 1 2 3\n")
     elif kind == "index":
         path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n")
+    elif kind == "two-corner-face":
+        path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n")
+    elif kind == "polyline":
+        path.write_text("v 0 0 0\nv 1 0 0\nl 1 2\n")
     elif kind == "degenerate":
         path.write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n")
     elif kind == "garbage":
@@ -104,7 +108,9 @@ def _broken(tmp_path: Path, kind: str) -> Path:
     return path
 
 
-@pytest.mark.parametrize("kind", ["empty", "nan", "index", "degenerate", "garbage", "missing", "format"])
+@pytest.mark.parametrize(
+    "kind", ["empty", "nan", "index", "two-corner-face", "polyline", "degenerate", "garbage", "missing", "format"]
+)
 def test_bad_dense_mesh_exits_3_with_one_line_and_no_output(kind, tmp_path, capsys):
     path = _broken(tmp_path, kind)
     out = tmp_path / "out"
