@@ -8,7 +8,8 @@ import argparse
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 from bake import __version__
 from bake.errors import BakeError
@@ -19,74 +20,33 @@ EXIT_ARGUMENTS = 2
 EXIT_INPUT = 3
 
 
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, found {text!r}") from None
-    if value < 4:
-        raise argparse.ArgumentTypeError(f"expected at least 4, found {value}")
-    return value
+def _number(
+    convert: Callable[[str], float], what: str, check: Callable[[float], bool], expected: str
+) -> Callable[[str], Any]:
+    """An argparse type: parse with `convert`, then refuse values outside `check` as `expected`."""
+
+    def parse(text: str) -> Any:
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, found {text!r}") from None
+        if not check(value):
+            raise argparse.ArgumentTypeError(f"expected {expected}, found {value}")
+        return value
+
+    return parse
 
 
-def _ratio(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a fraction, found {text!r}") from None
-    if not 0.0 < value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a fraction in (0, 1], found {value}")
-    return value
-
-
-def _size(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected pixels, found {text!r}") from None
-    if not 16 <= value <= 16384:
-        raise argparse.ArgumentTypeError(f"expected 16 to 16384 px, found {value}")
-    return value
-
-
-def _samples(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a square number, found {text!r}") from None
-    if value < 1 or math.isqrt(value) ** 2 != value:
-        raise argparse.ArgumentTypeError(f"expected a square number (1, 4, 9, 16, ...), found {value}")
-    return value
-
-
-def _padding(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected pixels, found {text!r}") from None
-    if not 0 <= value <= 256:
-        raise argparse.ArgumentTypeError(f"expected 0 to 256 px, found {value}")
-    return value
-
-
-def _distance(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a distance, found {text!r}") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"expected a finite distance >= 0, found {value}")
-    return value
-
-
-def _fraction(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a fraction, found {text!r}") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a fraction in [0, 1], found {value}")
-    return value
+_count = _number(int, "a whole number", lambda v: v >= 4, "at least 4")
+_ratio = _number(float, "a fraction", lambda v: 0.0 < v <= 1.0, "a fraction in (0, 1]")
+_size = _number(int, "pixels", lambda v: 16 <= v <= 16384, "16 to 16384 px")
+_samples = _number(
+    int, "a square number", lambda v: v >= 1 and math.isqrt(int(v)) ** 2 == v, "a square number (1, 4, 9, 16, ...)"
+)
+_padding = _number(int, "pixels", lambda v: 0 <= v <= 256, "0 to 256 px")
+_distance = _number(float, "a distance", lambda v: math.isfinite(v) and v >= 0, "a finite distance >= 0")
+_fraction = _number(float, "a fraction", lambda v: 0.0 <= v <= 1.0, "a fraction in [0, 1]")
+_threads = _number(int, "a whole number", lambda v: v >= 1, "at least 1")
 
 
 def _maps(text: str) -> tuple[str, ...]:
@@ -118,7 +78,7 @@ def _map_options(parser: argparse.ArgumentParser) -> None:
         default=0.05,
         help="fail when a larger fraction of rays misses the dense mesh (default 0.05)",
     )
-    parser.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    parser.add_argument("--threads", type=_threads, default=None, help="worker threads (default: all cores)")
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
 
@@ -190,7 +150,7 @@ def _settings(args: argparse.Namespace) -> BakeSettings:
         max_miss_fraction=args.max_miss,
     )
     if args.threads is not None:
-        fields["threads"] = max(1, args.threads)
+        fields["threads"] = args.threads
     if args.command == "run":
         fields.update(faces=args.faces, ratio=args.ratio)
     else:
