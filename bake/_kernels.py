@@ -329,3 +329,36 @@ def angle_weighted_sums(
                 weighted[w, 1] += ny * scale
                 weighted[w, 2] += nz * scale
     return weighted, raw
+
+
+@numba.njit(nogil=True, cache=True)
+def components(count: int, a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Connected components of an undirected graph of `count` nodes and edges (a[i], b[i]).
+
+    Labels are 0..K-1 in order of each component's smallest node (union-find, path halving).
+    """
+    parent = np.arange(count)
+    for i in range(a.shape[0]):
+        x, y = a[i], b[i]
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        while parent[y] != y:
+            parent[y] = parent[parent[y]]
+            y = parent[y]
+        if x != y:
+            if x < y:
+                parent[y] = x
+            else:
+                parent[x] = y
+    label = np.full(count, -1, np.int64)
+    k = 0
+    for i in range(count):
+        root = i
+        while parent[root] != root:
+            root = parent[root]
+        if label[root] < 0:
+            label[root] = k
+            k += 1
+        label[i] = label[root]
+    return label

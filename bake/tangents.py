@@ -52,10 +52,9 @@ Sources
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse
-import scipy.sparse.csgraph
 from numpy.typing import ArrayLike, NDArray
 
+from bake._kernels import components
 from bake.errors import MeshError, UVError
 
 __all__ = ["CornerTangents", "mikktspace"]
@@ -292,11 +291,7 @@ def _build_groups(
 
     link_tri_a, link_tri_b = link_a // 3, link_b // 3
     fixed = ~group_with_any[link_tri_a] & ~group_with_any[link_tri_b] & (orient[link_tri_a] == orient[link_tri_b])
-    graph = scipy.sparse.coo_matrix(
-        (np.ones(int(fixed.sum()), dtype=np.int8), (link_a[fixed], link_b[fixed])),
-        shape=(corner_count, corner_count),
-    ).tocsr()
-    _, label = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    label = components(corner_count, link_a[fixed], link_b[fixed])
     group = np.where(np.repeat(group_with_any, 3), -1, label.astype(np.int64))
     group_orient = np.zeros(int(label.max()) + 1, dtype=bool)
     group_orient[label] = np.repeat(orient, 3)  # one orientation per component
