@@ -10,7 +10,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["surface_rays", "nearest", "accumulate", "finish", "ring", "fill_ring"]
+__all__ = ["surface_rays", "nearest", "accumulate", "finish", "chessboard_rings", "fill_ring"]
 
 
 @numba.njit(nogil=True, cache=True)
@@ -182,37 +182,6 @@ def accumulate(
 
 
 @numba.njit(nogil=True, cache=True)
-def ring(filled: NDArray[np.bool_]) -> NDArray[np.int64]:
-    """Flat indices of the unfilled texels with at least one filled 8-neighbour."""
-    h, w = filled.shape
-    marks = np.zeros(h * w, np.bool_)
-    n = 0
-    for y in range(h):
-        for x in range(w):
-            if filled[y, x]:
-                continue
-            for dy in range(-1, 2):
-                yy = y + dy
-                if yy < 0 or yy >= h:
-                    continue
-                for dx in range(-1, 2):
-                    xx = x + dx
-                    if 0 <= xx < w and filled[yy, xx]:
-                        marks[y * w + x] = True
-                if marks[y * w + x]:
-                    break
-            if marks[y * w + x]:
-                n += 1
-    out = np.zeros(n, np.int64)
-    k = 0
-    for i in range(h * w):
-        if marks[i]:
-            out[k] = i
-            k += 1
-    return out
-
-
-@numba.njit(nogil=True, cache=True)
 def fill_ring(
     image: NDArray[np.float32], filled: NDArray[np.bool_], indices: NDArray[np.int64], renormalise: bool
 ) -> None:
@@ -362,3 +331,55 @@ def components(count: int, a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArra
             k += 1
         label[i] = label[root]
     return label
+
+
+@numba.njit(nogil=True, cache=True)
+def chessboard_rings(filled: NDArray[np.bool_], rings: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Flat indices of the texels 1..`rings` steps (8-neighbour) from `filled`, ring by ring.
+
+    A two-pass chessboard distance transform (Rosenfeld and Pfaltz 1966): ring k is exactly
+    the texels at distance k. Returns (indices, starts): ring k is indices[starts[k-1]:starts[k]].
+    """
+    h, w = filled.shape
+    far = rings + 1
+    d = np.full((h, w), far, np.int32)
+    for y in range(h):
+        for x in range(w):
+            if filled[y, x]:
+                d[y, x] = 0
+                continue
+            best = d[y, x]
+            if x > 0:
+                best = min(best, d[y, x - 1] + 1)
+            if y > 0:
+                for xx in range(max(x - 1, 0), min(x + 2, w)):
+                    best = min(best, d[y - 1, xx] + 1)
+            d[y, x] = min(best, far)
+    for y in range(h - 1, -1, -1):
+        for x in range(w - 1, -1, -1):
+            best = d[y, x]
+            if best == 0:
+                continue
+            if x < w - 1:
+                best = min(best, d[y, x + 1] + 1)
+            if y < h - 1:
+                for xx in range(max(x - 1, 0), min(x + 2, w)):
+                    best = min(best, d[y + 1, xx] + 1)
+            d[y, x] = min(best, far)
+    counts = np.zeros(rings + 1, np.int64)
+    for y in range(h):
+        for x in range(w):
+            if 0 < d[y, x] <= rings:
+                counts[d[y, x]] += 1
+    starts = np.zeros(rings + 1, np.int64)
+    for k in range(1, rings + 1):
+        starts[k] = starts[k - 1] + counts[k]
+    fill = starts.copy()
+    indices = np.zeros(starts[rings], np.int64)
+    for y in range(h):
+        for x in range(w):
+            k = d[y, x]
+            if 0 < k <= rings:
+                indices[fill[k - 1]] = y * w + x
+                fill[k - 1] += 1
+    return indices, starts

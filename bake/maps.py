@@ -374,15 +374,11 @@ def _to_tangent_space(
 
 def padding_rings(covered: NDArray[np.bool_], padding_px: int) -> list[NDArray[np.int64]]:
     """Flat texel indices of each of the `padding_px` rings that grow outward from `covered`."""
-    filled = covered.copy()
-    rings = []
-    for _ in range(int(padding_px)):
-        indices = _kernels.ring(filled)
-        if indices.size == 0:
-            break
-        rings.append(indices)
-        filled.ravel()[indices] = True
-    return rings
+    if padding_px <= 0:
+        return []
+    indices, starts = _kernels.chessboard_rings(covered, int(padding_px))
+    rings = [indices[starts[k - 1] : starts[k]] for k in range(1, int(padding_px) + 1)]
+    return [ring for ring in rings if ring.size]
 
 
 def dilate(

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from conftest import angle_deg
 
-from bake.maps import bake_maps, dilate, low_poly_tangents, measure_deviation
+from bake.maps import bake_maps, dilate, low_poly_tangents, measure_deviation, padding_rings
 from bake.mesh import Mesh, with_smooth_normals
 from bake.raycast import build_scene
 from bake.simplify import simplify
@@ -149,3 +149,25 @@ def test_dilate_fills_exactly_the_padding_rings():
     assert (out[4:12, 4:12] == 5.0).all()
     assert (out[:3] == 0).all() and (out[13:] == 0).all()
     assert out is not img and (img[~covered] == 0).all()
+
+
+def test_padding_rings_are_the_8_neighbour_growth_layers():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        h, w = rng.integers(1, 40, 2)
+        covered = rng.random((h, w)) < rng.random() * 0.2
+        filled, expect = covered.copy(), []
+        for _ in range(5):
+            # One 8-neighbour growth step, by shifting the mask.
+            grown = filled.copy()
+            grown[1:] |= filled[:-1]
+            grown[:-1] |= filled[1:]
+            grown[:, 1:] |= grown[:, :-1].copy()
+            grown[:, :-1] |= grown[:, 1:].copy()
+            ring = np.flatnonzero(grown & ~filled)
+            if ring.size == 0:
+                break
+            expect.append(ring)
+            filled.ravel()[ring] = True
+        got = padding_rings(covered, 5)
+        assert len(got) == len(expect) and all(np.array_equal(np.sort(a), b) for a, b in zip(got, expect, strict=True))
