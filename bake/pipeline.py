@@ -103,6 +103,8 @@ def _input_record(path: Path, mesh: Mesh, cleaning: Cleaning) -> dict[str, Any]:
         "dropped": asdict(cleaning),
         "has_uvs": mesh.uvs is not None,
         "has_normals": mesh.normals is not None,
+        # Renders of the dense mesh and of the low-poly frame the same box, so cameras match.
+        "bounds": [mesh.positions.min(axis=0).tolist(), mesh.positions.max(axis=0).tolist()],
     }
 
 
