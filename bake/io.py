@@ -26,6 +26,7 @@ __all__ = [
     "load_mesh",
     "write_obj",
     "write_png16",
+    "write_png8_srgb",
     "write_exr",
     "read_image",
     "write_text",
@@ -250,6 +251,16 @@ def write_png16(
     quantised = encode16(np.ascontiguousarray(pixels, dtype=np.float32), float(scale), float(offset))
     attributes = {"png:compressionLevel": PNG_LEVEL, "png:filter": PNG_FILTER_SUB, "oiio:ColorSpace": "lin_rec709"}
     _write_image(Path(path), quantised, oiio.UINT16, attributes)
+
+
+def write_png8_srgb(path: str | os.PathLike[str], rgb: NDArray[np.floating]) -> None:
+    """8-bit sRGB PNG of a linear (H, W, 3) image in [0, 1], for looking at renders."""
+    import OpenImageIO as oiio
+
+    linear = np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0)
+    srgb = np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1 / 2.4) - 0.055)
+    pixels = np.rint(srgb * 255.0).astype(np.uint8)
+    _write_image(Path(path), pixels, oiio.UINT8, {"png:compressionLevel": 6, "oiio:ColorSpace": "sRGB"})
 
 
 def write_exr(path: str | os.PathLike[str], pixels: NDArray[np.floating], *, channels: tuple[str, ...]) -> None:

@@ -6,6 +6,7 @@ finished files into place only when every stage has succeeded, so a failed run
 leaves no partial output.
 """
 
+import json
 import os
 import shutil
 import tempfile
@@ -380,3 +381,62 @@ def unwrap_file(
     result = unwrap(replace(low, uvs=None), size_px=size_px, padding_px=padding_px)
     write_obj(out, result.mesh, header=f"bake unwrap: {result.charts} charts for {size_px} px")
     return {"faces": result.mesh.face_count, "charts": result.charts}
+
+
+def render_file(
+    mesh_path: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    maps: str | os.PathLike[str] | None = None,
+    technique: str = "vertex",
+    view: tuple[float, float] = (30.0, 25.0),
+    light: tuple[float, float] = (70.0, 50.0),
+    size_px: int = 1024,
+    samples: int = 1,
+    shadows: bool = False,
+    grid: bool = False,
+) -> dict[str, float]:
+    """`bake render`: one image, or with `grid` one sheet of every technique; returns figures.
+
+    MESH may be a bake folder (its low-poly and maps) or a mesh file. The camera frames the
+    bake's dense box when there is a bake, so dense and low-poly renders line up pixel for pixel.
+    """
+    from bake.io import write_png8_srgb
+    from bake.render import TECHNIQUES, frame, light_from, load_relief_maps, render, render_relief, with_low
+
+    mesh_path = Path(mesh_path)
+    folder = Path(maps) if maps is not None else (mesh_path if mesh_path.is_dir() else None)
+    relief = load_relief_maps(folder) if folder is not None else None
+    lights = [light_from(*light)]
+    if grid:
+        if relief is None or folder is None:
+            raise BakeError(f"{mesh_path}: --grid needs a bake folder (MESH or --maps)")
+        camera = frame(*relief.bounds, azimuth_deg=view[0], elevation_deg=view[1], size_px=size_px)
+        manifest = json.loads((folder / "manifest.json").read_text())
+        dense = load_mesh(manifest["inputs"]["dense"]["path"])
+        reference = render(dense, camera, lights, samples=samples, shadows=shadows)
+        panels = []
+        for name in TECHNIQUES:
+            r = render_relief(relief, name, camera, lights, samples=samples, shadows=shadows)
+            panels.append((name, r.rgb, r.mask))
+        from bake.sheet import write_sheet
+
+        title = (
+            f"{Path(manifest['inputs']['dense']['path']).name}: {manifest['inputs']['dense']['faces']:,} faces -> "
+            f"{manifest['low_poly']['faces']:,} faces, rendered at {size_px} px"
+        )
+        return write_sheet(out, reference.rgb, reference.mask, panels, title=title)
+    if technique == "vertex" and not mesh_path.is_dir():
+        mesh = load_mesh(mesh_path)
+        lo, hi = relief.bounds if relief is not None else (mesh.positions.min(axis=0), mesh.positions.max(axis=0))
+        camera = frame(lo, hi, azimuth_deg=view[0], elevation_deg=view[1], size_px=size_px)
+        image = render(mesh, camera, lights, samples=samples, shadows=shadows)
+    else:
+        if relief is None:
+            raise BakeError(f"{mesh_path}: --technique {technique} needs a bake folder (--maps DIR)")
+        if not mesh_path.is_dir() and folder is not None and mesh_path.resolve() != (folder / "low.obj").resolve():
+            relief = with_low(relief, with_smooth_normals(check_uvs(load_mesh(mesh_path), str(mesh_path))))
+        camera = frame(*relief.bounds, azimuth_deg=view[0], elevation_deg=view[1], size_px=size_px)
+        image = render_relief(relief, technique, camera, lights, samples=samples, shadows=shadows)
+    write_png8_srgb(out, image.rgb)
+    return {"coverage": float(image.mask.mean())}

@@ -57,6 +57,17 @@ def _maps(text: str) -> tuple[str, ...]:
     return tuple(n for n in MAP_NAMES if n in names)
 
 
+def _angles(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    try:
+        az, el = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected AZ,EL in degrees, found {text!r}") from None
+    if not (math.isfinite(az) and -90.0 <= el <= 90.0):
+        raise argparse.ArgumentTypeError(f"expected AZ,EL with EL in [-90, 90], found {text!r}")
+    return az, el
+
+
 def _target(parser: argparse.ArgumentParser) -> None:
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--faces", type=_count, help="target face count of the low-poly (default 5000)")
@@ -108,6 +119,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="output OBJ")
     p.add_argument("--size", type=_size, default=2048, help="atlas side in pixels (default 2048)")
     p.add_argument("--padding", type=_padding, default=8, help="gutter between charts in pixels (default 8)")
+
+    from bake.render import TECHNIQUES
+
+    p = sub.add_parser("render", help="draw a mesh, or a bake's low-poly with a relief technique")
+    p.add_argument("mesh", help="a mesh file, or a bake's output folder")
+    p.add_argument("--out", required=True, help="output PNG (8-bit sRGB)")
+    p.add_argument("--maps", help="a bake's output folder: its maps, low-poly and framing box")
+    p.add_argument("--technique", choices=TECHNIQUES, default="vertex", help="relief technique (default vertex)")
+    p.add_argument("--view", type=_angles, default=(30.0, 25.0), help="camera azimuth,elevation in degrees")
+    p.add_argument("--light", type=_angles, default=None, help="light azimuth,elevation (default: view + 40,+25)")
+    p.add_argument("--size", type=_size, default=1024, help="image side in pixels (default 1024)")
+    p.add_argument("--samples", type=_samples, default=1, help="samples per pixel, a square number (default 1)")
+    p.add_argument("--shadows", action="store_true", help="cast shadow rays")
+    p.add_argument(
+        "--grid", action="store_true", help="one sheet: dense mesh, then every technique (MESH: a bake folder)"
+    )
     return parser
 
 
@@ -179,9 +206,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif args.command == "simplify":
             info = simplify_file(args.dense, args.output, faces=args.faces, ratio=args.ratio)
             print(f"{args.output}: {info['faces_in']:,} -> {info['faces_out']:,} faces")
-        else:
+        elif args.command == "unwrap":
             info = unwrap_file(args.low, args.output, size_px=args.size, padding_px=args.padding)
             print(f"{args.output}: {info['faces']:,} faces, {info['charts']} charts")
+        else:
+            from bake.pipeline import render_file
+
+            light = args.light or (args.view[0] + 40.0, min(args.view[1] + 25.0, 89.0))
+            figures = render_file(
+                args.mesh,
+                args.out,
+                maps=args.maps,
+                technique=args.technique,
+                view=args.view,
+                light=light,
+                size_px=args.size,
+                samples=args.samples,
+                shadows=args.shadows,
+                grid=args.grid,
+            )
+            print(f"{args.out}: " + ", ".join(f"{k} {v:.4f}" for k, v in figures.items()))
     except BakeError as exc:
         print(f"bake: error: {exc}", file=sys.stderr)
         return EXIT_INPUT

@@ -1,0 +1,584 @@
+"""Verification renderer: the dense mesh, and the low-poly with each relief technique.
+
+Input: a Mesh (and, for the relief techniques, the ReliefMaps of a bake folder), a Camera and
+lights. Output: a Render, a linear RGB image in [0, 1] with its coverage mask, row 0 on top.
+
+Primary rays (k x k per pixel with `samples`) are traced by Embree; then every pixel is shaded
+at once in numpy (deferred shading): Blinn-Phong with the half vector H (Blinn 1977), white
+directional lights, optional shadow rays. The techniques, one function each:
+
+- `vertex`: the interpolated vertex normals (the reference for the dense mesh, the baseline
+  for the low-poly);
+- `normal_os`: the object-space normal map;
+- `normal_ts`: the tangent-space normal map, shaded as the classic vertex/fragment pipeline
+  does: L and H carried into tangent space by the MikkTSpace frame M = [T B N] of the bake
+  (L_ts = M^T L), N.L and N.H taken there against the normal read from the texture, which
+  is the exact inverse of the bake's normalize(M^-1 n);
+- `bump`: Blinn (1978) bump mapping from the height map alone: the smooth normal perturbed by
+  the height's derivatives along dP/du and dP/dv;
+- `parallax`: Kaneko et al. (2001) parallax mapping with Welsh's (2004) offset limiting: the
+  texture coordinate moved by height times the tangential view vector, every map read there;
+- `pom`: parallax occlusion mapping (Tatarchuk 2006): a linear march through the height field
+  along the view ray, 8 to 50 steps by view angle, a linear refinement between the last two
+  steps, and self-shadowing by a second march toward the light;
+- `displace`: the low-poly tessellated to about a pixel per edge, its vertices moved along
+  the normal by the height map, traced again and shaded with the object-space normal map.
+
+Texture lookups follow the bake's convention (texels.py): u * size and (1 - v) * size are
+pixel coordinates, texel centres at + 0.5, bilinear, clamped at the border.
+"""
+
+import json
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bake.errors import BakeError
+from bake.io import load_mesh, read_image
+from bake.mesh import Mesh, with_smooth_normals
+from bake.raycast import Scene, build_scene, cast
+from bake.tangents import CornerTangents, mikktspace
+
+__all__ = [
+    "TECHNIQUES",
+    "Camera",
+    "Light",
+    "Render",
+    "ReliefMaps",
+    "frame",
+    "light_from",
+    "load_relief_maps",
+    "render",
+    "render_relief",
+    "sample_bilinear",
+    "displaced_mesh",
+]
+
+TECHNIQUES = ("vertex", "normal_os", "normal_ts", "bump", "parallax", "pom", "displace")
+
+# Blinn-Phong material: grey, a little ambient so unlit sides keep their silhouette.
+ALBEDO = 0.8
+AMBIENT = 0.06
+SPECULAR = 0.25
+SHININESS = 32.0
+
+# Parallax occlusion: steps at grazing and at normal incidence (Tatarchuk's 50 and 8).
+POM_MAX_STEPS, POM_MIN_STEPS = 50, 8
+POM_SHADOW_STEPS = 16
+# Below this cosine of the view angle the parallax offset stops growing.
+GRAZING_COSINE = 0.1
+
+
+@dataclass(frozen=True, slots=True)
+class Camera:
+    eye: NDArray[np.float64]  # (3,)
+    forward: NDArray[np.float64]  # (3,) unit, towards the target
+    right: NDArray[np.float64]  # (3,) unit
+    up: NDArray[np.float64]  # (3,) unit
+    tan_half_fov: float
+    size_px: int
+
+
+@dataclass(frozen=True, slots=True)
+class Light:
+    direction: NDArray[np.float64]  # (3,) unit, from the surface towards the light
+    intensity: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class Render:
+    rgb: NDArray[np.float32]  # (S, S, 3) linear, in [0, 1], row 0 on top
+    mask: NDArray[np.bool_]  # (S, S) pixels where at least one sample hit the mesh
+
+
+@dataclass(frozen=True, slots=True)
+class ReliefMaps:
+    """What the relief techniques read from a bake folder."""
+
+    low: Mesh  # with uvs and the normals the maps were baked with
+    tangents: CornerTangents
+    normal_os: NDArray[np.float32] | None  # (S, S, 3) unit vectors
+    normal_ts: NDArray[np.float32] | None  # (S, S, 3) unit vectors
+    height: NDArray[np.float32] | None  # (S, S) object units
+    height_range: tuple[float, float]
+    bounds: tuple[NDArray[np.float64], NDArray[np.float64]]  # the dense mesh's box
+
+
+def _direction(azimuth_deg: float, elevation_deg: float) -> NDArray[np.float64]:
+    az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
+    return np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+
+
+def frame(
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+    *,
+    azimuth_deg: float = 30.0,
+    elevation_deg: float = 20.0,
+    size_px: int = 1024,
+    fov_deg: float = 30.0,
+) -> Camera:
+    """Perspective camera looking at the box (lo, hi) from (azimuth, elevation), z up.
+
+    The eye is as near as lets every corner of the box project inside the view, so the same
+    box and view always give the same camera, whatever mesh is drawn.
+    """
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    centre = 0.5 * (lo + hi)
+    half = math.radians(fov_deg) / 2.0
+    back = _direction(azimuth_deg, elevation_deg)
+    forward = -back
+    world_up = np.array([0.0, 0.0, 1.0]) if abs(back[2]) < 0.999 else np.array([0.0, 1.0, 0.0])
+    right = np.cross(forward, world_up)
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    # Near enough that the box fills the view: every corner projects inside it, with 4% margin.
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]) - centre
+    spread = np.maximum(np.abs(corners @ right), np.abs(corners @ up))
+    distance = float(np.max(spread / (math.tan(half) / 1.04) + corners @ back))
+    eye = centre + back * max(distance, 1e-9)
+    return Camera(eye, forward, right, up, math.tan(half), int(size_px))
+
+
+def light_from(azimuth_deg: float, elevation_deg: float, intensity: float = 1.0) -> Light:
+    """A directional light from (azimuth, elevation) in degrees, z up."""
+    return Light(_direction(azimuth_deg, elevation_deg), intensity)
+
+
+def _camera_rays(camera: Camera, per_side: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(S*S*k*k, 3) origins and unit directions: pixel by pixel, the k*k samples of a pixel together."""
+    s, k = camera.size_px, per_side
+    sub = (np.arange(k) + 0.5) / k
+    px = (np.arange(s)[:, None] + sub[None, :]).ravel()  # (S*k,)
+    x = (2.0 * px / s - 1.0) * camera.tan_half_fov
+    y = (1.0 - 2.0 * px / s) * camera.tan_half_fov
+    # Axes: pixel row, pixel column, sample row, sample column.
+    xx = x.reshape(s, k)[None, :, None, :]
+    yy = y.reshape(s, k)[:, None, :, None]
+    d = camera.forward[None, None, None, None, :] + xx[..., None] * camera.right + yy[..., None] * camera.up
+    d = np.broadcast_to(d, (s, s, k, k, 3)).reshape(-1, 3)
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    return np.broadcast_to(camera.eye, d.shape), d
+
+
+def sample_bilinear(image: NDArray[np.floating], uv: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(P, C) bilinear lookups of an (S, S[, C]) image at (P, 2) uvs, clamped at the border."""
+    img = image if image.ndim == 3 else image[:, :, None]
+    h, w = img.shape[:2]
+    x = np.clip(uv[:, 0] * w - 0.5, 0.0, w - 1.0)
+    y = np.clip((1.0 - uv[:, 1]) * h - 0.5, 0.0, h - 1.0)
+    x0 = np.minimum(np.floor(x).astype(np.int64), w - 2) if w > 1 else np.zeros(len(x), np.int64)
+    y0 = np.minimum(np.floor(y).astype(np.int64), h - 2) if h > 1 else np.zeros(len(y), np.int64)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
+    bottom = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
+    return np.asarray(top * (1 - fy) + bottom * fy, dtype=np.float64)
+
+
+def _unit(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-300)
+
+
+def _dot(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.einsum("ij,ij->i", a, b)
+
+
+@dataclass(frozen=True, slots=True)
+class _Surface:
+    """The G-buffer of the samples that hit: one row per hit."""
+
+    index: NDArray[np.int64]  # (P,) sample index into the ray list
+    face: NDArray[np.int64]  # (P,)
+    weights: NDArray[np.float64]  # (P, 3) barycentrics of the face's corners
+    position: NDArray[np.float64]  # (P, 3)
+    view: NDArray[np.float64]  # (P, 3) unit, towards the eye
+    normal: NDArray[np.float64]  # (P, 3) interpolated vertex normal, not renormalised
+
+
+def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> tuple[_Surface, int]:
+    origins, directions = _camera_rays(camera, per_side)
+    hits = cast(scene, origins, directions)
+    index = np.flatnonzero(hits.face >= 0)
+    face = hits.face[index]
+    u, v = hits.barycentric[index, 0], hits.barycentric[index, 1]
+    weights = np.stack([1.0 - u - v, u, v], axis=1)
+    corners = mesh.faces[face]
+    position = (mesh.positions[corners] * weights[:, :, None]).sum(axis=1)
+    assert mesh.normals is not None
+    normal = (mesh.normals[corners] * weights[:, :, None]).sum(axis=1)
+    view = _unit(camera.eye - position)
+    # A back face seen through a hole shades as its front side.
+    flip = _dot(normal, view) < 0
+    normal[flip] *= -1.0
+    return _Surface(index, face, weights, position, view, normal), len(directions)
+
+
+def _blinn_phong(
+    n_dot_l: list[NDArray[np.float64]],
+    n_dot_h: list[NDArray[np.float64]],
+    lights: list[Light],
+    shadow: list[NDArray[np.float64]] | None = None,
+) -> NDArray[np.float64]:
+    """(P,) grey level from the cosines of each light (lists in light order)."""
+    value = np.full(n_dot_l[0].shape, AMBIENT * ALBEDO)
+    for i, light in enumerate(lights):
+        lit = np.maximum(n_dot_l[i], 0.0)
+        spec = np.where(lit > 0, np.maximum(n_dot_h[i], 0.0) ** SHININESS, 0.0)
+        term = light.intensity * (ALBEDO * lit + SPECULAR * spec)
+        if shadow is not None:
+            term = term * shadow[i]
+        value += term
+    return value
+
+
+def _shade_world(
+    normal: NDArray[np.float64],
+    view: NDArray[np.float64],
+    lights: list[Light],
+    shadow: list[NDArray[np.float64]] | None = None,
+) -> NDArray[np.float64]:
+    n = _unit(normal)
+    nl = [n @ light.direction for light in lights]
+    nh = [_dot(n, _unit(view + light.direction)) for light in lights]
+    return _blinn_phong(nl, nh, lights, shadow)
+
+
+def _shadow_rays(scene: Scene, surface: _Surface, lights: list[Light], diag: float) -> list[NDArray[np.float64]]:
+    """1 where the light reaches the point, 0 where the mesh blocks it."""
+    out = []
+    start = surface.position + _unit(surface.normal) * (1e-4 * diag)
+    for light in lights:
+        d = np.broadcast_to(light.direction, start.shape)
+        hits = cast(scene, start, d, max_distance=4.0 * diag)
+        out.append((hits.face < 0).astype(np.float64))
+    return out
+
+
+def _resolve(values: NDArray[np.float64], surface: _Surface, total: int, camera: Camera, per_side: int) -> Render:
+    """Average the samples of each pixel; pixels whose samples missed are black."""
+    s, kk = camera.size_px, per_side * per_side
+    grey = np.zeros(total)
+    grey[surface.index] = np.clip(values, 0.0, 1.0)
+    hit = np.zeros(total)
+    hit[surface.index] = 1.0
+    grey = grey.reshape(s, s, kk).mean(axis=2)
+    mask = hit.reshape(s, s, kk).max(axis=2) > 0
+    rgb = np.repeat(grey[:, :, None], 3, axis=2).astype(np.float32)
+    return Render(rgb=rgb, mask=mask)
+
+
+def render(
+    mesh: Mesh,
+    camera: Camera,
+    lights: list[Light],
+    *,
+    samples: int = 1,
+    shadows: bool = False,
+    scene: Scene | None = None,
+) -> Render:
+    """`vertex`: the mesh with its interpolated (smooth) vertex normals."""
+    mesh = with_smooth_normals(mesh)
+    scene = build_scene(mesh) if scene is None else scene
+    k = _per_side(samples)
+    surface, total = _gbuffer(scene, mesh, camera, k)
+    shadow = _shadow_rays(scene, surface, lights, _diag(mesh)) if shadows else None
+    return _resolve(_shade_world(surface.normal, surface.view, lights, shadow), surface, total, camera, k)
+
+
+def _per_side(samples: int) -> int:
+    k = math.isqrt(samples)
+    if samples < 1 or k * k != samples:
+        raise ValueError(f"--samples: expected a square number, found {samples}")
+    return k
+
+
+def _diag(mesh: Mesh) -> float:
+    return float(np.linalg.norm(mesh.positions.max(axis=0) - mesh.positions.min(axis=0)))
+
+
+@dataclass(frozen=True, slots=True)
+class _Frame:
+    """Per-sample texture frame of the low-poly."""
+
+    uv: NDArray[np.float64]  # (P, 2)
+    tangent: NDArray[np.float64]  # (P, 3) interpolated MikkTSpace tangent, not renormalised
+    bitangent: NDArray[np.float64]  # (P, 3) sign * cross(N, T)
+    normal: NDArray[np.float64]  # (P, 3) interpolated normal, not renormalised
+    pu: NDArray[np.float64]  # (P, 3) dP/du of the face
+    pv: NDArray[np.float64]  # (P, 3) dP/dv of the face
+
+
+def _texture_frame(low: Mesh, tangents: CornerTangents, surface: _Surface) -> _Frame:
+    assert low.uvs is not None
+    w = surface.weights[:, :, None]
+    f = surface.face
+    corners = low.faces[f]
+    uv = (low.uvs[corners] * w).sum(axis=1)
+    t = (tangents.tangent[f] * w).sum(axis=1)
+    sign = np.where((tangents.sign[f] * surface.weights).sum(axis=1) < 0, -1.0, 1.0)
+    n = surface.normal
+    b = sign[:, None] * np.cross(n, t)
+    # dP/du, dP/dv from [e1 e2] = [Pu Pv] [duv1 duv2].
+    p = low.positions[corners]
+    q = low.uvs[corners]
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    d1, d2 = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]
+    det = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+    det = np.where(np.abs(det) > 1e-300, det, 1e-300)
+    pu = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) / det[:, None]
+    pv = (e2 * d1[:, 0:1] - e1 * d2[:, 0:1]) / det[:, None]
+    return _Frame(uv, t, b, n, pu, pv)
+
+
+def _tangent_offset_to_uv(frame_: _Frame, offset: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(P, 2) uv change whose surface displacement (Pu du + Pv dv) best matches `offset`."""
+    a, b, c = _dot(frame_.pu, frame_.pu), _dot(frame_.pu, frame_.pv), _dot(frame_.pv, frame_.pv)
+    r0, r1 = _dot(frame_.pu, offset), _dot(frame_.pv, offset)
+    det = a * c - b * b
+    det = np.where(np.abs(det) > 1e-300, det, 1e-300)
+    return np.stack([(c * r0 - b * r1) / det, (a * r1 - b * r0) / det], axis=1)
+
+
+def _need(maps: ReliefMaps, name: str) -> NDArray[np.float32]:
+    image = getattr(maps, name)
+    if image is None:
+        raise BakeError(f"the bake has no {name} map (bake it with --maps ...,{name})")
+    return np.asarray(image)
+
+
+def _normal_ts(
+    maps: ReliefMaps, fr: _Frame, surface: _Surface, lights: list[Light], shadow: list[NDArray[np.float64]] | None
+) -> NDArray[np.float64]:
+    n_ts = sample_bilinear(_need(maps, "normal_ts"), fr.uv)
+    # M = [T B N]; the bake stored normalize(M^-1 n), so n is along M n_ts. Dot products with
+    # L and H are taken in tangent space: n . L = n_ts . (M^T L) / |M n_ts|.
+    length = np.linalg.norm(fr.tangent * n_ts[:, 0:1] + fr.bitangent * n_ts[:, 1:2] + fr.normal * n_ts[:, 2:3], axis=1)
+    length = np.maximum(length, 1e-300)
+
+    def to_tangent(v: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.stack([_dot(fr.tangent, v), _dot(fr.bitangent, v), _dot(fr.normal, v)], axis=1)
+
+    nl, nh = [], []
+    for light in lights:
+        l_ts = to_tangent(np.broadcast_to(light.direction, surface.view.shape))
+        h_ts = to_tangent(_unit(surface.view + light.direction))
+        nl.append(_dot(n_ts, l_ts) / length)
+        nh.append(_dot(n_ts, h_ts) / length)
+    return _blinn_phong(nl, nh, lights, shadow)
+
+
+def _bump_normal(maps: ReliefMaps, fr: _Frame, uv: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Blinn's perturbed normal: (Pu + h_u N) x (Pv + h_v N), oriented like N.
+
+    The base is the flat face's Pu x Pv, not the smooth normal: the height was measured from
+    the flat face, so its gradient already holds the difference between the two.
+    """
+    height = _need(maps, "height")
+    step = 1.0 / height.shape[0]
+    du, dv = np.array([step, 0.0]), np.array([0.0, step])
+    h_u = (sample_bilinear(height, uv + du) - sample_bilinear(height, uv - du))[:, 0] / (2 * step)
+    h_v = (sample_bilinear(height, uv + dv) - sample_bilinear(height, uv - dv))[:, 0] / (2 * step)
+    n = _unit(fr.normal)
+    cross = np.cross(fr.pu, fr.pv)
+    s = np.where(_dot(cross, n) < 0, -1.0, 1.0)[:, None]
+    return s * (cross + h_u[:, None] * np.cross(n, fr.pv) + h_v[:, None] * np.cross(fr.pu, n))
+
+
+def _tangential(v: NDArray[np.float64], n: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Component of v in the tangent plane of unit n, and the cosine v . n (kept off zero)."""
+    cos = _dot(v, n)
+    return v - cos[:, None] * n, np.maximum(cos, GRAZING_COSINE)
+
+
+def _parallax_uv(maps: ReliefMaps, fr: _Frame, surface: _Surface) -> NDArray[np.float64]:
+    """Kaneko's offset with Welsh's limit: uv + h * V_tangential (no division by V . N)."""
+    height = _need(maps, "height")
+    h = sample_bilinear(height, fr.uv)[:, 0]
+    v_tan, _ = _tangential(surface.view, _unit(fr.normal))
+    return fr.uv + _tangent_offset_to_uv(fr, h[:, None] * v_tan)
+
+
+def _pom(
+    maps: ReliefMaps, fr: _Frame, surface: _Surface, lights: list[Light]
+) -> tuple[NDArray[np.float64], list[NDArray[np.float64]]]:
+    """uv where the view ray meets the height field, and a 0..1 light factor per light."""
+    height = _need(maps, "height")
+    lo, hi = maps.height_range
+    n = _unit(fr.normal)
+    v_tan, v_cos = _tangential(surface.view, n)
+    # Over a height H above the base point, the eye ray lies H * V_tan / (V . N) towards the eye.
+    per_height = _tangent_offset_to_uv(fr, v_tan / v_cos[:, None])
+    steps = np.round(POM_MAX_STEPS + (POM_MIN_STEPS - POM_MAX_STEPS) * np.clip(v_cos, 0, 1)).astype(np.int64)
+    p = len(steps)
+    prev_ray = np.full(p, hi)
+    prev_gap = hi - sample_bilinear(height, fr.uv + per_height * hi)[:, 0]
+    found_ray = np.full(p, lo)
+    done = prev_gap <= 0
+    found_ray[done] = hi
+    for i in range(1, POM_MAX_STEPS + 1):
+        active = ~done & (i <= steps)
+        if not active.any():
+            break
+        ray = hi - (hi - lo) * i / steps[active]
+        gap = ray - sample_bilinear(height, fr.uv[active] + per_height[active] * ray[:, None])[:, 0]
+        crossed = gap <= 0
+        idx = np.flatnonzero(active)
+        # Linear refinement between the last step above and the first below the surface.
+        pa, ga = prev_ray[idx], prev_gap[idx]
+        t = np.where(crossed, ga / np.maximum(ga - gap, 1e-300), 0.0)
+        found_ray[idx[crossed]] = (pa + t * (ray - pa))[crossed]
+        done[idx[crossed]] = True
+        prev_ray[idx], prev_gap[idx] = ray, gap
+    uv = fr.uv + per_height * found_ray[:, None]
+    factors = []
+    for light in lights:
+        l_dir = np.broadcast_to(light.direction, n.shape)
+        l_tan, l_cos = _tangential(l_dir, n)
+        toward = _tangent_offset_to_uv(fr, l_tan / l_cos[:, None])
+        lit = np.ones(p)
+        for j in range(1, POM_SHADOW_STEPS + 1):
+            rise = (hi - found_ray) * j / POM_SHADOW_STEPS
+            above = sample_bilinear(height, uv + toward * rise[:, None])[:, 0] > found_ray + rise + 1e-12
+            lit[above] = 0.0
+        # Facing away from the light is the shading's business, not the shadow's.
+        factors.append(lit)
+    return uv, factors
+
+
+def render_relief(
+    maps: ReliefMaps, technique: str, camera: Camera, lights: list[Light], *, samples: int = 1, shadows: bool = False
+) -> Render:
+    """The low-poly of a bake drawn with one technique of TECHNIQUES."""
+    if technique not in TECHNIQUES:
+        raise ValueError(f"--technique: expected one of {', '.join(TECHNIQUES)}, found {technique!r}")
+    k = _per_side(samples)
+    low = maps.low
+    if technique == "displace":
+        mesh, source_face, source_weights = displaced_mesh(maps, camera)
+        scene = build_scene(mesh)
+        surface, total = _gbuffer(scene, mesh, camera, k)
+        # Shade with the normal map read at the uv the tessellated point came from.
+        w = (source_weights[surface.face] * surface.weights[:, :, None]).sum(axis=1)
+        assert low.uvs is not None
+        uv = (low.uvs[low.faces[source_face[surface.face]]] * w[:, :, None]).sum(axis=1)
+        normal = sample_bilinear(_need(maps, "normal_os"), uv)
+        shadow = _shadow_rays(scene, surface, lights, _diag(mesh)) if shadows else None
+        return _resolve(_shade_world(normal, surface.view, lights, shadow), surface, total, camera, k)
+    scene = build_scene(low)
+    surface, total = _gbuffer(scene, low, camera, k)
+    shadow = _shadow_rays(scene, surface, lights, _diag(low)) if shadows else None
+    if technique == "vertex":
+        values = _shade_world(surface.normal, surface.view, lights, shadow)
+        return _resolve(values, surface, total, camera, k)
+    fr = _texture_frame(low, maps.tangents, surface)
+    if technique == "normal_os":
+        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), fr.uv), surface.view, lights, shadow)
+    elif technique == "normal_ts":
+        values = _normal_ts(maps, fr, surface, lights, shadow)
+    elif technique == "bump":
+        values = _shade_world(_bump_normal(maps, fr, fr.uv), surface.view, lights, shadow)
+    elif technique == "parallax":
+        uv = _parallax_uv(maps, fr, surface)
+        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), uv), surface.view, lights, shadow)
+    else:
+        uv, self_shadow = _pom(maps, fr, surface, lights)
+        if shadow is not None:
+            self_shadow = [a * b for a, b in zip(self_shadow, shadow, strict=True)]
+        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), uv), surface.view, lights, self_shadow)
+    return _resolve(values, surface, total, camera, k)
+
+
+# Tessellation stops at this many faces, whatever the pixel-size target asks.
+MAX_DISPLACED_FACES = 4_000_000
+
+
+def displaced_mesh(
+    maps: ReliefMaps, camera: Camera, *, level: int | None = None
+) -> tuple[Mesh, NDArray[np.int64], NDArray[np.float64]]:
+    """The low-poly split uniformly until its mean edge covers about one pixel, moved by the height.
+
+    Returns the mesh, the low-poly face of each new face, and (F', 3, 3) barycentrics of each new
+    face's corners in that low-poly face.
+    """
+    low = maps.low
+    height = _need(maps, "height")
+    assert low.uvs is not None and low.normals is not None
+    if level is None:
+        p = low.positions[low.faces]
+        edge = float(np.linalg.norm(p[:, 1] - p[:, 0], axis=1).mean())
+        distance = float(np.linalg.norm(camera.eye - low.positions.mean(axis=0)))
+        pixel = 2.0 * distance * camera.tan_half_fov / camera.size_px
+        level = max(0, math.ceil(math.log2(max(edge / pixel, 1.0))))
+        while level > 0 and low.face_count * 4**level > MAX_DISPLACED_FACES:
+            level -= 1
+    n = 2**level
+    # Barycentric grid of one triangle split n times per edge: (i, j) with i + j <= n.
+    ii, jj = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    keep = ii + jj <= n
+    gi, gj = ii[keep], jj[keep]
+    lookup = -np.ones((n + 1, n + 1), np.int64)
+    lookup[gi, gj] = np.arange(len(gi))
+    tris = []
+    for i in range(n):
+        for j in range(n - i):
+            tris.append((lookup[i, j], lookup[i + 1, j], lookup[i, j + 1]))
+            if i + j < n - 1:
+                tris.append((lookup[i + 1, j], lookup[i + 1, j + 1], lookup[i, j + 1]))
+    local = np.array(tris, np.int64)
+    grid_w = np.stack([n - gi - gj, gi, gj], axis=1) / n  # weights of corners 0, 1, 2
+    f = low.face_count
+    g = len(gi)
+    corners = low.faces  # (F, 3)
+    w = grid_w[None, :, :, None]  # (1, G, 3, 1)
+    pos = (low.positions[corners][:, None, :, :] * w).sum(axis=2).reshape(-1, 3)
+    nrm = _unit((low.normals[corners][:, None, :, :] * w).sum(axis=2).reshape(-1, 3))
+    uv = (low.uvs[corners][:, None, :, :] * w).sum(axis=2).reshape(-1, 2)
+    h = sample_bilinear(height, uv)[:, 0]
+    faces = (local[None, :, :] + (np.arange(f) * g)[:, None, None]).reshape(-1, 3)
+    mesh = Mesh(positions=pos + nrm * h[:, None], faces=faces)
+    source = np.repeat(np.arange(f), len(local))
+    weights = np.broadcast_to(grid_w[local][None], (f, len(local), 3, 3)).reshape(-1, 3, 3)
+    return with_smooth_normals(mesh), source, weights
+
+
+def load_relief_maps(folder: str | Path) -> ReliefMaps:
+    """Read a bake's output folder: manifest.json, low.obj and whichever maps it has."""
+    folder = Path(folder)
+    manifest_path = folder / "manifest.json"
+    if not manifest_path.is_file():
+        raise BakeError(f"{folder}: no manifest.json (not a bake output folder)")
+    manifest = json.loads(manifest_path.read_text())
+    low = with_smooth_normals(load_mesh(folder / "low.obj"))
+    if low.uvs is None:
+        raise BakeError(f"{folder / 'low.obj'}: no texture coordinates")
+
+    def unit_map(name: str) -> NDArray[np.float32] | None:
+        path = folder / f"{name}.png"
+        if not path.is_file():
+            return None
+        img = read_image(path)[:, :, :3] * 2.0 - 1.0
+        if name == "normal_ts" and str(manifest["tangent_space"]["green"]).startswith("-Y"):
+            img[..., 1] *= -1.0
+        return (img / np.maximum(np.linalg.norm(img, axis=2, keepdims=True), 1e-12)).astype(np.float32)
+
+    height = None
+    if (folder / "height.exr").is_file():
+        height = read_image(folder / "height.exr")[:, :, 0].copy()
+    lo, hi = manifest.get("height_range") or (0.0, 0.0)
+    bounds = manifest["inputs"]["dense"].get("bounds")
+    box = (np.array(bounds[0]), np.array(bounds[1])) if bounds else (low.positions.min(0), low.positions.max(0))
+    f = low.faces
+    assert low.normals is not None
+    tangents = mikktspace(low.positions[f], low.normals[f], low.uvs[f])
+    return ReliefMaps(low, tangents, unit_map("normal_os"), unit_map("normal_ts"), height, (float(lo), float(hi)), box)
+
+
+def with_low(maps: ReliefMaps, low: Mesh) -> ReliefMaps:
+    """The same maps on another low-poly (tests)."""
+    f = low.faces
+    assert low.uvs is not None and low.normals is not None
+    return replace(maps, low=low, tangents=mikktspace(low.positions[f], low.normals[f], low.uvs[f]))

@@ -1,0 +1,156 @@
+"""The verification renderer: fidelity against the dense mesh, the techniques' ranking, silhouettes."""
+
+import numpy as np
+import pytest
+
+from bake.compare import image_error
+from bake.maps import bake_maps, low_poly_tangents
+from bake.mesh import with_smooth_normals
+from bake.raycast import build_scene
+from bake.render import (
+    TECHNIQUES,
+    ReliefMaps,
+    frame,
+    light_from,
+    load_relief_maps,
+    render,
+    render_relief,
+    sample_bilinear,
+)
+from bake.texels import texel_samples
+from cli.main import main
+from fixtures import shapes
+
+SIZE = 320
+
+
+@pytest.fixture(scope="module")
+def torus(tmp_path_factory):
+    """The core bake's torus (300k -> 3k faces, 1024 px maps), read back from its folder."""
+    folder = tmp_path_factory.mktemp("torus")
+    dense_path = folder / "torus.obj"
+    from bake.io import write_obj
+
+    dense = shapes.bumpy_torus(faces=300_000)
+    write_obj(dense_path, dense)
+    out = folder / "bake"
+    assert (
+        main(
+            [
+                "run",
+                str(dense_path),
+                "--out",
+                str(out),
+                "--faces",
+                "3000",
+                "--size",
+                "1024",
+                "--samples",
+                "1",
+                "--padding",
+                "4",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    return dense, load_relief_maps(out)
+
+
+def _views(maps, elevation):
+    camera = frame(*maps.bounds, azimuth_deg=30.0, elevation_deg=elevation, size_px=SIZE)
+    return camera, [light_from(70.0, 50.0)]
+
+
+def test_normal_mapping_is_three_times_closer_than_vertex_normals(torus):
+    dense, maps = torus
+    camera, lights = _views(maps, 30.0)
+    reference = render(dense, camera, lights)
+    err = {}
+    for name in ("vertex", "normal_ts", "normal_os"):
+        r = render_relief(maps, name, camera, lights)
+        err[name] = image_error(reference.rgb, r.rgb, reference.mask | r.mask).flip_mean
+    ratio = err["vertex"] / err["normal_ts"]
+    assert ratio >= 3.0, f"vertex {err['vertex']:.4f} / normal_ts {err['normal_ts']:.4f} = {ratio:.2f}"
+    print(f"mean FLIP vertex {err['vertex']:.4f}, normal_ts {err['normal_ts']:.4f}, normal_os {err['normal_os']:.4f}")
+
+
+def test_object_and_tangent_space_renders_agree(torus):
+    _, maps = torus
+    camera, lights = _views(maps, 30.0)
+    os_, ts = (render_relief(maps, name, camera, lights) for name in ("normal_os", "normal_ts"))
+    assert np.array_equal(os_.mask, ts.mask)
+    between = image_error(os_.rgb, ts.rgb, os_.mask).flip_mean
+    assert between <= 0.01, f"mean FLIP between normal_os and normal_ts {between:.4f}"
+    print(f"mean FLIP between the two normal maps {between:.4f}")
+
+
+def test_displacement_at_grazing_view_is_at_least_as_close_as_normal_mapping(torus):
+    dense, maps = torus
+    camera, lights = _views(maps, 3.0)
+    reference = render(dense, camera, lights)
+    err = {}
+    for name in ("normal_ts", "displace"):
+        r = render_relief(maps, name, camera, lights)
+        err[name] = image_error(reference.rgb, r.rgb, reference.mask | r.mask).flip_mean
+    assert err["displace"] <= err["normal_ts"], err
+    print(f"grazing view: mean FLIP normal_ts {err['normal_ts']:.4f}, displace {err['displace']:.4f}")
+
+
+def test_only_displacement_changes_the_silhouette(torus):
+    dense, maps = torus
+    camera, lights = _views(maps, 3.0)
+    base = render_relief(maps, "vertex", camera, lights).mask
+    for name in TECHNIQUES:
+        if name in ("vertex", "displace"):
+            continue
+        assert np.array_equal(render_relief(maps, name, camera, lights).mask, base), name
+    displaced = render_relief(maps, "displace", camera, lights).mask
+    truth = render(dense, camera, lights).mask
+    changed, before, after = int((displaced ^ base).sum()), int((base ^ truth).sum()), int((displaced ^ truth).sum())
+    print(f"silhouette pixels: low-poly vs dense {before}, displaced vs dense {after}, moved {changed}")
+    # It moves the silhouette, and towards the dense mesh's: most of the low-poly's error goes.
+    assert changed > 0 and after < 0.5 * before
+
+
+def test_renders_are_deterministic(torus):
+    _, maps = torus
+    camera, lights = _views(maps, 30.0)
+    a, b = (render_relief(maps, "pom", camera, lights, samples=4) for _ in range(2))
+    assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.mask, b.mask)
+
+
+@pytest.fixture(scope="module")
+def bumpy_plane():
+    """A bumpy plane baked onto a flat one: the maps hold all the relief."""
+    amplitude = 0.03
+    dense = with_smooth_normals(shapes.bumpy_plane(cells=300, amplitude=amplitude, waves=3))
+    low = with_smooth_normals(shapes.plane(cells=4))
+    samples = texel_samples(low, size_px=512)
+    tangents = low_poly_tangents(low)
+    m = bake_maps(build_scene(dense), low, samples, max_front=0.1, max_back=0.1, tangents=tangents)
+    lo, hi = float(m.height.min()), float(m.height.max())
+    box = (dense.positions.min(axis=0), dense.positions.max(axis=0))
+    return dense, ReliefMaps(low, tangents, m.normal_os, m.normal_ts, m.height, (lo, hi), box)
+
+
+def test_techniques_rank_as_the_theory_says_at_70_degrees(bumpy_plane):
+    dense, maps = bumpy_plane
+    # 70 degrees from the plane's normal is 20 degrees of elevation.
+    camera = frame(*maps.bounds, azimuth_deg=-90.0, elevation_deg=20.0, size_px=SIZE)
+    lights = [light_from(-30.0, 40.0)]
+    truth = render(dense, camera, lights)
+    err = {}
+    for name in ("vertex", "bump", "parallax", "pom"):
+        r = render_relief(maps, name, camera, lights)
+        err[name] = image_error(truth.rgb, r.rgb, truth.mask | r.mask).flip_mean
+    print("mean FLIP against the displaced geometry: " + ", ".join(f"{k} {v:.4f}" for k, v in err.items()))
+    assert err["pom"] < err["parallax"] < err["bump"] < err["vertex"], err
+
+
+def test_bilinear_lookup_follows_the_bake_convention():
+    img = np.zeros((4, 4, 1), np.float32)
+    img[0, 3, 0] = 1.0  # top-right texel: u in (0.75, 1), v in (0.75, 1)
+    centre = np.array([[0.875, 0.875]])
+    assert sample_bilinear(img, centre)[0, 0] == 1.0
+    assert sample_bilinear(img, np.array([[0.75, 0.875]]))[0, 0] == 0.5
