@@ -492,14 +492,15 @@ def render_relief(
     return _resolve(values, surface, total, camera, k)
 
 
-# Tessellation stops at this many faces, whatever the pixel-size target asks.
-MAX_DISPLACED_FACES = 4_000_000
+# Tessellation aims at this many pixels per edge, and stops at this many faces.
+DISPLACED_EDGE_PX = 2.0
+MAX_DISPLACED_FACES = 1_000_000
 
 
 def displaced_mesh(
     maps: ReliefMaps, camera: Camera, *, level: int | None = None
 ) -> tuple[Mesh, NDArray[np.int64], NDArray[np.float64]]:
-    """The low-poly split uniformly until its mean edge covers about one pixel, moved by the height.
+    """The low-poly split uniformly until its mean edge covers about two pixels, moved by the height.
 
     Returns the mesh, the low-poly face of each new face, and (F', 3, 3) barycentrics of each new
     face's corners in that low-poly face.
@@ -512,7 +513,7 @@ def displaced_mesh(
         edge = float(np.linalg.norm(p[:, 1] - p[:, 0], axis=1).mean())
         distance = float(np.linalg.norm(camera.eye - low.positions.mean(axis=0)))
         pixel = 2.0 * distance * camera.tan_half_fov / camera.size_px
-        level = max(0, math.ceil(math.log2(max(edge / pixel, 1.0))))
+        level = max(0, math.ceil(math.log2(max(edge / (DISPLACED_EDGE_PX * pixel), 1.0))))
         while level > 0 and low.face_count * 4**level > MAX_DISPLACED_FACES:
             level -= 1
     n = 2**level
@@ -539,10 +540,11 @@ def displaced_mesh(
     uv = (low.uvs[corners][:, None, :, :] * w).sum(axis=2).reshape(-1, 2)
     h = sample_bilinear(height, uv)[:, 0]
     faces = (local[None, :, :] + (np.arange(f) * g)[:, None, None]).reshape(-1, 3)
-    mesh = Mesh(positions=pos + nrm * h[:, None], faces=faces)
+    # The normals only orient the surface (shading reads the normal map): the low-poly's will do.
+    mesh = Mesh(positions=pos + nrm * h[:, None], faces=faces, normals=nrm)
     source = np.repeat(np.arange(f), len(local))
     weights = np.broadcast_to(grid_w[local][None], (f, len(local), 3, 3)).reshape(-1, 3, 3)
-    return with_smooth_normals(mesh), source, weights
+    return mesh, source, weights
 
 
 def load_relief_maps(folder: str | Path) -> ReliefMaps:
