@@ -106,6 +106,57 @@ def peak_memory_mb(*args: object) -> float:
     return max(before, after) / 1024.0
 
 
+def render_times(dense_path: Path, bake_folder: Path) -> None:
+    """Seconds for one 1024 x 1024 frame: the 300k-face dense mesh, then each technique."""
+    from bake.io import load_mesh
+    from bake.render import TECHNIQUES, frame, light_from, load_relief_maps, render, render_relief
+
+    maps = load_relief_maps(bake_folder)
+    dense = load_mesh(dense_path)
+    camera = frame(*maps.bounds, azimuth_deg=30.0, elevation_deg=35.0, size_px=1024)
+    lights = [light_from(70.0, 60.0)]
+    render(dense, camera, lights)  # warm the kernels
+    times = {}
+    start = time.perf_counter()
+    render(dense, camera, lights)
+    times[f"dense vertex ({dense.face_count:,} faces)"] = time.perf_counter() - start
+    for name in TECHNIQUES:
+        start = time.perf_counter()
+        render_relief(maps, name, camera, lights)
+        times[name] = time.perf_counter() - start
+    print("\nrender, one 1024 x 1024 frame (1 sample per pixel, in-process, Embree scene build included)")
+    for name, seconds in times.items():
+        print(f"  {name:34s} {seconds:6.2f} s")
+
+
+def render_fidelity() -> None:
+    """Mean FLIP against the dense mesh, bunny and armadillo simplified to 2 %, three views each."""
+    from bake.compare import image_error
+    from bake.io import load_mesh
+    from bake.pipeline import BakeSettings, run
+    from bake.render import frame, light_from, load_relief_maps, render, render_relief
+
+    print("\nrender fidelity, 2 % of the faces, 1024 px maps, 320 px renders: mean FLIP against the dense mesh")
+    for name in ("stanford-bunny.obj", "armadillo.obj"):
+        out = OUT / "fidelity" / name
+        run(SHARED / name, out, BakeSettings(ratio=0.02, size_px=1024, samples=1, max_miss_fraction=1.0))
+        maps = load_relief_maps(out)
+        dense = load_mesh(SHARED / name)
+        for az, el in ((30.0, 20.0), (120.0, 10.0), (250.0, 40.0)):
+            camera = frame(*maps.bounds, azimuth_deg=az, elevation_deg=el, size_px=320)
+            lights = [light_from(az + 40.0, el + 25.0)]
+            reference = render(dense, camera, lights)
+            err = {}
+            for technique in ("vertex", "normal_ts", "normal_os", "displace"):
+                r = render_relief(maps, technique, camera, lights)
+                err[technique] = image_error(reference.rgb, r.rgb, reference.mask | r.mask).flip_mean
+            print(
+                f"  {name:20s} view {az:5.0f},{el:3.0f}: "
+                + ", ".join(f"{k} {v:.4f}" for k, v in err.items())
+                + f"; vertex / normal_ts = {err['vertex'] / err['normal_ts']:.2f}"
+            )
+
+
 def main() -> None:
     dense, low_uv = inputs()
     ours_out, peer_out = OUT / "bake-2048", OUT / "blender-2048"
@@ -178,7 +229,9 @@ def main() -> None:
     )
     print(f"  peak memory at 4096 px, 1 sample: {mb:.0f} MB")
 
+    render_times(dense, ours_out)
     if SHARED.is_dir():
+        render_fidelity()
         print("\nshared meshes, bake run --faces 3000 --size 1024 --samples 1")
         print(f"  {'mesh':30s} {'faces in':>9s} {'out':>6s} {'seconds':>8s} {'rays/s':>8s} {'missed':>8s}")
         for mesh in sorted(SHARED.iterdir()):
