@@ -211,8 +211,10 @@ def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> tuple[_
     assert mesh.normals is not None
     normal = (mesh.normals[corners] * weights[:, :, None]).sum(axis=1)
     view = _unit(camera.eye - position)
-    # A back face seen through a hole shades as its front side.
-    flip = _dot(normal, view) < 0
+    # A back face seen through a hole shades as its front side. The test is on the face's own
+    # normal: near a silhouette the smooth normal may face away while the face does not.
+    p = mesh.positions[corners]
+    flip = _dot(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), view) < 0
     normal[flip] *= -1.0
     return _Surface(index, face, weights, position, view, normal), len(directions)
 
