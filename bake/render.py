@@ -197,6 +197,7 @@ class _Surface:
     position: NDArray[np.float64]  # (P, 3)
     view: NDArray[np.float64]  # (P, 3) unit, towards the eye
     normal: NDArray[np.float64]  # (P, 3) interpolated vertex normal, not renormalised
+    back: NDArray[np.bool_]  # (P,) the face is seen from behind (through a hole): light both sides
 
 
 def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> tuple[_Surface, int]:
@@ -211,12 +212,11 @@ def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> tuple[_
     assert mesh.normals is not None
     normal = (mesh.normals[corners] * weights[:, :, None]).sum(axis=1)
     view = _unit(camera.eye - position)
-    # A back face seen through a hole shades as its front side. The test is on the face's own
+    # A back face seen through a hole is lit as its front side. The test is on the face's own
     # normal: near a silhouette the smooth normal may face away while the face does not.
     p = mesh.positions[corners]
-    flip = _dot(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), view) < 0
-    normal[flip] *= -1.0
-    return _Surface(index, face, weights, position, view, normal), len(directions)
+    back = _dot(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), view) < 0
+    return _Surface(index, face, weights, position, view, normal, back), len(directions)
 
 
 def _blinn_phong(
@@ -239,11 +239,13 @@ def _blinn_phong(
 
 def _shade_world(
     normal: NDArray[np.float64],
-    view: NDArray[np.float64],
+    surface: "_Surface",
     lights: list[Light],
     shadow: list[NDArray[np.float64]] | None = None,
 ) -> NDArray[np.float64]:
-    n = _unit(normal)
+    """Blinn-Phong with world-space normals; back faces are lit as their front side."""
+    n = np.where(surface.back[:, None], -1.0, 1.0) * _unit(normal)
+    view = surface.view
     nl = [n @ light.direction for light in lights]
     nh = [_dot(n, _unit(view + light.direction)) for light in lights]
     return _blinn_phong(nl, nh, lights, shadow)
@@ -252,7 +254,8 @@ def _shade_world(
 def _shadow_rays(scene: Scene, surface: _Surface, lights: list[Light], diag: float) -> list[NDArray[np.float64]]:
     """1 where the light reaches the point, 0 where the mesh blocks it."""
     out = []
-    start = surface.position + _unit(surface.normal) * (1e-4 * diag)
+    side = np.where(surface.back[:, None], -1.0, 1.0)
+    start = surface.position + side * _unit(surface.normal) * (1e-4 * diag)
     for light in lights:
         d = np.broadcast_to(light.direction, start.shape)
         hits = cast(scene, start, d, max_distance=4.0 * diag)
@@ -288,7 +291,7 @@ def render(
     k = _per_side(samples)
     surface, total = _gbuffer(scene, mesh, camera, k)
     shadow = _shadow_rays(scene, surface, lights, _diag(mesh)) if shadows else None
-    return _resolve(_shade_world(surface.normal, surface.view, lights, shadow), surface, total, camera, k)
+    return _resolve(_shade_world(surface.normal, surface, lights, shadow), surface, total, camera, k)
 
 
 def _per_side(samples: int) -> int:
@@ -359,7 +362,8 @@ def _normal_ts(
     # M = [T B N]; the bake stored normalize(M^-1 n), so n is along M n_ts. Dot products with
     # L and H are taken in tangent space: n . L = n_ts . (M^T L) / |M n_ts|.
     length = np.linalg.norm(fr.tangent * n_ts[:, 0:1] + fr.bitangent * n_ts[:, 1:2] + fr.normal * n_ts[:, 2:3], axis=1)
-    length = np.maximum(length, 1e-300)
+    # A back face is lit as its front side, as in _shade_world.
+    length = np.maximum(length, 1e-300) * np.where(surface.back, -1.0, 1.0)
 
     def to_tangent(v: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.stack([_dot(fr.tangent, v), _dot(fr.bitangent, v), _dot(fr.normal, v)], axis=1)
@@ -469,28 +473,28 @@ def render_relief(
         uv = (low.uvs[low.faces[source_face[surface.face]]] * w[:, :, None]).sum(axis=1)
         normal = sample_bilinear(_need(maps, "normal_os"), uv)
         shadow = _shadow_rays(scene, surface, lights, _diag(mesh)) if shadows else None
-        return _resolve(_shade_world(normal, surface.view, lights, shadow), surface, total, camera, k)
+        return _resolve(_shade_world(normal, surface, lights, shadow), surface, total, camera, k)
     scene = build_scene(low)
     surface, total = _gbuffer(scene, low, camera, k)
     shadow = _shadow_rays(scene, surface, lights, _diag(low)) if shadows else None
     if technique == "vertex":
-        values = _shade_world(surface.normal, surface.view, lights, shadow)
+        values = _shade_world(surface.normal, surface, lights, shadow)
         return _resolve(values, surface, total, camera, k)
     fr = _texture_frame(low, maps.tangents, surface)
     if technique == "normal_os":
-        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), fr.uv), surface.view, lights, shadow)
+        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), fr.uv), surface, lights, shadow)
     elif technique == "normal_ts":
         values = _normal_ts(maps, fr, surface, lights, shadow)
     elif technique == "bump":
-        values = _shade_world(_bump_normal(maps, fr, fr.uv), surface.view, lights, shadow)
+        values = _shade_world(_bump_normal(maps, fr, fr.uv), surface, lights, shadow)
     elif technique == "parallax":
         uv = _parallax_uv(maps, fr, surface)
-        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), uv), surface.view, lights, shadow)
+        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), uv), surface, lights, shadow)
     else:
         uv, self_shadow = _pom(maps, fr, surface, lights)
         if shadow is not None:
             self_shadow = [a * b for a, b in zip(self_shadow, shadow, strict=True)]
-        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), uv), surface.view, lights, self_shadow)
+        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), uv), surface, lights, self_shadow)
     return _resolve(values, surface, total, camera, k)
 
 
