@@ -166,3 +166,25 @@ def test_rerun_replaces_files_in_an_existing_folder(torus_obj, tmp_path):
     assert _run("run", torus_obj, "--faces", "500", *_fast(out), "--maps", "normal_os", "--quiet") == 0
     m = json.loads((out / "manifest.json").read_text())
     assert m["settings"]["maps"] == ["normal_os"] and (out / "normal_os.png").exists()
+
+
+def test_render_a_bake_and_its_sheet(torus_obj, tmp_path, capsys):
+    bake = tmp_path / "bake"
+    assert _run("run", torus_obj, "--faces", "600", *_fast(bake), "--quiet") == 0
+    args = ["--size", "96", "--view", "30,25"]
+    assert _run("render", bake, "--technique", "pom", "--out", tmp_path / "pom.png", *args) == 0
+    assert _run("render", bake, "--technique", "pom", "--out", tmp_path / "again.png", *args) == 0
+    assert (tmp_path / "pom.png").read_bytes() == (tmp_path / "again.png").read_bytes()
+    assert read_image(tmp_path / "pom.png").shape == (96, 96, 3)
+    assert _run("render", torus_obj, "--maps", bake, "--out", tmp_path / "dense.png", *args) == 0
+    assert _run("render", bake, "--grid", "--out", tmp_path / "sheet.png", *args) == 0
+    assert read_image(tmp_path / "sheet.png").shape[1] > 8 * 96
+    out = capsys.readouterr().out
+    assert "normal_ts" in out and "displace" in out
+
+
+def test_render_refuses_a_technique_without_maps(torus_obj, tmp_path, capsys):
+    assert _run("render", torus_obj, "--technique", "bump", "--out", tmp_path / "x.png") == 3
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("bake: error: ") and str(torus_obj) in err
+    assert not (tmp_path / "x.png").exists()
