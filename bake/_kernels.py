@@ -10,7 +10,17 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["surface_rays", "nearest", "accumulate", "finish", "chessboard_rings", "fill_ring"]
+__all__ = [
+    "surface_rays",
+    "nearest",
+    "accumulate",
+    "finish",
+    "chessboard_rings",
+    "fill_ring",
+    "encode16",
+    "angle_weighted_sums",
+    "components",
+]
 
 
 @numba.njit(nogil=True, cache=True)

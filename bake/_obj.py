@@ -27,16 +27,42 @@ def _is_space(c: int) -> bool:
 
 
 @numba.njit(cache=True)
-def _scan(data: NDArray[np.uint8], numbers: NDArray[np.uint8], corners: NDArray[np.int64]) -> NDArray[np.int64]:
+def _sizes(data: NDArray[np.uint8]) -> NDArray[np.int64]:
+    """[f lines, bytes of v lines, of vt lines, of vn lines]: what `_scan` needs room for."""
+    n = data.shape[0]
+    sizes = np.zeros(4, np.int64)
+    i = 0
+    while i < n:
+        # Skip leading blanks exactly as _scan does, so both classify a line the same way.
+        while i < n and _is_space(data[i]):
+            i += 1
+        start = i
+        while i < n and data[i] != _LF:
+            i += 1
+        length = i - start + 1
+        i += 1
+        c0 = data[start] if start < n else _LF
+        c1 = data[start + 1] if start + 1 < n else _LF
+        if c0 == 102:
+            sizes[0] += 1
+        elif c0 == 118:
+            sizes[1 if _is_space(c1) else (2 if c1 == 116 else 3)] += length
+    return sizes
+
+
+# Bounds checks stay on: the buffers are sized by _sizes, and a mismatch must fail, not corrupt.
+@numba.njit(cache=True, boundscheck=True)
+def _scan(
+    data: NDArray[np.uint8], numbers: NDArray[np.uint8], heads: NDArray[np.int64], corners: NDArray[np.int64]
+) -> NDArray[np.int64]:
     """Copy the numbers of v, vt and vn lines into `numbers` (by kind), parse f lines into `corners`.
 
-    Returns counts: [v lines, vt lines, vn lines, faces, bytes of v, of vt, of vn, status],
-    status 0 when the file is plain, 1 when the caller must fall back.
+    `heads` are where each kind's region of `numbers` starts. Returns counts: [v lines, vt
+    lines, vn lines, faces, bytes of v, of vt, of vn, status], status 0 when the file is plain,
+    1 when the caller must fall back.
     """
     n = data.shape[0]
     counts = np.zeros(8, np.int64)
-    # Three regions of `numbers`, one per kind, each as large as the file.
-    heads = np.array([0, n, 2 * n], np.int64)
     i = 0
     while i < n:
         while i < n and _is_space(data[i]):
@@ -164,16 +190,21 @@ def read_plain_obj(
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64] | None, NDArray[np.float64] | None] | None:
     """(positions, faces, uvs or None, normals or None), or None when trimesh must read the file."""
     buffer = np.frombuffer(data, dtype=np.uint8)
-    n = buffer.shape[0]
-    numbers = np.zeros(3 * n + 1, np.uint8)
-    corners = np.zeros(max(9, (n // 2) * 9 // 3 + 9), np.int64)
-    counts = _scan(buffer, numbers, corners)
+    # A first pass sizes the buffers, so memory follows the file's content, not a worst case.
+    face_lines, v_bytes, vt_bytes, vn_bytes = (int(x) for x in _sizes(buffer))
+    heads = np.array([0, v_bytes, v_bytes + vt_bytes], np.int64)
+    numbers = np.zeros(v_bytes + vt_bytes + vn_bytes + 1, np.uint8)
+    corners = np.zeros(9 * face_lines + 9, np.int64)
+    try:
+        counts = _scan(buffer, numbers, heads, corners)
+    except IndexError:  # a line the two passes read differently: let trimesh read the file
+        return None
     if counts[7]:
         return None
     nv, nt, nn, nf = (int(c) for c in counts[:4])
     v = _floats(numbers[: counts[4]], nv, 3)
-    vt = _floats(numbers[n : n + counts[5]], nt, 2)
-    vn = _floats(numbers[2 * n : 2 * n + counts[6]], nn, 3)
+    vt = _floats(numbers[heads[1] : heads[1] + counts[5]], nt, 2)
+    vn = _floats(numbers[heads[2] : heads[2] + counts[6]], nn, 3)
     if v is None or vt is None or vn is None or nf == 0:
         return None
     corner = corners[: nf * 9].reshape(nf * 3, 3)

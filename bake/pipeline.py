@@ -270,6 +270,8 @@ def _bake_and_write(
             "vertices": low.vertex_count,
             "atlas_coverage": round(float(maps.in_atlas.mean()), 6),
             "overlapping_samples": samples.overlapping,
+            # Texels exist only inside [0, 1]^2: a face outside it gets no map.
+            "faces_outside_unit_square": int(_outside_unit_square(low)),
         },
         "rays": {
             "max_front": front,
@@ -297,6 +299,12 @@ def _bake_and_write(
         manifest["seconds"] = dict(clock.seconds)
         write_text(stage / "manifest.json", manifest_text(manifest))
     return BakeResult(out=out, manifest=manifest, maps=maps, low=low)
+
+
+def _outside_unit_square(low: Mesh) -> int:
+    assert low.uvs is not None
+    uv = low.uvs[low.faces]
+    return int(((uv < 0.0) | (uv > 1.0)).any(axis=(1, 2)).sum())
 
 
 def _settings_record(settings: BakeSettings) -> dict[str, Any]:

@@ -175,3 +175,12 @@ def test_the_fast_obj_reader_gives_what_trimesh_gives(tmp_path, text):
     assert np.array_equal(ours.positions[ours.faces], theirs.vertices[theirs.faces])
     if ours.uvs is not None:
         assert np.array_equal(ours.uvs[ours.faces], theirs.visual.uv[theirs.faces])
+
+
+def test_the_fast_obj_reader_takes_indented_lines_crlf_and_comments(tmp_path):
+    # trimesh loses the indented vertex here; the reader keeps every line.
+    path = tmp_path / "m.obj"
+    path.write_bytes(b"  v 0 0 0\n\tv 1 0 0\nv 0 1 0 \r\nv 1 1 0 # corner\n\n   f 1 2 3\r\nf 2 4 3")
+    mesh = load_mesh(path)
+    assert mesh.positions.tolist() == [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]]
+    assert mesh.faces.tolist() == [[0, 1, 2], [1, 3, 2]]
