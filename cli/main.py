@@ -68,6 +68,26 @@ def _angles(text: str) -> tuple[float, float]:
     return az, el
 
 
+def _list(item: Callable[[str], Any]) -> Callable[[str], tuple[Any, ...]]:
+    """An argparse type for a comma-separated list of `item`s."""
+
+    def parse(text: str) -> tuple[Any, ...]:
+        values = tuple(item(part) for part in text.split(",") if part.strip())
+        if not values:
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list, found {text!r}")
+        return values
+
+    return parse
+
+
+def _technique(text: str) -> str:
+    from bake.render import TECHNIQUES
+
+    if text not in TECHNIQUES:
+        raise argparse.ArgumentTypeError(f"expected one of {','.join(TECHNIQUES)}, found {text!r}")
+    return text
+
+
 def _target(parser: argparse.ArgumentParser) -> None:
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--faces", type=_count, help="target face count of the low-poly (default 5000)")
@@ -134,6 +154,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shadows", action="store_true", help="cast shadow rays")
     p.add_argument(
         "--grid", action="store_true", help="one sheet: dense mesh, then every technique (MESH: a bake folder)"
+    )
+
+    p = sub.add_parser("compare", help="bake several simplification levels and report their error")
+    p.add_argument("dense", help="dense mesh")
+    p.add_argument("--out", required=True, help="report folder (report.json, index.html, images, bakes)")
+    levels = p.add_mutually_exclusive_group()
+    levels.add_argument("--faces", type=_list(_count), default=None, help="face counts (default 50000,10000,2000,500)")
+    levels.add_argument("--ratios", type=_list(_ratio), default=None, help="face counts as fractions of the dense mesh")
+    p.add_argument("--size", type=_size, default=2048, help="map side of every level (default 2048)")
+    p.add_argument("--views", type=_threads, default=3, help="views around the mesh (default 3)")
+    p.add_argument("--render-size", type=_size, default=384, help="render side in pixels (default 384)")
+    p.add_argument(
+        "--techniques",
+        type=_list(_technique),
+        default=("vertex", "normal_ts"),
+        help="techniques to render (default vertex,normal_ts)",
     )
     return parser
 
@@ -209,6 +245,33 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif args.command == "unwrap":
             info = unwrap_file(args.low, args.output, size_px=args.size, padding_px=args.padding)
             print(f"{args.output}: {info['faces']:,} faces, {info['charts']} charts")
+        elif args.command == "compare":
+            from bake.io import load_mesh
+            from bake.levels import CompareSettings, compare_levels
+
+            if args.ratios is not None:
+                count = load_mesh(args.dense).face_count
+                faces = tuple(max(4, round(count * r)) for r in args.ratios)
+            else:
+                faces = args.faces or CompareSettings().faces
+            summary = compare_levels(
+                args.dense,
+                args.out,
+                CompareSettings(
+                    faces=faces,
+                    size_px=args.size,
+                    render_px=args.render_size,
+                    views=args.views,
+                    techniques=args.techniques,
+                ),
+            )
+            for level in summary["levels"]:
+                if level["status"] != "ok":
+                    print(f"  {level['target_faces']:>9,} faces: failed: {level['reason']}")
+                    continue
+                flips = ", ".join(f"{t} {v['flip_mean']:.4f}" for t, v in level["images"].items())
+                print(f"  {level['faces']:>9,} faces: mean FLIP {flips}")
+            print(f"{args.out}: report.json, index.html")
         else:
             from bake.pipeline import render_file
 

@@ -1,0 +1,289 @@
+"""Comparison across simplification levels, as in Cohen, Olano and Manocha (1998).
+
+Input: a dense mesh and the face counts of the levels. Output, in one folder: each level's bake
+(`level-<faces>/`, a full `bake run` folder), renders of the dense mesh and of every level with
+each technique from the same views, FLIP heat maps, plots of error against triangle count,
+`report.json` (every figure, with a schema version) and `index.html` (one self-contained page).
+
+Per level: mean and p99 FLIP and PSNR of each technique against the dense render over the
+mesh's pixels; the angle between the low-poly's own normal and the baked dense normal at each
+texel (what the map restores); two-sided geometric deviation measured along surface normals
+(Hausdorff and RMS, object units and fraction of the dense diagonal); bytes of the vertex and
+index buffers as a GPU holds them and of the maps; bake seconds per stage.
+"""
+
+import html
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bake.compare import flip_map, image_error
+from bake.errors import BakeError
+from bake.io import atomic_path, load_mesh, write_png8_srgb, write_text
+from bake.mesh import Mesh, face_normals, with_smooth_normals
+from bake.raycast import build_scene, cast
+
+__all__ = ["REPORT_SCHEMA", "CompareSettings", "compare_levels", "deviation_along_normals", "gpu_bytes"]
+
+REPORT_SCHEMA = 1
+
+# Surface samples on the dense mesh for its side of the deviation.
+DEVIATION_SAMPLES = 100_000
+
+
+@dataclass(frozen=True, slots=True)
+class CompareSettings:
+    faces: tuple[int, ...] = (50_000, 10_000, 2_000, 500)
+    size_px: int = 2048  # map size of every level
+    render_px: int = 384
+    views: int = 3
+    techniques: tuple[str, ...] = ("vertex", "normal_ts")
+    samples: int = 1  # per texel, for the bakes
+    seed: int = 0
+
+
+def gpu_bytes(vertices: int, faces: int, *, attributes_bytes: int) -> dict[str, int]:
+    """Vertex and index buffer bytes: float32 attributes, 16-bit indices when they fit."""
+    index = 2 if vertices <= 65_536 else 4
+    return {"vertex_buffer": vertices * attributes_bytes, "index_buffer": faces * 3 * index}
+
+
+def deviation_along_normals(dense: Mesh, low: Mesh, heights: NDArray[np.float32], *, seed: int = 0) -> dict[str, float]:
+    """Two-sided deviation: low -> dense from the baked heights, dense -> low by rays from
+    area-weighted samples of the dense surface along its normals (nearest hit either way).
+
+    Distances along normals bound the closest-point distance from above; for a simplification
+    that stays near its source the two agree closely.
+    """
+    rng = np.random.default_rng(seed)
+    area = np.linalg.norm(face_normals(dense.positions, dense.faces), axis=1)
+    face = rng.choice(dense.face_count, size=DEVIATION_SAMPLES, p=area / area.sum())
+    r1, r2 = rng.random(DEVIATION_SAMPLES), rng.random(DEVIATION_SAMPLES)
+    s = np.sqrt(r1)
+    w = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+    corners = dense.positions[dense.faces[face]]
+    points = (corners * w[:, :, None]).sum(axis=1)
+    normals = face_normals(dense.positions, dense.faces)[face]
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    scene = build_scene(low)
+    ahead = cast(scene, points, normals)
+    behind = cast(scene, points, -normals)
+    d_dense = np.minimum(ahead.distance, behind.distance)
+    found = np.isfinite(d_dense)
+    d_low = np.abs(heights.astype(np.float64))
+    diag = float(np.linalg.norm(dense.positions.max(axis=0) - dense.positions.min(axis=0)))
+    both = np.concatenate([d_dense[found], d_low])
+    hausdorff = float(both.max()) if both.size else 0.0
+    rms = float(np.sqrt((both**2).mean())) if both.size else 0.0
+    return {
+        "hausdorff": hausdorff,
+        "rms": rms,
+        "hausdorff_of_diagonal": hausdorff / diag,
+        "rms_of_diagonal": rms / diag,
+        "dense_to_low_max": float(d_dense[found].max()) if found.any() else 0.0,
+        "low_to_dense_max": float(d_low.max()) if d_low.size else 0.0,
+        "dense_samples_without_low_poly": int((~found).sum()),
+    }
+
+
+def _views(count: int) -> list[tuple[float, float]]:
+    return [(30.0 + 360.0 * i / count, 25.0) for i in range(count)]
+
+
+def _heat(error: NDArray[np.float32]) -> NDArray[np.float32]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import colormaps
+
+    return np.asarray(colormaps["magma"](np.clip(error, 0, 1))[..., :3], dtype=np.float32)
+
+
+def compare_levels(
+    dense_path: str | os.PathLike[str], out: str | os.PathLike[str], settings: CompareSettings
+) -> dict[str, Any]:
+    """Bake, render and measure every level; write the report folder; return report.json's content."""
+    from bake.pipeline import BakeSettings, _staging, run
+    from bake.render import frame, light_from, load_relief_maps, render, render_relief
+
+    dense_path, out = Path(dense_path), Path(out)
+    dense = with_smooth_normals(load_mesh(dense_path))
+    lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
+    views = _views(settings.views)
+    report: dict[str, Any] = {
+        "schema": REPORT_SCHEMA,
+        "dense": {
+            "path": str(dense_path),
+            "faces": dense.face_count,
+            "vertices": dense.vertex_count,
+            "gpu_bytes": gpu_bytes(dense.vertex_count, dense.face_count, attributes_bytes=24),
+        },
+        "settings": {**{k: getattr(settings, k) for k in CompareSettings.__slots__}, "views": views},
+        "levels": [],
+    }
+    with _staging(out) as stage:
+        cameras = [frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=settings.render_px) for az, el in views]
+        lights = [[light_from(az + 40.0, el + 25.0)] for az, el in views]
+        references = []
+        for v, (camera, light) in enumerate(zip(cameras, lights, strict=True)):
+            ref = render(dense, camera, light)
+            references.append(ref)
+            write_png8_srgb(stage / f"dense-view{v}.png", ref.rgb)
+        for faces in settings.faces:
+            level: dict[str, Any] = {"target_faces": faces}
+            folder = f"level-{faces}"
+            try:
+                result = run(
+                    dense_path,
+                    stage / folder,
+                    BakeSettings(
+                        faces=faces, size_px=settings.size_px, samples=settings.samples, max_miss_fraction=0.5
+                    ),
+                )
+            except BakeError as exc:
+                level.update(status="failed", reason=str(exc))
+                report["levels"].append(level)
+                continue
+            manifest = result.manifest
+            maps = load_relief_maps(stage / folder)
+            low = maps.low
+            level.update(
+                status="ok",
+                folder=folder,
+                faces=low.face_count,
+                vertices=low.vertex_count,
+                gpu_bytes=gpu_bytes(low.vertex_count, low.face_count, attributes_bytes=48),
+                map_file_bytes={p.name: p.stat().st_size for p in sorted((stage / folder).glob("*.png"))}
+                | {p.name: p.stat().st_size for p in sorted((stage / folder).glob("*.exr"))},
+                map_gpu_bytes_rgba8=settings.size_px**2 * 4 * (len(manifest["settings"]["maps"])),
+                bake_seconds=manifest["seconds"],
+                rays=manifest["rays"],
+            )
+            level["texture_normal_error_deg"] = _texture_normal_error(maps, result)
+            assert maps.height is not None
+            level["deviation"] = deviation_along_normals(
+                dense, low, maps.height[result.maps.covered], seed=settings.seed
+            )
+            errors: dict[str, list[dict[str, float]]] = {t: [] for t in settings.techniques}
+            for v, (camera, light, ref) in enumerate(zip(cameras, lights, references, strict=True)):
+                for technique in settings.techniques:
+                    r = render_relief(maps, technique, camera, light)
+                    mask = ref.mask | r.mask
+                    e = image_error(ref.rgb, r.rgb, mask)
+                    # Identical images have infinite PSNR; JSON has no infinity: 100 dB stands for it.
+                    psnr = min(e.psnr_db, 100.0)
+                    errors[technique].append({"flip_mean": e.flip_mean, "flip_p99": e.flip_p99, "psnr_db": psnr})
+                    write_png8_srgb(stage / f"{folder}-{technique}-view{v}.png", r.rgb)
+                    heat = np.where(mask[..., None], _heat(flip_map(ref.rgb, r.rgb)), 0.0)
+                    write_png8_srgb(stage / f"{folder}-{technique}-view{v}-flip.png", heat)
+            level["images"] = {
+                t: {k: float(np.mean([x[k] for x in errors[t]])) for k in ("flip_mean", "flip_p99", "psnr_db")}
+                | {"per_view": errors[t]}
+                for t in settings.techniques
+            }
+            report["levels"].append(level)
+        _plot(stage / "error.png", report)
+        text = json.dumps(report, indent=2, allow_nan=False) + "\n"
+        write_text(stage / "report.json", text)
+        write_text(stage / "index.html", _page(report))
+    return dict(json.loads(text))  # exactly what report.json holds
+
+
+def _texture_normal_error(maps: Any, result: Any) -> dict[str, float]:
+    """Angle between the low-poly's interpolated normal and the baked dense normal, per texel.
+
+    This is what the normal map restores: zero where the low-poly already had the dense
+    normal, large where detail was simplified away.
+    """
+    from bake.texels import texel_samples
+
+    low = result.low
+    samples = texel_samples(low, size_px=maps.normal_os.shape[0], samples=1)
+    covered = result.maps.covered.reshape(-1)[samples.texel]
+    w = samples.barycentric[covered, :, None]
+    n_low = (low.normals[low.faces[samples.face[covered]]] * w).sum(axis=1)
+    n_map = maps.normal_os.reshape(-1, 3)[samples.texel[covered]].astype(np.float64)
+    cross = np.linalg.norm(np.cross(n_low, n_map), axis=1)
+    angle = np.degrees(np.arctan2(cross, np.einsum("ij,ij->i", n_low, n_map)))
+    return {"p50": float(np.percentile(angle, 50)), "p99": float(np.percentile(angle, 99)), "mean": float(angle.mean())}
+
+
+def _plot(path: Path, report: dict[str, Any]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = [lv for lv in report["levels"] if lv["status"] == "ok"]
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    for technique in report["settings"]["techniques"]:
+        xs = [lv["faces"] for lv in ok]
+        ys = [lv["images"][technique]["flip_mean"] for lv in ok]
+        ax.plot(xs, ys, marker="o", label=technique)
+    ax.set_xscale("log")
+    ax.set_xlabel("triangles")
+    ax.set_ylabel("mean FLIP against the dense mesh")
+    ax.set_title(f"{Path(report['dense']['path']).name}: {report['dense']['faces']:,} triangles")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", metadata={"Software": "bake", "Creation Time": None})
+    plt.close(fig)
+
+
+def _page(report: dict[str, Any]) -> str:
+    e = html.escape
+    views = range(len(report["settings"]["views"]))
+    techniques = report["settings"]["techniques"]
+    rows = []
+    for lv in report["levels"]:
+        if lv["status"] != "ok":
+            rows.append(f"<tr><td>{lv['target_faces']:,}</td><td colspan='8'>failed: {e(lv['reason'])}</td></tr>")
+            continue
+        flips = "".join(f"<td>{lv['images'][t]['flip_mean']:.4f}</td>" for t in techniques)
+        gpu = lv["gpu_bytes"]["vertex_buffer"] + lv["gpu_bytes"]["index_buffer"]
+        maps = sum(lv["map_file_bytes"].values())
+        rows.append(
+            f"<tr><td>{lv['faces']:,}</td>{flips}<td>{lv['texture_normal_error_deg']['p50']:.2f}</td>"
+            f"<td>{lv['deviation']['hausdorff']:.4g} ({100 * lv['deviation']['hausdorff_of_diagonal']:.2f}%)</td>"
+            f"<td>{lv['deviation']['rms']:.4g}</td><td>{gpu / 1e6:.2f}</td><td>{maps / 1e6:.2f}</td>"
+            f"<td>{sum(lv['bake_seconds'].values()):.1f}</td></tr>"
+        )
+    head = "".join(f"<th>mean FLIP {e(t)}</th>" for t in techniques)
+    dense_gpu = report["dense"]["gpu_bytes"]["vertex_buffer"] + report["dense"]["gpu_bytes"]["index_buffer"]
+    figures = []
+    for lv in report["levels"]:
+        if lv["status"] != "ok":
+            continue
+        cells = []
+        for v in views:
+            cells.append(f"<td><img src='dense-view{v}.png' alt='dense view {v}'></td>")
+            for t in techniques:
+                cells.append(
+                    f"<td><img src='{lv['folder']}-{t}-view{v}.png' alt='{e(t)} view {v}'><br>"
+                    f"<img src='{lv['folder']}-{t}-view{v}-flip.png' alt='FLIP {e(t)} view {v}'></td>"
+                )
+        figures.append(f"<h3>{lv['faces']:,} triangles</h3><table class='imgs'><tr>{''.join(cells)}</tr></table>")
+    name = e(Path(report["dense"]["path"]).name)
+    return f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>bake compare: {name}</title>
+<style>body{{font-family:sans-serif;margin:2em}} table{{border-collapse:collapse}}
+td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}} .imgs td{{border:none}}
+img{{width:192px}}</style></head><body>
+<h1>{name}: {report["dense"]["faces"]:,} triangles, {dense_gpu / 1e6:.2f} MB of GPU buffers</h1>
+<p>Each level is simplified, unwrapped and baked; the renders use the same camera and light as the
+dense mesh's. Mean FLIP is over the mesh's pixels (0 identical, 1 as different as can be).
+Deviation is measured along surface normals, both ways.</p>
+<table><tr><th>triangles</th>{head}<th>texture normal error p50 (deg)</th><th>Hausdorff</th><th>RMS</th>
+<th>GPU buffers (MB)</th><th>map files (MB)</th><th>bake (s)</th></tr>
+{"".join(rows)}</table>
+<h2>Error against triangle count</h2><img src="error.png" alt="error plot" style="width:600px">
+<h2>Renders: dense, then each technique with its FLIP heat map</h2>
+{"".join(figures)}
+</body></html>
+"""

@@ -1,0 +1,80 @@
+"""bake compare: the report's figures against separately computed ones, and failures per level."""
+
+import json
+
+import numpy as np
+import pytest
+
+from bake.compare import image_error
+from bake.io import load_mesh, write_obj
+from bake.levels import CompareSettings, compare_levels, gpu_bytes
+from bake.render import frame, light_from, load_relief_maps, render, render_relief
+from cli.main import main
+from fixtures import shapes
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("compare")
+    dense = folder / "torus.obj"
+    write_obj(dense, shapes.bumpy_torus(faces=20_000))
+    out = folder / "report"
+    settings = CompareSettings(faces=(2000, 400), size_px=256, render_px=96, views=2)
+    return dense, out, compare_levels(dense, out, settings)
+
+
+def test_report_files_and_schema(report):
+    _, out, data = report
+    assert json.loads((out / "report.json").read_text()) == data
+    assert data["schema"] == 1 and [lv["status"] for lv in data["levels"]] == ["ok", "ok"]
+    page = (out / "index.html").read_text()
+    for name in ["error.png", "dense-view0.png", "level-400-normal_ts-view1-flip.png"]:
+        assert (out / name).is_file() and name in page
+    assert not list(out.parent.glob(".*partial*"))
+
+
+def test_report_figures_match_a_separate_computation(report):
+    dense_path, out, data = report
+    dense = load_mesh(dense_path)
+    level = data["levels"][1]
+    maps = load_relief_maps(out / level["folder"])
+    assert level["faces"] == maps.low.face_count <= 400
+    assert level["gpu_bytes"] == gpu_bytes(maps.low.vertex_count, maps.low.face_count, attributes_bytes=48)
+    assert level["gpu_bytes"]["index_buffer"] == maps.low.face_count * 3 * 2  # 16-bit indices
+    az, el = data["settings"]["views"][1]
+    camera = frame(dense.positions.min(0), dense.positions.max(0), azimuth_deg=az, elevation_deg=el, size_px=96)
+    lights = [light_from(az + 40.0, el + 25.0)]
+    ref = render(dense, camera, lights)
+    r = render_relief(maps, "normal_ts", camera, lights)
+    again = image_error(ref.rgb, r.rgb, ref.mask | r.mask)
+    assert level["images"]["normal_ts"]["per_view"][1]["flip_mean"] == pytest.approx(again.flip_mean, abs=1e-12)
+    # Coarser levels deviate more and their normal maps restore more.
+    fine, coarse = data["levels"]
+    assert coarse["deviation"]["hausdorff"] > fine["deviation"]["hausdorff"] > 0
+    assert coarse["texture_normal_error_deg"]["p50"] > fine["texture_normal_error_deg"]["p50"]
+    assert np.isfinite(coarse["images"]["vertex"]["psnr_db"])
+
+
+def test_a_level_that_fails_is_reported_with_its_reason(tmp_path, capsys):
+    dense = tmp_path / "torus.obj"
+    write_obj(dense, shapes.bumpy_torus(faces=4000))
+    # 16 px maps cannot hold the charts of 2,000 faces with an 8 px gutter; 20 faces can.
+    args = [
+        "compare",
+        str(dense),
+        "--out",
+        str(tmp_path / "r"),
+        "--faces",
+        "2000,20",
+        "--size",
+        "16",
+        "--views",
+        "1",
+        "--render-size",
+        "32",
+    ]
+    assert main(args) == 0
+    data = json.loads((tmp_path / "r" / "report.json").read_text())
+    failed = data["levels"][0]
+    assert failed["status"] == "failed" and "atlas does not fit" in failed["reason"]
+    assert "failed" in capsys.readouterr().out
