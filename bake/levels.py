@@ -274,7 +274,14 @@ def _page(report: dict[str, Any]) -> str:
 <html lang="en"><head><meta charset="utf-8"><title>bake compare: {name}</title>
 <style>body{{font-family:sans-serif;margin:2em}} table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}} .imgs td{{border:none}}
-img{{width:192px}}</style></head><body>
+img{{width:192px}}</style>
+<script>
+// Marks the page once loaded: data-images is "ok" when every image decoded (checked by the tests).
+window.addEventListener("load", () => {{
+  const all = [...document.images];
+  document.body.dataset.images = all.every((i) => i.complete && i.naturalWidth > 0) ? "ok" : "broken";
+}});
+</script></head><body>
 <h1>{name}: {report["dense"]["faces"]:,} triangles, {dense_gpu / 1e6:.2f} MB of GPU buffers</h1>
 <p>Each level is simplified, unwrapped and baked; the renders use the same camera and light as the
 dense mesh's. Mean FLIP is over the mesh's pixels (0 identical, 1 as different as can be).

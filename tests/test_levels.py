@@ -78,3 +78,39 @@ def test_a_level_that_fails_is_reported_with_its_reason(tmp_path, capsys):
     failed = data["levels"][0]
     assert failed["status"] == "failed" and "atlas does not fit" in failed["reason"]
     assert "failed" in capsys.readouterr().out
+
+
+def test_the_page_loads_every_image_in_a_real_browser(report, tmp_path):
+    import shutil
+    import subprocess
+
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        pytest.skip("Debian's chromium is not installed (apt-get install chromium)")
+    _, out, _ = report
+    flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={tmp_path / 'profile'}",
+        "--virtual-time-budget=10000",
+    ]
+    page = (out / "index.html").as_uri()
+    dom = subprocess.run([browser, *flags, "--dump-dom", page], capture_output=True, text=True, timeout=120).stdout
+    assert 'data-images="ok"' in dom, dom[:500]
+    shot = tmp_path / "page.png"
+    subprocess.run(
+        [browser, *flags, "--window-size=1200,1600", f"--screenshot={shot}", page],
+        capture_output=True,
+        timeout=120,
+        check=True,
+    )
+    from bake.io import read_image
+
+    pixels = read_image(shot)
+    assert pixels.shape[:2] == (1600, 1200) and (pixels < 0.5).mean() > 0.05  # text, tables and renders drawn
