@@ -294,3 +294,110 @@ Deviation is measured along surface normals, both ways.</p>
 {"".join(figures)}
 </body></html>
 """
+
+
+@dataclass(frozen=True, slots=True)
+class SearchResult:
+    faces: int  # the fewest faces found within the bounds
+    flip_mean: float  # what that count reached
+    deviation: float  # largest |height| of its bake, object units
+    tried: list[dict[str, float]]  # every count evaluated, in order
+
+
+def level_error(
+    dense_path: Path, faces: int, folder: Path, settings: Any, *, views: int = 3, render_px: int = 256
+) -> dict[str, float]:
+    """Bake `faces` into `folder` with `settings` (a BakeSettings) and measure it.
+
+    Returns the normal-mapped render's mean FLIP against the dense mesh (mean over `views`) and
+    the largest distance between the two surfaces along the low-poly normals (the bake's heights).
+    """
+    from dataclasses import replace
+
+    from bake.pipeline import run
+    from bake.render import frame, light_from, load_relief_maps, render, render_relief
+
+    result = run(dense_path, folder, replace(settings, faces=faces, ratio=None))
+    maps = load_relief_maps(folder)
+    dense = _dense_cache(dense_path)
+    lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
+    flips = []
+    for az, el in _views(views):
+        camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=render_px)
+        lights = [light_from(az + 40.0, el + 25.0)]
+        ref = render(dense, camera, lights)
+        r = render_relief(maps, "normal_ts", camera, lights)
+        flips.append(image_error(ref.rgb, r.rgb, ref.mask | r.mask).flip_mean)
+    covered = result.maps.covered
+    assert maps.height is not None
+    deviation = float(np.abs(maps.height[covered]).max()) if covered.any() else 0.0
+    return {"faces": float(result.low.face_count), "flip_mean": float(np.mean(flips)), "deviation": deviation}
+
+
+_DENSE: dict[str, Mesh] = {}
+
+
+def _dense_cache(path: Path) -> Mesh:
+    key = str(Path(path).resolve())
+    if key not in _DENSE:
+        _DENSE.clear()
+        _DENSE[key] = with_smooth_normals(load_mesh(path))
+    return _DENSE[key]
+
+
+# The search stops once the bracket's two ends are within this factor of each other.
+SEARCH_RESOLUTION = 1.05
+
+
+def search_faces(
+    dense_path: str | os.PathLike[str],
+    workdir: Path,
+    settings: Any,
+    *,
+    max_flip: float | None,
+    max_deviation: float | None,
+    smallest: int = 16,
+) -> SearchResult:
+    """The fewest faces whose bake meets `max_flip` (mean FLIP of the normal-mapped render) and
+    `max_deviation` (object units), by bisection on a log scale of face counts.
+
+    Error falls with the face count but not strictly, so the answer is the smallest passing
+    count of the bracket, found to within SEARCH_RESOLUTION; every count tried is returned.
+    """
+    dense_path = Path(dense_path)
+    total = _dense_cache(dense_path).face_count
+    tried: list[dict[str, float]] = []
+
+    def passes(faces: int) -> bool:
+        try:
+            figures = level_error(dense_path, faces, workdir / f"candidate-{faces}", settings)
+        except BakeError as exc:  # too coarse to bake at all (rays miss, atlas overflows)
+            tried.append({"target_faces": float(faces), "passes": 0.0, "reason": str(exc)})  # type: ignore[dict-item]
+            return False
+        ok = (max_flip is None or figures["flip_mean"] <= max_flip) and (
+            max_deviation is None or figures["deviation"] <= max_deviation
+        )
+        tried.append({**figures, "target_faces": float(faces), "passes": float(ok)})
+        return ok
+
+    # The full mesh is taken to pass until the bracket closes on it: baking it is the slowest try.
+    low, high = min(smallest, total), total
+    if passes(low):
+        high = low
+    while high > low * SEARCH_RESOLUTION and high - low > 1:
+        middle = int(round(np.sqrt(low * high)))
+        if middle in (low, high):
+            break
+        if passes(middle):
+            high = middle
+        else:
+            low = middle
+    if not any(int(t["target_faces"]) == high for t in tried) and not passes(high):
+        best = tried[-1]
+        flip, deviation = best.get("flip_mean", float("nan")), best.get("deviation", float("nan"))
+        raise BakeError(
+            f"{dense_path}: even all {total:,} faces miss --max-flip/--max-deviation "
+            f"(mean FLIP {flip:.4f}, deviation {deviation:.4g})"
+        )
+    chosen = next(t for t in tried if int(t["target_faces"]) == high)
+    return SearchResult(high, chosen["flip_mean"], chosen["deviation"], tried)

@@ -122,6 +122,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dense", help="dense mesh (OBJ, PLY, STL, OFF, GLB, glTF)")
     _target(p)
     _map_options(p)
+    p.add_argument(
+        "--max-flip",
+        type=_fraction,
+        default=None,
+        help="choose the fewest faces whose normal-mapped render stays within this mean FLIP",
+    )
+    p.add_argument(
+        "--max-deviation",
+        type=_distance,
+        default=None,
+        help="and whose surface stays within this distance of the dense one (object units)",
+    )
 
     p = sub.add_parser("maps", help="bake a dense mesh onto an existing low-poly")
     p.add_argument("dense", help="dense mesh")
@@ -228,6 +240,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command in ("run", "maps"):
             settings = _settings(args)
             report = _Reporter(args.quiet)
+            if args.command == "run" and (args.max_flip is not None or args.max_deviation is not None):
+                if args.faces is not None or args.ratio is not None:
+                    parser.error("--max-flip/--max-deviation choose the face count: drop --faces/--ratio")
+                from bake.pipeline import run_within
+
+                m = run_within(args.dense, args.out, settings, max_flip=args.max_flip, max_deviation=args.max_deviation)
+                if not args.quiet:
+                    search = m["search"]
+                    print(
+                        f"{args.out}: {search['chosen_faces']:,} faces, mean FLIP {search['reached_flip_mean']:.4f}, "
+                        f"deviation {search['reached_deviation']:.4g} ({len(search['tried'])} counts tried)"
+                    )
+                return 0
             if args.command == "run":
                 result = run(args.dense, args.out, settings, progress=report)
             else:
