@@ -393,3 +393,141 @@ def chessboard_rings(filled: NDArray[np.bool_], rings: int) -> tuple[NDArray[np.
                 indices[fill[k - 1]] = y * w + x
                 fill[k - 1] += 1
     return indices, starts
+
+
+@numba.njit(nogil=True, cache=True)
+def _closest_on_triangle(px: float, py: float, pz: float, tri: NDArray[np.float64]) -> float:
+    """Squared distance from p to the triangle (Ericson, Real-Time Collision Detection, 5.1.5)."""
+    ax, ay, az = tri[0, 0], tri[0, 1], tri[0, 2]
+    abx, aby, abz = tri[1, 0] - ax, tri[1, 1] - ay, tri[1, 2] - az
+    acx, acy, acz = tri[2, 0] - ax, tri[2, 1] - ay, tri[2, 2] - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        qx, qy, qz = ax, ay, az
+    else:
+        bpx, bpy, bpz = px - tri[1, 0], py - tri[1, 1], pz - tri[1, 2]
+        d3 = abx * bpx + aby * bpy + abz * bpz
+        d4 = acx * bpx + acy * bpy + acz * bpz
+        cpx, cpy, cpz = px - tri[2, 0], py - tri[2, 1], pz - tri[2, 2]
+        d5 = abx * cpx + aby * cpy + abz * cpz
+        d6 = acx * cpx + acy * cpy + acz * cpz
+        vc = d1 * d4 - d3 * d2
+        vb = d5 * d2 - d1 * d6
+        va = d3 * d6 - d5 * d4
+        if d3 >= 0.0 and d4 <= d3:
+            qx, qy, qz = tri[1, 0], tri[1, 1], tri[1, 2]
+        elif d6 >= 0.0 and d5 <= d6:
+            qx, qy, qz = tri[2, 0], tri[2, 1], tri[2, 2]
+        elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+            v = d1 / (d1 - d3)
+            qx, qy, qz = ax + v * abx, ay + v * aby, az + v * abz
+        elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+            w = d2 / (d2 - d6)
+            qx, qy, qz = ax + w * acx, ay + w * acy, az + w * acz
+        elif va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+            w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            qx = tri[1, 0] + w * (tri[2, 0] - tri[1, 0])
+            qy = tri[1, 1] + w * (tri[2, 1] - tri[1, 1])
+            qz = tri[1, 2] + w * (tri[2, 2] - tri[1, 2])
+        else:
+            denom = va + vb + vc
+            if denom == 0.0:  # a degenerate triangle: its first vertex stands for it
+                qx, qy, qz = ax, ay, az
+            else:
+                v, w = vb / denom, vc / denom
+                qx, qy, qz = ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
+    return (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2
+
+
+@numba.njit(nogil=True, cache=True)
+def closest_distances(
+    points: NDArray[np.float64],
+    triangles: NDArray[np.float64],
+    lo: NDArray[np.float64],
+    cell: float,
+    dims: NDArray[np.int64],
+    start: NDArray[np.int64],
+    items: NDArray[np.int64],
+) -> NDArray[np.float64]:
+    """Distance from each point to the nearest triangle, through a uniform grid of cells.
+
+    Rings of cells are searched outward from the point's cell; after ring r every unseen
+    triangle lies at least r * cell away, so the search stops once that exceeds the best found.
+    The grid must cover the points as well as the triangles.
+    """
+    out = np.zeros(points.shape[0], np.float64)
+    seen = np.full(triangles.shape[0], -1, np.int64)
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    for i in range(points.shape[0]):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        cx = min(max(int((px - lo[0]) / cell), 0), nx - 1)
+        cy = min(max(int((py - lo[1]) / cell), 0), ny - 1)
+        cz = min(max(int((pz - lo[2]) / cell), 0), nz - 1)
+        best = np.inf
+        r = 0
+        while True:
+            for x in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
+                for y in range(max(cy - r, 0), min(cy + r, ny - 1) + 1):
+                    for z in range(max(cz - r, 0), min(cz + r, nz - 1) + 1):
+                        if max(abs(x - cx), abs(y - cy), abs(z - cz)) != r:
+                            continue  # inner cells were searched by earlier rings
+                        c = (x * ny + y) * nz + z
+                        for k in range(start[c], start[c + 1]):
+                            t = items[k]
+                            if seen[t] == i:
+                                continue
+                            seen[t] = i
+                            d = _closest_on_triangle(px, py, pz, triangles[t])
+                            if d < best:
+                                best = d
+            if best < np.inf and (r * cell) ** 2 >= best:
+                break
+            if r > nx + ny + nz:
+                break
+            r += 1
+        out[i] = math.sqrt(best)
+    return out
+
+
+@numba.njit(nogil=True, cache=True)
+def _cell_range(
+    triangles: NDArray[np.float64], t: int, lo: NDArray[np.float64], cell: float, dims: NDArray[np.int64]
+) -> tuple[int, int, int, int, int, int]:
+    i0 = np.zeros(3, np.int64)
+    i1 = np.zeros(3, np.int64)
+    for a in range(3):
+        lo_t = min(triangles[t, 0, a], triangles[t, 1, a], triangles[t, 2, a])
+        hi_t = max(triangles[t, 0, a], triangles[t, 1, a], triangles[t, 2, a])
+        i0[a] = min(max(int((lo_t - lo[a]) / cell), 0), dims[a] - 1)
+        i1[a] = min(max(int((hi_t - lo[a]) / cell), 0), dims[a] - 1)
+    return i0[0], i1[0], i0[1], i1[1], i0[2], i1[2]
+
+
+@numba.njit(nogil=True, cache=True)
+def bin_triangles(
+    triangles: NDArray[np.float64], lo: NDArray[np.float64], cell: float, dims: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """CSR lists of the triangles whose bounding box overlaps each grid cell: (start, items)."""
+    ny, nz = dims[1], dims[2]
+    start = np.zeros(dims[0] * ny * nz + 1, np.int64)
+    for t in range(triangles.shape[0]):
+        x0, x1, y0, y1, z0, z1 = _cell_range(triangles, t, lo, cell, dims)
+        for x in range(x0, x1 + 1):
+            for y in range(y0, y1 + 1):
+                for z in range(z0, z1 + 1):
+                    start[(x * ny + y) * nz + z + 1] += 1
+    for c in range(1, start.shape[0]):
+        start[c] += start[c - 1]
+    items = np.zeros(start[-1], np.int64)
+    fill = start.copy()
+    for t in range(triangles.shape[0]):
+        x0, x1, y0, y1, z0, z1 = _cell_range(triangles, t, lo, cell, dims)
+        for x in range(x0, x1 + 1):
+            for y in range(y0, y1 + 1):
+                for z in range(z0, z1 + 1):
+                    c = (x * ny + y) * nz + z
+                    items[fill[c]] = t
+                    fill[c] += 1
+    return start, items

@@ -7,8 +7,8 @@ each technique from the same views, FLIP heat maps, plots of error against trian
 
 Per level: mean and p99 FLIP and PSNR of each technique against the dense render over the
 mesh's pixels; the angle between the low-poly's own normal and the baked dense normal at each
-texel (what the map restores); two-sided geometric deviation measured along surface normals
-(Hausdorff and RMS, object units and fraction of the dense diagonal); bytes of the vertex and
+texel (what the map restores); two-sided geometric deviation from surface samples and exact
+point-to-surface distances (Hausdorff and RMS, object units and fraction of the dense diagonal); bytes of the vertex and
 index buffers as a GPU holds them and of the maps; bake seconds per stage.
 """
 
@@ -26,9 +26,17 @@ from bake.compare import flip_map, image_error
 from bake.errors import BakeError
 from bake.io import atomic_path, load_mesh, write_png8_srgb, write_text
 from bake.mesh import Mesh, face_normals, with_smooth_normals
-from bake.raycast import build_scene, cast
 
-__all__ = ["REPORT_SCHEMA", "CompareSettings", "compare_levels", "deviation_along_normals", "gpu_bytes"]
+__all__ = [
+    "REPORT_SCHEMA",
+    "CompareSettings",
+    "compare_levels",
+    "deviation",
+    "closest_distances",
+    "gpu_bytes",
+    "search_faces",
+    "level_error",
+]
 
 REPORT_SCHEMA = 1
 
@@ -53,41 +61,33 @@ def gpu_bytes(vertices: int, faces: int, *, attributes_bytes: int) -> dict[str, 
     return {"vertex_buffer": vertices * attributes_bytes, "index_buffer": faces * 3 * index}
 
 
-def deviation_along_normals(dense: Mesh, low: Mesh, heights: NDArray[np.float32], *, seed: int = 0) -> dict[str, float]:
-    """Two-sided deviation: low -> dense from the baked heights, dense -> low by rays from
-    area-weighted samples of the dense surface along its normals (nearest hit either way).
-
-    Distances along normals bound the closest-point distance from above; for a simplification
-    that stays near its source the two agree closely.
-    """
-    rng = np.random.default_rng(seed)
-    area = np.linalg.norm(face_normals(dense.positions, dense.faces), axis=1)
-    face = rng.choice(dense.face_count, size=DEVIATION_SAMPLES, p=area / area.sum())
-    r1, r2 = rng.random(DEVIATION_SAMPLES), rng.random(DEVIATION_SAMPLES)
+def surface_samples(mesh: Mesh, count: int, rng: np.random.Generator) -> NDArray[np.float64]:
+    """(count, 3) points spread uniformly over the surface (area-weighted faces, uniform inside)."""
+    area = np.linalg.norm(face_normals(mesh.positions, mesh.faces), axis=1)
+    face = rng.choice(mesh.face_count, size=count, p=area / area.sum())
+    r1, r2 = rng.random(count), rng.random(count)
     s = np.sqrt(r1)
     w = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
-    corners = dense.positions[dense.faces[face]]
-    points = (corners * w[:, :, None]).sum(axis=1)
-    normals = face_normals(dense.positions, dense.faces)[face]
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    scene = build_scene(low)
-    ahead = cast(scene, points, normals)
-    behind = cast(scene, points, -normals)
-    d_dense = np.minimum(ahead.distance, behind.distance)
-    found = np.isfinite(d_dense)
-    d_low = np.abs(heights.astype(np.float64))
+    return np.asarray((mesh.positions[mesh.faces[face]] * w[:, :, None]).sum(axis=1))
+
+
+def deviation(dense: Mesh, low: Mesh, *, samples: int = DEVIATION_SAMPLES, seed: int = 0) -> dict[str, float]:
+    """Two-sided geometric deviation from surface samples: each side's samples' exact distances
+    to the other surface; Hausdorff is the largest, RMS over both sides' samples."""
+    rng = np.random.default_rng(seed)
+    to_low = closest_distances(surface_samples(dense, samples, rng), low)
+    to_dense = closest_distances(surface_samples(low, samples, rng), dense)
     diag = float(np.linalg.norm(dense.positions.max(axis=0) - dense.positions.min(axis=0)))
-    both = np.concatenate([d_dense[found], d_low])
-    hausdorff = float(both.max()) if both.size else 0.0
-    rms = float(np.sqrt((both**2).mean())) if both.size else 0.0
+    both = np.concatenate([to_low, to_dense])
+    hausdorff, rms = float(both.max()), float(np.sqrt((both**2).mean()))
     return {
         "hausdorff": hausdorff,
         "rms": rms,
         "hausdorff_of_diagonal": hausdorff / diag,
         "rms_of_diagonal": rms / diag,
-        "dense_to_low_max": float(d_dense[found].max()) if found.any() else 0.0,
-        "low_to_dense_max": float(d_low.max()) if d_low.size else 0.0,
-        "dense_samples_without_low_poly": int((~found).sum()),
+        "dense_to_low_max": float(to_low.max()),
+        "low_to_dense_max": float(to_dense.max()),
+        "samples_per_side": samples,
     }
 
 
@@ -165,10 +165,7 @@ def compare_levels(
                 rays=manifest["rays"],
             )
             level["texture_normal_error_deg"] = _texture_normal_error(maps, result)
-            assert maps.height is not None
-            level["deviation"] = deviation_along_normals(
-                dense, low, maps.height[result.maps.covered], seed=settings.seed
-            )
+            level["deviation"] = deviation(dense, low, seed=settings.seed)
             errors: dict[str, list[dict[str, float]]] = {t: [] for t in settings.techniques}
             for v, (camera, light, ref) in enumerate(zip(cameras, lights, references, strict=True)):
                 for technique in settings.techniques:
@@ -285,7 +282,7 @@ window.addEventListener("load", () => {{
 <h1>{name}: {report["dense"]["faces"]:,} triangles, {dense_gpu / 1e6:.2f} MB of GPU buffers</h1>
 <p>Each level is simplified, unwrapped and baked; the renders use the same camera and light as the
 dense mesh's. Mean FLIP is over the mesh's pixels (0 identical, 1 as different as can be).
-Deviation is measured along surface normals, both ways.</p>
+Deviation: exact distances from 100,000 surface samples of each mesh to the other.</p>
 <table><tr><th>triangles</th>{head}<th>texture normal error p50 (deg)</th><th>Hausdorff</th><th>RMS</th>
 <th>GPU buffers (MB)</th><th>map files (MB)</th><th>bake (s)</th></tr>
 {"".join(rows)}</table>
@@ -401,3 +398,20 @@ def search_faces(
         )
     chosen = next(t for t in tried if int(t["target_faces"]) == high)
     return SearchResult(high, chosen["flip_mean"], chosen["deviation"], tried)
+
+
+def closest_distances(points: NDArray[np.float64], mesh: Mesh) -> NDArray[np.float64]:
+    """(P,) exact distance from each point to the nearest point of `mesh`'s surface."""
+    from bake import _kernels
+
+    triangles = np.ascontiguousarray(mesh.positions[mesh.faces], dtype=np.float64)
+    lo = np.minimum(triangles.reshape(-1, 3).min(axis=0), points.min(axis=0))
+    hi = np.maximum(triangles.reshape(-1, 3).max(axis=0), points.max(axis=0))
+    extent = np.maximum(hi - lo, 1e-12)
+    # About two triangles' worth of cells per triangle, at most 2^21 cells.
+    cells = min(max(2 * mesh.face_count, 1), 1 << 21)
+    cell = float((np.prod(extent) / cells) ** (1 / 3))
+    cell = max(cell, float(extent.max()) / 256)
+    dims = np.maximum(np.ceil(extent / cell).astype(np.int64), 1)
+    start, items = _kernels.bin_triangles(triangles, lo, cell, dims)
+    return _kernels.closest_distances(np.ascontiguousarray(points, np.float64), triangles, lo, cell, dims, start, items)

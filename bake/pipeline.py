@@ -134,7 +134,15 @@ def _staging(out: Path) -> Iterator[Path]:
         # The manifest goes last: a reader that finds it finds the files it lists.
         names.sort(key=lambda n: n == "manifest.json")
         for name in names:
-            os.replace(stage / name, out / name)
+            target = out / name
+            if (stage / name).is_dir() and target.is_dir():
+                # A folder cannot be replaced by rename: move the old one aside first.
+                old = Path(tempfile.mkdtemp(prefix=f".{name}.", suffix=".old", dir=out))
+                os.replace(target, old / name)
+                os.replace(stage / name, target)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(stage / name, target)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
 

@@ -152,3 +152,20 @@ def test_max_flip_picks_within_ten_percent_of_the_smallest_count_of_a_sweep(tmp_
     smallest = min(passing)
     print(f"--max-flip {bound}: chose {chosen} faces; the sweep's smallest passing count is {smallest}")
     assert abs(chosen - smallest) <= 0.1 * smallest
+
+
+def test_closest_distances_match_brute_force_and_deviation_of_offset_planes():
+    from bake import _kernels
+    from bake.levels import closest_distances, deviation
+    from bake.mesh import Mesh
+
+    rng = np.random.default_rng(5)
+    torus = shapes.bumpy_torus(faces=600)
+    points = rng.uniform(-1.6, 1.6, (200, 3))
+    triangles = torus.positions[torus.faces]
+    brute = [min(_kernels._closest_on_triangle(*p, t) for t in triangles) ** 0.5 for p in points]
+    assert np.allclose(closest_distances(points, torus), brute, rtol=0, atol=1e-12)
+    a, b = shapes.plane(cells=3), shapes.plane(cells=5)
+    lifted = Mesh(b.positions + [0.0, 0.0, 0.3], b.faces)
+    d = deviation(a, lifted, samples=2000)
+    assert d["hausdorff"] == pytest.approx(0.3, abs=1e-12) and d["rms"] == pytest.approx(0.3, abs=1e-12)
