@@ -2,12 +2,14 @@
 
 xatlas packs charts in texel units. A fixed `resolution` makes it choose a
 small scale (a 1024 request packs into about 350 x 380 texels) and can give a
-non-square atlas, so the scale is searched instead: the largest texels-per-unit
-whose packed atlas fits `size_px` in both directions. UVs are texel coordinates
-divided by `size_px`, so texels stay square and the gutter between charts is at
-least `padding_px` texels.
+non-square atlas, so instead the charts are packed once at a guessed
+texels-per-unit with gutters PAD_HEADROOM times wider than asked, and the whole
+atlas is then scaled uniformly so its longer side is `size_px`: texels stay
+square, the atlas fills the texture's side, and the gutters stay at least
+`padding_px` texels.
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,8 +20,8 @@ from bake.mesh import Mesh, with_smooth_normals
 
 __all__ = ["Unwrapped", "unwrap", "check_uvs"]
 
-# The search stops once the atlas fills this much of the texture's side.
-FILL_TARGET = 0.97
+# Gutters are packed this much wider than asked, so the atlas can be scaled down to fit.
+PAD_HEADROOM = 1.25
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,33 +76,38 @@ def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4, name: str = "low-po
     )
     # First guess: charts cover about half of the texture.
     tpu = float(np.sqrt(0.5 * size_px * size_px / max(area, 1e-300)))
+    # Pack once with wider gutters, then scale the whole atlas to the texture: the gutters
+    # scale too, and stay at least `padding_px` while the scale is at least 1 / PAD_HEADROOM.
+    # A 50k-face mesh takes about 7 s per xatlas pack, so one pack instead of a search matters.
+    packed_padding = math.ceil(padding_px * PAD_HEADROOM)
     best = None
-    for _ in range(12):
-        atlas, width, height = _pack(mesh, tpu, padding_px)
-        side = max(width, height)
-        if side <= size_px:
-            best = (atlas, width, height)
-            if side >= FILL_TARGET * size_px:
-                break
-        # Chart size grows linearly with texels per unit, the gutters do not.
-        tpu *= min(2.0, (size_px - 0.5) / side) if side > 0 else 2.0
+    for _ in range(8):
+        atlas, width, height = _pack(mesh, tpu, packed_padding)
+        side = max(width, height, 1)
+        scale = size_px / side
+        if scale * packed_padding >= padding_px:
+            best = (atlas, width, height, scale)
+            break
+        # Charts too large for the gutters to survive the shrink: shrink the charts instead.
+        tpu *= scale * PAD_HEADROOM * 0.98
     if best is None:
         raise UVError(
             f"{name}: the atlas does not fit {size_px} px with a {padding_px} px gutter; "
             "use a larger --size or a smaller --padding"
         )
-    atlas, width, height = best
+    atlas, width, height, scale = best
     vmapping, indices, uv = atlas[0]  # type: ignore[index]
     source = np.asarray(vmapping, dtype=np.int64)
     texel = np.asarray(uv, dtype=np.float64) * np.array([width, height], dtype=np.float64)
-    uvs = texel / float(size_px)
+    uvs = texel * (scale / float(size_px))
     out = Mesh(
         positions=mesh.positions[source],
         faces=np.asarray(indices, dtype=np.int64).reshape(-1, 3),
         uvs=uvs,
         normals=None if mesh.normals is None else mesh.normals[source],
     )
-    return Unwrapped(out, source, int(atlas.chart_count), (width, height))  # type: ignore[attr-defined]
+    atlas_px = (min(size_px, round(width * scale)), min(size_px, round(height * scale)))
+    return Unwrapped(out, source, int(atlas.chart_count), atlas_px)  # type: ignore[attr-defined]
 
 
 def check_uvs(mesh: Mesh, name: str) -> Mesh:
