@@ -27,20 +27,27 @@ def _is_space(c: int) -> bool:
 
 
 @numba.njit(cache=True)
+def _next_line(data: NDArray[np.uint8], i: int) -> tuple[int, int, int]:
+    """(start, end, next) of the line at i: leading blanks skipped, end at its newline."""
+    n = data.shape[0]
+    while i < n and _is_space(data[i]):
+        i += 1
+    start = i
+    while i < n and data[i] != _LF:
+        i += 1
+    return start, i, i + 1
+
+
+@numba.njit(cache=True)
 def _sizes(data: NDArray[np.uint8]) -> NDArray[np.int64]:
     """[f lines, bytes of v lines, of vt lines, of vn lines]: what `_scan` needs room for."""
     n = data.shape[0]
     sizes = np.zeros(4, np.int64)
     i = 0
     while i < n:
-        # Skip leading blanks exactly as _scan does, so both classify a line the same way.
-        while i < n and _is_space(data[i]):
-            i += 1
-        start = i
-        while i < n and data[i] != _LF:
-            i += 1
-        length = i - start + 1
-        i += 1
+        # The same line reader as _scan, so both classify every line the same way.
+        start, end, i = _next_line(data, i)
+        length = end - start + 1
         c0 = data[start] if start < n else _LF
         c1 = data[start + 1] if start + 1 < n else _LF
         if c0 == 102:
@@ -65,13 +72,7 @@ def _scan(
     counts = np.zeros(8, np.int64)
     i = 0
     while i < n:
-        while i < n and _is_space(data[i]):
-            i += 1
-        start = i
-        while i < n and data[i] != _LF:
-            i += 1
-        end = i
-        i += 1
+        start, end, i = _next_line(data, i)
         if start >= end or data[start] == _HASH:
             continue
         c0 = data[start]
