@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO := out/demo
 
-.PHONY: help install demo test check fmt bench clean
+.PHONY: help install demo test check fmt bench clean validator
 
 help: ## list the targets
 	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | expand -t 10
@@ -41,6 +41,10 @@ fmt: $(STAMP) ## format the code
 
 bench: $(STAMP) ## timings against Blender's Cycles baker (installs bpy into .venv-blender)
 	$(BIN)/python bench/bench.py
+
+validator: ## install the Khronos glTF-Validator (npm) into .cache/node for the glTF tests
+	mkdir -p .cache/node
+	npm install --silent --no-save --prefix .cache/node gltf-validator@2.0.0-dev.3.10
 
 clean: ## remove outputs and caches (keeps .venv)
 	rm -rf out build .pytest_cache .ruff_cache .mypy_cache

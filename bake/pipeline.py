@@ -327,6 +327,10 @@ def _outputs(settings: BakeSettings, height_range: list[float] | None) -> dict[s
         "low.obj": {"content": "low-poly positions, uvs and the smooth normals the maps were baked with"}
     }
     if "normal_ts" in settings.maps:
+        files["low.glb"] = {
+            "content": "the low-poly as glTF 2.0: POSITION, NORMAL, TEXCOORD_0 (u, 1 - v), TANGENT (the bake's "
+            "MikkTSpace tangents, w = bitangent sign), the normal map embedded as its normalTexture"
+        }
         files["normal_ts.png"] = {
             "map": "normal_ts",
             "encoding": MAP_ENCODINGS["normal_ts"],
@@ -369,6 +373,21 @@ def _pad_and_write(
     with ThreadPoolExecutor(max(1, settings.threads)) as pool:
         for future in [pool.submit(job) for job in jobs]:
             future.result()
+    if maps.normal_ts is not None:
+        # The glTF embeds the normal map as written, so it follows the PNG.
+        from bake.gltf import write_glb
+        from bake.maps import low_poly_tangents
+
+        png = stage / "normal_ts.png"
+        if settings.flip_green:
+            # glTF's normal maps are +Y: embed a copy with green flipped back.
+            png = stage / ".normal_ts_gl.png"
+            opengl = maps.normal_ts.copy()
+            opengl[..., 1] *= -1.0
+            write_png16(png, opengl, scale=0.5, offset=0.5)
+        write_glb(stage / "low.glb", low, low_poly_tangents(low), png.read_bytes())
+        if settings.flip_green:
+            png.unlink()
 
 
 def simplify_file(

@@ -31,7 +31,15 @@ def test_run_writes_every_output_and_a_readable_manifest(torus_obj, tmp_path, ca
     out = tmp_path / "bake"
     assert _run("run", torus_obj, "--faces", "800", *_fast(out)) == 0
     names = {p.name for p in out.iterdir()}
-    assert names == {"low.obj", "normal_ts.png", "normal_os.png", "height.exr", "height.png", "manifest.json"}
+    assert names == {
+        "low.obj",
+        "low.glb",
+        "normal_ts.png",
+        "normal_os.png",
+        "height.exr",
+        "height.png",
+        "manifest.json",
+    }
     m = json.loads((out / "manifest.json").read_text())
     assert (
         m["inputs"]["dense"]["faces"] == shapes.bumpy_torus(faces=20_000).face_count

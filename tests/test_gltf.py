@@ -1,0 +1,160 @@
+"""low.glb: its layout and conventions, and the Khronos glTF-Validator on every GLB written."""
+
+import json
+import shutil
+import struct
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import shared_mesh
+
+from bake.io import load_mesh, write_obj
+from bake.maps import low_poly_tangents
+from bake.tangents import mikktspace
+from cli.main import main
+from fixtures import shapes
+
+VALIDATOR = Path(__file__).resolve().parents[1] / ".cache" / "node" / "node_modules" / "gltf-validator"
+
+
+def read_glb(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """The JSON and the mesh's attributes (and indices) of a GLB written by bake."""
+    data = path.read_bytes()
+    magic, version, length = struct.unpack_from("<III", data, 0)
+    assert (magic, version, length) == (0x46546C67, 2, len(data))
+    json_length, _ = struct.unpack_from("<II", data, 12)
+    doc = json.loads(data[20 : 20 + json_length])
+    binary = data[28 + json_length :]
+    arrays = {}
+    primitive = doc["meshes"][0]["primitives"][0]
+    for name, index in [*primitive["attributes"].items(), ("indices", primitive["indices"])]:
+        acc = doc["accessors"][index]
+        view = doc["bufferViews"][acc["bufferView"]]
+        width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[acc["type"]]
+        dtype = np.float32 if acc["componentType"] == 5126 else np.uint32
+        flat = np.frombuffer(binary, dtype, count=acc["count"] * width, offset=view["byteOffset"])
+        arrays[name] = flat.reshape(acc["count"], width) if width > 1 else flat
+    return doc, arrays
+
+
+@pytest.fixture(scope="module")
+def baked(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("glb")
+    dense = folder / "torus.obj"
+    write_obj(dense, shapes.bumpy_torus(faces=20_000))
+    out = folder / "bake"
+    assert (
+        main(
+            [
+                "run",
+                str(dense),
+                "--out",
+                str(out),
+                "--faces",
+                "800",
+                "--size",
+                "128",
+                "--samples",
+                "1",
+                "--padding",
+                "2",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    return out
+
+
+def test_glb_carries_the_frames_the_maps_were_baked_with(baked):
+    doc, arrays = read_glb(baked / "low.glb")
+    low = load_mesh(baked / "low.obj")
+    t = low_poly_tangents(low)
+    corners = arrays["indices"].reshape(-1, 3)
+    # Every corner keeps its position, glTF-flipped uv, normal, tangent and sign.
+    assert np.array_equal(arrays["POSITION"][corners], low.positions[low.faces].astype(np.float32))
+    uv = low.uvs[low.faces].copy()
+    uv[..., 1] = 1.0 - uv[..., 1]
+    assert np.array_equal(arrays["TEXCOORD_0"][corners], uv.astype(np.float32))
+    assert np.allclose(arrays["TANGENT"][corners][..., :3], t.tangent, atol=1e-6)
+    assert np.array_equal(arrays["TANGENT"][corners][..., 3], t.sign.astype(np.float32))
+    assert doc["materials"][0]["normalTexture"]["index"] == 0
+    image_view = doc["bufferViews"][doc["images"][0]["bufferView"]]
+    assert image_view["byteLength"] == (baked / "normal_ts.png").stat().st_size
+
+
+def test_khronos_mirror_test_tangents_are_mikktspace_on_obj_uvs():
+    # The convention low.glb relies on: glTF TANGENT = MikkTSpace with v flipped back, same sign.
+    path = shared_mesh("NormalTangentMirrorTest.glb")
+    data = path.read_bytes()
+    json_length, _ = struct.unpack_from("<II", data, 12)
+    doc = json.loads(data[20 : 20 + json_length])
+    binary = data[28 + json_length :]
+
+    def accessor(i: int) -> np.ndarray:
+        acc = doc["accessors"][i]
+        view = doc["bufferViews"][acc["bufferView"]]
+        width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[acc["type"]]
+        dtype = {5126: np.float32, 5123: np.uint16, 5125: np.uint32}[acc["componentType"]]
+        offset = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+        flat = np.frombuffer(binary, dtype, count=acc["count"] * width, offset=offset).astype(np.float64)
+        return flat.reshape(acc["count"], width) if width > 1 else flat
+
+    checked = 0
+    for mesh in doc["meshes"]:
+        for primitive in mesh["primitives"]:
+            a = primitive["attributes"]
+            faces = accessor(primitive["indices"]).astype(np.int64).reshape(-1, 3)
+            uv = accessor(a["TEXCOORD_0"])
+            uv[:, 1] = 1.0 - uv[:, 1]
+            ours = mikktspace(accessor(a["POSITION"])[faces], accessor(a["NORMAL"])[faces], uv[faces])
+            theirs = accessor(a["TANGENT"])[faces]
+            assert np.allclose(ours.tangent, theirs[..., :3], atol=1e-4)
+            assert np.array_equal(ours.sign, theirs[..., 3])
+            checked += faces.size
+    assert checked > 10_000
+
+
+def test_every_glb_passes_the_khronos_validator(baked, tmp_path):
+    node = shutil.which("node")
+    if node is None or not VALIDATOR.is_dir():
+        pytest.skip("the glTF-Validator is not installed (make validator: Node.js and npm)")
+    dx = tmp_path / "dx"
+    dense = next(baked.parent.glob("*.obj"))
+    assert (
+        main(
+            [
+                "maps",
+                str(dense),
+                str(baked / "low.obj"),
+                "--out",
+                str(dx),
+                "--size",
+                "128",
+                "--samples",
+                "1",
+                "--flip-green",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    script = (
+        "const v = require(process.argv[1]); const fs = require('fs');"
+        "v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])))"
+        ".then(r => console.log(JSON.stringify(r.issues)))"
+        ".catch(e => { console.error(String(e)); process.exit(2); });"
+    )
+    for glb in (baked / "low.glb", dx / "low.glb"):
+        done = subprocess.run(
+            [node, "-e", script, str(VALIDATOR), str(glb)], capture_output=True, text=True, timeout=120
+        )
+        assert done.returncode == 0, done.stderr
+        issues = json.loads(done.stdout)
+        assert issues["numErrors"] == 0, issues["messages"][:5]
+        print(
+            f"{glb.parent.name}/low.glb: {issues['numErrors']} errors, {issues['numWarnings']} warnings, "
+            f"{issues['numInfos']} infos"
+        )
