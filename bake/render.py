@@ -55,6 +55,7 @@ __all__ = [
     "render_relief",
     "sample_bilinear",
     "displaced_mesh",
+    "with_low",
 ]
 
 TECHNIQUES = ("vertex", "normal_os", "normal_ts", "bump", "parallax", "pom", "displace")
