@@ -168,6 +168,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--grid", action="store_true", help="one sheet: dense mesh, then every technique (MESH: a bake folder)"
     )
 
+    p = sub.add_parser("batch", help="bake many assets in worker processes; resumable")
+    p.add_argument("inputs", nargs="+", help="a CONFIG.toml, or meshes and globs (NAME_high/NAME_low pair up)")
+    p.add_argument("--out", help="output folder (default: the config's `out`)")
+    p.add_argument("--jobs", type=_threads, default=2, help="worker processes (default 2)")
+    p.add_argument("--force", action="store_true", help="rebake assets whose outputs are up to date")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.add_argument("--json", action="store_true", help="print batch.json to stdout")
+
     p = sub.add_parser("compare", help="bake several simplification levels and report their error")
     p.add_argument("dense", help="dense mesh")
     p.add_argument("--out", required=True, help="report folder (report.json, index.html, images, bakes)")
@@ -270,6 +278,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif args.command == "unwrap":
             info = unwrap_file(args.low, args.output, size_px=args.size, padding_px=args.padding)
             print(f"{args.output}: {info['faces']:,} faces, {info['charts']} charts")
+        elif args.command == "batch":
+            return _batch(args, parser)
         elif args.command == "compare":
             from bake.io import load_mesh
             from bake.levels import CompareSettings, compare_levels
@@ -318,6 +328,47 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"bake: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     return 0
+
+
+def _batch(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import json
+    from pathlib import Path
+
+    from bake.batch import discover, load_config, run_batch
+
+    if len(args.inputs) == 1 and args.inputs[0].endswith(".toml"):
+        config = Path(args.inputs[0])
+        jobs = load_config(config)
+        if args.out is None:
+            import tomllib
+
+            try:
+                out = tomllib.loads(config.read_text(encoding="utf-8")).get("out")
+            except (OSError, tomllib.TOMLDecodeError):
+                out = None
+            if out is None:
+                parser.error("batch: give --out or an `out` in the config")
+            args.out = str(config.parent / out)
+    else:
+        if args.out is None:
+            parser.error("batch: --out is required with meshes or globs")
+        jobs = discover(args.inputs)
+    if not jobs:
+        raise BakeError(f"{' '.join(args.inputs)}: no meshes found")
+
+    def report(record: dict, done: int, total: int) -> None:
+        if args.quiet or args.json:
+            return
+        why = f": {record['stage']}: {record['reason']}" if record["status"] == "failed" else ""
+        print(f"[{done}/{total}] {record['name']}: {record['status']} ({record['seconds']:.1f} s){why}", flush=True)
+
+    summary = run_batch(jobs, args.out, workers=args.jobs, force=args.force, report=report)
+    if args.json:
+        print(json.dumps(summary, indent=2, default=list))
+    elif not args.quiet:
+        c = summary["counts"]
+        print(f"{args.out}: {c['ok']} baked, {c['skipped']} up to date, {c['failed']} failed; batch.json")
+    return 1 if summary["counts"]["failed"] else 0
 
 
 def entry() -> None:

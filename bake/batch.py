@@ -1,0 +1,234 @@
+"""Batch baking: many assets, local worker processes, failures isolated, resumable.
+
+Input: meshes named on the command line (paths or globs) or a TOML config; `NAME_high.*` beside
+`NAME_low.*` pairs into one `bake maps` job, any other mesh is a dense-only `bake run` job.
+Output: `OUT/NAME/` per asset (a complete bake folder, written atomically by the pipeline) and
+`OUT/batch.json` listing every asset's status (`ok`, `skipped`, `failed`), figures and outputs.
+
+An asset whose inputs (sha256) and settings match its existing manifest is skipped unless
+`force`. Every output stays inside OUT: an asset name that is not one plain path component, or
+that resolves outside OUT (`..`, absolute paths, links), is refused.
+"""
+
+import glob
+import json
+import os
+import re
+import time
+import tomllib
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from bake.errors import BakeError
+from bake.io import MESH_SUFFIXES, sha256, write_text
+
+__all__ = ["Job", "BATCH_SCHEMA", "discover", "load_config", "run_batch", "safe_output"]
+
+BATCH_SCHEMA = 1
+_PAIR = re.compile(r"^(?P<name>.+)_(?P<role>high|low)$", re.IGNORECASE)
+# Settings a config may set, with their BakeSettings names.
+_KEYS = {
+    "faces": "faces",
+    "ratio": "ratio",
+    "size": "size_px",
+    "samples": "samples",
+    "padding": "padding_px",
+    "maps": "maps",
+    "max_front": "max_front",
+    "max_back": "max_back",
+    "flip_green": "flip_green",
+    "max_miss": "max_miss_fraction",
+    "unwrap": "unwrap",
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Job:
+    name: str
+    dense: str
+    low: str | None = None
+    settings: dict[str, Any] = field(default_factory=dict)  # BakeSettings fields
+
+
+def _mesh_files(patterns: list[str]) -> list[Path]:
+    found: list[Path] = []
+    for pattern in patterns:
+        matches = sorted(glob.glob(pattern)) if any(c in pattern for c in "*?[") else [pattern]
+        found.extend(Path(m) for m in matches)
+    return [p for p in dict.fromkeys(found) if p.suffix.lower() in MESH_SUFFIXES or not p.exists()]
+
+
+def discover(patterns: list[str], defaults: dict[str, Any] | None = None) -> list[Job]:
+    """Jobs for the meshes matching `patterns`: NAME_high with NAME_low pairs, others dense-only."""
+    files = _mesh_files(patterns)
+    pairs: dict[str, dict[str, Path]] = {}
+    single: list[Path] = []
+    for path in files:
+        m = _PAIR.match(path.stem)
+        if m:
+            pairs.setdefault(m["name"], {})[m["role"].lower()] = path
+        else:
+            single.append(path)
+    jobs = []
+    for name, roles in sorted(pairs.items()):
+        if "high" in roles:
+            low = roles.get("low")
+            jobs.append(Job(name, str(roles["high"]), None if low is None else str(low), dict(defaults or {})))
+        else:
+            single.append(roles["low"])
+    jobs.extend(Job(p.stem, str(p), None, dict(defaults or {})) for p in sorted(single))
+    return sorted(jobs, key=lambda j: j.name)
+
+
+def _settings_from(table: dict[str, Any], where: str) -> dict[str, Any]:
+    unknown = sorted(set(table) - set(_KEYS) - {"name", "dense", "low"})
+    if unknown:
+        raise BakeError(f"{where}: unknown settings {', '.join(unknown)} (expected some of {', '.join(_KEYS)})")
+    out = {_KEYS[k]: v for k, v in table.items() if k in _KEYS}
+    if "maps" in out and isinstance(out["maps"], str):
+        out["maps"] = tuple(m.strip() for m in out["maps"].split(","))
+    return out
+
+
+def load_config(path: str | os.PathLike[str]) -> list[Job]:
+    """Jobs from a TOML config: `[defaults]` settings, `[[asset]]` tables (name, dense, low, overrides),
+    and `include = ["glob", ...]` for meshes found by name."""
+    path = Path(path)
+    try:
+        config = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise BakeError(f"{path}: cannot read the config: {exc}") from None
+    base = path.parent
+    defaults = _settings_from(config.get("defaults", {}), f"{path} [defaults]")
+    jobs = discover([str(base / p) for p in config.get("include", [])], defaults)
+    for i, table in enumerate(config.get("asset", [])):
+        where = f"{path} [[asset]] {i + 1}"
+        if "name" not in table or "dense" not in table:
+            raise BakeError(f"{where}: needs a name and a dense mesh")
+        jobs.append(
+            Job(
+                str(table["name"]),
+                str(base / table["dense"]),
+                None if "low" not in table else str(base / table["low"]),
+                {**defaults, **_settings_from(table, where)},
+            )
+        )
+    return sorted(jobs, key=lambda j: j.name)
+
+
+def safe_output(out: Path, name: str) -> Path:
+    """OUT/name, or BakeError if the name could write anywhere else."""
+    if not name or name in (".", "..") or "/" in name or "\\" in name or "\0" in name or name.startswith("."):
+        raise BakeError(f"asset name {name!r}: must be one plain file name (no '/', '..' or leading '.')")
+    target = out / name
+    root = out.resolve()
+    if target.is_symlink() or target.resolve().parent != root:
+        raise BakeError(f"asset name {name!r}: {target} would lie outside {out}")
+    return target
+
+
+def _up_to_date(folder: Path, job: Job, settings_record: dict[str, Any]) -> bool:
+    manifest_path = folder / "manifest.json"
+    if not manifest_path.is_file():
+        return False
+    try:
+        manifest = json.loads(manifest_path.read_text())
+        if manifest["settings"] != settings_record:
+            return False
+        inputs = manifest["inputs"]
+        if inputs["dense"]["sha256"] != sha256(job.dense):
+            return False
+        return job.low is None or inputs.get("low", {}).get("sha256") == sha256(job.low)
+    except (OSError, ValueError, KeyError):
+        return False
+
+
+def _bake_one(job: Job, out: str, force: bool) -> dict[str, Any]:
+    """One asset, in a worker process: its record for batch.json, never an exception."""
+    from bake.pipeline import BakeSettings, _settings_record, bake_onto, run
+
+    start = time.perf_counter()
+    record: dict[str, Any] = {"name": job.name, "dense": job.dense, "low": job.low}
+    stage = {"name": "setup"}
+
+    def progress(name: str, done: int, total: int) -> None:
+        if done == 0:
+            stage["name"] = name
+
+    try:
+        folder = safe_output(Path(out), job.name)
+        settings = replace(BakeSettings(threads=1), **job.settings)
+        settings.check()
+        record["settings"] = _settings_record(settings)
+        if not force and _up_to_date(folder, job, record["settings"]):
+            record.update(status="skipped", reason="inputs and settings match the existing manifest")
+        else:
+            result = (
+                bake_onto(job.dense, job.low, folder, settings, progress=progress)
+                if job.low
+                else run(job.dense, folder, settings, progress=progress)
+            )
+            m = result.manifest
+            record.update(
+                status="ok",
+                faces=m["low_poly"]["faces"],
+                miss_fraction=m["rays"]["miss_fraction"],
+                rays_per_second=m["rays"]["rays_per_second"],
+                outputs=sorted(m["outputs"]),
+            )
+    except (BakeError, ValueError, TypeError) as exc:
+        record.update(status="failed", stage=stage["name"], reason=" ".join(str(exc).split())[:500])
+    record["seconds"] = round(time.perf_counter() - start, 3)
+    return record
+
+
+def _clean_partials(out: Path) -> None:
+    """Remove the staging folders a killed batch left behind (their renames never happened)."""
+    import shutil
+
+    for partial in out.glob(".*.partial"):
+        shutil.rmtree(partial, ignore_errors=True)
+
+
+def run_batch(
+    jobs: list[Job],
+    out: str | os.PathLike[str],
+    *,
+    workers: int = 2,
+    force: bool = False,
+    report: Callable[[dict[str, Any], int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Bake every job in `workers` processes; write and return batch.json's content."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _clean_partials(out)
+    names = [j.name for j in jobs]
+    duplicates = sorted({n for n in names if names.count(n) > 1})
+    if duplicates:
+        raise BakeError(f"two assets would write to the same folder: {', '.join(duplicates)}")
+    start = time.perf_counter()
+    records: list[dict[str, Any]] = []
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+        futures = [pool.submit(_bake_one, job, str(out), force) for job in jobs]
+        for done, future in enumerate(as_completed(futures), start=1):
+            record = future.result()
+            records.append(record)
+            if report is not None:
+                report(record, done, len(jobs))
+    records.sort(key=lambda r: r["name"])
+    counts = {s: sum(r["status"] == s for r in records) for s in ("ok", "skipped", "failed")}
+    summary = {
+        "schema": BATCH_SCHEMA,
+        "out": str(out),
+        "workers": workers,
+        "force": force,
+        "counts": counts,
+        "seconds": round(time.perf_counter() - start, 3),
+        "assets": records,
+        "jobs": [asdict(j) for j in jobs],
+    }
+    write_text(out / "batch.json", json.dumps(summary, indent=2, default=list) + "\n")
+    return summary

@@ -1,0 +1,161 @@
+"""bake batch: statuses and reasons, resuming, confinement to --out, configs, and a killed batch."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from bake.io import write_obj
+from cli.main import main
+from fixtures import shapes
+
+FAST = ["--jobs", "2"]
+
+
+def _assets(folder: Path) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    write_obj(folder / "torus_a.obj", shapes.bumpy_torus(faces=6000))
+    write_obj(folder / "torus_b.obj", shapes.bumpy_torus(faces=9000))
+    (folder / "empty.obj").write_text("# nothing\n")
+    (folder / "nan.obj").write_text("v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n")
+    (folder / "broken.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 9\x00")
+    return folder
+
+
+def _config(folder: Path, body: str) -> Path:
+    path = folder / "batch.toml"
+    path.write_text(body)
+    return path
+
+
+SMALL = "[defaults]\nfaces = 300\nsize = 64\nsamples = 1\npadding = 2\n"
+
+
+def test_broken_assets_are_reported_and_the_others_finish(tmp_path, capsys):
+    inputs = _assets(tmp_path / "in")
+    config = _config(inputs, 'include = ["*.obj", "*.ply"]\nout = "../out"\n' + SMALL)
+    assert main(["batch", str(config), *FAST]) == 1
+    out = tmp_path / "out"
+    report = json.loads((out / "batch.json").read_text())
+    status = {a["name"]: a["status"] for a in report["assets"]}
+    assert status == {"torus_a": "ok", "torus_b": "ok", "empty": "failed", "nan": "failed", "broken": "failed"}
+    reasons = {a["name"]: a for a in report["assets"] if a["status"] == "failed"}
+    assert "no triangle mesh" in reasons["empty"]["reason"] and reasons["empty"]["stage"] == "load"
+    assert "non-finite" in reasons["nan"]["reason"]
+    assert "cannot read" in reasons["broken"]["reason"]
+    assert {p.name for p in out.iterdir()} == {"batch.json", "torus_a", "torus_b"}
+    assert json.loads((out / "torus_a" / "manifest.json").read_text())["settings"]["size_px"] == 64
+    # Run again: nothing to do; --force bakes again.
+    assert main(["batch", str(config), *FAST]) == 1
+    again = json.loads((out / "batch.json").read_text())
+    assert {a["name"]: a["status"] for a in again["assets"]}["torus_a"] == "skipped"
+    assert main(["batch", str(config), *FAST, "--force"]) == 1
+    forced = json.loads((out / "batch.json").read_text())
+    assert {a["name"]: a["status"] for a in forced["assets"]}["torus_a"] == "ok"
+    assert "3 failed" in capsys.readouterr().out
+
+
+def test_high_and_low_pair_up_and_a_changed_input_is_rebaked(tmp_path):
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    write_obj(inputs / "ring_high.obj", shapes.bumpy_torus(faces=6000))
+    assert main(["simplify", str(inputs / "ring_high.obj"), "-o", str(tmp_path / "low.obj"), "--faces", "300"]) == 0
+    assert (
+        main(
+            ["unwrap", str(tmp_path / "low.obj"), "-o", str(inputs / "ring_low.obj"), "--size", "64", "--padding", "2"]
+        )
+        == 0
+    )
+    args = ["batch", "--out", str(tmp_path / "out"), str(inputs / "*.obj"), *FAST, "--quiet"]
+    assert main(args) == 0
+    report = json.loads((tmp_path / "out" / "batch.json").read_text())
+    assert [(a["name"], a["status"], Path(a["low"]).name) for a in report["assets"]] == [("ring", "ok", "ring_low.obj")]
+    manifest = json.loads((tmp_path / "out" / "ring" / "manifest.json").read_text())
+    assert manifest["command"] == "maps"
+    write_obj(inputs / "ring_high.obj", shapes.bumpy_torus(faces=6100))
+    assert main(args) == 0
+    report = json.loads((tmp_path / "out" / "batch.json").read_text())
+    assert report["assets"][0]["status"] == "ok"  # the dense mesh changed: baked again
+
+
+@pytest.mark.parametrize("name", ["../escape", "/abs", ".hidden", "a/b"])
+def test_names_that_would_write_outside_out_are_refused(tmp_path, name):
+    inputs = _assets(tmp_path / "in")
+    config = _config(inputs, SMALL + f'[[asset]]\nname = "{name}"\ndense = "torus_a.obj"\n')
+    assert main(["batch", str(config), "--out", str(tmp_path / "out"), *FAST, "--quiet"]) == 1
+    report = json.loads((tmp_path / "out" / "batch.json").read_text())
+    assert report["assets"][0]["status"] == "failed" and "asset name" in report["assets"][0]["reason"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in", "out"]
+    assert [p.name for p in (tmp_path / "out").iterdir()] == ["batch.json"]
+
+
+def test_a_link_out_of_the_folder_is_refused(tmp_path):
+    inputs = _assets(tmp_path / "in")
+    out = tmp_path / "out"
+    out.mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    (out / "torus_a").symlink_to(tmp_path / "elsewhere")
+    config = _config(inputs, SMALL + '[[asset]]\nname = "torus_a"\ndense = "torus_a.obj"\n')
+    assert main(["batch", str(config), "--out", str(out), *FAST, "--quiet"]) == 1
+    assert list((tmp_path / "elsewhere").iterdir()) == []
+
+
+def _outputs(folder: Path) -> dict[str, bytes]:
+    files = {}
+    for path in sorted(folder.rglob("*")):
+        if path.is_file() and path.name != "batch.json":
+            data = path.read_bytes()
+            if path.name == "manifest.json":
+                m = json.loads(data)
+                m.pop("seconds")
+                m["rays"].pop("rays_per_second")
+                data = json.dumps(m, sort_keys=True).encode()
+            files[str(path.relative_to(folder))] = data
+    return files
+
+
+def test_a_batch_killed_at_random_moments_finishes_with_identical_outputs(tmp_path):
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    for i in range(4):
+        write_obj(inputs / f"t{i}.obj", shapes.bumpy_torus(faces=8000 + 1000 * i))
+    command = [
+        sys.executable,
+        "-m",
+        "cli.main",
+        "batch",
+        "--out",
+        str(tmp_path / "killed"),
+        str(inputs / "*.obj"),
+        "--jobs",
+        "2",
+        "--quiet",
+    ]
+    for delay in (0.9, 1.7, 2.6):  # fixed "random" moments: during start-up, mid-bake, later
+        proc = subprocess.Popen(command, cwd=Path(__file__).resolve().parents[1], start_new_session=True)
+        time.sleep(delay)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert subprocess.run(command, cwd=Path(__file__).resolve().parents[1]).returncode == 0
+    clean = [
+        sys.executable,
+        "-m",
+        "cli.main",
+        "batch",
+        "--out",
+        str(tmp_path / "clean"),
+        str(inputs / "*.obj"),
+        "--jobs",
+        "2",
+        "--quiet",
+    ]
+    assert subprocess.run(clean, cwd=Path(__file__).resolve().parents[1]).returncode == 0
+    killed, reference = _outputs(tmp_path / "killed"), _outputs(tmp_path / "clean")
+    assert killed.keys() == reference.keys() and len(killed) == 4 * 7  # seven files per asset
+    assert all(killed[k] == reference[k] for k in reference)
+    assert not list((tmp_path / "killed").glob(".*"))
