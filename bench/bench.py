@@ -157,6 +157,30 @@ def render_fidelity() -> None:
             )
 
 
+def batch_throughput() -> None:
+    """Assets per minute of `bake batch` with --jobs 1 and --jobs 2: 12 tori of 40k-65k faces, 1024 px."""
+    from bake.io import write_obj
+    from fixtures import shapes
+
+    folder = OUT / "batch"
+    (folder / "in").mkdir(parents=True, exist_ok=True)
+    for i in range(12):
+        path = folder / "in" / f"t{i}.obj"
+        if not path.exists():
+            write_obj(path, shapes.bumpy_torus(faces=40_000 + 5_000 * (i % 6)))
+    config = folder / "batch.toml"
+    config.write_text('include = ["in/*.obj"]\n[defaults]\nfaces = 2000\nsize = 1024\nsamples = 1\n')
+    rate = {}
+    for jobs in (1, 2):
+        out = folder / f"out-{jobs}"
+        seconds, _ = timed(BIN / "bake", "batch", config, "--out", out, "--jobs", jobs, "--force", "--quiet")
+        rate[jobs] = 12 / seconds * 60
+    print(
+        f"\nbake batch, 12 assets at 1024 px: --jobs 1 {rate[1]:.0f} assets/min, --jobs 2 {rate[2]:.0f} "
+        f"assets/min ({rate[2] / rate[1]:.2f}x)"
+    )
+
+
 def main() -> None:
     dense, low_uv = inputs()
     ours_out, peer_out = OUT / "bake-2048", OUT / "blender-2048"
@@ -230,6 +254,7 @@ def main() -> None:
     print(f"  peak memory at 4096 px, 1 sample: {mb:.0f} MB")
 
     render_times(dense, ours_out)
+    batch_throughput()
     if SHARED.is_dir():
         render_fidelity()
         print("\nshared meshes, bake run --faces 3000 --size 1024 --samples 1")
