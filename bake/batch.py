@@ -16,7 +16,7 @@ import os
 import re
 import time
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -193,6 +193,32 @@ def _clean_partials(out: Path) -> None:
         shutil.rmtree(partial, ignore_errors=True)
 
 
+def _on_dask(scheduler: str, jobs: list[Job], out: Path, force: bool) -> Iterator[dict[str, Any]]:
+    """Records as the jobs finish on an existing Dask cluster; a lost worker's job is rerun by Dask."""
+    try:
+        from distributed import Client
+        from distributed import as_completed as dask_completed
+    except ImportError:
+        from bake.errors import DependencyError
+
+        raise DependencyError("--scheduler needs Dask: pip install distributed") from None
+    with Client(scheduler, timeout="30s") as client:
+        # retries: a job whose worker died is run again elsewhere.
+        futures = [
+            client.submit(_bake_one, job, str(out), force, pure=False, retries=3, key=f"bake-{job.name}")
+            for job in jobs
+        ]
+        for future in dask_completed(futures):
+            yield future.result()
+
+
+def _local(jobs: list[Job], out: Path, force: bool, workers: int) -> Iterator[dict[str, Any]]:
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+        futures = [pool.submit(_bake_one, job, str(out), force) for job in jobs]
+        for future in as_completed(futures):
+            yield future.result()
+
+
 def run_batch(
     jobs: list[Job],
     out: str | os.PathLike[str],
@@ -200,8 +226,10 @@ def run_batch(
     workers: int = 2,
     force: bool = False,
     report: Callable[[dict[str, Any], int, int], None] | None = None,
+    scheduler: str | None = None,
 ) -> dict[str, Any]:
-    """Bake every job in `workers` processes; write and return batch.json's content."""
+    """Bake every job in `workers` local processes, or on the existing Dask cluster at `scheduler`
+    (tcp://HOST:PORT; Dask is the engine, bake writes no scheduler); write and return batch.json."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _clean_partials(out)
@@ -211,19 +239,18 @@ def run_batch(
         raise BakeError(f"two assets would write to the same folder: {', '.join(duplicates)}")
     start = time.perf_counter()
     records: list[dict[str, Any]] = []
-    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
-        futures = [pool.submit(_bake_one, job, str(out), force) for job in jobs]
-        for done, future in enumerate(as_completed(futures), start=1):
-            record = future.result()
-            records.append(record)
-            if report is not None:
-                report(record, done, len(jobs))
+    results = _on_dask(scheduler, jobs, out, force) if scheduler else _local(jobs, out, force, workers)
+    for done, record in enumerate(results, start=1):
+        records.append(record)
+        if report is not None:
+            report(record, done, len(jobs))
     records.sort(key=lambda r: r["name"])
     counts = {s: sum(r["status"] == s for r in records) for s in ("ok", "skipped", "failed")}
     summary = {
         "schema": BATCH_SCHEMA,
         "out": str(out),
         "workers": workers,
+        "scheduler": scheduler,
         "force": force,
         "counts": counts,
         "seconds": round(time.perf_counter() - start, 3),

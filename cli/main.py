@@ -175,6 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="rebake assets whose outputs are up to date")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.add_argument("--json", action="store_true", help="print batch.json to stdout")
+    p.add_argument("--scheduler", help="run the jobs on an existing Dask cluster: tcp://HOST:PORT")
 
     p = sub.add_parser("compare", help="bake several simplification levels and report their error")
     p.add_argument("dense", help="dense mesh")
@@ -362,7 +363,7 @@ def _batch(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         why = f": {record['stage']}: {record['reason']}" if record["status"] == "failed" else ""
         print(f"[{done}/{total}] {record['name']}: {record['status']} ({record['seconds']:.1f} s){why}", flush=True)
 
-    summary = run_batch(jobs, args.out, workers=args.jobs, force=args.force, report=report)
+    summary = run_batch(jobs, args.out, workers=args.jobs, force=args.force, report=report, scheduler=args.scheduler)
     if args.json:
         print(json.dumps(summary, indent=2, default=list))
     elif not args.quiet:

@@ -159,3 +159,89 @@ def test_a_batch_killed_at_random_moments_finishes_with_identical_outputs(tmp_pa
     assert killed.keys() == reference.keys() and len(killed) == 4 * 7  # seven files per asset
     assert all(killed[k] == reference[k] for k in reference)
     assert not list((tmp_path / "killed").glob(".*"))
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_for(port: int, seconds: float = 30.0) -> None:
+    import socket
+
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.2)
+    raise TimeoutError(f"nothing listens on 127.0.0.1:{port}")
+
+
+def test_a_dask_cluster_finishes_the_batch_when_a_worker_is_killed(tmp_path):
+    pytest.importorskip("distributed")
+    dask = Path(sys.executable).parent / "dask"
+    root = Path(__file__).resolve().parents[1]
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    for i in range(6):
+        write_obj(inputs / f"t{i}.obj", shapes.bumpy_torus(faces=15_000 + 1000 * i))
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    logs = open(tmp_path / "cluster.log", "w")  # closed in the finally below
+    spawn = {
+        "cwd": tmp_path,
+        "stdout": logs,
+        "stderr": subprocess.STDOUT,
+        "start_new_session": True,
+        "env": {**os.environ, "PYTHONPATH": str(root)},
+    }
+    processes = [
+        subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"], **spawn)
+    ]
+    try:
+        _wait_for(port)
+        for name in ("w1", "w2"):
+            processes.append(
+                subprocess.Popen(
+                    [dask, "worker", address, "--nworkers", "1", "--nthreads", "1", "--no-dashboard", "--name", name],
+                    **spawn,
+                )
+            )
+        from distributed import Client
+
+        with Client(address, timeout="30s") as client:
+            client.wait_for_workers(2, timeout=60)
+        batch = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "cli.main",
+                "batch",
+                "--out",
+                str(tmp_path / "out"),
+                str(inputs / "*.obj"),
+                "--scheduler",
+                address,
+                "--quiet",
+            ],
+            cwd=root,
+        )
+        time.sleep(2.0)
+        os.killpg(processes[1].pid, signal.SIGKILL)  # worker w1, nanny and all, mid-batch
+        assert batch.wait(timeout=300) == 0
+    finally:
+        for p in processes:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.wait()
+        logs.close()
+    report = json.loads((tmp_path / "out" / "batch.json").read_text())
+    assert report["scheduler"] == address and report["counts"] == {"ok": 6, "skipped": 0, "failed": 0}
+    for i in range(6):
+        assert (tmp_path / "out" / f"t{i}" / "manifest.json").is_file()
