@@ -245,3 +245,43 @@ def test_a_dask_cluster_finishes_the_batch_when_a_worker_is_killed(tmp_path):
     assert report["scheduler"] == address and report["counts"] == {"ok": 6, "skipped": 0, "failed": 0}
     for i in range(6):
         assert (tmp_path / "out" / f"t{i}" / "manifest.json").is_file()
+
+
+def test_forty_assets_five_broken(tmp_path):
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    for i in range(34):
+        write_obj(inputs / f"good{i:02d}.obj", shapes.bumpy_torus(faces=1500 + 100 * i))
+    # A pair: an artist's low-poly with its scan.
+    from bake.mesh import Mesh
+    from bake.simplify import simplify
+    from bake.unwrap import unwrap
+
+    scan = shapes.bumpy_torus(faces=3000)
+    write_obj(inputs / "pair_high.obj", scan)
+    write_obj(inputs / "pair_low.obj", unwrap(simplify(scan, target_faces=200).mesh, size_px=64, padding_px=2).mesh)
+    low = shapes.uv_sphere(rings=10)
+    # Five broken: empty, NaN, faces that cannot be triangulated, a low-poly far away, unreadable.
+    (inputs / "b_empty.obj").write_text("# nothing\n")
+    (inputs / "b_nan.obj").write_text("v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n")
+    (inputs / "b_lines.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\nf 2 3\n")
+    write_obj(inputs / "b_far_high.obj", shapes.bumpy_torus(faces=3000))
+    write_obj(inputs / "b_far_low.obj", Mesh(low.positions * 0.1 + 50.0, low.faces, uvs=low.uvs))
+    (inputs / "b_unreadable.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 99\x00\xff")
+    config = _config(inputs, 'include = ["*.obj", "*.ply"]\n' + SMALL.replace("faces = 300", "faces = 200"))
+    assert main(["batch", str(config), "--out", str(tmp_path / "out"), *FAST, "--quiet"]) == 1
+    report = json.loads((tmp_path / "out" / "batch.json").read_text())
+    status = {a["name"]: a for a in report["assets"]}
+    assert len(status) == 40 and report["counts"] == {"ok": 35, "skipped": 0, "failed": 5}
+    assert {n for n, a in status.items() if a["status"] == "failed"} == {
+        "b_empty",
+        "b_nan",
+        "b_lines",
+        "b_far",
+        "b_unreadable",
+    }
+    assert "no faces" in status["b_lines"]["reason"] or "no triangle" in status["b_lines"]["reason"]
+    assert "rays found no dense surface" in status["b_far"]["reason"] and status["b_far"]["stage"] == "rays"
+    for name, a in status.items():
+        if a["status"] == "ok":
+            assert (tmp_path / "out" / name / "low.glb").is_file(), name
