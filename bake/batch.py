@@ -202,7 +202,11 @@ def _on_dask(scheduler: str, jobs: list[Job], out: Path, force: bool) -> Iterato
         from bake.errors import DependencyError
 
         raise DependencyError("--scheduler needs Dask: pip install distributed") from None
-    with Client(scheduler, timeout="30s") as client:
+    try:
+        client = Client(scheduler, timeout="30s")
+    except OSError as exc:
+        raise BakeError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})") from None
+    with client:
         # retries: a job whose worker died is run again elsewhere.
         futures = [
             client.submit(_bake_one, job, str(out), force, pure=False, retries=3, key=f"bake-{job.name}")
