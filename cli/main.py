@@ -357,13 +357,20 @@ def _batch(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if not jobs:
         raise BakeError(f"{' '.join(args.inputs)}: no meshes found")
 
-    def report(record: dict, done: int, total: int) -> None:
-        if args.quiet or args.json:
-            return
-        why = f": {record['stage']}: {record['reason']}" if record["status"] == "failed" else ""
-        print(f"[{done}/{total}] {record['name']}: {record['status']} ({record['seconds']:.1f} s){why}", flush=True)
+    from cli.progress import BatchProgress
 
-    summary = run_batch(jobs, args.out, workers=args.jobs, force=args.force, report=report, scheduler=args.scheduler)
+    console = None
+    if not (args.quiet or args.json) and sys.stderr.isatty():
+        from rich.console import Console
+
+        console = Console(stderr=True)
+    progress = BatchProgress(
+        len(jobs), args.jobs if args.scheduler is None else None, console=console, quiet=args.quiet or args.json
+    )
+    with progress:
+        summary = run_batch(
+            jobs, args.out, workers=args.jobs, force=args.force, report=progress.update, scheduler=args.scheduler
+        )
     if args.json:
         print(json.dumps(summary, indent=2, default=list))
     elif not args.quiet:

@@ -136,7 +136,10 @@ def test_a_batch_killed_at_random_moments_finishes_with_identical_outputs(tmp_pa
         "2",
         "--quiet",
     ]
-    for delay in (0.9, 1.7, 2.6):  # fixed "random" moments: during start-up, mid-bake, later
+    import random
+
+    # Random moments, seeded so a failure can be replayed: start-up, mid-bake, between assets.
+    for delay in sorted(random.Random(7).uniform(0.5, 3.0) for _ in range(3)):
         proc = subprocess.Popen(command, cwd=Path(__file__).resolve().parents[1], start_new_session=True)
         time.sleep(delay)
         os.killpg(proc.pid, signal.SIGKILL)
@@ -285,3 +288,18 @@ def test_forty_assets_five_broken(tmp_path):
     for name, a in status.items():
         if a["status"] == "ok":
             assert (tmp_path / "out" / name / "low.glb").is_file(), name
+
+
+def test_the_progress_display_counts_running_and_failed_assets():
+    from rich.console import Console
+
+    from cli.progress import BatchProgress
+
+    console = Console(record=True, force_terminal=True, width=120)
+    with BatchProgress(3, 2, console=console) as progress:
+        progress.update({"name": "a", "status": "ok", "seconds": 1.0, "rays_per_second": 4e6}, 1, 3)
+        assert progress.status() == "running 2, failed 0, 4.0 M rays/s"
+        progress.update({"name": "b", "status": "failed", "seconds": 0.1, "stage": "load", "reason": "no faces"}, 2, 3)
+        assert progress.status() == "running 1, failed 1, 4.0 M rays/s"
+    text = console.export_text()
+    assert "[2/3] b: failed (0.1 s): load: no faces" in text and "[1/3] a: ok" in text
