@@ -139,7 +139,8 @@ def test_a_batch_killed_at_random_moments_finishes_with_identical_outputs(tmp_pa
     import random
 
     # Random moments, seeded so a failure can be replayed: start-up, mid-bake, between assets.
-    for delay in sorted(random.Random(7).uniform(0.5, 3.0) for _ in range(3)):
+    rng = random.Random(7)
+    for delay in sorted(rng.uniform(0.5, 3.0) for _ in range(3)):
         proc = subprocess.Popen(command, cwd=Path(__file__).resolve().parents[1], start_new_session=True)
         time.sleep(delay)
         os.killpg(proc.pid, signal.SIGKILL)
