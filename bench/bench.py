@@ -179,6 +179,49 @@ def batch_throughput() -> None:
         f"\nbake batch, 12 assets at 1024 px: --jobs 1 {rate[1]:.0f} assets/min, --jobs 2 {rate[2]:.0f} "
         f"assets/min ({rate[2] / rate[1]:.2f}x)"
     )
+    dask_rate = dask_throughput(config, folder / "out-dask")
+    if dask_rate is not None:
+        print(
+            f"  on a local Dask cluster (scheduler + 2 workers of 1 thread): {dask_rate:.0f} assets/min "
+            f"({100 * (dask_rate / rate[2] - 1):+.0f} % against --jobs 2)"
+        )
+
+
+def dask_throughput(config: Path, out: Path) -> float | None:
+    """Assets per minute through a real `dask scheduler` and two `dask worker`s on 127.0.0.1."""
+    import signal
+    import socket
+
+    dask = BIN / "dask"
+    if not dask.exists():
+        print("  (Dask is not installed: no cluster figure)")
+        return None
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "start_new_session": True}
+    procs = [
+        subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"], **quiet)
+    ]
+    try:
+        time.sleep(3)
+        for _ in range(2):
+            procs.append(
+                subprocess.Popen(
+                    [dask, "worker", address, "--nworkers", "1", "--nthreads", "1", "--no-dashboard"], **quiet
+                )
+            )
+        time.sleep(5)
+        sh(
+            BIN / "bake", "batch", config, "--out", out, "--scheduler", address, "--force", "--quiet"
+        )  # warm the workers
+        seconds, _ = timed(BIN / "bake", "batch", config, "--out", out, "--scheduler", address, "--force", "--quiet")
+        return 12 / seconds * 60
+    finally:
+        for p in procs:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
 
 
 def main() -> None:
