@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from bake.compare import flip_map, image_error
 from bake.errors import BakeError
 from bake.io import atomic_path, load_mesh, write_png8_srgb, write_text
-from bake.mesh import Mesh, face_normals, with_smooth_normals
+from bake.mesh import Mesh, diagonal, face_normals, with_smooth_normals
 
 __all__ = [
     "REPORT_SCHEMA",
@@ -77,7 +77,7 @@ def deviation(dense: Mesh, low: Mesh, *, samples: int = DEVIATION_SAMPLES, seed:
     rng = np.random.default_rng(seed)
     to_low = closest_distances(surface_samples(dense, samples, rng), low)
     to_dense = closest_distances(surface_samples(low, samples, rng), dense)
-    diag = float(np.linalg.norm(dense.positions.max(axis=0) - dense.positions.min(axis=0)))
+    diag = diagonal(dense)
     both = np.concatenate([to_low, to_dense])
     hausdorff, rms = float(both.max()), float(np.sqrt((both**2).mean()))
     return {

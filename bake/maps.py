@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from bake import _kernels
 from bake.errors import MissError
-from bake.mesh import Mesh, with_smooth_normals
+from bake.mesh import Mesh, diagonal, with_smooth_normals
 from bake.raycast import Scene, default_threads
 from bake.tangents import CornerTangents, mikktspace
 from bake.texels import TexelSamples
@@ -103,10 +103,6 @@ def low_poly_tangents(low: Mesh) -> CornerTangents:
     assert low.uvs is not None and low.normals is not None
     f = low.faces
     return mikktspace(low.positions[f], low.normals[f], low.uvs[f])
-
-
-def _diagonal(mesh: Mesh) -> float:
-    return float(np.linalg.norm(mesh.positions.max(axis=0) - mesh.positions.min(axis=0)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -185,7 +181,7 @@ def measure_deviation(scene: Scene, low: Mesh, samples: TexelSamples, *, threads
     """
     low = with_smooth_normals(low)
     pick = np.arange(0, len(samples.face), PILOT_STRIDE)
-    diag = _diagonal(scene.mesh)
+    diag = diagonal(scene.mesh)
     traced = _trace(scene, low, samples.face[pick], samples.barycentric[pick], np.inf, np.inf, START_OFFSET * diag)
     face, signed = traced.face, traced.signed
     hit = face >= 0
@@ -250,7 +246,7 @@ def bake_maps(
     threads = default_threads() if threads is None else threads
     size = samples.size_px
     texels = size * size
-    offset = START_OFFSET * _diagonal(dense)
+    offset = START_OFFSET * diagonal(dense)
     count = len(samples.face)
 
     want = {"os": "normal_os" in maps, "ts": "normal_ts" in maps, "h": "height" in maps, "p": keep_hit_points}

@@ -24,6 +24,7 @@ __all__ = [
     "smooth_normals",
     "face_normals",
     "with_smooth_normals",
+    "diagonal",
 ]
 
 
@@ -99,6 +100,11 @@ def validate(mesh: Mesh, name: str) -> Mesh:
         else:
             normals = normals / length[:, None]
     return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals)
+
+
+def diagonal(mesh: Mesh) -> float:
+    """Length of the bounding box's diagonal, object units."""
+    return float(np.linalg.norm(mesh.positions.max(axis=0) - mesh.positions.min(axis=0)))
 
 
 def face_normals(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:

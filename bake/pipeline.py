@@ -23,11 +23,21 @@ import numpy as np
 
 from bake.errors import BakeError, MeshError
 from bake.io import load_mesh, sha256, umask, write_exr, write_obj, write_png16, write_text
-from bake.maps import MAP_NAMES, Deviation, Maps, bake_maps, dilate, measure_deviation, padding_rings
+from bake.maps import (
+    MAP_NAMES,
+    Deviation,
+    Maps,
+    bake_maps,
+    dilate,
+    low_poly_tangents,
+    measure_deviation,
+    padding_rings,
+)
 from bake.mesh import Cleaning, Mesh, clean, with_smooth_normals
 from bake.raycast import build_scene, default_threads
 from bake.report import MANIFEST_SCHEMA, MAP_ENCODINGS, TANGENT_CONVENTION, manifest_text, versions
 from bake.simplify import simplify, target_face_count
+from bake.tangents import CornerTangents
 from bake.texels import samples_per_side, texel_samples
 from bake.unwrap import check_uvs, unwrap
 
@@ -230,6 +240,8 @@ def _bake_and_write(
 ) -> BakeResult:
     out = Path(out)
     low = with_smooth_normals(low)
+    # One set of frames serves the bake and low.glb, so the two can never differ.
+    tangents = low_poly_tangents(low) if "normal_ts" in settings.maps else None
     with clock.stage("texels"):
         samples = texel_samples(low, size_px=settings.size_px, samples=settings.samples)
     if len(samples.face) == 0:
@@ -252,6 +264,7 @@ def _bake_and_write(
             max_front=front,
             max_back=back,
             maps=settings.maps,
+            tangents=tangents,
             max_miss_fraction=settings.max_miss_fraction,
             retry_distance=None if deviation is None else deviation.retry_distance,
             threads=settings.threads,
@@ -303,7 +316,7 @@ def _bake_and_write(
     }
     with _staging(out) as stage:
         with clock.stage("write"):
-            _pad_and_write(stage, maps, low, settings, height_range)
+            _pad_and_write(stage, maps, low, tangents, settings, height_range)
         manifest["seconds"] = dict(clock.seconds)
         write_text(stage / "manifest.json", manifest_text(manifest))
     return BakeResult(out=out, manifest=manifest, maps=maps, low=low)
@@ -346,7 +359,12 @@ def _outputs(settings: BakeSettings, height_range: list[float] | None) -> dict[s
 
 
 def _pad_and_write(
-    stage: Path, maps: Maps, low: Mesh, settings: BakeSettings, height_range: list[float] | None
+    stage: Path,
+    maps: Maps,
+    low: Mesh,
+    tangents: CornerTangents | None,
+    settings: BakeSettings,
+    height_range: list[float] | None,
 ) -> None:
     """Grow each map outward by the padding and write it; the big PNGs go first, in parallel."""
     pad = settings.padding_px
@@ -373,10 +391,9 @@ def _pad_and_write(
     with ThreadPoolExecutor(max(1, settings.threads)) as pool:
         for future in [pool.submit(job) for job in jobs]:
             future.result()
-    if maps.normal_ts is not None:
+    if maps.normal_ts is not None and tangents is not None:
         # The glTF embeds the normal map as written, so it follows the PNG.
         from bake.gltf import write_glb
-        from bake.maps import low_poly_tangents
 
         png = stage / "normal_ts.png"
         if settings.flip_green:
@@ -385,7 +402,7 @@ def _pad_and_write(
             opengl = maps.normal_ts.copy()
             opengl[..., 1] *= -1.0
             write_png16(png, opengl, scale=0.5, offset=0.5)
-        write_glb(stage / "low.glb", low, low_poly_tangents(low), png.read_bytes())
+        write_glb(stage / "low.glb", low, tangents, png.read_bytes())
         if settings.flip_green:
             png.unlink()
 

@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from bake.errors import BakeError
 from bake.io import load_mesh, read_image
-from bake.mesh import Mesh, with_smooth_normals
+from bake.mesh import Mesh, diagonal, with_smooth_normals
 from bake.raycast import Scene, build_scene, cast
 from bake.tangents import CornerTangents, mikktspace
 
@@ -291,7 +291,7 @@ def render(
     scene = build_scene(mesh) if scene is None else scene
     k = _per_side(samples)
     surface, total = _gbuffer(scene, mesh, camera, k)
-    shadow = _shadow_rays(scene, surface, lights, _diag(mesh)) if shadows else None
+    shadow = _shadow_rays(scene, surface, lights, diagonal(mesh)) if shadows else None
     return _resolve(_shade_world(surface.normal, surface, lights, shadow), surface, total, camera, k)
 
 
@@ -300,10 +300,6 @@ def _per_side(samples: int) -> int:
     if samples < 1 or k * k != samples:
         raise ValueError(f"--samples: expected a square number, found {samples}")
     return k
-
-
-def _diag(mesh: Mesh) -> float:
-    return float(np.linalg.norm(mesh.positions.max(axis=0) - mesh.positions.min(axis=0)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -473,11 +469,11 @@ def render_relief(
         assert low.uvs is not None
         uv = (low.uvs[low.faces[source_face[surface.face]]] * w[:, :, None]).sum(axis=1)
         normal = sample_bilinear(_need(maps, "normal_os"), uv)
-        shadow = _shadow_rays(scene, surface, lights, _diag(mesh)) if shadows else None
+        shadow = _shadow_rays(scene, surface, lights, diagonal(mesh)) if shadows else None
         return _resolve(_shade_world(normal, surface, lights, shadow), surface, total, camera, k)
     scene = build_scene(low)
     surface, total = _gbuffer(scene, low, camera, k)
-    shadow = _shadow_rays(scene, surface, lights, _diag(low)) if shadows else None
+    shadow = _shadow_rays(scene, surface, lights, diagonal(low)) if shadows else None
     if technique == "vertex":
         values = _shade_world(surface.normal, surface, lights, shadow)
         return _resolve(values, surface, total, camera, k)

@@ -19,23 +19,31 @@ from fixtures import shapes
 VALIDATOR = Path(__file__).resolve().parents[1] / ".cache" / "node" / "node_modules" / "gltf-validator"
 
 
-def read_glb(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
-    """The JSON and the mesh's attributes (and indices) of a GLB written by bake."""
+def _chunks(path: Path) -> tuple[dict, bytes]:
+    """The JSON and binary chunks of a GLB file."""
     data = path.read_bytes()
     magic, version, length = struct.unpack_from("<III", data, 0)
     assert (magic, version, length) == (0x46546C67, 2, len(data))
     json_length, _ = struct.unpack_from("<II", data, 12)
-    doc = json.loads(data[20 : 20 + json_length])
-    binary = data[28 + json_length :]
-    arrays = {}
+    return json.loads(data[20 : 20 + json_length]), data[28 + json_length :]
+
+
+def _accessor(doc: dict, binary: bytes, index: int) -> np.ndarray:
+    acc = doc["accessors"][index]
+    view = doc["bufferViews"][acc["bufferView"]]
+    width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[acc["type"]]
+    dtype = {5126: np.float32, 5123: np.uint16, 5125: np.uint32}[acc["componentType"]]
+    offset = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+    flat = np.frombuffer(binary, dtype, count=acc["count"] * width, offset=offset)
+    return flat.reshape(acc["count"], width) if width > 1 else flat
+
+
+def read_glb(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """The JSON and the first primitive's attributes (and indices) of a GLB."""
+    doc, binary = _chunks(path)
     primitive = doc["meshes"][0]["primitives"][0]
-    for name, index in [*primitive["attributes"].items(), ("indices", primitive["indices"])]:
-        acc = doc["accessors"][index]
-        view = doc["bufferViews"][acc["bufferView"]]
-        width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[acc["type"]]
-        dtype = np.float32 if acc["componentType"] == 5126 else np.uint32
-        flat = np.frombuffer(binary, dtype, count=acc["count"] * width, offset=view["byteOffset"])
-        arrays[name] = flat.reshape(acc["count"], width) if width > 1 else flat
+    arrays = {name: _accessor(doc, binary, i) for name, i in primitive["attributes"].items()}
+    arrays["indices"] = _accessor(doc, binary, primitive["indices"])
     return doc, arrays
 
 
@@ -87,20 +95,10 @@ def test_glb_carries_the_frames_the_maps_were_baked_with(baked):
 
 def test_khronos_mirror_test_tangents_are_mikktspace_on_obj_uvs():
     # The convention low.glb relies on: glTF TANGENT = MikkTSpace with v flipped back, same sign.
-    path = shared_mesh("NormalTangentMirrorTest.glb")
-    data = path.read_bytes()
-    json_length, _ = struct.unpack_from("<II", data, 12)
-    doc = json.loads(data[20 : 20 + json_length])
-    binary = data[28 + json_length :]
+    doc, binary = _chunks(shared_mesh("NormalTangentMirrorTest.glb"))
 
     def accessor(i: int) -> np.ndarray:
-        acc = doc["accessors"][i]
-        view = doc["bufferViews"][acc["bufferView"]]
-        width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[acc["type"]]
-        dtype = {5126: np.float32, 5123: np.uint16, 5125: np.uint32}[acc["componentType"]]
-        offset = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
-        flat = np.frombuffer(binary, dtype, count=acc["count"] * width, offset=offset).astype(np.float64)
-        return flat.reshape(acc["count"], width) if width > 1 else flat
+        return _accessor(doc, binary, i).astype(np.float64)
 
     checked = 0
     for mesh in doc["meshes"]:
