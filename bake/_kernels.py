@@ -17,8 +17,9 @@ __all__ = [
     "finish",
     "chessboard_rings",
     "fill_ring",
-    "encode16",
+    "png16_rows",
     "angle_weighted_sums",
+    "first_equal",
     "components",
 ]
 
@@ -264,15 +265,60 @@ def finish(
 
 
 @numba.njit(nogil=True, cache=True)
-def encode16(image: NDArray[np.float32], scale: float, offset: float) -> NDArray[np.uint16]:
-    """round(clip(image * scale + offset, 0, 1) * 65535) as uint16, in one pass and one allocation."""
-    flat = image.reshape(-1)
-    out = np.zeros(flat.shape[0], np.uint16)
-    for i in range(flat.shape[0]):
-        v = flat[i] * scale + offset
-        v = min(max(v, 0.0), 1.0)
-        out[i] = np.uint16(math.floor(v * 65535.0 + 0.5))
-    return out.reshape(image.shape)
+def png16_rows(image: NDArray[np.float32], scale: float, offset: float) -> NDArray[np.uint8]:
+    """The filtered scanlines of a 16-bit PNG of round(clip(image * scale + offset, 0, 1) * 65535).
+
+    (H, W, C) in, C-contiguous, (H, 1 + W * C * 2) bytes out: each row is filter type 1 (Sub)
+    followed by its big-endian samples minus those of the pixel to the left, byte by byte,
+    modulo 256.
+    """
+    height, width, channels = image.shape
+    flat = image.reshape(height, width * channels)
+    out = np.zeros((height, 1 + width * channels * 2), np.uint8)
+    left = np.zeros(channels, np.int64)
+    for y in range(height):
+        out[y, 0] = 1
+        left[:] = 0
+        j = 1
+        for i in range(width * channels):
+            v = min(max(flat[y, i] * scale + offset, 0.0), 1.0)
+            q = int(v * 65535.0 + 0.5)
+            c = i % channels
+            p = left[c]
+            out[y, j] = ((q >> 8) - (p >> 8)) & 255
+            out[y, j + 1] = ((q & 255) - (p & 255)) & 255
+            left[c] = q
+            j += 2
+    return out
+
+
+@numba.njit(nogil=True, cache=True)
+def first_equal(bits: NDArray[np.uint64]) -> NDArray[np.int64]:
+    """(N,) index of the first row equal to each row of an (N, 3) array, by open-addressing hash."""
+    n = bits.shape[0]
+    size = 1
+    while size < 2 * n:
+        size *= 2
+    mask = np.uint64(size - 1)
+    table = np.full(size, -1, np.int64)
+    first = np.zeros(n, np.int64)
+    for i in range(n):
+        a, b, c = bits[i, 0], bits[i, 1], bits[i, 2]
+        h = a * np.uint64(0x9E3779B97F4A7C15)
+        h = (h ^ (h >> np.uint64(29)) ^ b) * np.uint64(0xBF58476D1CE4E5B9)
+        h = (h ^ (h >> np.uint64(32)) ^ c) * np.uint64(0x94D049BB133111EB)
+        slot = (h ^ (h >> np.uint64(31))) & mask
+        while True:
+            j = table[slot]
+            if j < 0:
+                table[slot] = i
+                first[i] = i
+                break
+            if bits[j, 0] == a and bits[j, 1] == b and bits[j, 2] == c:
+                first[i] = j
+                break
+            slot = (slot + np.uint64(1)) & mask
+    return first
 
 
 @numba.njit(nogil=True, cache=True)

@@ -236,7 +236,7 @@ def _warm_up() -> None:
     tangents = low_poly_tangents(mesh)
     read_plain_obj(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     dilate(np.zeros((8, 8), np.float32), samples.covered, 1)
-    _kernels.encode16(np.zeros((2, 2, 3), np.float32), 1.0, 0.0)
+    _kernels.png16_rows(np.zeros((2, 2, 3), np.float32), 1.0, 0.0)
     # The per-sample kernels, on arrays shaped as the bake passes them, without tracing a ray.
     r = len(samples.face)
     point, normal = np.zeros((r, 3)), np.zeros((r, 3))

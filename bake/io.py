@@ -9,11 +9,13 @@ a reader never sees half a file.
 
 import hashlib
 import os
+import struct
 import tempfile
+import zlib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 from numpy.typing import NDArray
@@ -234,23 +236,52 @@ def _write_image(path: Path, pixels: NDArray[np.generic], fmt: Any, attributes: 
             raise BakeError(f"{path}: cannot write image: {out.geterror()}")
 
 
-# zlib level 1 with the Sub filter: 0.34 s for a 2048 px 16-bit normal map against 0.73 s
-# at OpenImageIO's defaults, for 4% more bytes.
+# PNG: zlib streams from ISA-L at level 1, scanlines with the Sub filter. For a 2048 px 16-bit
+# normal map that is 0.04 s of deflate against 0.47 s for zlib at level 1 (and OpenImageIO's
+# libpng), and 5% fewer bytes. The image is filtered and compressed a strip of rows at a time,
+# so no full-size byte buffer is made: fresh memory is slow to touch on some virtual machines.
 PNG_LEVEL = 1
-PNG_FILTER_SUB = 16
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_GAMMA_LINEAR = 100_000  # gAMA is 1 / gamma * 100000: 1.0, linear samples
+PNG_COLOUR_TYPES = {1: 0, 2: 4, 3: 2, 4: 6}  # by channel count: grey, grey + alpha, RGB, RGBA
+PNG_STRIP_BYTES = 1 << 20  # filtered bytes per strip, about one IDAT chunk each
+
+
+def _write_png_chunk(out: BinaryIO, kind: bytes, data: bytes) -> None:
+    out.write(struct.pack(">I", len(data)))
+    out.write(kind)
+    out.write(data)
+    out.write(struct.pack(">I", zlib.crc32(data, zlib.crc32(kind))))
 
 
 def write_png16(
     path: str | os.PathLike[str], pixels: NDArray[np.floating], *, scale: float = 1.0, offset: float = 0.0
 ) -> None:
-    """16-bit PNG of clip(pixels * scale + offset, 0, 1); (H, W[, C]); row 0 is the top row; linear."""
-    import OpenImageIO as oiio
+    """16-bit PNG of clip(pixels * scale + offset, 0, 1); (H, W[, C]), C in 1..4; row 0 is the top row; linear."""
+    from isal import isal_zlib
 
-    from bake._kernels import encode16
+    from bake._kernels import png16_rows
 
-    quantised = encode16(np.ascontiguousarray(pixels, dtype=np.float32), float(scale), float(offset))
-    attributes = {"png:compressionLevel": PNG_LEVEL, "png:filter": PNG_FILTER_SUB, "oiio:ColorSpace": "lin_rec709"}
-    _write_image(Path(path), quantised, oiio.UINT16, attributes)
+    image = np.ascontiguousarray(pixels, dtype=np.float32)
+    if image.ndim == 2:
+        image = image[:, :, None]
+    height, width, channels = image.shape
+    if channels not in PNG_COLOUR_TYPES:
+        raise BakeError(f"{path}: a PNG holds 1 to 4 channels, not {channels}")
+    header = struct.pack(">IIBBBBB", width, height, 16, PNG_COLOUR_TYPES[channels], 0, 0, 0)
+    strip = max(1, PNG_STRIP_BYTES // (1 + width * channels * 2))
+    with atomic_path(path) as tmp, open(tmp, "wb") as out:
+        out.write(PNG_SIGNATURE)
+        _write_png_chunk(out, b"IHDR", header)
+        _write_png_chunk(out, b"gAMA", struct.pack(">I", PNG_GAMMA_LINEAR))
+        stream = isal_zlib.compressobj(PNG_LEVEL)
+        for top in range(0, height, strip):
+            rows = png16_rows(image[top : top + strip], float(scale), float(offset))
+            compressed = stream.compress(memoryview(rows).cast("B"))
+            if compressed:
+                _write_png_chunk(out, b"IDAT", compressed)
+        _write_png_chunk(out, b"IDAT", stream.flush())
+        _write_png_chunk(out, b"IEND", b"")
 
 
 def write_png8_srgb(path: str | os.PathLike[str], rgb: NDArray[np.floating]) -> None:

@@ -50,9 +50,10 @@ __all__ = [
 
 MAP_NAMES = ("normal_ts", "normal_os", "height")
 
-# Samples per worker task: large enough to keep Embree busy, small enough to
-# bound memory at 4096 px.
-CHUNK = 1 << 18
+# Samples per worker task: large enough to keep Embree busy, small enough that each task's
+# buffers come back from the allocator warm (1 << 18 took 3x the page faults, and 0.1 to 0.3 s
+# more, for a 2048 px bake on a virtual machine where first-touched memory is slow).
+CHUNK = 1 << 16
 
 # Rays start this fraction of the dense mesh's diagonal behind the sample, so
 # dense surface lying exactly on the low-poly is still found from both sides.

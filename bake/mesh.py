@@ -120,20 +120,15 @@ def clean(mesh: Mesh) -> tuple[Mesh, Cleaning]:
     zero; it is a duplicate when an earlier face has the same three positions in either winding
     (fast-simplification leaves such back-to-back pairs).
     """
+    from bake._kernels import first_equal
+
     welded = weld_by_position(mesh.positions)
     wf = welded[mesh.faces]
     repeated = (wf[:, 0] == wf[:, 1]) | (wf[:, 1] == wf[:, 2]) | (wf[:, 0] == wf[:, 2])
     area2 = np.linalg.norm(face_normals(mesh.positions, mesh.faces), axis=1)
     degenerate = repeated | (area2 == 0.0)
-    keys = np.sort(wf, axis=1)
-    if mesh.vertex_count < 1 << 21:
-        # Three 21-bit indices pack into one int64: a 1-D unique is much faster than axis=0.
-        packed = (keys[:, 0] << 42) | (keys[:, 1] << 21) | keys[:, 2]
-        _, first = np.unique(packed, return_index=True)
-    else:
-        _, first = np.unique(keys, axis=0, return_index=True)
-    is_first = np.zeros(len(keys), dtype=bool)
-    is_first[first] = True
+    keys = np.ascontiguousarray(np.sort(wf, axis=1))
+    is_first = first_equal(keys.view(np.uint64)) == np.arange(len(keys))
     # A duplicate of a degenerate face is counted as degenerate only.
     duplicate = ~is_first & ~degenerate
     keep = ~degenerate & ~duplicate
@@ -155,20 +150,15 @@ def clean(mesh: Mesh) -> tuple[Mesh, Cleaning]:
 
 
 def weld_by_position(positions: NDArray[np.float64]) -> NDArray[np.int64]:
-    """(V,) index of the first vertex with an equal position, for each vertex."""
-    v = positions.shape[0]
-    if v == 0:
+    """(V,) index of the first vertex with an equal position, for each vertex (positions finite)."""
+    from bake._kernels import first_equal
+
+    if positions.shape[0] == 0:
         return np.zeros(0, np.int64)
-    # A lexicographic sort and a neighbour comparison: several times faster than np.unique(axis=0).
-    order = np.lexsort((positions[:, 2], positions[:, 1], positions[:, 0]))
-    ordered = positions[order]
-    starts = np.ones(v, dtype=bool)
-    starts[1:] = (ordered[1:] != ordered[:-1]).any(axis=1)
-    group = np.cumsum(starts) - 1
-    first = np.minimum.reduceat(order, np.flatnonzero(starts))
-    welded = np.zeros(v, np.int64)
-    welded[order] = first[group]
-    return welded
+    # Adding 0.0 turns -0.0 into 0.0, so equal coordinates have equal bits; hashing the bits
+    # is about 8 times faster than a lexicographic sort.
+    canonical = np.ascontiguousarray(positions, dtype=np.float64) + 0.0
+    return first_equal(canonical.view(np.uint64))
 
 
 def smooth_normals(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:

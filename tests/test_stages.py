@@ -1,6 +1,7 @@
 """Stage by stage on tiny hand-built meshes: mesh, io, simplify, unwrap, texels, raycast."""
 
 import numpy as np
+import OpenImageIO as oiio
 import pytest
 import trimesh
 from conftest import angle_deg
@@ -70,6 +71,24 @@ def test_obj_round_trip_is_exact(tmp_path):
     back = load_mesh(tmp_path / "s.obj")
     assert np.array_equal(back.positions, mesh.positions) and np.array_equal(back.uvs, mesh.uvs)
     assert np.allclose(back.normals, mesh.normals, atol=1e-15)
+
+
+@pytest.mark.parametrize("channels", [1, 3])
+def test_png16_holds_every_rounded_value_across_strips(tmp_path, channels):
+    # 700 rows span several compressed strips; values outside [0, 1] are clipped.
+    rng = np.random.default_rng(channels)
+    img = rng.uniform(-0.2, 1.2, (700, 301, channels)).astype(np.float32)
+    write_png16(tmp_path / "a.png", img, scale=0.5, offset=0.25)
+    expected = np.floor(np.clip(img.astype(np.float64) * 0.5 + 0.25, 0.0, 1.0) * 65535.0 + 0.5)
+    source = oiio.ImageInput.open(str(tmp_path / "a.png"))
+    spec = source.spec()
+    stored = source.read_image(oiio.UINT16)
+    source.close()
+    assert (spec.width, spec.height, spec.nchannels, spec.format) == (301, 700, channels, oiio.UINT16)
+    assert np.array_equal(stored.reshape(700, 301, channels), expected)
+    data = (tmp_path / "a.png").read_bytes()
+    write_png16(tmp_path / "a.png", img, scale=0.5, offset=0.25)
+    assert (tmp_path / "a.png").read_bytes() == data
 
 
 def test_images_round_trip_with_row_zero_on_top(tmp_path):
