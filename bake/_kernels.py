@@ -239,7 +239,8 @@ def finish(
 ) -> None:
     """Write one chunk's texel means (normals renormalised) into the full images at `base`.
 
-    Texels with no hit keep the images' fill; empty sum arrays mean "map not asked for".
+    Texels with no hit are left as they are; a tangent-space normal that sums to zero becomes
+    +Z. Empty sum arrays mean "map not asked for".
     """
     for i in range(count.shape[0]):
         n = count[i]
@@ -257,6 +258,8 @@ def finish(
             if length > 0.0:
                 for k in range(3):
                     out_ts[t, k] = sum_ts[i, k] / length
+            else:
+                out_ts[t, 2] = 1.0
         if sum_h.shape[0]:
             out_h[t] = sum_h[i] / n
         if sum_p.shape[0]:

@@ -170,8 +170,10 @@ def _floats(raw: NDArray[np.uint8], count: int, width: int) -> NDArray[np.float6
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         try:
-            values = np.fromstring(raw.tobytes().decode("ascii"), dtype=np.float64, sep=" ")
-        except (ValueError, UnicodeDecodeError, DeprecationWarning):
+            # Parsed in place; a byte that is no part of a number stops the parse early (a
+            # DeprecationWarning, or a count that falls short): the caller falls back.
+            values = np.fromstring(raw, dtype=np.float64, sep=" ")
+        except (ValueError, DeprecationWarning):
             return None
     if values.size != count * width:
         return None

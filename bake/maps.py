@@ -251,10 +251,10 @@ def bake_maps(
     count = len(samples.face)
 
     want = {"os": "normal_os" in maps, "ts": "normal_ts" in maps, "h": "height" in maps, "p": keep_hit_points}
-    # Full-size results in float32, filled; each chunk sums its own texels in float64.
+    # Full-size results in float32; each chunk sums its own texels in float64. Texels with no
+    # hit are filled after the rays: the workers touch the pages first, in parallel.
     out_os = np.zeros((texels if want["os"] else 0, 3), np.float32)
     out_ts = np.zeros((texels if want["ts"] else 0, 3), np.float32)
-    out_ts[:, 2] = 1.0
     out_h = np.zeros(texels if want["h"] else 0, np.float32)
     out_p = np.zeros((texels if want["p"] else 0, 3), np.float64)
     hits_per_texel = np.zeros(texels, np.int32)
@@ -324,6 +324,8 @@ def bake_maps(
             "with the dense mesh? see --max-front/--max-back)"
         )
     covered = hits_per_texel > 0
+    if want["ts"]:
+        out_ts[~covered, 2] = 1.0
     in_atlas = np.zeros(texels, dtype=bool)
     in_atlas[samples.texel] = True
 

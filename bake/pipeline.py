@@ -272,6 +272,9 @@ def _bake_and_write(
             name=low_name,
         )
     ray_seconds = time.perf_counter() - start
+    overlapping = samples.overlapping
+    # The samples and the Embree scene are done with: their memory serves the write stage.
+    del samples, scene
     height_range = None
     if maps.height is not None:
         values = maps.height[maps.covered]
@@ -290,7 +293,7 @@ def _bake_and_write(
             "faces": low.face_count,
             "vertices": low.vertex_count,
             "atlas_coverage": round(float(maps.in_atlas.mean()), 6),
-            "overlapping_samples": samples.overlapping,
+            "overlapping_samples": overlapping,
             # Texels exist only inside [0, 1]^2: a face outside it gets no map.
             "faces_outside_unit_square": int(_outside_unit_square(low)),
         },
