@@ -172,7 +172,7 @@ def _floats(raw: NDArray[np.uint8], count: int, width: int) -> NDArray[np.float6
         try:
             # Parsed in place; a byte that is no part of a number stops the parse early (a
             # DeprecationWarning, or a count that falls short): the caller falls back.
-            values = np.fromstring(raw, dtype=np.float64, sep=" ")
+            values = np.fromstring(raw, dtype=np.float64, sep=" ")  # type: ignore[call-overload]  # any buffer
         except (ValueError, DeprecationWarning):
             return None
     if values.size != count * width:

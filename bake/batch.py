@@ -148,8 +148,11 @@ def _up_to_date(folder: Path, job: Job, settings_record: dict[str, Any]) -> bool
 
 def _bake_one(job: Job, out: str, force: bool) -> dict[str, Any]:
     """One asset, in a worker process: its record for batch.json, never an exception."""
+    from bake._malloc import keep_freed_memory
     from bake.pipeline import BakeSettings, _settings_record, bake_onto, run
 
+    # A Dask worker's nanny sets MALLOC_TRIM_THRESHOLD_=65536: undo its cost for the bake.
+    keep_freed_memory()
     start = time.perf_counter()
     record: dict[str, Any] = {"name": job.name, "dense": job.dense, "low": job.low}
     stage = {"name": "setup"}

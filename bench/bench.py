@@ -20,6 +20,8 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -158,7 +160,8 @@ def render_fidelity() -> None:
 
 
 def batch_throughput() -> None:
-    """Assets per minute of `bake batch` with --jobs 1 and --jobs 2: 12 tori of 40k-65k faces, 1024 px."""
+    """Assets per minute of `bake batch`: --jobs 1, --jobs 2 and a local Dask cluster, alternating
+    ROUNDS times, 12 tori of 40k-65k faces at 1024 px; medians."""
     from bake.io import write_obj
     from fixtures import shapes
 
@@ -170,32 +173,59 @@ def batch_throughput() -> None:
             write_obj(path, shapes.bumpy_torus(faces=40_000 + 5_000 * (i % 6)))
     config = folder / "batch.toml"
     config.write_text('include = ["in/*.obj"]\n[defaults]\nfaces = 2000\nsize = 1024\nsamples = 1\n')
-    rate = {}
-    for jobs in (1, 2):
-        out = folder / f"out-{jobs}"
-        seconds, _ = timed(BIN / "bake", "batch", config, "--out", out, "--jobs", jobs, "--force", "--quiet")
-        rate[jobs] = 12 / seconds * 60
+    runs: dict[str, list[float]] = {"--jobs 1": [], "--jobs 2": [], "Dask": []}
+    with dask_cluster() as address:
+        if address is not None:
+            # The workers load bake's modules and kernels on their first asset: warm them.
+            sh(
+                BIN / "bake",
+                "batch",
+                config,
+                "--out",
+                folder / "out-dask",
+                "--scheduler",
+                address,
+                "--force",
+                "--quiet",
+            )
+        for i in range(ROUNDS):
+            for name, args in (
+                ("--jobs 1", ["--jobs", 1]),
+                ("--jobs 2", ["--jobs", 2]),
+                ("Dask", ["--scheduler", address]),
+            ):
+                if name == "Dask" and address is None:
+                    continue
+                out = folder / f"out-{name.strip('-').replace(' ', '')}"
+                seconds, _ = timed(BIN / "bake", "batch", config, "--out", out, *args, "--force", "--quiet")
+                runs[name].append(12 / seconds * 60)
+            print(
+                f"batch round {i + 1}: " + ", ".join(f"{k} {v[-1]:.0f}" for k, v in runs.items() if v) + " assets/min",
+                flush=True,
+            )
+    rate = {k: statistics.median(v) for k, v in runs.items() if v}
     print(
-        f"\nbake batch, 12 assets at 1024 px: --jobs 1 {rate[1]:.0f} assets/min, --jobs 2 {rate[2]:.0f} "
-        f"assets/min ({rate[2] / rate[1]:.2f}x)"
+        f"\nbake batch, 12 assets at 1024 px (median assets/min): --jobs 1 {rate['--jobs 1']:.0f}, --jobs 2 "
+        f"{rate['--jobs 2']:.0f} ({rate['--jobs 2'] / rate['--jobs 1']:.2f}x)"
     )
-    dask_rate = dask_throughput(config, folder / "out-dask")
-    if dask_rate is not None:
+    if "Dask" in rate:
         print(
-            f"  on a local Dask cluster (scheduler + 2 workers of 1 thread): {dask_rate:.0f} assets/min "
-            f"({100 * (dask_rate / rate[2] - 1):+.0f} % against --jobs 2)"
+            f"  on a local Dask cluster (scheduler + 2 workers of 1 thread): {rate['Dask']:.0f} assets/min "
+            f"({100 * (rate['Dask'] / rate['--jobs 2'] - 1):+.0f} % against --jobs 2)"
         )
 
 
-def dask_throughput(config: Path, out: Path) -> float | None:
-    """Assets per minute through a real `dask scheduler` and two `dask worker`s on 127.0.0.1."""
+@contextmanager
+def dask_cluster() -> Iterator[str | None]:
+    """A real `dask scheduler` and two `dask worker`s of one thread on 127.0.0.1; None without Dask."""
     import signal
     import socket
 
     dask = BIN / "dask"
     if not dask.exists():
         print("  (Dask is not installed: no cluster figure)")
-        return None
+        yield None
+        return
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -213,11 +243,7 @@ def dask_throughput(config: Path, out: Path) -> float | None:
                 )
             )
         time.sleep(5)
-        sh(
-            BIN / "bake", "batch", config, "--out", out, "--scheduler", address, "--force", "--quiet"
-        )  # warm the workers
-        seconds, _ = timed(BIN / "bake", "batch", config, "--out", out, "--scheduler", address, "--force", "--quiet")
-        return 12 / seconds * 60
+        yield address
     finally:
         for p in procs:
             os.killpg(p.pid, signal.SIGKILL)

@@ -1,0 +1,30 @@
+"""glibc allocator settings for batch workers: freed memory is kept for reuse.
+
+A bake allocates and frees arrays of a few MB to a few hundred MB, stage after stage. glibc
+gives each one above its mmap threshold fresh pages and returns them on free; on virtual
+machines that back guest memory lazily, first-touched memory costs about 1 to 2 ms per MB
+(200 MB of fresh pages took 0.4 s where reused ones took 0.08 s). Dask's nanny makes it worse
+for its workers: it starts them with MALLOC_TRIM_THRESHOLD_=65536, which also freezes the
+mmap threshold at 128 KiB.
+"""
+
+import ctypes
+
+__all__ = ["keep_freed_memory"]
+
+# mallopt parameters (malloc.h).
+M_TRIM_THRESHOLD = -1
+M_MMAP_THRESHOLD = -3
+MMAP_THRESHOLD = 32 << 20  # the largest glibc accepts: bigger blocks still get their own pages
+TRIM_THRESHOLD = 256 << 20  # free memory kept at the top of the heap before it is returned
+
+
+def keep_freed_memory() -> bool:
+    """Serve blocks up to 32 MiB from the heap and keep up to 256 MiB of it free; False if not glibc."""
+    try:
+        mallopt = ctypes.CDLL(None).mallopt  # the C library the interpreter runs on
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    mallopt.restype = ctypes.c_int
+    return bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD))
