@@ -213,7 +213,7 @@ def _on_dask(scheduler: str, jobs: list[Job], out: Path, force: bool) -> Iterato
         # retries: a job whose worker died is run again elsewhere.
         futures = [
             client.submit(_bake_one, job, str(out), force, pure=False, retries=3, key=f"bake-{job.name}")
-            for job in jobs
+            for job in _largest_first(jobs)
         ]
         for future in dask_completed(futures):
             yield future.result()
@@ -285,10 +285,23 @@ def _warm_up() -> None:
     )
 
 
+def _largest_first(jobs: list[Job]) -> list[Job]:
+    """Jobs by input bytes, largest first, so the last jobs to start are short ones and no
+    worker is left baking a big asset alone at the end (longest processing time first)."""
+
+    def size(path: str | None) -> int:
+        try:
+            return os.path.getsize(path) if path else 0
+        except OSError:
+            return 0  # a missing file fails at once
+
+    return sorted(jobs, key=lambda j: -(size(j.dense) + size(j.low)))
+
+
 def _local(jobs: list[Job], out: Path, force: bool, workers: int) -> Iterator[dict[str, Any]]:
     _warm_up()
     with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
-        futures = [pool.submit(_bake_one, job, str(out), force) for job in jobs]
+        futures = [pool.submit(_bake_one, job, str(out), force) for job in _largest_first(jobs)]
         for future in as_completed(futures):
             yield future.result()
 
