@@ -5,7 +5,9 @@ Exit codes: 0 success, 2 bad arguments, 3 bad input (a BakeError: one line,
 """
 
 import argparse
+import atexit
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -380,7 +382,14 @@ def _batch(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
 
 def entry() -> None:
-    sys.exit(main())
+    code = main()
+    # Every output is written, renamed and closed by now. The interpreter's own teardown of
+    # numba, LLVM and Embree would take 0.15 s more (7 % of a 2048 px `bake maps`) and change
+    # nothing: run the exit handlers, flush, and leave.
+    atexit._run_exitfuncs()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":
