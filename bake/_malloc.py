@@ -6,7 +6,7 @@ machines that back guest memory lazily, first-touched memory costs about 1 to 2 
 (200 MB of fresh pages took 0.4 s where reused ones took 0.08 s). Dask's nanny makes it worse
 for its workers: it starts them with MALLOC_TRIM_THRESHOLD_=65536, which also freezes the
 mmap threshold at 128 KiB: its assets took 17-28 % longer than the same assets in local
-workers, and with these settings they take as long.
+workers; with these settings the two are within about 10 %.
 """
 
 import ctypes
