@@ -159,6 +159,34 @@ def render_fidelity() -> None:
             )
 
 
+def compare_figures() -> None:
+    """`bake compare` of the armadillo, four levels at 1024 px: wall time and per-level FLIP."""
+    out = OUT / "compare-armadillo"
+    seconds, _ = timed(
+        BIN / "bake",
+        "compare",
+        SHARED / "armadillo.obj",
+        "--out",
+        out,
+        "--faces",
+        "50000,10000,2000,500",
+        "--size",
+        1024,
+    )
+    report = json.loads((out / "report.json").read_text())
+    print(f"\nbake compare armadillo.obj, 4 levels at 1024 px: {seconds:.1f} s (whole process)")
+    dense_faces = report["dense"]["faces"]
+    for level in report["levels"]:
+        if level["status"] != "ok":
+            print(f"  {level['target_faces']:>7,d} faces: {level['status']} ({level.get('reason', '')})")
+            continue
+        vertex, mapped = (level["images"][t]["flip_mean"] for t in ("vertex", "normal_ts"))
+        print(
+            f"  {level['faces']:7,d} faces ({100 * level['faces'] / dense_faces:5.2f} %): mean FLIP vertex "
+            f"{vertex:.4f}, normal_ts {mapped:.4f}, normal_ts / vertex {mapped / vertex:.3f}"
+        )
+
+
 def batch_throughput() -> None:
     """Assets per minute of `bake batch`: --jobs 1, --jobs 2 and a local Dask cluster, alternating
     ROUNDS times, 12 tori of 40k-65k faces at 1024 px; medians."""
@@ -326,6 +354,7 @@ def main() -> None:
     batch_throughput()
     if SHARED.is_dir():
         render_fidelity()
+        compare_figures()
         print("\nshared meshes, bake run --faces 3000 --size 1024 --samples 1")
         print(f"  {'mesh':30s} {'faces in':>9s} {'out':>6s} {'seconds':>8s} {'rays/s':>8s} {'missed':>8s}")
         for mesh in sorted(SHARED.iterdir()):

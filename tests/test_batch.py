@@ -304,3 +304,18 @@ def test_the_progress_display_counts_running_and_failed_assets():
         assert progress.status() == "running 1, failed 1, 4.0 M rays/s"
     text = console.export_text()
     assert "[2/3] b: failed (0.1 s): load: no faces" in text and "[1/3] a: ok" in text
+
+
+def test_jobs_start_largest_first_and_workers_keep_freed_memory(tmp_path):
+    from bake._malloc import keep_freed_memory
+    from bake.batch import Job, _largest_first
+
+    for name, size in (("a", 10), ("b", 300), ("c", 20), ("d", 300)):
+        (tmp_path / f"{name}.obj").write_bytes(b"#" * size)
+    jobs = [Job(n, str(tmp_path / f"{n}.obj")) for n in "abcd"]
+    jobs.append(Job("missing", str(tmp_path / "missing.obj")))
+    jobs.append(Job("pair", str(tmp_path / "a.obj"), low=str(tmp_path / "c.obj")))
+    # Input bytes (dense plus low), largest first; equal sizes keep their order.
+    assert [j.name for j in _largest_first(jobs)] == ["b", "d", "pair", "c", "a", "missing"]
+    if sys.platform.startswith("linux"):
+        assert keep_freed_memory()
