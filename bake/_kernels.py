@@ -445,8 +445,9 @@ def chessboard_rings(filled: NDArray[np.bool_], rings: int) -> tuple[NDArray[np.
 
 
 @numba.njit(nogil=True, cache=True)
-def _closest_on_triangle(px: float, py: float, pz: float, tri: NDArray[np.float64]) -> float:
-    """Squared distance from p to the triangle (Ericson, Real-Time Collision Detection, 5.1.5)."""
+def _closest_on_triangle(px: float, py: float, pz: float, tri: NDArray[np.float64]) -> tuple[float, float, float]:
+    """Barycentric weights (of the 1st, 2nd, 3rd vertex) of the triangle's point nearest to p
+    (Ericson, Real-Time Collision Detection, 5.1.5)."""
     ax, ay, az = tri[0, 0], tri[0, 1], tri[0, 2]
     abx, aby, abz = tri[1, 0] - ax, tri[1, 1] - ay, tri[1, 2] - az
     acx, acy, acz = tri[2, 0] - ax, tri[2, 1] - ay, tri[2, 2] - az
@@ -454,44 +455,38 @@ def _closest_on_triangle(px: float, py: float, pz: float, tri: NDArray[np.float6
     d1 = abx * apx + aby * apy + abz * apz
     d2 = acx * apx + acy * apy + acz * apz
     if d1 <= 0.0 and d2 <= 0.0:
-        qx, qy, qz = ax, ay, az
-    else:
-        bpx, bpy, bpz = px - tri[1, 0], py - tri[1, 1], pz - tri[1, 2]
-        d3 = abx * bpx + aby * bpy + abz * bpz
-        d4 = acx * bpx + acy * bpy + acz * bpz
-        cpx, cpy, cpz = px - tri[2, 0], py - tri[2, 1], pz - tri[2, 2]
-        d5 = abx * cpx + aby * cpy + abz * cpz
-        d6 = acx * cpx + acy * cpy + acz * cpz
-        vc = d1 * d4 - d3 * d2
-        vb = d5 * d2 - d1 * d6
-        va = d3 * d6 - d5 * d4
-        if d3 >= 0.0 and d4 <= d3:
-            qx, qy, qz = tri[1, 0], tri[1, 1], tri[1, 2]
-        elif d6 >= 0.0 and d5 <= d6:
-            qx, qy, qz = tri[2, 0], tri[2, 1], tri[2, 2]
-        elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-            v = d1 / (d1 - d3)
-            qx, qy, qz = ax + v * abx, ay + v * aby, az + v * abz
-        elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-            w = d2 / (d2 - d6)
-            qx, qy, qz = ax + w * acx, ay + w * acy, az + w * acz
-        elif va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-            w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-            qx = tri[1, 0] + w * (tri[2, 0] - tri[1, 0])
-            qy = tri[1, 1] + w * (tri[2, 1] - tri[1, 1])
-            qz = tri[1, 2] + w * (tri[2, 2] - tri[1, 2])
-        else:
-            denom = va + vb + vc
-            if denom == 0.0:  # a degenerate triangle: its first vertex stands for it
-                qx, qy, qz = ax, ay, az
-            else:
-                v, w = vb / denom, vc / denom
-                qx, qy, qz = ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
-    return (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2
+        return 1.0, 0.0, 0.0
+    bpx, bpy, bpz = px - tri[1, 0], py - tri[1, 1], pz - tri[1, 2]
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    cpx, cpy, cpz = px - tri[2, 0], py - tri[2, 1], pz - tri[2, 2]
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
+    vc = d1 * d4 - d3 * d2
+    vb = d5 * d2 - d1 * d6
+    va = d3 * d6 - d5 * d4
+    if d3 >= 0.0 and d4 <= d3:
+        return 0.0, 1.0, 0.0
+    if d6 >= 0.0 and d5 <= d6:
+        return 0.0, 0.0, 1.0
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        v = d1 / (d1 - d3)
+        return 1.0 - v, v, 0.0
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6)
+        return 1.0 - w, 0.0, w
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return 0.0, 1.0 - w, w
+    denom = va + vb + vc
+    if denom == 0.0:  # a degenerate triangle: its first vertex stands for it
+        return 1.0, 0.0, 0.0
+    v, w = vb / denom, vc / denom
+    return 1.0 - v - w, v, w
 
 
 @numba.njit(nogil=True, cache=True)
-def closest_distances(
+def closest_points(
     points: NDArray[np.float64],
     triangles: NDArray[np.float64],
     lo: NDArray[np.float64],
@@ -499,17 +494,21 @@ def closest_distances(
     dims: NDArray[np.int64],
     start: NDArray[np.int64],
     items: NDArray[np.int64],
-) -> NDArray[np.float64]:
-    """Distance from each point to the nearest triangle, through a uniform grid of cells.
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """Nearest surface point to each point, through a uniform grid of cells: (face (P,),
+    barycentric (P, 3) weights of the face's three vertices, distance (P,)).
 
-    Rings of cells are searched outward from the point's cell; after ring r every unseen
-    triangle lies at least r * cell away, so the search stops once that exceeds the best found.
-    The grid must cover the points as well as the triangles.
+    Rings of cells are searched outward from the point's cell until the searched box's nearest
+    wall is farther than the best triangle found. The grid must cover the points as well as
+    the triangles.
     """
-    out = np.zeros(points.shape[0], np.float64)
+    count = points.shape[0]
+    face = np.zeros(count, np.int64)
+    barycentric = np.zeros((count, 3), np.float64)
+    distance = np.zeros(count, np.float64)
     seen = np.full(triangles.shape[0], -1, np.int64)
     nx, ny, nz = dims[0], dims[1], dims[2]
-    for i in range(points.shape[0]):
+    for i in range(count):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
         cx = min(max(int((px - lo[0]) / cell), 0), nx - 1)
         cy = min(max(int((py - lo[1]) / cell), 0), ny - 1)
@@ -528,16 +527,37 @@ def closest_distances(
                             if seen[t] == i:
                                 continue
                             seen[t] = i
-                            d = _closest_on_triangle(px, py, pz, triangles[t])
+                            tri = triangles[t]
+                            u, v, w = _closest_on_triangle(px, py, pz, tri)
+                            qx = u * tri[0, 0] + v * tri[1, 0] + w * tri[2, 0]
+                            qy = u * tri[0, 1] + v * tri[1, 1] + w * tri[2, 1]
+                            qz = u * tri[0, 2] + v * tri[1, 2] + w * tri[2, 2]
+                            d = (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2
                             if d < best:
                                 best = d
-            if best < np.inf and (r * cell) ** 2 >= best:
-                break
-            if r > nx + ny + nz:
+                                face[i] = t
+                                barycentric[i, 0], barycentric[i, 1], barycentric[i, 2] = u, v, w
+            # Every unseen triangle lies outside the box of cells searched so far (a side at the
+            # grid's edge has nothing beyond it): stop once the box's nearest wall is farther
+            # than the best found.
+            wall = np.inf
+            if cx - r > 0:
+                wall = min(wall, px - (lo[0] + (cx - r) * cell))
+            if cx + r < nx - 1:
+                wall = min(wall, lo[0] + (cx + r + 1) * cell - px)
+            if cy - r > 0:
+                wall = min(wall, py - (lo[1] + (cy - r) * cell))
+            if cy + r < ny - 1:
+                wall = min(wall, lo[1] + (cy + r + 1) * cell - py)
+            if cz - r > 0:
+                wall = min(wall, pz - (lo[2] + (cz - r) * cell))
+            if cz + r < nz - 1:
+                wall = min(wall, lo[2] + (cz + r + 1) * cell - pz)
+            if wall == np.inf or (wall >= 0.0 and wall * wall >= best):
                 break
             r += 1
-        out[i] = math.sqrt(best)
-    return out
+        distance[i] = math.sqrt(best)
+    return face, barycentric, distance
 
 
 @numba.njit(nogil=True, cache=True)

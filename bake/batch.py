@@ -42,6 +42,7 @@ _KEYS = {
     "flip_green": "flip_green",
     "max_miss": "max_miss_fraction",
     "unwrap": "unwrap",
+    "fit": "fit",
 }
 
 

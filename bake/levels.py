@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from bake.compare import flip_map, image_error
 from bake.errors import BakeError
 from bake.io import atomic_path, load_mesh, write_png8_srgb, write_text
-from bake.mesh import Mesh, diagonal, face_normals, with_smooth_normals
+from bake.mesh import Mesh, closest_points, diagonal, sample_surface, with_smooth_normals
 
 __all__ = [
     "REPORT_SCHEMA",
@@ -53,6 +53,7 @@ class CompareSettings:
     techniques: tuple[str, ...] = ("vertex", "normal_ts")
     samples: int = 1  # per texel, for the bakes
     seed: int = 0
+    fit: bool = True  # fit each level's vertices to the dense surface (bake.simplify)
 
 
 def gpu_bytes(vertices: int, faces: int, *, attributes_bytes: int) -> dict[str, int]:
@@ -63,11 +64,7 @@ def gpu_bytes(vertices: int, faces: int, *, attributes_bytes: int) -> dict[str, 
 
 def surface_samples(mesh: Mesh, count: int, rng: np.random.Generator) -> NDArray[np.float64]:
     """(count, 3) points spread uniformly over the surface (area-weighted faces, uniform inside)."""
-    area = np.linalg.norm(face_normals(mesh.positions, mesh.faces), axis=1)
-    face = rng.choice(mesh.face_count, size=count, p=area / area.sum())
-    r1, r2 = rng.random(count), rng.random(count)
-    s = np.sqrt(r1)
-    w = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+    face, w = sample_surface(mesh, count, rng)
     return np.asarray((mesh.positions[mesh.faces[face]] * w[:, :, None]).sum(axis=1))
 
 
@@ -142,7 +139,11 @@ def compare_levels(
                     dense_path,
                     stage / folder,
                     BakeSettings(
-                        faces=faces, size_px=settings.size_px, samples=settings.samples, max_miss_fraction=0.5
+                        faces=faces,
+                        size_px=settings.size_px,
+                        samples=settings.samples,
+                        max_miss_fraction=0.5,
+                        fit=settings.fit,
                     ),
                 )
             except BakeError as exc:
@@ -402,16 +403,4 @@ def search_faces(
 
 def closest_distances(points: NDArray[np.float64], mesh: Mesh) -> NDArray[np.float64]:
     """(P,) exact distance from each point to the nearest point of `mesh`'s surface."""
-    from bake import _kernels
-
-    triangles = np.ascontiguousarray(mesh.positions[mesh.faces], dtype=np.float64)
-    lo = np.minimum(triangles.reshape(-1, 3).min(axis=0), points.min(axis=0))
-    hi = np.maximum(triangles.reshape(-1, 3).max(axis=0), points.max(axis=0))
-    extent = np.maximum(hi - lo, 1e-12)
-    # About two triangles' worth of cells per triangle, at most 2^21 cells.
-    cells = min(max(2 * mesh.face_count, 1), 1 << 21)
-    cell = float((np.prod(extent) / cells) ** (1 / 3))
-    cell = max(cell, float(extent.max()) / 256)
-    dims = np.maximum(np.ceil(extent / cell).astype(np.int64), 1)
-    start, items = _kernels.bin_triangles(triangles, lo, cell, dims)
-    return _kernels.closest_distances(np.ascontiguousarray(points, np.float64), triangles, lo, cell, dims, start, items)
+    return closest_points(points, mesh).distance

@@ -25,6 +25,10 @@ __all__ = [
     "face_normals",
     "with_smooth_normals",
     "diagonal",
+    "Closest",
+    "SurfaceGrid",
+    "closest_points",
+    "sample_surface",
 ]
 
 
@@ -105,6 +109,82 @@ def validate(mesh: Mesh, name: str) -> Mesh:
 def diagonal(mesh: Mesh) -> float:
     """Length of the bounding box's diagonal, object units."""
     return float(np.linalg.norm(mesh.positions.max(axis=0) - mesh.positions.min(axis=0)))
+
+
+@dataclass(frozen=True, slots=True)
+class Closest:
+    """The nearest surface point of a mesh to each of P points."""
+
+    face: NDArray[np.int64]  # (P,)
+    barycentric: NDArray[np.float64]  # (P, 3) weights of the face's three vertices
+    distance: NDArray[np.float64]  # (P,) object units
+
+
+class SurfaceGrid:
+    """A mesh's triangles binned in a uniform grid, for exact nearest-point queries.
+
+    The grid covers the mesh's bounds grown by `margin` on every side; query points outside
+    it are still answered exactly, only more slowly.
+    """
+
+    def __init__(self, mesh: Mesh, *, margin: float = 0.0, cells_per_face: float = 8.0) -> None:
+        from bake import _kernels
+
+        self.triangles = np.ascontiguousarray(mesh.positions[mesh.faces], dtype=np.float64)
+        corners = self.triangles.reshape(-1, 3)
+        self.lo = corners.min(axis=0) - margin
+        extent = np.maximum(corners.max(axis=0) + margin - self.lo, 1e-12)
+        # About eight cells per triangle, at most 2^21 cells (a quarter faster than two,
+        # measured on 200k points against 1.7k and 20k faces).
+        cells = min(max(int(cells_per_face * mesh.face_count), 1), 1 << 21)
+        cell = float((np.prod(extent) / cells) ** (1 / 3))
+        self.cell = max(cell, float(extent.max()) / 256)
+        self.dims = np.maximum(np.ceil(extent / self.cell).astype(np.int64), 1)
+        self.start, self.items = _kernels.bin_triangles(self.triangles, self.lo, self.cell, self.dims)
+
+    def closest(self, points: NDArray[np.float64], *, threads: int | None = None) -> Closest:
+        """The nearest surface point to each of `points` (P, 3); large batches are split over
+        `threads` (default: one per core)."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        from bake import _kernels
+        from bake.raycast import default_threads
+
+        points = np.ascontiguousarray(points, dtype=np.float64)
+
+        def part(chunk: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+            return _kernels.closest_points(  # type: ignore[no-any-return]
+                chunk, self.triangles, self.lo, self.cell, self.dims, self.start, self.items
+            )
+
+        threads = default_threads() if threads is None else max(1, threads)
+        chunks = np.array_split(points, threads) if len(points) >= 10_000 * threads else [points]
+        with ThreadPoolExecutor(len(chunks)) as pool:
+            parts = list(pool.map(part, chunks))
+        return Closest(
+            face=np.concatenate([p[0] for p in parts]),
+            barycentric=np.concatenate([p[1] for p in parts]),
+            distance=np.concatenate([p[2] for p in parts]),
+        )
+
+
+def closest_points(points: NDArray[np.float64], mesh: Mesh) -> Closest:
+    """Exact nearest point of `mesh`'s surface to each of `points` (P, 3)."""
+    points = np.asarray(points, dtype=np.float64)
+    lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
+    # Grow the grid to cover the points too: a point outside it searches ring after ring.
+    margin = float(max(np.max(lo - points.min(axis=0)), np.max(points.max(axis=0) - hi), 0.0))
+    return SurfaceGrid(mesh, margin=margin).closest(points)
+
+
+def sample_surface(mesh: Mesh, count: int, rng: np.random.Generator) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """`count` points spread uniformly over the surface (faces by area, uniform inside each):
+    (face (count,), barycentric (count, 3))."""
+    area = np.linalg.norm(face_normals(mesh.positions, mesh.faces), axis=1)
+    face = rng.choice(mesh.face_count, size=count, p=area / area.sum())
+    r1, r2 = rng.random(count), rng.random(count)
+    s = np.sqrt(r1)
+    return face, np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
 
 
 def face_normals(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:

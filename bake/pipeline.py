@@ -36,7 +36,7 @@ from bake.maps import (
 from bake.mesh import Cleaning, Mesh, clean, with_smooth_normals
 from bake.raycast import build_scene, default_threads
 from bake.report import MANIFEST_SCHEMA, MAP_ENCODINGS, TANGENT_CONVENTION, manifest_text, versions
-from bake.simplify import simplify, target_face_count
+from bake.simplify import fit_to_surface, simplify, target_face_count
 from bake.tangents import CornerTangents
 from bake.texels import samples_per_side, texel_samples
 from bake.unwrap import check_uvs, unwrap
@@ -61,6 +61,7 @@ class BakeSettings:
     flip_green: bool = False  # DirectX-style tangent-space maps (-Y)
     unwrap: bool = False  # bake_onto: make a new atlas even if the low-poly has uvs
     max_miss_fraction: float = 0.05
+    fit: bool = True  # run: fit the simplified vertices to the dense surface (bake.simplify)
     threads: int = field(default_factory=default_threads)
 
     def check(self) -> None:
@@ -174,16 +175,21 @@ def run(
     else:
         target = target_face_count(dense.face_count, faces=settings.faces, ratio=settings.ratio)
     with clock.stage("simplify"):
-        simplified = simplify(dense, target_faces=target)
+        simplified = simplify(dense, target_faces=target, fit=False)
+    low, fit = simplified.mesh, None
+    if settings.fit and target < dense.face_count:
+        with clock.stage("fit"):
+            low, fit = fit_to_surface(low, dense)
     with clock.stage("unwrap"):
         unwrapped = unwrap(
-            simplified.mesh, size_px=settings.size_px, padding_px=settings.padding_px, name=f"{dense_path} (simplified)"
+            low, size_px=settings.size_px, padding_px=settings.padding_px, name=f"{dense_path} (simplified)"
         )
     inputs = {"dense": _input_record(dense_path, dense, cleaning)}
     low_info = {
         "source": "simplified and unwrapped",
         "target_faces": target,
         "dropped_after_simplify": asdict(simplified.cleaning),
+        "fit": None if fit is None else asdict(fit),
         "charts": unwrapped.charts,
         "atlas_px": list(unwrapped.atlas_px),
     }
@@ -416,16 +422,20 @@ def simplify_file(
     *,
     faces: int | None = None,
     ratio: float | None = None,
+    fit: bool = True,
 ) -> dict[str, Any]:
-    """`bake simplify`: write the cleaned simplification of `dense_path` as OBJ."""
+    """`bake simplify`: write the cleaned (and fitted) simplification of `dense_path` as OBJ."""
     dense, _ = _load_clean(Path(dense_path))
     if faces is None and ratio is None:
         faces = min(DEFAULT_FACES, dense.face_count)
     target = target_face_count(dense.face_count, faces=faces, ratio=ratio)
-    result = simplify(dense, target_faces=target)
+    result = simplify(dense, target_faces=target, fit=fit)
     low = with_smooth_normals(result.mesh)
     write_obj(out, low, header=f"bake simplify: {dense.face_count} -> {low.face_count} faces")
-    return {"faces_in": dense.face_count, "faces_out": low.face_count}
+    info: dict[str, Any] = {"faces_in": dense.face_count, "faces_out": low.face_count}
+    if result.fit is not None:
+        info["fit"] = asdict(result.fit)
+    return info
 
 
 def unwrap_file(

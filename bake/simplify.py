@@ -1,17 +1,43 @@
-"""Dense mesh -> low-poly mesh with fast-simplification (quadric edge collapse).
+"""Dense mesh -> low-poly mesh with fast-simplification (quadric edge collapse), then fitted.
 
-The result is cleaned: fast-simplification can leave back-to-back duplicate
+The collapse's result is cleaned: fast-simplification can leave back-to-back duplicate
 triangles and collapsed faces, which would confuse the unwrap and the bake.
+
+Then its vertices are fitted to the dense surface with the connectivity fixed, the continuous
+step of Hoppe et al., *Mesh Optimization* (SIGGRAPH 1993): points spread over the dense
+surface are projected onto the low-poly (nearest point: a face and barycentric weights), and
+the vertex positions that minimise the squared distances of those points to their projections
+are solved for, linear least squares, then projected again. Quadric collapse places each
+vertex well for the collapses around it but never revisits it; the fit lowers the two-sided
+RMS deviation (armadillo at 2 % of its faces: 0.148 % -> 0.114 % of the diagonal). Where
+the baked maps are read, detail lands nearer to where the dense mesh has it.
+
+Hoppe's spring term (edges pulled to zero length) shrinks a coarse mesh; the regulariser here
+keeps each edge near its vector after the collapse instead (a membrane on the displacement),
+so the fit moves the surface without reshaping the triangles much.
 """
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from bake.errors import MeshError
-from bake.mesh import Cleaning, Mesh, clean
+from bake.mesh import (
+    Cleaning,
+    Mesh,
+    SurfaceGrid,
+    clean,
+    closest_points,
+    diagonal,
+    face_normals,
+    sample_surface,
+    smooth_normals,
+    weld_by_position,
+)
 
-__all__ = ["Simplified", "simplify", "target_face_count"]
+__all__ = ["Fit", "Simplified", "fit_to_surface", "simplify", "target_face_count"]
 
 # fast-simplification's `agg` (how freely it collapses): a pass at 3, finished at the library's
 # default of 7 where the first stops short of the target (at 3 it often does: the armadillo at
@@ -22,12 +48,45 @@ __all__ = ["Simplified", "simplify", "target_face_count"]
 AGGRESSIVENESS = 3.0
 FINISHING_AGGRESSIVENESS = 7.0
 
+# The fit: alternating projection and solve; the RMS settles within a few rounds.
+FIT_ITERATIONS = 4
+# Dense-surface points: enough for every low-poly vertex to be pulled by many, whatever the level.
+FIT_SAMPLES_PER_VERTEX = 20
+FIT_MIN_SAMPLES = 100_000
+# Dense points farther from the low-poly than this many times the largest low-to-dense distance
+# are left out: they lie on parts the simplifier dropped (48 % and 73 % of the points on the two
+# glTF NormalTangent test scenes at 3,000 faces, whose small separate parts collapse; none on the
+# armadillo at 0.6 % and 2 %, bunny, spot, nefertiti or fandisk). Pulled in, they dragged the
+# low-poly off the surface it had (9.9 % of the rays missed).
+FIT_UNREPRESENTED = 2.0
+# One point on the low-poly for this many on the dense mesh (see fit_to_surface).
+FIT_LOW_SIDE_FRACTION = 5
+# Weight of the membrane term against the data term, per vertex (each vertex carries
+# samples / vertices points of data on average).
+FIT_STIFFNESS = 0.01
+# Rounds of shortening the steps of the vertices around faces a step would fold (halved each
+# round, held in place after the last); a step still folding after them is dropped and the
+# fit ends.
+FIT_HOLD_ROUNDS = 6
+
+
+@dataclass(frozen=True, slots=True)
+class Fit:
+    """What `fit_to_surface` did; RMS over points on both surfaces, each to the other."""
+
+    iterations: int
+    samples: int  # on each side
+    rms_before: float  # two-sided, object units
+    rms_after: float
+    damped_vertices: int  # whose step was shortened because it would have folded a face there
+
 
 @dataclass(frozen=True, slots=True)
 class Simplified:
     mesh: Mesh
     cleaning: Cleaning
     target_faces: int
+    fit: Fit | None = None
 
 
 def target_face_count(face_count: int, *, faces: int | None = None, ratio: float | None = None) -> int:
@@ -44,10 +103,13 @@ def target_face_count(face_count: int, *, faces: int | None = None, ratio: float
     return max(4, int(round(face_count * ratio)))
 
 
-def simplify(mesh: Mesh, *, target_faces: int, aggressiveness: float = AGGRESSIVENESS) -> Simplified:
-    """Quadric simplification to about `target_faces` faces; uvs and normals are dropped.
+def simplify(
+    mesh: Mesh, *, target_faces: int, aggressiveness: float = AGGRESSIVENESS, fit: bool = True, seed: int = 0
+) -> Simplified:
+    """Quadric simplification to about `target_faces` faces, then (with `fit`) the vertices
+    fitted to `mesh`'s surface; uvs and normals are dropped.
 
-    A target at or above the input's face count returns the input, cleaned.
+    A target at or above the input's face count returns the input, cleaned and not moved.
     """
     import fast_simplification
 
@@ -69,4 +131,114 @@ def simplify(mesh: Mesh, *, target_faces: int, aggressiveness: float = AGGRESSIV
     low, cleaning = clean(Mesh(positions=np.asarray(points, np.float64), faces=np.asarray(triangles, np.int64)))
     if low.face_count == 0:
         raise MeshError(f"simplification to {target_faces} faces left no faces")
-    return Simplified(low, cleaning, target_faces)
+    if not fit:
+        return Simplified(low, cleaning, target_faces)
+    fitted, report = fit_to_surface(low, mesh, seed=seed)
+    return Simplified(fitted, cleaning, target_faces, report)
+
+
+def fit_to_surface(low: Mesh, dense: Mesh, *, iterations: int = FIT_ITERATIONS, seed: int = 0) -> tuple[Mesh, Fit]:
+    """`low` with its vertices moved, faces kept, to lie closer to `dense`'s surface.
+
+    Minimises, two-sided, sum |x - sum_k b_k v_k|^2 over points x on the dense surface (b: the
+    weights of x's nearest point on the low-poly) plus sum |sum_k c_k v_k - y|^2 over points
+    fixed on the low-poly's faces (c: their weights, y: the nearest dense point), plus a
+    stiffness times sum over edges |(v_i - v_j) - (v0_i - v0_j)|^2, v0 the positions before
+    the fit. The second sum holds down the parts of the low-poly no dense point projects to.
+    Vertices that share a position move as one, so the surface stays closed. Deterministic
+    for a given `seed`.
+    """
+    import scipy.sparse as sparse
+    from scipy.sparse.linalg import splu
+
+    welded = weld_by_position(low.positions)
+    unique, inverse = np.unique(welded, return_inverse=True)
+    faces = inverse[low.faces]
+    start = low.positions[unique]
+    count = len(unique)
+    samples = max(FIT_MIN_SAMPLES, FIT_SAMPLES_PER_VERTEX * count)
+    rng = np.random.default_rng(seed)
+    dense_face, dense_weights = sample_surface(dense, samples, rng)
+    points = (dense.positions[dense.faces[dense_face]] * dense_weights[:, :, None]).sum(axis=1)
+    # Fewer points on the low-poly side (its nearest-point queries against the dense mesh cost
+    # several times more), each weighted up so that both sides weigh the same.
+    low_samples = max(samples // FIT_LOW_SIDE_FRACTION, 1)
+    low_face, low_weights = sample_surface(Mesh(positions=start, faces=faces), low_samples, rng)
+    on_low = _weights(low_face, low_weights, faces, count)
+    low_side = samples / low_samples
+    dense_grid = SurfaceGrid(dense, margin=0.05 * diagonal(dense))
+
+    edges = np.unique(np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0)
+    rows = np.repeat(np.arange(len(edges)), 2)
+    difference = sparse.csr_matrix((np.tile([1.0, -1.0], len(edges)), (rows, edges.ravel())), shape=(len(edges), count))
+    stiffness = FIT_STIFFNESS * 2 * samples / count
+    membrane = (difference.T @ difference) * stiffness
+    rest = membrane @ start
+    # A faint pull to the current position keeps the system regular in any corner the data
+    # leaves free.
+    tether = 1e-9 * stiffness
+    fixed = (low_side * (on_low.T @ on_low) + membrane + tether * sparse.identity(count)).tocsr()
+    sound = ~_folded(start, faces, np.ones(len(faces), bool), face_normals(start, faces))
+    normals_before = face_normals(start, faces)
+
+    def measure(positions: NDArray[np.float64]) -> tuple[Any, NDArray[np.float64], float]:
+        """The dense points' weights on the low-poly, the low points' nearest dense points,
+        and the two-sided RMS distance."""
+        to_low = closest_points(points, Mesh(positions=positions, faces=faces))
+        to_dense = dense_grid.closest(on_low @ positions)
+        targets = (dense_grid.triangles[to_dense.face] * to_dense.barycentric[:, :, None]).sum(axis=1)
+        rms = float(np.sqrt((np.mean(to_low.distance**2) + np.mean(to_dense.distance**2)) / 2))
+        # A dense point much farther from the low-poly than any low-poly point is from the
+        # dense surface lies on a part the simplifier dropped: it must not pull.
+        kept = to_low.distance <= FIT_UNREPRESENTED * to_dense.distance.max()
+        return _weights(to_low.face, to_low.barycentric * kept[:, None], faces, count), targets, rms
+
+    positions = start
+    weights, targets, rms_before = measure(positions)
+    rms = rms_before
+    damped: set[int] = set()
+    for _ in range(iterations):
+        system = (weights.T @ weights + fixed).tocsc()
+        right = weights.T @ points + low_side * (on_low.T @ targets) + rest + tether * positions
+        step = splu(system).solve(np.asarray(right)) - positions
+        # Around a face the step would fold, the vertices' steps are halved, round after round
+        # (the corners' normals depend on the vertices' neighbours too, so the whole ring);
+        # after the last round they stay where they are.
+        scale = np.ones(count)
+        for round in range(FIT_HOLD_ROUNDS + 1):
+            folded = _folded(positions + step * scale[:, None], faces, sound, normals_before)
+            if not folded.any():
+                break
+            ring = np.unique(faces[np.isin(faces, faces[folded]).any(axis=1)])
+            damped.update(ring.tolist())
+            scale[ring] = 0.0 if round == FIT_HOLD_ROUNDS - 1 else scale[ring] * 0.5
+        else:
+            break
+        step = step * scale[:, None]
+        positions = positions + step
+        weights, targets, rms = measure(positions)
+    moved = Mesh(positions=positions[inverse], faces=low.faces, uvs=low.uvs)
+    return moved, Fit(iterations, samples, rms_before, rms, len(damped))
+
+
+def _folded(
+    positions: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    sound: NDArray[np.bool_],
+    normals_before: NDArray[np.float64],
+) -> NDArray[np.bool_]:
+    """(F,) faces turned by 90 degrees or more from `normals_before`, and `sound` faces with a
+    corner whose smooth vertex normal points away from the face (rays cast along such a
+    normal run along the surface, not across it)."""
+    normals = face_normals(positions, faces)
+    turned = np.einsum("ij,ij->i", normals, normals_before) <= 0.0
+    corners = np.einsum("ikj,ij->ik", smooth_normals(positions, faces)[faces], normals)
+    return np.asarray(turned | (sound & (corners.min(axis=1) <= 0.0)))
+
+
+def _weights(face: NDArray[np.int64], barycentric: NDArray[np.float64], faces: NDArray[np.int64], count: int) -> Any:
+    """(P, count) sparse matrix: row p holds point p's barycentric weights at its face's vertices."""
+    import scipy.sparse as sparse
+
+    rows = np.repeat(np.arange(len(face)), 3)
+    return sparse.csr_matrix((barycentric.ravel(), (rows, faces[face].ravel())), shape=(len(face), count))

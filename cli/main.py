@@ -94,6 +94,12 @@ def _target(parser: argparse.ArgumentParser) -> None:
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--faces", type=_count, help="target face count of the low-poly (default 5000)")
     group.add_argument("--ratio", type=_ratio, help="target face count as a fraction of the dense mesh's")
+    parser.add_argument(
+        "--no-fit",
+        dest="fit",
+        action="store_false",
+        help="keep the simplifier's vertex positions (default: fitted to the dense surface)",
+    )
 
 
 def _map_options(parser: argparse.ArgumentParser) -> None:
@@ -194,6 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=("vertex", "normal_ts"),
         help="techniques to render (default vertex,normal_ts)",
     )
+    p.add_argument("--no-fit", dest="fit", action="store_false", help="keep the simplifier's vertex positions")
     return parser
 
 
@@ -238,7 +245,7 @@ def _settings(args: argparse.Namespace) -> BakeSettings:
     if args.threads is not None:
         fields["threads"] = args.threads
     if args.command == "run":
-        fields.update(faces=args.faces, ratio=args.ratio)
+        fields.update(faces=args.faces, ratio=args.ratio, fit=args.fit)
     else:
         fields.update(unwrap=args.unwrap)
     return BakeSettings(**fields)
@@ -276,8 +283,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                     f"{100 * m['low_poly']['atlas_coverage']:.1f}%, rays missed {100 * m['rays']['miss_fraction']:.3f}%"
                 )
         elif args.command == "simplify":
-            info = simplify_file(args.dense, args.output, faces=args.faces, ratio=args.ratio)
-            print(f"{args.output}: {info['faces_in']:,} -> {info['faces_out']:,} faces")
+            info = simplify_file(args.dense, args.output, faces=args.faces, ratio=args.ratio, fit=args.fit)
+            line = f"{args.output}: {info['faces_in']:,} -> {info['faces_out']:,} faces"
+            if "fit" in info:
+                line += f", RMS to the dense surface {info['fit']['rms_before']:.4g} -> {info['fit']['rms_after']:.4g}"
+            print(line)
         elif args.command == "unwrap":
             info = unwrap_file(args.low, args.output, size_px=args.size, padding_px=args.padding)
             print(f"{args.output}: {info['faces']:,} faces, {info['charts']} charts")
@@ -301,6 +311,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     render_px=args.render_size,
                     views=args.views,
                     techniques=args.techniques,
+                    fit=args.fit,
                 ),
             )
             for level in summary["levels"]:

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bake.io import read_image, write_obj
+from bake.io import load_mesh, read_image, write_obj
 from bake.mesh import Mesh
 from cli.main import main
 from fixtures import shapes
@@ -48,7 +48,9 @@ def test_run_writes_every_output_and_a_readable_manifest(torus_obj, tmp_path, ca
     assert m["low_poly"]["faces"] <= 800 and 0.2 < m["low_poly"]["atlas_coverage"] < 1.0
     assert m["rays"]["missed"] == 0 and m["rays"]["max_front"] > 0
     assert m["tangent_space"]["basis"].startswith("MikkTSpace")
-    assert set(m["seconds"]) >= {"load", "simplify", "unwrap", "texels", "rays", "write"}
+    assert set(m["seconds"]) >= {"load", "simplify", "fit", "unwrap", "texels", "rays", "write"}
+    fit = m["low_poly"]["fit"]
+    assert fit["rms_after"] < fit["rms_before"] and fit["iterations"] >= 1
     lo, hi = m["height_range"]
     png = read_image(out / "height.png")[..., 0]
     exr = read_image(out / "height.exr")[..., 0]
@@ -60,6 +62,18 @@ def test_run_writes_every_output_and_a_readable_manifest(torus_obj, tmp_path, ca
     assert np.allclose(np.linalg.norm(ts, axis=2), 1.0, atol=1e-3)  # padded and unit everywhere
     assert not list(tmp_path.glob(".*partial*"))
     assert "atlas coverage" in capsys.readouterr().out
+
+
+def test_no_fit_keeps_the_simplifier_positions(torus_obj, tmp_path, capsys):
+    for name, extra in (("fitted", []), ("raw", ["--no-fit"])):
+        assert _run("simplify", torus_obj, "-o", tmp_path / f"{name}.obj", "--faces", "600", *extra) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("RMS to the dense surface") == 1
+    fitted, raw = load_mesh(tmp_path / "fitted.obj"), load_mesh(tmp_path / "raw.obj")
+    assert np.array_equal(fitted.faces, raw.faces) and not np.allclose(fitted.positions, raw.positions)
+    assert _run("run", torus_obj, "--faces", "600", *_fast(tmp_path / "bake"), "--no-fit", "--quiet") == 0
+    m = json.loads((tmp_path / "bake" / "manifest.json").read_text())
+    assert m["low_poly"]["fit"] is None and "fit" not in m["seconds"] and m["settings"]["fit"] is False
 
 
 def test_two_runs_give_the_same_bytes(torus_obj, tmp_path):

@@ -157,14 +157,23 @@ def test_max_flip_picks_within_ten_percent_of_the_smallest_count_of_a_sweep(tmp_
 def test_closest_distances_match_brute_force_and_deviation_of_offset_planes():
     from bake import _kernels
     from bake.levels import closest_distances, deviation
-    from bake.mesh import Mesh
+    from bake.mesh import Mesh, closest_points
 
     rng = np.random.default_rng(5)
     torus = shapes.bumpy_torus(faces=600)
     points = rng.uniform(-1.6, 1.6, (200, 3))
     triangles = torus.positions[torus.faces]
-    brute = [min(_kernels._closest_on_triangle(*p, t) for t in triangles) ** 0.5 for p in points]
+
+    def distance(p, t):
+        return np.linalg.norm(p - np.asarray(_kernels._closest_on_triangle(*p, t)) @ t)
+
+    brute = [min(distance(p, t) for t in triangles) for p in points]
     assert np.allclose(closest_distances(points, torus), brute, rtol=0, atol=1e-12)
+    # The face and weights returned rebuild a point at that distance, inside the face.
+    closest = closest_points(points, torus)
+    rebuilt = np.einsum("pk,pkc->pc", closest.barycentric, triangles[closest.face])
+    assert np.allclose(np.linalg.norm(points - rebuilt, axis=1), brute, rtol=0, atol=1e-12)
+    assert closest.barycentric.min() >= 0.0 and np.allclose(closest.barycentric.sum(axis=1), 1.0)
     a, b = shapes.plane(cells=3), shapes.plane(cells=5)
     lifted = Mesh(b.positions + [0.0, 0.0, 0.3], b.faces)
     d = deviation(a, lifted, samples=2000)

@@ -8,9 +8,9 @@ from conftest import angle_deg
 
 from bake.errors import MeshError, UVError
 from bake.io import load_mesh, read_image, write_exr, write_obj, write_png16
-from bake.mesh import Mesh, clean, smooth_normals, validate
+from bake.mesh import Mesh, clean, face_normals, sample_surface, smooth_normals, validate, weld_by_position
 from bake.raycast import build_scene, cast, hit_points
-from bake.simplify import simplify, target_face_count
+from bake.simplify import fit_to_surface, simplify, target_face_count
 from bake.texels import texel_samples
 from bake.unwrap import check_uvs, unwrap
 from fixtures import shapes
@@ -115,6 +115,43 @@ def test_simplify_reaches_the_target_and_leaves_no_duplicates():
     assert target_face_count(20_000, ratio=0.05) == 1000
     with pytest.raises(MeshError, match="--ratio"):
         target_face_count(100, ratio=2.0)
+
+
+def _radial_offsets(mesh: Mesh) -> np.ndarray:
+    """Distance from the unit sphere of points spread over `mesh`, signed outward."""
+    face, w = sample_surface(mesh, 50_000, np.random.default_rng(1))
+    return np.linalg.norm((mesh.positions[mesh.faces[face]] * w[:, :, None]).sum(axis=1), axis=1) - 1.0
+
+
+def test_fit_moves_an_inscribed_sphere_onto_the_sphere_and_keeps_it_closed():
+    # A coarse uv sphere has its vertices on the unit sphere and its faces inside it; the
+    # least-squares fit to a fine one pushes it out until the surface straddles the sphere.
+    dense, coarse = shapes.uv_sphere(rings=96), shapes.uv_sphere(rings=8)
+    fitted, fit = fit_to_surface(coarse, dense)
+    before, after = _radial_offsets(coarse), _radial_offsets(fitted)
+    assert before.mean() < -0.02 and abs(after.mean()) < 0.05 * abs(before.mean())
+    assert np.sqrt((after**2).mean()) < 0.4 * np.sqrt((before**2).mean())
+    assert fit.rms_after < 0.4 * fit.rms_before and fit.damped_vertices == 0
+    # Same faces; the seam's split vertices still share their positions; no face turned over.
+    assert np.array_equal(fitted.faces, coarse.faces) and np.array_equal(fitted.uvs, coarse.uvs)
+    assert np.array_equal(weld_by_position(fitted.positions), weld_by_position(coarse.positions))
+    turned = (face_normals(fitted.positions, fitted.faces) * face_normals(coarse.positions, coarse.faces)).sum(axis=1)
+    assert turned.min() > 0
+    again, _ = fit_to_surface(coarse, dense)
+    assert np.array_equal(again.positions, fitted.positions)
+
+
+def test_simplify_fits_by_default_and_lowers_the_deviation():
+    from bake.levels import deviation
+
+    dense = shapes.bumpy_torus(faces=20_000)
+    raw = simplify(dense, target_faces=1000, fit=False)
+    fitted = simplify(dense, target_faces=1000)
+    assert raw.fit is None and fitted.fit is not None
+    assert np.array_equal(raw.mesh.faces, fitted.mesh.faces)
+    d_raw, d_fit = deviation(dense, raw.mesh), deviation(dense, fitted.mesh)
+    assert d_fit["rms"] < 0.9 * d_raw["rms"], (d_raw["rms"], d_fit["rms"])
+    assert fitted.fit.rms_after < fitted.fit.rms_before
 
 
 def test_unwrap_fits_the_texture_with_square_texels_and_a_gutter():
