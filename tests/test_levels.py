@@ -55,6 +55,31 @@ def test_report_figures_match_a_separate_computation(report):
     assert np.isfinite(coarse["images"]["vertex"]["psnr_db"])
 
 
+def _normal_map_over_vertex(level: dict) -> float:
+    return level["images"]["normal_ts"]["flip_mean"] / level["images"]["vertex"]["flip_mean"]
+
+
+def test_torus_normal_mapping_halves_the_error_at_every_level_below_ten_percent(report):
+    # Cohen, Olano and Manocha's figure: levels at 10 % and 2 % of the faces.
+    _, _, data = report
+    for level in data["levels"]:
+        assert level["faces"] <= 0.1 * data["dense"]["faces"]
+        assert _normal_map_over_vertex(level) <= 0.5, level["faces"]
+
+
+def test_armadillo_normal_mapping_halves_the_error_below_ten_percent(tmp_path):
+    # The levels of `bake compare`'s default below 10 % of the armadillo's 86k faces, 1024 px maps.
+    from conftest import shared_mesh
+
+    data = compare_levels(
+        shared_mesh("armadillo.obj"), tmp_path / "report", CompareSettings(faces=(2000, 500), size_px=1024)
+    )
+    ratios = [_normal_map_over_vertex(level) for level in data["levels"]]
+    print("armadillo normal_ts / vertex mean FLIP at 2000 and 500 faces:", [round(r, 3) for r in ratios])
+    assert all(level["faces"] <= 0.1 * data["dense"]["faces"] for level in data["levels"])
+    assert max(ratios) <= 0.5, ratios
+
+
 def test_a_level_that_fails_is_reported_with_its_reason(tmp_path, capsys):
     dense = tmp_path / "torus.obj"
     write_obj(dense, shapes.bumpy_torus(faces=4000))

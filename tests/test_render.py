@@ -156,13 +156,14 @@ def test_bilinear_lookup_follows_the_bake_convention():
     assert sample_bilinear(img, np.array([[0.75, 0.875]]))[0, 0] == 0.5
 
 
-def test_bunny_at_two_percent_normal_mapping_is_three_times_closer(tmp_path):
+@pytest.mark.parametrize("name", ["stanford-bunny.obj", "armadillo.obj"])
+def test_real_meshes_at_two_percent_normal_mapping_is_three_times_closer(name, tmp_path):
     from conftest import shared_mesh
 
     from bake.io import load_mesh
     from bake.pipeline import BakeSettings, run
 
-    path = shared_mesh("stanford-bunny.obj")
+    path = shared_mesh(name)
     run(path, tmp_path / "bake", BakeSettings(ratio=0.02, size_px=1024, samples=1, max_miss_fraction=0.02))
     maps = load_relief_maps(tmp_path / "bake")
     dense = load_mesh(path)
@@ -171,12 +172,12 @@ def test_bunny_at_two_percent_normal_mapping_is_three_times_closer(tmp_path):
         lights = [light_from(az + 40.0, el + 25.0)]
         reference = render(dense, camera, lights)
         err = {}
-        for name in ("vertex", "normal_ts"):
-            r = render_relief(maps, name, camera, lights)
-            err[name] = image_error(reference.rgb, r.rgb, reference.mask | r.mask).flip_mean
+        for technique in ("vertex", "normal_ts"):
+            r = render_relief(maps, technique, camera, lights)
+            err[technique] = image_error(reference.rgb, r.rgb, reference.mask | r.mask).flip_mean
         ratio = err["vertex"] / err["normal_ts"]
         print(
-            f"bunny view {az:.0f},{el:.0f}: vertex {err['vertex']:.4f} "
+            f"{name} view {az:.0f},{el:.0f}: vertex {err['vertex']:.4f} "
             f"normal_ts {err['normal_ts']:.4f} ratio {ratio:.2f}"
         )
-        assert ratio >= 3.0, f"view {az},{el}: vertex / normal_ts = {ratio:.2f}"
+        assert ratio >= 3.0, f"{name} view {az},{el}: vertex / normal_ts = {ratio:.2f}"
