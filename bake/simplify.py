@@ -4,17 +4,20 @@ The collapse's result is cleaned: fast-simplification can leave back-to-back dup
 triangles and collapsed faces, which would confuse the unwrap and the bake.
 
 Then its vertices are fitted to the dense surface with the connectivity fixed, the continuous
-step of Hoppe et al., *Mesh Optimization* (SIGGRAPH 1993): points spread over the dense
-surface are projected onto the low-poly (nearest point: a face and barycentric weights), and
-the vertex positions that minimise the squared distances of those points to their projections
-are solved for, linear least squares, then projected again. Quadric collapse places each
+step of Hoppe et al., *Mesh Optimization* (SIGGRAPH 1993), two-sided: points spread over the
+dense surface are paired with their nearest points on the low-poly (a face and barycentric
+weights), points fixed on the low-poly's faces with their nearest points on the dense surface,
+and the vertex positions that minimise the squared distances of all pairs are solved for
+(sparse linear least squares), then the pairs are found again. Quadric collapse places each
 vertex well for the collapses around it but never revisits it; the fit lowers the two-sided
-RMS deviation (armadillo at 2 % of its faces: 0.148 % -> 0.114 % of the diagonal). Where
-the baked maps are read, detail lands nearer to where the dense mesh has it.
+RMS deviation (armadillo at 2 % of its faces: 0.149 % -> 0.115 % of the diagonal), so the
+detail the maps carry lands nearer to where the dense mesh has it.
 
 Hoppe's spring term (edges pulled to zero length) shrinks a coarse mesh; the regulariser here
 keeps each edge near its vector after the collapse instead (a membrane on the displacement),
-so the fit moves the surface without reshaping the triangles much.
+so the fit moves the surface without reshaping the triangles much. A step is shortened around
+any face it would turn over or whose corner normals it would turn away from the face: the bake
+casts its rays along those normals.
 """
 
 from dataclasses import dataclass
@@ -74,8 +77,8 @@ FIT_HOLD_ROUNDS = 6
 class Fit:
     """What `fit_to_surface` did; RMS over points on both surfaces, each to the other."""
 
-    iterations: int
-    samples: int  # on each side
+    iterations: int  # solves kept
+    samples: int  # on the dense surface; a fifth as many on the low-poly
     rms_before: float  # two-sided, object units
     rms_after: float
     damped_vertices: int  # whose step was shortened because it would have folded a face there
@@ -197,6 +200,7 @@ def fit_to_surface(low: Mesh, dense: Mesh, *, iterations: int = FIT_ITERATIONS, 
     weights, targets, rms_before = measure(positions)
     rms = rms_before
     damped: set[int] = set()
+    done = 0
     for _ in range(iterations):
         system = (weights.T @ weights + fixed).tocsc()
         right = weights.T @ points + low_side * (on_low.T @ targets) + rest + tether * positions
@@ -205,20 +209,21 @@ def fit_to_surface(low: Mesh, dense: Mesh, *, iterations: int = FIT_ITERATIONS, 
         # (the corners' normals depend on the vertices' neighbours too, so the whole ring);
         # after the last round they stay where they are.
         scale = np.ones(count)
-        for round in range(FIT_HOLD_ROUNDS + 1):
-            folded = _folded(positions + step * scale[:, None], faces, sound, normals_before)
+        folded = _folded(positions + step, faces, sound, normals_before)
+        for attempt in range(FIT_HOLD_ROUNDS):
             if not folded.any():
                 break
             ring = np.unique(faces[np.isin(faces, faces[folded]).any(axis=1)])
             damped.update(ring.tolist())
-            scale[ring] = 0.0 if round == FIT_HOLD_ROUNDS - 1 else scale[ring] * 0.5
-        else:
-            break
-        step = step * scale[:, None]
-        positions = positions + step
+            scale[ring] = 0.0 if attempt == FIT_HOLD_ROUNDS - 1 else scale[ring] * 0.5
+            folded = _folded(positions + step * scale[:, None], faces, sound, normals_before)
+        if folded.any():
+            break  # folds beyond every ring held back: the fit ends with the last good step
+        positions = positions + step * scale[:, None]
         weights, targets, rms = measure(positions)
+        done += 1
     moved = Mesh(positions=positions[inverse], faces=low.faces, uvs=low.uvs)
-    return moved, Fit(iterations, samples, rms_before, rms, len(damped))
+    return moved, Fit(done, samples, rms_before, rms, len(damped))
 
 
 def _folded(
