@@ -300,8 +300,21 @@ def _largest_first(jobs: list[Job]) -> list[Job]:
 
 
 def _local(jobs: list[Job], out: Path, force: bool, workers: int) -> Iterator[dict[str, Any]]:
-    _warm_up()
-    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+    import multiprocessing
+
+    from bake import _forksafe
+
+    context: multiprocessing.context.BaseContext
+    if _forksafe.started():
+        # Forked workers would hang on this process's image or ray thread pools: start them
+        # from a fresh server process instead (slower to start, about half a second each).
+        server = multiprocessing.get_context("forkserver")
+        server.set_forkserver_preload(["bake.pipeline"])
+        context = server
+    else:
+        _warm_up()
+        context = multiprocessing.get_context("fork")
+    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=context) as pool:
         futures = [pool.submit(_bake_one, job, str(out), force) for job in _largest_first(jobs)]
         for future in as_completed(futures):
             yield future.result()

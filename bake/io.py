@@ -219,6 +219,10 @@ def write_obj(path: str | os.PathLike[str], mesh: Mesh, *, header: str = "") -> 
 def _write_image(path: Path, pixels: NDArray[np.generic], fmt: Any, attributes: dict[str, Any]) -> None:
     import OpenImageIO as oiio
 
+    from bake import _forksafe
+
+    _forksafe.mark("OpenImageIO")
+
     if pixels.ndim == 2:
         # A 2-D array is written scrambled by OpenImageIO: give it a channel axis.
         pixels = pixels[:, :, None]
@@ -308,6 +312,10 @@ def write_exr(path: str | os.PathLike[str], pixels: NDArray[np.floating], *, cha
 def read_image(path: str | os.PathLike[str]) -> NDArray[np.float32]:
     """(H, W, C) float32; row 0 is the top row; integer formats are scaled to [0, 1]."""
     import OpenImageIO as oiio
+
+    from bake import _forksafe
+
+    _forksafe.mark("OpenImageIO")
 
     inp = oiio.ImageInput.open(str(path))
     if inp is None:

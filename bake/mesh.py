@@ -168,13 +168,13 @@ class SurfaceGrid:
         )
 
 
-def closest_points(points: NDArray[np.float64], mesh: Mesh) -> Closest:
+def closest_points(points: NDArray[np.float64], mesh: Mesh, *, threads: int | None = None) -> Closest:
     """Exact nearest point of `mesh`'s surface to each of `points` (P, 3)."""
     points = np.asarray(points, dtype=np.float64)
     lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
     # Grow the grid to cover the points too: a point outside it searches ring after ring.
     margin = float(max(np.max(lo - points.min(axis=0)), np.max(points.max(axis=0) - hi), 0.0))
-    return SurfaceGrid(mesh, margin=margin).closest(points)
+    return SurfaceGrid(mesh, margin=margin).closest(points, threads=threads)
 
 
 def sample_surface(mesh: Mesh, count: int, rng: np.random.Generator) -> tuple[NDArray[np.int64], NDArray[np.float64]]:

@@ -179,7 +179,7 @@ def run(
     low, fit = simplified.mesh, None
     if settings.fit and target < dense.face_count:
         with clock.stage("fit"):
-            low, fit = fit_to_surface(low, dense)
+            low, fit = fit_to_surface(low, dense, threads=settings.threads)
     with clock.stage("unwrap"):
         unwrapped = unwrap(
             low, size_px=settings.size_px, padding_px=settings.padding_px, name=f"{dense_path} (simplified)"

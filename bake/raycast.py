@@ -46,6 +46,9 @@ def build_scene(mesh: Mesh) -> Scene:
     from embreex import rtcore_scene
     from embreex.mesh_construction import TriangleMesh
 
+    from bake import _forksafe
+
+    _forksafe.mark("Embree")
     lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
     centre = 0.5 * (lo + hi)
     scene = rtcore_scene.EmbreeScene()

@@ -55,7 +55,7 @@ FINISHING_AGGRESSIVENESS = 7.0
 FIT_ITERATIONS = 4
 # Dense-surface points: enough for every low-poly vertex to be pulled by many, whatever the level.
 FIT_SAMPLES_PER_VERTEX = 20
-FIT_MIN_SAMPLES = 100_000
+FIT_MIN_SAMPLES = 50_000
 # Dense points farther from the low-poly than this many times the largest low-to-dense distance
 # are left out: they lie on parts the simplifier dropped (48 % and 73 % of the points on the two
 # glTF NormalTangent test scenes at 3,000 faces, whose small separate parts collapse; none on the
@@ -140,7 +140,9 @@ def simplify(
     return Simplified(fitted, cleaning, target_faces, report)
 
 
-def fit_to_surface(low: Mesh, dense: Mesh, *, iterations: int = FIT_ITERATIONS, seed: int = 0) -> tuple[Mesh, Fit]:
+def fit_to_surface(
+    low: Mesh, dense: Mesh, *, iterations: int = FIT_ITERATIONS, seed: int = 0, threads: int | None = None
+) -> tuple[Mesh, Fit]:
     """`low` with its vertices moved, faces kept, to lie closer to `dense`'s surface.
 
     Minimises, two-sided, sum |x - sum_k b_k v_k|^2 over points x on the dense surface (b: the
@@ -149,7 +151,7 @@ def fit_to_surface(low: Mesh, dense: Mesh, *, iterations: int = FIT_ITERATIONS, 
     stiffness times sum over edges |(v_i - v_j) - (v0_i - v0_j)|^2, v0 the positions before
     the fit. The second sum holds down the parts of the low-poly no dense point projects to.
     Vertices that share a position move as one, so the surface stays closed. Deterministic
-    for a given `seed`.
+    for a given `seed`, whatever `threads` (which split the nearest-point queries).
     """
     import scipy.sparse as sparse
     from scipy.sparse.linalg import splu
@@ -187,8 +189,8 @@ def fit_to_surface(low: Mesh, dense: Mesh, *, iterations: int = FIT_ITERATIONS, 
     def measure(positions: NDArray[np.float64]) -> tuple[Any, NDArray[np.float64], float]:
         """The dense points' weights on the low-poly, the low points' nearest dense points,
         and the two-sided RMS distance."""
-        to_low = closest_points(points, Mesh(positions=positions, faces=faces))
-        to_dense = dense_grid.closest(on_low @ positions)
+        to_low = closest_points(points, Mesh(positions=positions, faces=faces), threads=threads)
+        to_dense = dense_grid.closest(on_low @ positions, threads=threads)
         targets = (dense_grid.triangles[to_dense.face] * to_dense.barycentric[:, :, None]).sum(axis=1)
         rms = float(np.sqrt((np.mean(to_low.distance**2) + np.mean(to_dense.distance**2)) / 2))
         # A dense point much farther from the low-poly than any low-poly point is from the

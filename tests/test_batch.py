@@ -319,3 +319,34 @@ def test_jobs_start_largest_first_and_workers_keep_freed_memory(tmp_path):
     assert [j.name for j in _largest_first(jobs)] == ["b", "d", "pair", "c", "a", "missing"]
     if sys.platform.startswith("linux"):
         assert keep_freed_memory()
+
+
+def test_a_batch_after_images_and_rays_in_the_same_process_does_not_hang(tmp_path):
+    # A pipeline that wrote an EXR and traced rays in-process, then runs a batch: forked workers
+    # would wait forever on OpenImageIO's and Embree's thread pools. Run in a child process,
+    # under a timeout, so a regression fails instead of hanging the suite.
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    write_obj(inputs / "torus_a.obj", shapes.bumpy_torus(faces=6000))
+    write_obj(inputs / "torus_b.obj", shapes.bumpy_torus(faces=9000))
+    script = f"""
+import numpy as np
+from bake import _forksafe
+from bake.batch import discover, run_batch
+from bake.io import write_exr
+from bake.raycast import build_scene
+from fixtures import shapes
+
+write_exr({str(tmp_path / "h.exr")!r}, np.zeros((64, 64), np.float32), channels=("Y",))
+build_scene(shapes.bumpy_torus(faces=2000))
+assert _forksafe.started() == {{"OpenImageIO", "Embree"}}
+jobs = discover([{str(inputs / "*.obj")!r}], dict(faces=300, size_px=64, samples=1, padding_px=2))
+report = run_batch(jobs, {str(tmp_path / "out")!r}, workers=2)
+print(sorted(a["status"] for a in report["assets"]))
+"""
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run(
+        [sys.executable, "-c", script], cwd=root, capture_output=True, text=True, timeout=180, check=False
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "['ok', 'ok']"

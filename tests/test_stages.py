@@ -137,7 +137,7 @@ def test_fit_moves_an_inscribed_sphere_onto_the_sphere_and_keeps_it_closed():
     assert np.array_equal(weld_by_position(fitted.positions), weld_by_position(coarse.positions))
     turned = (face_normals(fitted.positions, fitted.faces) * face_normals(coarse.positions, coarse.faces)).sum(axis=1)
     assert turned.min() > 0
-    again, _ = fit_to_surface(coarse, dense)
+    again, _ = fit_to_surface(coarse, dense, threads=1)  # the default splits the queries over 2+
     assert np.array_equal(again.positions, fitted.positions)
 
 
