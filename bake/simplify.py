@@ -62,8 +62,6 @@ FIT_MIN_SAMPLES = 50_000
 # armadillo at 0.6 % and 2 %, bunny, spot, nefertiti or fandisk). Pulled in, they dragged the
 # low-poly off the surface it had (9.9 % of the rays missed).
 FIT_UNREPRESENTED = 2.0
-# One point on the low-poly for this many on the dense mesh (see fit_to_surface).
-FIT_LOW_SIDE_FRACTION = 5
 # Weight of the membrane term against the data term, per vertex (each vertex carries
 # samples / vertices points of data on average).
 FIT_STIFFNESS = 0.01
@@ -78,7 +76,7 @@ class Fit:
     """What `fit_to_surface` did; RMS over points on both surfaces, each to the other."""
 
     iterations: int  # solves kept
-    samples: int  # on the dense surface; a fifth as many on the low-poly
+    samples: int  # on the dense surface; three per face on the low-poly
     rms_before: float  # two-sided, object units
     rms_after: float
     damped_vertices: int  # whose step was shortened because it would have folded a face there
@@ -165,12 +163,16 @@ def fit_to_surface(
     rng = np.random.default_rng(seed)
     dense_face, dense_weights = sample_surface(dense, samples, rng)
     points = (dense.positions[dense.faces[dense_face]] * dense_weights[:, :, None]).sum(axis=1)
-    # Fewer points on the low-poly side (its nearest-point queries against the dense mesh cost
-    # several times more), each weighted up so that both sides weigh the same.
-    low_samples = max(samples // FIT_LOW_SIDE_FRACTION, 1)
-    low_face, low_weights = sample_surface(Mesh(positions=start, faces=faces), low_samples, rng)
-    on_low = _weights(low_face, low_weights, faces, count)
-    low_side = samples / low_samples
+    # On the low-poly side, three fixed points in every face (the degree-2 quadrature rule
+    # at barycentric (2/3, 1/6, 1/6) and its turns), weighted by area so that the side weighs
+    # as much as the dense one: every face is held, however small (random points missed some,
+    # which then drifted off the surface far enough for their rays to miss).
+    quadrature = np.array([[4.0, 1.0, 1.0], [1.0, 4.0, 1.0], [1.0, 1.0, 4.0]]) / 6.0
+    low_face = np.repeat(np.arange(len(faces)), 3)
+    on_low = _weights(low_face, np.tile(quadrature, (len(faces), 1)), faces, count)
+    area = np.linalg.norm(face_normals(start, faces), axis=1)
+    corner_area = np.repeat(np.maximum(area, 1e-300), 3)
+    low_side = sparse.diags(corner_area * (samples / corner_area.sum()))
     dense_grid = SurfaceGrid(dense, margin=0.05 * diagonal(dense))
 
     edges = np.unique(np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0)
@@ -182,7 +184,7 @@ def fit_to_surface(
     # A faint pull to the current position keeps the system regular in any corner the data
     # leaves free.
     tether = 1e-9 * stiffness
-    fixed = (low_side * (on_low.T @ on_low) + membrane + tether * sparse.identity(count)).tocsr()
+    fixed = (on_low.T @ low_side @ on_low + membrane + tether * sparse.identity(count)).tocsr()
     sound = ~_folded(start, faces, np.ones(len(faces), bool), face_normals(start, faces))
     normals_before = face_normals(start, faces)
 
@@ -192,7 +194,7 @@ def fit_to_surface(
         to_low = closest_points(points, Mesh(positions=positions, faces=faces), threads=threads)
         to_dense = dense_grid.closest(on_low @ positions, threads=threads)
         targets = (dense_grid.triangles[to_dense.face] * to_dense.barycentric[:, :, None]).sum(axis=1)
-        rms = float(np.sqrt((np.mean(to_low.distance**2) + np.mean(to_dense.distance**2)) / 2))
+        rms = float(np.sqrt((np.mean(to_low.distance**2) + np.average(to_dense.distance**2, weights=corner_area)) / 2))
         # A dense point much farther from the low-poly than any low-poly point is from the
         # dense surface lies on a part the simplifier dropped: it must not pull.
         kept = to_low.distance <= FIT_UNREPRESENTED * to_dense.distance.max()
@@ -205,7 +207,7 @@ def fit_to_surface(
     done = 0
     for _ in range(iterations):
         system = (weights.T @ weights + fixed).tocsc()
-        right = weights.T @ points + low_side * (on_low.T @ targets) + rest + tether * positions
+        right = weights.T @ points + on_low.T @ (low_side @ targets) + rest + tether * positions
         step = splu(system).solve(np.asarray(right)) - positions
         # Around a face the step would fold, the vertices' steps are halved, round after round
         # (the corners' normals depend on the vertices' neighbours too, so the whole ring);
