@@ -350,3 +350,16 @@ print(sorted(a["status"] for a in report["assets"]))
     )
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.strip() == "['ok', 'ok']"
+
+
+def test_a_config_can_turn_the_fit_off(tmp_path):
+    from bake.batch import load_config
+
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    write_obj(inputs / "torus.obj", shapes.bumpy_torus(faces=6000))
+    config = _config(inputs, 'include = ["*.obj"]\nout = "../out"\n' + SMALL + "fit = false\n")
+    assert [job.settings["fit"] for job in load_config(config)] == [False]
+    assert main(["batch", str(config), *FAST, "--quiet"]) == 0
+    manifest = json.loads((tmp_path / "out" / "torus" / "manifest.json").read_text())
+    assert manifest["settings"]["fit"] is False and manifest["low_poly"]["fit"] is None
