@@ -54,7 +54,7 @@ FINISHING_AGGRESSIVENESS = 7.0
 # The fit: alternating projection and solve; the RMS settles within a few rounds.
 FIT_ITERATIONS = 4
 # Dense-surface points: enough for every low-poly vertex to be pulled by many, whatever the level.
-FIT_SAMPLES_PER_VERTEX = 20
+FIT_SAMPLES_PER_VERTEX = 10
 FIT_MIN_SAMPLES = 50_000
 # Dense points farther from the low-poly than this many times the largest low-to-dense distance
 # are left out: they lie on parts the simplifier dropped (48 % and 73 % of the points on the two
