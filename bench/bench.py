@@ -7,7 +7,8 @@
    as whole processes (wall time, start-up included).
 3. Prints bake's stage times, its rays per second against the raw Embree rate for the
    same rays, and the peak memory of a 4096 px bake.
-4. Bakes each mesh of ../shared/meshes (when present) and prints faces, seconds, rays/s, misses.
+4. With ../shared/meshes present: render fidelity, the armadillo compare, the fit's deviation
+   figures, and a bake of each mesh (faces, seconds, rays/s, misses).
 
 Blender comes from the Python named by BAKE_BLENDER_PYTHON, else from .venv-blender
 (made here with `pip install bpy==5.0.1` when missing). Timings are reported, never asserted.
@@ -187,6 +188,29 @@ def compare_figures() -> None:
         )
 
 
+def fit_figures() -> None:
+    """Two-sided deviation of the simplifier's low-poly before and after the fit, and the fit's time."""
+    from bake.io import load_mesh
+    from bake.levels import deviation
+    from bake.simplify import fit_to_surface, simplify
+
+    print("\nfit of the simplified vertices: two-sided deviation (% of the diagonal), simplifier -> fitted")
+    cases = [("armadillo.obj", 0.02), ("armadillo.obj", 0.006), ("armadillo.obj", 0.578)]
+    cases += [("stanford-bunny.obj", 0.02), ("fandisk.obj", 0.05), ("nefertiti.obj", 0.02), ("spot.obj", 0.1)]
+    for name, ratio in cases:
+        dense = load_mesh(SHARED / name)
+        low = simplify(dense, target_faces=round(dense.face_count * ratio), fit=False).mesh
+        start = time.perf_counter()
+        fitted, fit = fit_to_surface(low, dense)
+        seconds = time.perf_counter() - start
+        before, after = deviation(dense, low), deviation(dense, fitted)
+        print(
+            f"  {name:20s} {low.face_count:7,d} faces: RMS {100 * before['rms_of_diagonal']:.4f} -> "
+            f"{100 * after['rms_of_diagonal']:.4f}, Hausdorff {100 * before['hausdorff_of_diagonal']:.3f} -> "
+            f"{100 * after['hausdorff_of_diagonal']:.3f}, fit {seconds:.2f} s, {fit.damped_vertices} vertices damped"
+        )
+
+
 def batch_throughput() -> None:
     """Assets per minute of `bake batch`: --jobs 1, --jobs 2 and a local Dask cluster, alternating
     ROUNDS times, 12 tori of 40k-65k faces at 1024 px; medians."""
@@ -355,6 +379,7 @@ def main() -> None:
     if SHARED.is_dir():
         render_fidelity()
         compare_figures()
+        fit_figures()
         print("\nshared meshes, bake run --faces 3000 --size 1024 --samples 1")
         print(f"  {'mesh':30s} {'faces in':>9s} {'out':>6s} {'seconds':>8s} {'rays/s':>8s} {'missed':>8s}")
         for mesh in sorted(SHARED.iterdir()):
