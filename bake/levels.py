@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from bake.compare import flip_map, image_error
 from bake.errors import BakeError
 from bake.io import atomic_path, load_mesh, write_png8_srgb, write_text
-from bake.mesh import Mesh, closest_points, diagonal, sample_surface, with_smooth_normals
+from bake.mesh import Mesh, closest_points, diagonal, surface_samples, with_smooth_normals
 
 __all__ = [
     "REPORT_SCHEMA",
@@ -60,12 +60,6 @@ def gpu_bytes(vertices: int, faces: int, *, attributes_bytes: int) -> dict[str, 
     """Vertex and index buffer bytes: float32 attributes, 16-bit indices when they fit."""
     index = 2 if vertices <= 65_536 else 4
     return {"vertex_buffer": vertices * attributes_bytes, "index_buffer": faces * 3 * index}
-
-
-def surface_samples(mesh: Mesh, count: int, rng: np.random.Generator) -> NDArray[np.float64]:
-    """(count, 3) points spread uniformly over the surface (area-weighted faces, uniform inside)."""
-    face, w = sample_surface(mesh, count, rng)
-    return np.asarray((mesh.positions[mesh.faces[face]] * w[:, :, None]).sum(axis=1))
 
 
 def deviation(dense: Mesh, low: Mesh, *, samples: int = DEVIATION_SAMPLES, seed: int = 0) -> dict[str, float]:

@@ -28,7 +28,7 @@ __all__ = [
     "Closest",
     "SurfaceGrid",
     "closest_points",
-    "sample_surface",
+    "surface_samples",
 ]
 
 
@@ -127,7 +127,7 @@ class SurfaceGrid:
     it are still answered exactly, only more slowly.
     """
 
-    def __init__(self, mesh: Mesh, *, margin: float = 0.0, cells_per_face: float = 8.0) -> None:
+    def __init__(self, mesh: Mesh, *, margin: float = 0.0) -> None:
         from bake import _kernels
 
         self.triangles = np.ascontiguousarray(mesh.positions[mesh.faces], dtype=np.float64)
@@ -136,7 +136,7 @@ class SurfaceGrid:
         extent = np.maximum(corners.max(axis=0) + margin - self.lo, 1e-12)
         # About eight cells per triangle, at most 2^21 cells (a quarter faster than two,
         # measured on 200k points against 1.7k and 20k faces).
-        cells = min(max(int(cells_per_face * mesh.face_count), 1), 1 << 21)
+        cells = min(max(8 * mesh.face_count, 1), 1 << 21)
         cell = float((np.prod(extent) / cells) ** (1 / 3))
         self.cell = max(cell, float(extent.max()) / 256)
         self.dims = np.maximum(np.ceil(extent / self.cell).astype(np.int64), 1)
@@ -177,14 +177,14 @@ def closest_points(points: NDArray[np.float64], mesh: Mesh, *, threads: int | No
     return SurfaceGrid(mesh, margin=margin).closest(points, threads=threads)
 
 
-def sample_surface(mesh: Mesh, count: int, rng: np.random.Generator) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """`count` points spread uniformly over the surface (faces by area, uniform inside each):
-    (face (count,), barycentric (count, 3))."""
+def surface_samples(mesh: Mesh, count: int, rng: np.random.Generator) -> NDArray[np.float64]:
+    """(count, 3) points spread uniformly over the surface (area-weighted faces, uniform inside)."""
     area = np.linalg.norm(face_normals(mesh.positions, mesh.faces), axis=1)
     face = rng.choice(mesh.face_count, size=count, p=area / area.sum())
     r1, r2 = rng.random(count), rng.random(count)
     s = np.sqrt(r1)
-    return face, np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+    w = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+    return np.asarray((mesh.positions[mesh.faces[face]] * w[:, :, None]).sum(axis=1))
 
 
 def face_normals(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:

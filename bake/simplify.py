@@ -35,8 +35,8 @@ from bake.mesh import (
     closest_points,
     diagonal,
     face_normals,
-    sample_surface,
     smooth_normals,
+    surface_samples,
     weld_by_position,
 )
 
@@ -160,9 +160,7 @@ def fit_to_surface(
     start = low.positions[unique]
     count = len(unique)
     samples = max(FIT_MIN_SAMPLES, FIT_SAMPLES_PER_VERTEX * count)
-    rng = np.random.default_rng(seed)
-    dense_face, dense_weights = sample_surface(dense, samples, rng)
-    points = (dense.positions[dense.faces[dense_face]] * dense_weights[:, :, None]).sum(axis=1)
+    points = surface_samples(dense, samples, np.random.default_rng(seed))
     # On the low-poly side, three fixed points in every face (the degree-2 quadrature rule
     # at barycentric (2/3, 1/6, 1/6) and its turns), weighted by area so that the side weighs
     # as much as the dense one: every face is held, however small (random points missed some,
@@ -170,7 +168,8 @@ def fit_to_surface(
     quadrature = np.array([[4.0, 1.0, 1.0], [1.0, 4.0, 1.0], [1.0, 1.0, 4.0]]) / 6.0
     low_face = np.repeat(np.arange(len(faces)), 3)
     on_low = _weights(low_face, np.tile(quadrature, (len(faces), 1)), faces, count)
-    area = np.linalg.norm(face_normals(start, faces), axis=1)
+    normals_before = face_normals(start, faces)
+    area = np.linalg.norm(normals_before, axis=1)
     corner_area = np.repeat(np.maximum(area, 1e-300), 3)
     low_side = sparse.diags(corner_area * (samples / corner_area.sum()))
     dense_grid = SurfaceGrid(dense, margin=0.05 * diagonal(dense))
@@ -185,8 +184,7 @@ def fit_to_surface(
     # leaves free.
     tether = 1e-9 * stiffness
     fixed = (on_low.T @ low_side @ on_low + membrane + tether * sparse.identity(count)).tocsr()
-    sound = ~_folded(start, faces, np.ones(len(faces), bool), face_normals(start, faces))
-    normals_before = face_normals(start, faces)
+    sound = ~_folded(start, faces, np.ones(len(faces), bool), normals_before)
 
     def measure(positions: NDArray[np.float64]) -> tuple[Any, NDArray[np.float64], float]:
         """The dense points' weights on the low-poly, the low points' nearest dense points,

@@ -94,6 +94,10 @@ def _target(parser: argparse.ArgumentParser) -> None:
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--faces", type=_count, help="target face count of the low-poly (default 5000)")
     group.add_argument("--ratio", type=_ratio, help="target face count as a fraction of the dense mesh's")
+    _fit_option(parser)
+
+
+def _fit_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-fit",
         dest="fit",
@@ -200,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=("vertex", "normal_ts"),
         help="techniques to render (default vertex,normal_ts)",
     )
-    p.add_argument("--no-fit", dest="fit", action="store_false", help="keep the simplifier's vertex positions")
+    _fit_option(p)
     return parser
 
 

@@ -8,7 +8,7 @@ from conftest import angle_deg
 
 from bake.errors import MeshError, UVError
 from bake.io import load_mesh, read_image, write_exr, write_obj, write_png16
-from bake.mesh import Mesh, clean, face_normals, sample_surface, smooth_normals, validate, weld_by_position
+from bake.mesh import Mesh, clean, face_normals, smooth_normals, surface_samples, validate, weld_by_position
 from bake.raycast import build_scene, cast, hit_points
 from bake.simplify import fit_to_surface, simplify, target_face_count
 from bake.texels import texel_samples
@@ -119,8 +119,7 @@ def test_simplify_reaches_the_target_and_leaves_no_duplicates():
 
 def _radial_offsets(mesh: Mesh) -> np.ndarray:
     """Distance from the unit sphere of points spread over `mesh`, signed outward."""
-    face, w = sample_surface(mesh, 50_000, np.random.default_rng(1))
-    return np.linalg.norm((mesh.positions[mesh.faces[face]] * w[:, :, None]).sum(axis=1), axis=1) - 1.0
+    return np.linalg.norm(surface_samples(mesh, 50_000, np.random.default_rng(1)), axis=1) - 1.0
 
 
 def test_fit_moves_an_inscribed_sphere_onto_the_sphere_and_keeps_it_closed():
