@@ -43,6 +43,7 @@ _KEYS = {
     "max_miss": "max_miss_fraction",
     "unwrap": "unwrap",
     "fit": "fit",
+    "allow_tears": "allow_tears",
 }
 
 

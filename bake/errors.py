@@ -4,7 +4,7 @@ A `BakeError` carries a one-line message for the user that names the file or
 argument, what was expected and what was found; the CLI prints it and exits 3.
 """
 
-__all__ = ["BakeError", "MeshError", "UVError", "MissError", "DependencyError"]
+__all__ = ["BakeError", "MeshError", "UVError", "MissError", "TearError", "DependencyError"]
 
 
 class BakeError(Exception):
@@ -21,6 +21,10 @@ class UVError(BakeError, ValueError):
 
 class MissError(BakeError):
     """The low-poly surface lies too far from the dense mesh for rays to find it."""
+
+
+class TearError(BakeError):
+    """The simplified surface has more bodies or more boundary edges than the dense one."""
 
 
 class DependencyError(BakeError, ImportError):

@@ -15,7 +15,7 @@ index buffers as a GPU holds them and of the maps; bake seconds per stage.
 import html
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from bake.compare import flip_map, image_error
 from bake.errors import BakeError
 from bake.io import atomic_path, load_mesh, write_png8_srgb, write_text
-from bake.mesh import Mesh, closest_points, diagonal, surface_samples, with_smooth_normals
+from bake.mesh import Mesh, closest_points, diagonal, surface_samples, topology, with_smooth_normals
 
 __all__ = [
     "REPORT_SCHEMA",
@@ -113,6 +113,7 @@ def compare_levels(
             "faces": dense.face_count,
             "vertices": dense.vertex_count,
             "gpu_bytes": gpu_bytes(dense.vertex_count, dense.face_count, attributes_bytes=24),
+            "topology": asdict(topology(dense)),
         },
         "settings": {**{k: getattr(settings, k) for k in CompareSettings.__slots__}, "views": views},
         "levels": [],
@@ -138,6 +139,8 @@ def compare_levels(
                         samples=settings.samples,
                         max_miss_fraction=0.5,
                         fit=settings.fit,
+                        # A torn level is measured and flagged in the report, not refused.
+                        allow_tears=True,
                     ),
                 )
             except BakeError as exc:
@@ -158,6 +161,9 @@ def compare_levels(
                 map_gpu_bytes_rgba8=settings.size_px**2 * 4 * (len(manifest["settings"]["maps"])),
                 bake_seconds=manifest["seconds"],
                 rays=manifest["rays"],
+                topology=manifest["low_poly"]["topology"],
+                tears=manifest["low_poly"]["tears"],
+                notes=manifest["low_poly"]["notes"],
             )
             level["texture_normal_error_deg"] = _texture_normal_error(maps, result)
             level["deviation"] = deviation(dense, low, seed=settings.seed)
@@ -235,7 +241,7 @@ def _page(report: dict[str, Any]) -> str:
     rows = []
     for lv in report["levels"]:
         if lv["status"] != "ok":
-            rows.append(f"<tr><td>{lv['target_faces']:,}</td><td colspan='8'>failed: {e(lv['reason'])}</td></tr>")
+            rows.append(f"<tr><td>{lv['target_faces']:,}</td><td colspan='9'>failed: {e(lv['reason'])}</td></tr>")
             continue
         flips = "".join(f"<td>{lv['images'][t]['flip_mean']:.4f}</td>" for t in techniques)
         gpu = lv["gpu_bytes"]["vertex_buffer"] + lv["gpu_bytes"]["index_buffer"]
@@ -244,7 +250,13 @@ def _page(report: dict[str, Any]) -> str:
             f"<tr><td>{lv['faces']:,}</td>{flips}<td>{lv['texture_normal_error_deg']['p50']:.2f}</td>"
             f"<td>{lv['deviation']['hausdorff']:.4g} ({100 * lv['deviation']['hausdorff_of_diagonal']:.2f}%)</td>"
             f"<td>{lv['deviation']['rms']:.4g}</td><td>{gpu / 1e6:.2f}</td><td>{maps / 1e6:.2f}</td>"
-            f"<td>{sum(lv['bake_seconds'].values()):.1f}</td></tr>"
+            f"<td>{sum(lv['bake_seconds'].values()):.1f}</td>"
+            + (
+                f"<td class=tear>{_shape(lv['topology'])}, torn</td>"
+                if lv["tears"]
+                else f"<td>{_shape(lv['topology'])}</td>"
+            )
+            + "</tr>"
         )
     head = "".join(f"<th>mean FLIP {e(t)}</th>" for t in techniques)
     dense_gpu = report["dense"]["gpu_bytes"]["vertex_buffer"] + report["dense"]["gpu_bytes"]["index_buffer"]
@@ -266,7 +278,7 @@ def _page(report: dict[str, Any]) -> str:
 <html lang="en"><head><meta charset="utf-8"><title>bake compare: {name}</title>
 <style>body{{font-family:sans-serif;margin:2em}} table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}} .imgs td{{border:none}}
-img{{width:192px}}</style>
+img{{width:192px}} .tear{{color:#b00;font-weight:bold}}</style>
 <script>
 // Marks the page once loaded: data-images is "ok" when every image decoded (checked by the tests).
 window.addEventListener("load", () => {{
@@ -274,18 +286,25 @@ window.addEventListener("load", () => {{
   document.body.dataset.images = all.every((i) => i.complete && i.naturalWidth > 0) ? "ok" : "broken";
 }});
 </script></head><body>
-<h1>{name}: {report["dense"]["faces"]:,} triangles, {dense_gpu / 1e6:.2f} MB of GPU buffers</h1>
+<h1>{name}: {report["dense"]["faces"]:,} triangles, {dense_gpu / 1e6:.2f} MB of GPU buffers,
+{_shape(report["dense"]["topology"])}</h1>
 <p>Each level is simplified, unwrapped and baked; the renders use the same camera and light as the
 dense mesh's. Mean FLIP is over the mesh's pixels (0 identical, 1 as different as can be).
-Deviation: exact distances from 100,000 surface samples of each mesh to the other.</p>
+Deviation: exact distances from 100,000 surface samples of each mesh to the other. Bodies and
+boundary edges are counted with vertices welded by position; a level with more of either than the
+dense mesh is marked torn.</p>
 <table><tr><th>triangles</th>{head}<th>texture normal error p50 (deg)</th><th>Hausdorff</th><th>RMS</th>
-<th>GPU buffers (MB)</th><th>map files (MB)</th><th>bake (s)</th></tr>
+<th>GPU buffers (MB)</th><th>map files (MB)</th><th>bake (s)</th><th>bodies, boundary edges</th></tr>
 {"".join(rows)}</table>
 <h2>Error against triangle count</h2><img src="error.png" alt="error plot" style="width:600px">
 <h2>Renders: dense, then each technique with its FLIP heat map</h2>
 {"".join(figures)}
 </body></html>
 """
+
+
+def _shape(topology: dict[str, int]) -> str:
+    return f"{topology['bodies']:,} bodies, {topology['boundary_edges']:,} boundary edges"
 
 
 @dataclass(frozen=True, slots=True)

@@ -29,6 +29,11 @@ __all__ = [
     "SurfaceGrid",
     "closest_points",
     "surface_samples",
+    "Topology",
+    "topology",
+    "edge_uses",
+    "welded",
+    "bodies",
 ]
 
 
@@ -239,6 +244,65 @@ def weld_by_position(positions: NDArray[np.float64]) -> NDArray[np.int64]:
     # is about 8 times faster than a lexicographic sort.
     canonical = np.ascontiguousarray(positions, dtype=np.float64) + 0.0
     return first_equal(canonical.view(np.uint64))
+
+
+def welded(mesh: Mesh) -> tuple[Mesh, NDArray[np.int64]]:
+    """The surface with one vertex per distinct position, and (V,) each input vertex's welded one.
+
+    UVs and normals are dropped: a vertex split at a UV or normal seam is one point of the
+    surface, and a stage that works on the surface (simplification, topology) must see one.
+    Welded vertices keep the order of their first occurrence.
+    """
+    first = weld_by_position(mesh.positions)
+    unique, inverse = np.unique(first, return_inverse=True)
+    return Mesh(positions=mesh.positions[unique], faces=inverse[mesh.faces]), inverse
+
+
+@dataclass(frozen=True, slots=True)
+class Topology:
+    """The shape of a surface as a whole, its vertices welded by position."""
+
+    bodies: int  # connected pieces: faces that share a vertex are one body
+    boundary_edges: int  # edges of exactly one face
+    nonmanifold_edges: int  # edges of three faces or more
+
+
+def bodies(mesh: Mesh) -> NDArray[np.int64]:
+    """(F,) the body of each face, numbered from 0 in order of each body's lowest welded vertex."""
+    surface, _ = welded(mesh)
+    return _bodies(surface.faces, surface.vertex_count)
+
+
+def _bodies(f: NDArray[np.int64], count: int) -> NDArray[np.int64]:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    links = coo_matrix((np.ones(2 * len(f)), (f[:, [0, 1]].ravel(), f[:, [1, 2]].ravel())), shape=(count, count))
+    _, label = connected_components(links, directed=False)
+    return np.asarray(label[f[:, 0]], dtype=np.int64)
+
+
+def edge_uses(faces: NDArray[np.int64]) -> NDArray[np.int64]:
+    """(F, 3) how many faces share each face's edges (v0 v1, v1 v2, v2 v0), by vertex index."""
+    from bake._kernels import first_equal
+
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    keys = np.zeros((len(edges), 3), np.int64)
+    keys[:, :2] = edges
+    first = first_equal(keys.view(np.uint64))
+    return np.bincount(first, minlength=len(edges))[first].reshape(-1, 3)
+
+
+def topology(mesh: Mesh) -> Topology:
+    """Bodies, boundary edges and non-manifold edges of `mesh`, welded by position."""
+    surface, _ = welded(mesh)
+    uses = edge_uses(surface.faces).ravel()
+    # An edge of k faces appears k times among the faces' edges.
+    return Topology(
+        bodies=int(_bodies(surface.faces, surface.vertex_count).max()) + 1 if surface.face_count else 0,
+        boundary_edges=int((uses == 1).sum()),
+        nonmanifold_edges=int(round(float((1.0 / uses[uses >= 3]).sum()))),
+    )
 
 
 def smooth_normals(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:

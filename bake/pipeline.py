@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from bake.errors import BakeError, MeshError
+from bake.errors import BakeError, MeshError, TearError
 from bake.io import load_mesh, sha256, umask, write_exr, write_obj, write_png16, write_text
 from bake.maps import (
     MAP_NAMES,
@@ -33,13 +33,13 @@ from bake.maps import (
     measure_deviation,
     padding_rings,
 )
-from bake.mesh import Cleaning, Mesh, clean, with_smooth_normals
+from bake.mesh import Cleaning, Mesh, Topology, clean, topology, with_smooth_normals
 from bake.raycast import build_scene, default_threads
 from bake.report import MANIFEST_SCHEMA, MAP_ENCODINGS, TANGENT_CONVENTION, manifest_text, versions
 from bake.simplify import fit_to_surface, simplify, target_face_count
 from bake.tangents import CornerTangents
 from bake.texels import samples_per_side, texel_samples
-from bake.unwrap import check_uvs, unwrap
+from bake.unwrap import Unwrapped, check_uvs, unwrap
 
 __all__ = ["BakeSettings", "BakeResult", "run", "bake_onto", "simplify_file", "unwrap_file"]
 
@@ -62,6 +62,7 @@ class BakeSettings:
     unwrap: bool = False  # bake_onto: make a new atlas even if the low-poly has uvs
     max_miss_fraction: float = 0.05
     fit: bool = True  # run: fit the simplified vertices to the dense surface (bake.simplify)
+    allow_tears: bool = False  # run: keep a low-poly with more bodies or boundary edges than the dense mesh
     threads: int = field(default_factory=default_threads)
 
     def check(self) -> None:
@@ -115,6 +116,7 @@ def _input_record(path: Path, mesh: Mesh, cleaning: Cleaning) -> dict[str, Any]:
         "dropped": asdict(cleaning),
         "has_uvs": mesh.uvs is not None,
         "has_normals": mesh.normals is not None,
+        "topology": asdict(topology(mesh)),
         # Renders of the dense mesh and of the low-poly frame the same box, so cameras match.
         "bounds": [mesh.positions.min(axis=0).tolist(), mesh.positions.max(axis=0).tolist()],
     }
@@ -125,6 +127,49 @@ def _load_clean(path: Path) -> tuple[Mesh, Cleaning]:
     if mesh.face_count == 0:
         raise MeshError(f"{path}: every face is degenerate or a duplicate")
     return mesh, cleaning
+
+
+def _target(dense: Mesh, faces: int | None, ratio: float | None) -> int:
+    if faces is None and ratio is None:
+        return min(DEFAULT_FACES, dense.face_count)
+    return target_face_count(dense.face_count, faces=faces, ratio=ratio)
+
+
+def _tears(dense: Topology, low: Topology) -> bool:
+    return low.bodies > dense.bodies or low.boundary_edges > dense.boundary_edges
+
+
+def _check_tears(dense_path: Path, dense: Topology, low: Mesh, *, allow: bool) -> Topology:
+    """The low-poly's topology; `TearError` where it has more bodies or boundary edges than the
+    dense mesh (welded by position), unless `allow`."""
+    shape = topology(low)
+    if _tears(dense, shape) and not allow:
+        raise TearError(
+            f"{dense_path}: the simplified mesh tore: bodies {shape.bodies:,}, boundary edges "
+            f"{shape.boundary_edges:,}, where the dense mesh has bodies {dense.bodies:,}, boundary edges "
+            f"{dense.boundary_edges:,} (--allow-tears keeps it)"
+        )
+    return shape
+
+
+def _target_notes(dense_path: Path, dense: Mesh, low: Mesh, target: int, shape: Topology) -> list[str]:
+    """What a user should hear about the face count: a target the mesh does not exceed, or one
+    missed by more than 1 %."""
+    if target >= dense.face_count:
+        return [f"{dense_path} has {dense.face_count:,} faces, no more than the {target:,} asked: kept whole"]
+    if abs(low.face_count - target) <= max(1, 0.01 * target):
+        return []
+    why = f": the fewest that keep its {shape.bodies:,} separate parts" if low.face_count > target else ""
+    return [f"{low.face_count:,} faces for the {target:,} asked{why}"]
+
+
+def _gutter_notes(unwrapped: Unwrapped, settings: BakeSettings) -> list[str]:
+    if unwrapped.gutter_px >= settings.padding_px:
+        return []
+    return [
+        f"{unwrapped.charts:,} charts leave room for a {unwrapped.gutter_px:.1f} px gutter at {settings.size_px} px, "
+        f"not the {settings.padding_px} px asked"
+    ]
 
 
 @contextmanager
@@ -170,28 +215,31 @@ def run(
     dense_path = Path(dense_path)
     with clock.stage("load"):
         dense, cleaning = _load_clean(dense_path)
-    if settings.faces is None and settings.ratio is None:
-        target = min(DEFAULT_FACES, dense.face_count)
-    else:
-        target = target_face_count(dense.face_count, faces=settings.faces, ratio=settings.ratio)
+    target = _target(dense, settings.faces, settings.ratio)
     with clock.stage("simplify"):
         simplified = simplify(dense, target_faces=target, fit=False)
     low, fit = simplified.mesh, None
     if settings.fit and target < dense.face_count:
         with clock.stage("fit"):
             low, fit = fit_to_surface(low, dense, threads=settings.threads)
+    inputs = {"dense": _input_record(dense_path, dense, cleaning)}
+    dense_shape = Topology(**inputs["dense"]["topology"])
+    shape = _check_tears(dense_path, dense_shape, low, allow=settings.allow_tears)
     with clock.stage("unwrap"):
         unwrapped = unwrap(
             low, size_px=settings.size_px, padding_px=settings.padding_px, name=f"{dense_path} (simplified)"
         )
-    inputs = {"dense": _input_record(dense_path, dense, cleaning)}
     low_info = {
         "source": "simplified and unwrapped",
         "target_faces": target,
+        "notes": _target_notes(dense_path, dense, low, target, shape) + _gutter_notes(unwrapped, settings),
         "dropped_after_simplify": asdict(simplified.cleaning),
         "fit": None if fit is None else asdict(fit),
+        "topology": asdict(shape),
+        "tears": _tears(dense_shape, shape),
         "charts": unwrapped.charts,
         "atlas_px": list(unwrapped.atlas_px),
+        "gutter_px": round(unwrapped.gutter_px, 3),
     }
     return _bake_and_write("run", dense, unwrapped.mesh, out, settings, clock, inputs, low_info)
 
@@ -226,6 +274,8 @@ def bake_onto(
             "source": f"{low_path}, unwrapped",
             "charts": unwrapped.charts,
             "atlas_px": list(unwrapped.atlas_px),
+            "gutter_px": round(unwrapped.gutter_px, 3),
+            "notes": _gutter_notes(unwrapped, settings),
         }
     else:
         low = check_uvs(low, str(low_path))
@@ -423,16 +473,22 @@ def simplify_file(
     faces: int | None = None,
     ratio: float | None = None,
     fit: bool = True,
+    allow_tears: bool = False,
 ) -> dict[str, Any]:
     """`bake simplify`: write the cleaned (and fitted) simplification of `dense_path` as OBJ."""
-    dense, _ = _load_clean(Path(dense_path))
-    if faces is None and ratio is None:
-        faces = min(DEFAULT_FACES, dense.face_count)
-    target = target_face_count(dense.face_count, faces=faces, ratio=ratio)
+    dense_path = Path(dense_path)
+    dense, _ = _load_clean(dense_path)
+    target = _target(dense, faces, ratio)
     result = simplify(dense, target_faces=target, fit=fit)
+    shape = _check_tears(dense_path, topology(dense), result.mesh, allow=allow_tears)
     low = with_smooth_normals(result.mesh)
     write_obj(out, low, header=f"bake simplify: {dense.face_count} -> {low.face_count} faces")
-    info: dict[str, Any] = {"faces_in": dense.face_count, "faces_out": low.face_count}
+    info: dict[str, Any] = {
+        "faces_in": dense.face_count,
+        "faces_out": low.face_count,
+        "topology": asdict(shape),
+        "notes": _target_notes(dense_path, dense, low, target, shape),
+    }
     if result.fit is not None:
         info["fit"] = asdict(result.fit)
     return info

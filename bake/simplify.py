@@ -31,13 +31,16 @@ from bake.mesh import (
     Cleaning,
     Mesh,
     SurfaceGrid,
+    bodies,
     clean,
     closest_points,
     diagonal,
+    edge_uses,
     face_normals,
     smooth_normals,
     surface_samples,
     weld_by_position,
+    welded,
 )
 
 __all__ = ["Fit", "Simplified", "fit_to_surface", "simplify", "target_face_count"]
@@ -50,6 +53,19 @@ __all__ = ["Fit", "Simplified", "fit_to_surface", "simplify", "target_face_count
 # 2.4-2.5 with 7 alone (3 views each, 320 px).
 AGGRESSIVENESS = 3.0
 FINISHING_AGGRESSIVENESS = 7.0
+
+# The first pass stands when it lands within this factor of the target; at 1 % the face
+# count the user asked for is met.
+TARGET_TOLERANCE = 1.01
+# Collapses tried per body, asking for more or fewer faces when the last one missed its share.
+COLLAPSE_RETRIES = 6
+# Bodies asked again, largest first, when the shares of all bodies missed the target.
+REBALANCED_BODIES = 8
+# The fewest faces a body keeps, so that a separate part of the input stays a separate part of
+# the low-poly however small the target: a tetrahedron if it is closed, a quad if it is open
+# (the plates of the glTF NormalTangent scenes).
+MIN_CLOSED_BODY_FACES = 4
+MIN_OPEN_BODY_FACES = 2
 
 # The fit: alternating projection and solve; the RMS settles within a few rounds.
 FIT_ITERATIONS = 4
@@ -91,13 +107,17 @@ class Simplified:
 
 
 def target_face_count(face_count: int, *, faces: int | None = None, ratio: float | None = None) -> int:
-    """The face count asked for by `faces` (absolute) or `ratio` (fraction of `face_count`)."""
+    """The face count asked for by `faces` (absolute) or `ratio` (fraction of `face_count`).
+
+    A count above `face_count` is returned as asked: `simplify` then keeps the mesh whole, and
+    the caller says so.
+    """
     if (faces is None) == (ratio is None):
         raise ValueError("give exactly one of faces and ratio")
     if faces is not None:
         if faces < 4:
             raise MeshError(f"--faces: expected at least 4 faces, found {faces}")
-        return min(int(faces), face_count)
+        return int(faces)
     assert ratio is not None
     if not 0.0 < ratio <= 1.0:
         raise MeshError(f"--ratio: expected a fraction in (0, 1], found {ratio}")
@@ -107,35 +127,149 @@ def target_face_count(face_count: int, *, faces: int | None = None, ratio: float
 def simplify(
     mesh: Mesh, *, target_faces: int, aggressiveness: float = AGGRESSIVENESS, fit: bool = True, seed: int = 0
 ) -> Simplified:
-    """Quadric simplification to about `target_faces` faces, then (with `fit`) the vertices
-    fitted to `mesh`'s surface; uvs and normals are dropped.
+    """Quadric simplification to `target_faces` faces, then (with `fit`) the vertices fitted to
+    `mesh`'s surface; uvs and normals are dropped.
 
-    A target at or above the input's face count returns the input, cleaned and not moved.
+    The collapse works on the surface, not on the file's vertex list: vertices are welded by
+    position first, so UV and normal seams are not cracks for it to open. Each body (connected
+    piece) is simplified on its own, to a share of the target in proportion to its faces and
+    never below a floor (MIN_CLOSED_BODY_FACES, MIN_OPEN_BODY_FACES), so no separate part
+    collapses away; the shares add up to the target unless the floors alone exceed it. A target
+    at or above the input's face count returns the welded input, cleaned and not moved.
     """
-    import fast_simplification
-
-    if target_faces >= mesh.face_count:
-        low, cleaning = clean(Mesh(positions=mesh.positions, faces=mesh.faces))
+    surface, _ = welded(mesh)
+    if target_faces >= surface.face_count:
+        low, cleaning = clean(surface)
         return Simplified(low, cleaning, target_faces)
-    points, triangles = mesh.positions, mesh.faces
-    # A careful pass first; where it stops short of the target (it can, at low agg), a pass
-    # at the library's default finishes the job.
-    for agg in (aggressiveness, max(aggressiveness, FINISHING_AGGRESSIVENESS)):
-        points, triangles = fast_simplification.simplify(
-            np.asarray(points, np.float64),
-            np.asarray(triangles, np.int32),
-            target_count=int(target_faces),
-            agg=agg,
+    label = bodies(surface)
+    order = np.argsort(label, kind="stable")
+    counts = np.bincount(label)
+    open_body = np.zeros(len(counts), bool)
+    open_body[label[(edge_uses(surface.faces) == 1).any(axis=1)]] = True
+    budgets = _budgets(counts, np.where(open_body, MIN_OPEN_BODY_FACES, MIN_CLOSED_BODY_FACES), target_faces)
+    pieces = [
+        (surface.positions[used], local.reshape(-1, 3))
+        for used, local in (
+            np.unique(f, return_inverse=True) for f in np.split(surface.faces[order], np.cumsum(counts)[:-1])
         )
-        if len(triangles) <= target_faces * 1.02:
+    ]
+    parts = [_collapse(p, f, int(b), aggressiveness) for (p, f), b in zip(pieces, budgets, strict=True)]
+    # Bodies land a face or two off their shares; the largest ones, asked again, take up the
+    # difference where they have room.
+    for b in np.argsort(-counts, kind="stable")[:REBALANCED_BODIES]:
+        miss = target_faces - sum(len(f) for _, f in parts)
+        if _close_enough(miss, target_faces):
             break
-    low, cleaning = clean(Mesh(positions=np.asarray(points, np.float64), faces=np.asarray(triangles, np.int64)))
+        share = int(np.clip(len(parts[b][1]) + miss, min(counts[b], MIN_CLOSED_BODY_FACES), counts[b]))
+        again = _collapse(pieces[b][0], pieces[b][1], share, aggressiveness)
+        if abs(miss - (len(again[1]) - len(parts[b][1]))) < abs(miss):
+            parts[b] = again
+    offsets = np.cumsum([0] + [len(p) for p, _ in parts])
+    low, cleaning = clean(
+        Mesh(
+            positions=np.concatenate([p for p, _ in parts]),
+            faces=np.concatenate([f + o for (_, f), o in zip(parts, offsets, strict=False)]),
+        )
+    )
     if low.face_count == 0:
         raise MeshError(f"simplification to {target_faces} faces left no faces")
     if not fit:
         return Simplified(low, cleaning, target_faces)
     fitted, report = fit_to_surface(low, mesh, seed=seed)
     return Simplified(fitted, cleaning, target_faces, report)
+
+
+def _budgets(counts: NDArray[np.int64], least: NDArray[np.int64], target: int) -> NDArray[np.int64]:
+    """(B,) faces for each body: shares of `target` in proportion to `counts`, each at least
+    min(count, least) and at most its count, adding up to `target` where they can."""
+    floors = np.minimum(counts, least)
+    if floors.sum() >= target:
+        return floors
+    if counts.sum() <= target:
+        return counts.copy()
+
+    def total(scale: float) -> float:
+        return float(np.clip(scale * counts, floors, counts).sum())
+
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if total(mid) < target else (lo, mid)
+    share = np.clip(hi * counts, floors, counts)
+    budget = np.maximum(np.floor(share).astype(np.int64), floors)
+    # Largest remainders first, among bodies below their count, until the shares add up.
+    short = int(target - budget.sum())
+    room = np.flatnonzero(budget < counts)
+    extra = room[np.argsort(-(share[room] - np.floor(share[room])), kind="stable")][: max(short, 0)]
+    budget[extra] += 1
+    return budget
+
+
+def _collapse(
+    positions: NDArray[np.float64], faces: NDArray[np.int64], target: int, aggressiveness: float
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """One body collapsed to about `target` faces with fast-simplification, its fins removed."""
+    import fast_simplification
+
+    if target >= len(faces):
+        return positions, faces
+    ask, short, over = target, 0, len(faces)  # asks known to give too few / too many faces
+    best: tuple[NDArray[np.float64], NDArray[np.int64]] | None = None
+    for _ in range(COLLAPSE_RETRIES):
+        points, triangles = positions, faces
+        # A careful pass first; where it stops short of the target (it can, at low agg), a pass
+        # at the library's default finishes the job.
+        for agg in (aggressiveness, max(aggressiveness, FINISHING_AGGRESSIVENESS)):
+            points, triangles = fast_simplification.simplify(
+                np.asarray(points, np.float64), np.asarray(triangles, np.int32), target_count=int(ask), agg=agg
+            )
+            if len(triangles) <= ask * TARGET_TOLERANCE:
+                break
+        triangles = _drop_fins(np.asarray(triangles, np.int64))
+        if best is None or abs(len(triangles) - target) < abs(len(best[1]) - target):
+            best = np.asarray(points, np.float64), triangles
+        # Fins removed (two faces each) leave the body short, or the collapse stopped past the
+        # target: ask again, off by as much the other way, or halfway between two asks that
+        # fell on either side.
+        miss = target - len(triangles)
+        if _close_enough(miss, target):
+            break
+        if miss > 0:
+            short = max(short, ask)
+        else:
+            over = min(over, ask)
+        ask = int(np.clip(ask + miss, short + 1, over - 1)) if over - short > 1 else -1
+        if not 4 <= ask < len(faces):
+            break
+    assert best is not None
+    return best
+
+
+def _close_enough(miss: int, target: int) -> bool:
+    """A collapse `miss` faces off `target` is kept: within a face (a closed body has an even
+    face count), or half a percent above 200 faces."""
+    return abs(miss) <= max(1, target // 200)
+
+
+def _drop_fins(faces: NDArray[np.int64]) -> NDArray[np.int64]:
+    """`faces` without back-to-back pairs: two faces on the same three vertices, wound oppositely.
+
+    fast-simplification leaves such fins where it folds a thin pocket shut (armadillo, nefertiti
+    and spot at 2 % and 0.5 % of their faces). Glued to the surface along an edge, a fin makes
+    that edge non-manifold, and keeping one of its faces would leave a hole: both go.
+    """
+    from bake._kernels import first_equal
+
+    # Rotate each face to start at its lowest vertex: the same triple in the same winding
+    # then reads the same, and the opposite winding reads with its last two swapped.
+    turn = np.argmin(faces, axis=1)
+    rows = np.arange(len(faces))[:, None]
+    rotated = faces[rows, (turn[:, None] + np.arange(3)) % 3]
+    flipped = rotated[:, [0, 2, 1]]
+    first_of = first_equal(np.concatenate([rotated, flipped]).view(np.uint64))
+    # A face whose reversed copy appears among the faces is half of a fin.
+    reversed_copy = first_of[len(faces) :] < len(faces)
+    return faces[~reversed_copy]
 
 
 def fit_to_surface(

@@ -30,6 +30,7 @@ class Unwrapped:
     source_vertex: NDArray[np.int64]  # (V',) vertex of the input mesh each output vertex came from
     charts: int
     atlas_px: tuple[int, int]  # packed width and height in texels
+    gutter_px: float  # the gutter kept between charts: `padding_px` unless too many charts left no room
 
 
 def _pack(mesh: Mesh, texels_per_unit: float, padding_px: int) -> tuple[object, int, int]:
@@ -79,23 +80,34 @@ def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4, name: str = "low-po
     # Pack once with wider gutters, then scale the whole atlas to the texture: the gutters
     # scale too, and stay at least `padding_px` while the scale is at least 1 / PAD_HEADROOM.
     # A 50k-face mesh takes about 7 s per xatlas pack, so one pack instead of a search matters.
-    packed_padding = math.ceil(padding_px * PAD_HEADROOM)
+    # Where many charts make the gutters alone outgrow the texture, the charts shrink first,
+    # then the packing gutter narrows to what is needed (xatlas pads each chart on every side,
+    # plus a texel for bilinear: charts packed with padding P lie 2P + 2 texels apart, measured
+    # on the armadillo at P = 2, 4, 8), and as a last resort the gutter shrinks with the atlas.
     best = None
-    for _ in range(8):
-        atlas, width, height = _pack(mesh, tpu, packed_padding)
-        side = max(width, height, 1)
-        scale = size_px / side
-        if scale * packed_padding >= padding_px:
-            best = (atlas, width, height, scale)
+    last = None
+    for packed_padding, gap in (
+        (math.ceil(padding_px * PAD_HEADROOM), math.ceil(padding_px * PAD_HEADROOM)),
+        (math.ceil(padding_px / 2), 2 * math.ceil(padding_px / 2) + 2),
+    ):
+        previous_side = math.inf
+        for _ in range(8):
+            atlas, width, height = _pack(mesh, tpu, packed_padding)
+            side = max(width, height, 1)
+            scale = size_px / side
+            last = (atlas, width, height, scale, gap * scale)
+            if scale * gap >= padding_px:
+                best = last
+                break
+            if side > 0.97 * previous_side:
+                break  # the gutters, not the charts, set the atlas's size now
+            previous_side = side
+            # Charts too large for the gutters to survive the shrink: shrink the charts instead.
+            tpu *= scale * gap / padding_px * 0.98
+        if best is not None:
             break
-        # Charts too large for the gutters to survive the shrink: shrink the charts instead.
-        tpu *= scale * PAD_HEADROOM * 0.98
-    if best is None:
-        raise UVError(
-            f"{name}: the atlas does not fit {size_px} px with a {padding_px} px gutter; "
-            "use a larger --size or a smaller --padding"
-        )
-    atlas, width, height, scale = best
+    assert last is not None
+    atlas, width, height, scale, gutter = best if best is not None else last
     vmapping, indices, uv = atlas[0]  # type: ignore[index]
     source = np.asarray(vmapping, dtype=np.int64)
     texel = np.asarray(uv, dtype=np.float64) * np.array([width, height], dtype=np.float64)
@@ -107,7 +119,7 @@ def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4, name: str = "low-po
         normals=None if mesh.normals is None else mesh.normals[source],
     )
     atlas_px = (min(size_px, round(width * scale)), min(size_px, round(height * scale)))
-    return Unwrapped(out, source, int(atlas.chart_count), atlas_px)  # type: ignore[attr-defined]
+    return Unwrapped(out, source, int(atlas.chart_count), atlas_px, min(float(padding_px), gutter))  # type: ignore[attr-defined]
 
 
 def check_uvs(mesh: Mesh, name: str) -> Mesh:

@@ -95,6 +95,11 @@ def _target(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--faces", type=_count, help="target face count of the low-poly (default 5000)")
     group.add_argument("--ratio", type=_ratio, help="target face count as a fraction of the dense mesh's")
     _fit_option(parser)
+    parser.add_argument(
+        "--allow-tears",
+        action="store_true",
+        help="keep a low-poly with more bodies or boundary edges than the dense mesh (default: fail)",
+    )
 
 
 def _fit_option(parser: argparse.ArgumentParser) -> None:
@@ -249,10 +254,15 @@ def _settings(args: argparse.Namespace) -> BakeSettings:
     if args.threads is not None:
         fields["threads"] = args.threads
     if args.command == "run":
-        fields.update(faces=args.faces, ratio=args.ratio, fit=args.fit)
+        fields.update(faces=args.faces, ratio=args.ratio, fit=args.fit, allow_tears=args.allow_tears)
     else:
         fields.update(unwrap=args.unwrap)
     return BakeSettings(**fields)
+
+
+def _notes(notes: list[str]) -> None:
+    for note in notes:
+        print(f"bake: note: {note}", file=sys.stderr)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -281,13 +291,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                 result = bake_onto(args.dense, args.low, args.out, settings, progress=report)
             if not args.quiet:
                 m = result.manifest
+                _notes(m["low_poly"].get("notes", []))
                 print(f"{result.out}: {', '.join(m['outputs'])}")
                 print(
                     f"  low-poly {m['low_poly']['faces']:,} faces, atlas coverage "
                     f"{100 * m['low_poly']['atlas_coverage']:.1f}%, rays missed {100 * m['rays']['miss_fraction']:.3f}%"
                 )
         elif args.command == "simplify":
-            info = simplify_file(args.dense, args.output, faces=args.faces, ratio=args.ratio, fit=args.fit)
+            info = simplify_file(
+                args.dense, args.output, faces=args.faces, ratio=args.ratio, fit=args.fit, allow_tears=args.allow_tears
+            )
+            _notes(info["notes"])
             line = f"{args.output}: {info['faces_in']:,} -> {info['faces_out']:,} faces"
             if "fit" in info:
                 line += f", RMS to the dense surface {info['fit']['rms_before']:.4g} -> {info['fit']['rms_after']:.4g}"
@@ -323,7 +337,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                     print(f"  {level['target_faces']:>9,} faces: failed: {level['reason']}")
                     continue
                 flips = ", ".join(f"{t} {v['flip_mean']:.4f}" for t, v in level["images"].items())
-                print(f"  {level['faces']:>9,} faces: mean FLIP {flips}")
+                shape = level["topology"]
+                torn = " TORN" if level["tears"] else ""
+                print(
+                    f"  {level['faces']:>9,} faces: mean FLIP {flips}; {shape['bodies']:,} bodies, "
+                    f"{shape['boundary_edges']:,} boundary edges{torn}"
+                )
             print(f"{args.out}: report.json, index.html")
         else:
             from bake.pipeline import render_file

@@ -1,6 +1,7 @@
 """The `bake` command: success, determinism, each bad-input path, exit codes, no partial output."""
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -210,3 +211,40 @@ def test_render_refuses_a_technique_without_maps(torus_obj, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("bake: error: ") and str(torus_obj) in err
     assert not (tmp_path / "x.png").exists()
+
+
+def test_a_torn_simplification_exits_3_unless_allowed(torus_obj, tmp_path, capsys, monkeypatch):
+    # A simplifier that tears (as one that sees UV seams as cracks did): the guard must refuse
+    # the result, whatever its error figures say, and --allow-tears must keep and flag it.
+    import bake.pipeline
+    from bake.simplify import simplify
+
+    def tearing(mesh, **kwargs):
+        result = simplify(mesh, **kwargs)
+        return replace(result, mesh=replace(result.mesh, faces=result.mesh.faces[5:]))
+
+    monkeypatch.setattr(bake.pipeline, "simplify", tearing)
+    out = tmp_path / "out"
+    assert _run("run", torus_obj, *_fast(out), "--faces", "500", "--quiet") == 3
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "tore" in err and "boundary edges" in err and str(torus_obj) in err
+    assert not out.exists() and not list(tmp_path.glob(".out*"))
+    assert _run("run", torus_obj, *_fast(out), "--faces", "500", "--allow-tears", "--quiet") == 0
+    low = json.loads((out / "manifest.json").read_text())["low_poly"]
+    assert low["tears"] is True and low["topology"]["boundary_edges"] > 0
+
+
+def test_topology_and_target_notes_reach_the_manifest(torus_obj, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert _run("run", torus_obj, *_fast(out), "--faces", "500") == 0
+    m = json.loads((out / "manifest.json").read_text())
+    closed = {"bodies": 1, "boundary_edges": 0, "nonmanifold_edges": 0}
+    assert m["inputs"]["dense"]["topology"] == closed and m["low_poly"]["topology"] == closed
+    assert m["low_poly"]["tears"] is False and m["low_poly"]["notes"] == []
+    # A target above the face count is said, not clamped silently.
+    assert _run("run", torus_obj, *_fast(out), "--faces", "50000", "--no-fit") == 0
+    err = capsys.readouterr().err
+    assert "bake: note:" in err and "no more than the 50,000 asked" in err
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["low_poly"]["target_faces"] == 50_000 and m["low_poly"]["faces"] == m["inputs"]["dense"]["faces"]
+    assert m["low_poly"]["notes"]

@@ -80,10 +80,22 @@ def test_armadillo_normal_mapping_halves_the_error_below_ten_percent(tmp_path):
     assert max(ratios) <= 0.5, ratios
 
 
-def test_a_level_that_fails_is_reported_with_its_reason(tmp_path, capsys):
+def test_a_level_that_fails_is_reported_with_its_reason(tmp_path, capsys, monkeypatch):
+    import bake.pipeline
+    from bake.errors import UVError
+
     dense = tmp_path / "torus.obj"
     write_obj(dense, shapes.bumpy_torus(faces=4000))
-    # 16 px maps cannot hold the charts of 2,000 faces with an 8 px gutter; 20 faces can.
+    # An unwrap that refuses the 2,000-face level (the atlas always fits now, so the refusal
+    # is staged); the 20-face level bakes.
+    unwrap = bake.pipeline.unwrap
+
+    def refusing(mesh, **kwargs):
+        if mesh.face_count > 1000:
+            raise UVError(f"{kwargs['name']}: no room for the charts")
+        return unwrap(mesh, **kwargs)
+
+    monkeypatch.setattr(bake.pipeline, "unwrap", refusing)
     args = [
         "compare",
         str(dense),
@@ -100,8 +112,9 @@ def test_a_level_that_fails_is_reported_with_its_reason(tmp_path, capsys):
     ]
     assert main(args) == 0
     data = json.loads((tmp_path / "r" / "report.json").read_text())
-    failed = data["levels"][0]
-    assert failed["status"] == "failed" and "atlas does not fit" in failed["reason"]
+    failed, ok = data["levels"]
+    assert failed["status"] == "failed" and "no room for the charts" in failed["reason"]
+    assert ok["status"] == "ok" and ok["tears"] is False and ok["topology"]["bodies"] == 1
     assert "failed" in capsys.readouterr().out
 
 

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 from conftest import angle_deg, shared_mesh
 
-from bake.io import read_image
+from bake.io import load_mesh, read_image
+from bake.mesh import clean, topology
+from bake.simplify import simplify
 from cli.main import main
 
 CLOSED = ["armadillo.obj", "turbineblade.ply", "nefertiti.obj", "spot.obj", "fandisk.obj", "bumpy-cube.obj"]
@@ -76,3 +78,25 @@ def test_bunny_and_armadillo_figures(name, max_miss, tmp_path):
         f"{name}: missed {100 * rays['miss_fraction']:.3f}%, coverage {100 * low['atlas_coverage']:.1f}%, "
         f"height {lo:.4g}..{hi:.4g}, median tilt {np.percentile(tilt, 50):.2f} deg"
     )
+
+
+@pytest.mark.parametrize("ratio", [0.1, 0.02, 0.005])
+@pytest.mark.parametrize("name", CLOSED + OPEN)
+def test_simplification_keeps_the_surface_whole(name, ratio):
+    # Welded by position, the low-poly has the dense mesh's bodies and no more boundary or
+    # non-manifold edges: seams (spot, the glTF scenes) are not cracks, no part is dropped.
+    dense, _ = clean(load_mesh(shared_mesh(name)))
+    target = max(4, round(dense.face_count * ratio))
+    low = simplify(dense, target_faces=target).mesh
+    before, after = topology(dense), topology(low)
+    print(f"{name} at {ratio:.1%}: {target:,} asked, {low.face_count:,} faces; {before} -> {after}")
+    assert after.bodies == before.bodies, (before, after)
+    assert after.boundary_edges <= before.boundary_edges, (before, after)
+    assert after.nonmanifold_edges <= before.nonmanifold_edges, (before, after)
+    if target >= 4 * before.bodies:
+        # Within 1 % of the target, or one face: a closed body has an even face count.
+        assert abs(low.face_count - target) <= max(1, 0.01 * target), (target, low.face_count)
+    else:
+        # Fewer faces than four a part: the glTF scenes at 2 % and 0.5 %. Every part is kept,
+        # each in as few faces as the collapse reaches.
+        assert target < low.face_count <= 4 * before.bodies, (target, low.face_count)

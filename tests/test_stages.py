@@ -8,9 +8,19 @@ from conftest import angle_deg
 
 from bake.errors import MeshError, UVError
 from bake.io import load_mesh, read_image, write_exr, write_obj, write_png16
-from bake.mesh import Mesh, clean, face_normals, smooth_normals, surface_samples, validate, weld_by_position
+from bake.mesh import (
+    Mesh,
+    Topology,
+    clean,
+    face_normals,
+    smooth_normals,
+    surface_samples,
+    topology,
+    validate,
+    weld_by_position,
+)
 from bake.raycast import build_scene, cast, hit_points
-from bake.simplify import fit_to_surface, simplify, target_face_count
+from bake.simplify import _budgets, _drop_fins, fit_to_surface, simplify, target_face_count
 from bake.texels import texel_samples
 from bake.unwrap import check_uvs, unwrap
 from fixtures import shapes
@@ -239,3 +249,99 @@ def test_the_fast_obj_reader_takes_indented_lines_crlf_and_comments(tmp_path):
     mesh = load_mesh(path)
     assert mesh.positions.tolist() == [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]]
     assert mesh.faces.tolist() == [[0, 1, 2], [1, 3, 2]]
+
+
+def _split_into_sectors(mesh: Mesh, sectors: int) -> Mesh:
+    """`mesh` with each vertex copied once per sector (by the angle of face centres around z)
+    that uses it: the vertex list of an unwrapped, textured file, seams at every sector edge."""
+    centre = mesh.positions[mesh.faces].mean(axis=1)
+    sector = (np.floor((np.arctan2(centre[:, 1], centre[:, 0]) + np.pi) / (2 * np.pi) * sectors) % sectors).astype(
+        np.int64
+    )
+    keys = mesh.faces * sectors + sector[:, None]
+    unique, inverse = np.unique(keys.ravel(), return_inverse=True)
+    return Mesh(positions=mesh.positions[unique // sectors], faces=inverse.reshape(-1, 3))
+
+
+def test_simplify_keeps_a_mesh_split_at_seams_whole():
+    # Split at 12 seams the vertex list falls apart, but the surface is one closed body: the
+    # simplifier must see the surface (unwelded, the collapse opened every seam into a crack).
+    dense = _split_into_sectors(shapes.bumpy_torus(faces=20_000), 12)
+    shape = topology(dense)
+    assert (shape.bodies, shape.boundary_edges, shape.nonmanifold_edges) == (1, 0, 0)
+    assert dense.vertex_count > len(np.unique(weld_by_position(dense.positions)))  # split indeed
+    for target in (2_000, 400, 100):
+        low = simplify(dense, target_faces=target, fit=False).mesh
+        after = topology(low)
+        assert (after.bodies, after.boundary_edges, after.nonmanifold_edges) == (1, 0, 0), (target, after)
+        # Within 1 % of the target, or a face (a closed mesh has an even face count).
+        assert abs(low.face_count - target) <= max(1, 0.01 * target), (target, low.face_count)
+
+
+def test_simplify_keeps_every_separate_part():
+    # Thirty spheres of three sizes: one budget shared in proportion to faces, none dropped.
+    spheres = [shapes.uv_sphere(rings=r) for r in (6, 12, 24) for _ in range(10)]
+    offsets = np.cumsum([0] + [s.vertex_count for s in spheres])
+    dense = Mesh(
+        positions=np.concatenate([s.positions + (3.0 * i, 0.0, 0.0) for i, s in enumerate(spheres)]),
+        faces=np.concatenate([s.faces + o for s, o in zip(spheres, offsets, strict=False)]),
+    )
+    assert topology(dense).bodies == 30
+    for target in (3_000, 400, 120):
+        low = simplify(dense, target_faces=target, fit=False).mesh
+        shape = topology(low)
+        assert (shape.bodies, shape.boundary_edges, shape.nonmanifold_edges) == (30, 0, 0), (target, shape)
+        assert abs(low.face_count - target) <= max(1, 0.01 * target), (target, low.face_count)
+    # Below four faces a sphere the target cannot be met without dropping parts: each keeps four.
+    low = simplify(dense, target_faces=60, fit=False).mesh
+    assert topology(low).bodies == 30 and low.face_count == 120
+
+
+def test_budgets_add_up_within_floors_and_counts():
+    counts = np.array([1000, 100, 10, 3])
+    budget = _budgets(counts, np.full(4, 4), 200)
+    assert budget.sum() == 200 and (budget <= counts).all() and (budget >= np.minimum(counts, 4)).all()
+    assert budget[0] > budget[1] > budget[2]
+    assert np.array_equal(_budgets(counts, np.full(4, 4), 5), [4, 4, 4, 3])  # floors exceed the target
+    assert np.array_equal(_budgets(counts, np.full(4, 4), 5_000), counts)
+
+
+def test_fins_go_both_faces_and_duplicates_in_one_winding_stay():
+    faces = np.array([[0, 1, 2], [2, 1, 0], [1, 2, 3], [3, 1, 2], [4, 5, 6]])
+    # (0 1 2) and (2 1 0) are back to back; (1 2 3) and (3 1 2) are one face twice.
+    assert _drop_fins(faces).tolist() == [[1, 2, 3], [3, 1, 2], [4, 5, 6]]
+
+
+def test_topology_welds_by_position_and_counts_boundaries():
+    square = shapes.plane(cells=2)  # 8 triangles, a boundary of 8 edges
+    assert topology(square) == Topology(bodies=1, boundary_edges=8, nonmanifold_edges=0)
+    centred = Mesh(positions=square.positions - (0.5, 0.5, 0.0), faces=square.faces)
+    split = _split_into_sectors(centred, 4)  # vertices split, surface the same
+    assert split.vertex_count > square.vertex_count and topology(split) == topology(square)
+    apart = Mesh(
+        positions=np.concatenate([square.positions, square.positions + (2.0, 0.0, 0.0)]),
+        faces=np.concatenate([square.faces, square.faces + square.vertex_count]),
+    )
+    assert topology(apart).bodies == 2 and topology(apart).boundary_edges == 16
+    fin = Mesh(positions=square.positions, faces=np.concatenate([square.faces, square.faces[:1, ::-1]]))
+    # The reversed copy of a corner face: its two inner edges now have three faces, its outer
+    # edge two.
+    assert topology(fin) == Topology(bodies=1, boundary_edges=7, nonmanifold_edges=2)
+    sphere = shapes.uv_sphere(rings=8)
+    assert topology(sphere) == Topology(bodies=1, boundary_edges=0, nonmanifold_edges=0)
+
+
+def test_unwrap_fits_many_charts_into_a_small_texture():
+    # Forty separate spheres give far more charts than 64 px hold with 4 px gutters at their
+    # first packing: the charts shrink, then the packing gutter narrows, and the atlas fits.
+    spheres = [shapes.uv_sphere(rings=6) for _ in range(40)]
+    offsets = np.cumsum([0] + [s.vertex_count for s in spheres])
+    low = Mesh(
+        positions=np.concatenate([s.positions + (3.0 * i, 0.0, 0.0) for i, s in enumerate(spheres)]),
+        faces=np.concatenate([s.faces + o for s, o in zip(spheres, offsets, strict=False)]),
+    )
+    result = unwrap(low, size_px=64, padding_px=4)
+    assert result.charts >= 40 and max(result.atlas_px) <= 64
+    assert result.mesh.uvs.min() >= 0 and result.mesh.uvs.max() <= 1
+    assert 0 < result.gutter_px <= 4
+    print(f"{result.charts} charts at 64 px: gutter {result.gutter_px:.2f} px")
