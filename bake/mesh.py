@@ -267,9 +267,13 @@ class Topology:
     nonmanifold_edges: int  # edges of three faces or more
 
 
-def bodies(mesh: Mesh) -> NDArray[np.int64]:
-    """(F,) the body of each face, numbered from 0 in order of each body's lowest welded vertex."""
-    surface, _ = welded(mesh)
+def bodies(mesh: Mesh, *, welded_already: bool = False) -> NDArray[np.int64]:
+    """(F,) the body of each face, numbered from 0 in order of each body's lowest welded vertex.
+
+    `welded_already`: `mesh` has one vertex per position (as `welded` gives), so welding again
+    can be skipped.
+    """
+    surface = mesh if welded_already else welded(mesh)[0]
     return _bodies(surface.faces, surface.vertex_count)
 
 
