@@ -142,24 +142,22 @@ def simplify(
         low, cleaning = clean(surface)
         return Simplified(low, cleaning, target_faces)
     label = bodies(surface, welded_already=True)
-    order = np.argsort(label, kind="stable")
     counts = np.bincount(label)
     if len(counts) == 1:
         budgets = np.array([target_faces])
+        pieces = [(surface.positions, surface.faces)]
     else:
         open_body = np.zeros(len(counts), bool)
         open_body[label[(edge_uses(surface.faces) == 1).any(axis=1)]] = True
         budgets = _budgets(counts, np.where(open_body, MIN_OPEN_BODY_FACES, MIN_CLOSED_BODY_FACES), target_faces)
-    pieces = (
-        [(surface.positions, surface.faces)]
-        if len(counts) == 1
-        else [
+        # Each body as its own compact mesh, bodies in label order.
+        order = np.argsort(label, kind="stable")
+        pieces = [
             (surface.positions[used], local.reshape(-1, 3))
             for used, local in (
                 np.unique(f, return_inverse=True) for f in np.split(surface.faces[order], np.cumsum(counts)[:-1])
             )
         ]
-    )
     parts = [_collapse(p, f, int(b), aggressiveness) for (p, f), b in zip(pieces, budgets, strict=True)]
     # Bodies land a face or two off their shares; the largest ones, asked again, take up the
     # difference where they have room.
