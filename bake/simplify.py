@@ -39,7 +39,6 @@ from bake.mesh import (
     face_normals,
     smooth_normals,
     surface_samples,
-    weld_by_position,
     welded,
 )
 
@@ -293,11 +292,8 @@ def fit_to_surface(
     import scipy.sparse as sparse
     from scipy.sparse.linalg import splu
 
-    welded = weld_by_position(low.positions)
-    unique, inverse = np.unique(welded, return_inverse=True)
-    faces = inverse[low.faces]
-    start = low.positions[unique]
-    count = len(unique)
+    surface, inverse = welded(low)
+    faces, start, count = surface.faces, surface.positions, surface.vertex_count
     samples = max(FIT_MIN_SAMPLES, FIT_SAMPLES_PER_VERTEX * count)
     points = surface_samples(dense, samples, np.random.default_rng(seed))
     # On the low-poly side, three fixed points in every face (the degree-2 quadrature rule
