@@ -30,14 +30,14 @@ test: $(STAMP) ## run the whole test suite
 	$(BIN)/python -m pytest -q
 
 check: $(STAMP) ## formatting, lint, types and tests
-	$(BIN)/ruff format --check bake cli fixtures tests bench
-	$(BIN)/ruff check bake cli fixtures tests bench
+	$(BIN)/ruff format --check bake fixtures tests bench
+	$(BIN)/ruff check bake fixtures tests bench
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
 
 fmt: $(STAMP) ## format the code
-	$(BIN)/ruff format bake cli fixtures tests bench
-	$(BIN)/ruff check --fix bake cli fixtures tests bench
+	$(BIN)/ruff format bake fixtures tests bench
+	$(BIN)/ruff check --fix bake fixtures tests bench
 
 bench: $(STAMP) ## timings against Blender's Cycles baker (installs bpy into .venv-blender)
 	$(BIN)/python bench/bench.py

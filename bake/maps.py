@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 from bake import _kernels
 from bake.errors import MissError
 from bake.mesh import Mesh, diagonal, with_smooth_normals
+from bake.names import MAP_NAMES
 from bake.raycast import Scene, default_threads
 from bake.tangents import CornerTangents, mikktspace
 from bake.texels import TexelSamples
@@ -47,8 +48,6 @@ __all__ = [
     "padding_rings",
     "low_poly_tangents",
 ]
-
-MAP_NAMES = ("normal_ts", "normal_os", "height")
 
 # Samples per worker task: large enough to keep Embree busy, small enough that each task's
 # buffers come back from the allocator warm (1 << 18 took 3x the page faults, and 0.1 to 0.3 s

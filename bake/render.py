@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 from bake.errors import BakeError
 from bake.io import load_mesh, read_image
 from bake.mesh import Mesh, diagonal, with_smooth_normals
+from bake.names import TECHNIQUES
 from bake.raycast import Scene, build_scene, cast
 from bake.tangents import CornerTangents, mikktspace
 
@@ -57,8 +58,6 @@ __all__ = [
     "displaced_mesh",
     "with_low",
 ]
-
-TECHNIQUES = ("vertex", "normal_os", "normal_ts", "bump", "parallax", "pom", "displace")
 
 # Blinn-Phong material: grey, a little ambient so unlit sides keep their silhouette.
 ALBEDO = 0.8

@@ -9,6 +9,8 @@ import platform
 from importlib import metadata
 from typing import Any
 
+from bake import __version__
+
 __all__ = ["MANIFEST_SCHEMA", "versions", "manifest_text", "TANGENT_CONVENTION", "MAP_ENCODINGS"]
 
 MANIFEST_SCHEMA = 1
@@ -30,8 +32,8 @@ MAP_ENCODINGS = {
 
 
 def versions() -> dict[str, str]:
-    found = {"python": platform.python_version()}
-    for package in ("bake", "numpy", "trimesh", "embreex", "xatlas", "fast-simplification", "OpenImageIO", "numba"):
+    found = {"python": platform.python_version(), "bake": __version__}
+    for package in ("numpy", "trimesh", "embreex", "xatlas", "fast-simplification", "OpenImageIO", "numba"):
         try:
             found[package] = metadata.version(package)
         except metadata.PackageNotFoundError:

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from bake.cli.main import main
 from bake.io import write_obj
-from cli.main import main
 from fixtures import shapes
 
 FAST = ["--jobs", "2"]
@@ -127,7 +127,7 @@ def test_a_batch_killed_at_random_moments_finishes_with_identical_outputs(tmp_pa
     command = [
         sys.executable,
         "-m",
-        "cli.main",
+        "bake.cli.main",
         "batch",
         "--out",
         str(tmp_path / "killed"),
@@ -149,7 +149,7 @@ def test_a_batch_killed_at_random_moments_finishes_with_identical_outputs(tmp_pa
     clean = [
         sys.executable,
         "-m",
-        "cli.main",
+        "bake.cli.main",
         "batch",
         "--out",
         str(tmp_path / "clean"),
@@ -223,7 +223,7 @@ def test_a_dask_cluster_finishes_the_batch_when_a_worker_is_killed(tmp_path):
             [
                 sys.executable,
                 "-m",
-                "cli.main",
+                "bake.cli.main",
                 "batch",
                 "--out",
                 str(tmp_path / "out"),
@@ -294,7 +294,7 @@ def test_forty_assets_five_broken(tmp_path):
 def test_the_progress_display_counts_running_and_failed_assets():
     from rich.console import Console
 
-    from cli.progress import BatchProgress
+    from bake.cli.progress import BatchProgress
 
     console = Console(record=True, force_terminal=True, width=120)
     with BatchProgress(3, 2, console=console) as progress:

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bake.cli.main import main
 from bake.io import load_mesh, read_image, write_obj
 from bake.mesh import Mesh
-from cli.main import main
 from fixtures import shapes
 
 

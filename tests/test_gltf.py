@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from conftest import shared_mesh
 
+from bake.cli.main import main
 from bake.io import load_mesh, write_obj
 from bake.maps import low_poly_tangents
 from bake.tangents import mikktspace
-from cli.main import main
 from fixtures import shapes
 
 VALIDATOR = Path(__file__).resolve().parents[1] / ".cache" / "node" / "node_modules" / "gltf-validator"

@@ -5,11 +5,11 @@ import json
 import numpy as np
 import pytest
 
+from bake.cli.main import main
 from bake.compare import image_error
 from bake.io import load_mesh, write_obj
 from bake.levels import CompareSettings, compare_levels, gpu_bytes
 from bake.render import frame, light_from, load_relief_maps, render, render_relief
-from cli.main import main
 from fixtures import shapes
 
 

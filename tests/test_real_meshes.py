@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from conftest import angle_deg, shared_mesh
 
+from bake.cli.main import main
 from bake.io import load_mesh, read_image
 from bake.mesh import clean, topology
 from bake.simplify import simplify
-from cli.main import main
 
 CLOSED = ["armadillo.obj", "turbineblade.ply", "nefertiti.obj", "spot.obj", "fandisk.obj", "bumpy-cube.obj"]
 OPEN = ["stanford-bunny.obj", "NormalTangentTest.glb", "NormalTangentMirrorTest.glb"]

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from bake.cli.main import main
 from bake.compare import image_error
 from bake.maps import bake_maps, low_poly_tangents
 from bake.mesh import with_smooth_normals
@@ -18,7 +19,6 @@ from bake.render import (
     sample_bilinear,
 )
 from bake.texels import texel_samples
-from cli.main import main
 from fixtures import shapes
 
 SIZE = 320

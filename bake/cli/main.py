@@ -11,12 +11,14 @@ import os
 import sys
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bake import __version__
 from bake.errors import BakeError
-from bake.maps import MAP_NAMES
-from bake.pipeline import BakeSettings, bake_onto, run, simplify_file, unwrap_file
+from bake.names import MAP_NAMES, TECHNIQUES
+
+if TYPE_CHECKING:
+    from bake.pipeline import BakeSettings
 
 EXIT_ARGUMENTS = 2
 EXIT_INPUT = 3
@@ -83,8 +85,6 @@ def _list(item: Callable[[str], Any]) -> Callable[[str], tuple[Any, ...]]:
 
 
 def _technique(text: str) -> str:
-    from bake.render import TECHNIQUES
-
     if text not in TECHNIQUES:
         raise argparse.ArgumentTypeError(f"expected one of {','.join(TECHNIQUES)}, found {text!r}")
     return text
@@ -169,8 +169,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=_size, default=2048, help="atlas side in pixels (default 2048)")
     p.add_argument("--padding", type=_padding, default=8, help="gutter between charts in pixels (default 8)")
 
-    from bake.render import TECHNIQUES
-
     p = sub.add_parser("render", help="draw a mesh, or a bake's low-poly with a relief technique")
     p.add_argument("mesh", help="a mesh file, or a bake's output folder")
     p.add_argument("--out", required=True, help="output PNG (8-bit sRGB)")
@@ -240,7 +238,9 @@ class _Reporter:
             print(f"{clear}bake: {stage} {now - self.started.pop(stage):.2f} s", file=sys.stderr, flush=True)
 
 
-def _settings(args: argparse.Namespace) -> BakeSettings:
+def _settings(args: argparse.Namespace) -> "BakeSettings":
+    from bake.pipeline import BakeSettings
+
     fields = dict(
         size_px=args.size,
         samples=args.samples,
@@ -268,6 +268,10 @@ def _notes(notes: list[str]) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # The numerical code (numba, Embree) loads only once there is work: `bake --help` and
+    # argument errors answer without it.
+    from bake.pipeline import bake_onto, run, simplify_file, unwrap_file
+
     try:
         if args.command in ("run", "maps"):
             settings = _settings(args)
@@ -393,7 +397,7 @@ def _batch(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if not jobs:
         raise BakeError(f"{' '.join(args.inputs)}: no meshes found")
 
-    from cli.progress import BatchProgress
+    from bake.cli.progress import BatchProgress
 
     console = None
     if not (args.quiet or args.json) and sys.stderr.isatty():

@@ -1,0 +1,3 @@
+from bake.cli.main import entry
+
+entry()
