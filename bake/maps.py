@@ -34,7 +34,8 @@ from bake import _kernels
 from bake.errors import MissError
 from bake.mesh import Mesh, diagonal, with_smooth_normals
 from bake.names import MAP_NAMES
-from bake.raycast import Scene, default_threads
+from bake.parallel import default_threads
+from bake.raycast import Scene
 from bake.tangents import CornerTangents, mikktspace
 from bake.texels import TexelSamples
 

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import MeshError, UVError
+from bake.parallel import default_threads
 
 __all__ = [
     "Mesh",
@@ -153,7 +154,6 @@ class SurfaceGrid:
         from concurrent.futures import ThreadPoolExecutor
 
         from bake import _kernels
-        from bake.raycast import default_threads
 
         points = np.ascontiguousarray(points, dtype=np.float64)
 

@@ -23,6 +23,7 @@ import numpy as np
 
 from bake.errors import BakeError, MeshError, TearError
 from bake.io import load_mesh, sha256, umask, write_exr, write_obj, write_png16, write_text
+from bake.manifest import MANIFEST_SCHEMA, MAP_ENCODINGS, TANGENT_CONVENTION, manifest_text, versions
 from bake.maps import (
     MAP_NAMES,
     Deviation,
@@ -34,14 +35,14 @@ from bake.maps import (
     padding_rings,
 )
 from bake.mesh import Cleaning, Mesh, Topology, clean, topology, with_smooth_normals
-from bake.raycast import build_scene, default_threads
-from bake.report import MANIFEST_SCHEMA, MAP_ENCODINGS, TANGENT_CONVENTION, manifest_text, versions
+from bake.parallel import default_threads
+from bake.raycast import build_scene
 from bake.simplify import fit_to_surface, simplify, target_face_count
 from bake.tangents import CornerTangents
 from bake.texels import samples_per_side, texel_samples
 from bake.unwrap import Unwrapped, check_uvs, unwrap
 
-__all__ = ["BakeSettings", "BakeResult", "run", "bake_onto", "simplify_file", "unwrap_file"]
+__all__ = ["BakeSettings", "BakeResult", "run", "bake_onto", "simplify_file", "unwrap_file", "render_file"]
 
 Progress = Callable[[str, int, int], None]
 
@@ -561,40 +562,3 @@ def render_file(
         image = render_relief(relief, technique, camera, lights, samples=samples, shadows=shadows)
     write_png8_srgb(out, image.rgb)
     return {"coverage": float(image.mask.mean())}
-
-
-def run_within(
-    dense_path: str | os.PathLike[str],
-    out: str | os.PathLike[str],
-    settings: BakeSettings,
-    *,
-    max_flip: float | None = None,
-    max_deviation: float | None = None,
-) -> dict[str, Any]:
-    """`bake run --max-flip E [--max-deviation D]`: the fewest faces within the bounds, baked.
-
-    Candidates are baked in a hidden folder inside the staging folder; the chosen one's files
-    become the output and its manifest says what was asked, chosen, reached and tried.
-    """
-    from bake.levels import search_faces
-
-    settings.check()
-    with _staging(Path(out)) as stage:
-        work = stage / ".search"
-        found = search_faces(dense_path, work, settings, max_flip=max_flip, max_deviation=max_deviation)
-        chosen = work / f"candidate-{found.faces}"
-        manifest = json.loads((chosen / "manifest.json").read_text())
-        manifest["search"] = {
-            "max_flip": max_flip,
-            "max_deviation": max_deviation,
-            "chosen_faces": found.faces,
-            "reached_flip_mean": found.flip_mean,
-            "reached_deviation": found.deviation,
-            "measured_on": "normal_ts renders, 3 views, 256 px, mean FLIP against the dense mesh",
-            "tried": found.tried,
-        }
-        for item in chosen.iterdir():
-            os.replace(item, stage / item.name)
-        write_text(stage / "manifest.json", manifest_text(manifest))
-        shutil.rmtree(work)
-    return manifest

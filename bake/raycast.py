@@ -14,17 +14,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from bake.mesh import Mesh
+from bake.parallel import default_threads
 
-__all__ = ["Hits", "Scene", "build_scene", "cast", "hit_points", "default_threads"]
+__all__ = ["Hits", "Scene", "build_scene", "cast", "hit_points"]
 
 # Rays per Embree call when a batch is split across threads.
 THREAD_CHUNK = 262_144
-
-
-def default_threads() -> int:
-    import os
-
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 
 
 @dataclass(frozen=True, slots=True)

@@ -57,6 +57,7 @@ __all__ = [
     "sample_bilinear",
     "displaced_mesh",
     "with_low",
+    "views_around",
 ]
 
 # Blinn-Phong material: grey, a little ambient so unlit sides keep their silhouette.
@@ -110,6 +111,11 @@ class ReliefMaps:
 def _direction(azimuth_deg: float, elevation_deg: float) -> NDArray[np.float64]:
     az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
     return np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+
+
+def views_around(count: int) -> list[tuple[float, float]]:
+    """`count` (azimuth, elevation) views in degrees, evenly around the mesh, 25 degrees up."""
+    return [(30.0 + 360.0 * i / count, 25.0) for i in range(count)]
 
 
 def frame(

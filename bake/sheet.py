@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.compare import flip_map
 from bake.io import atomic_path
+from bake.metrics import flip_map
 
 __all__ = ["write_sheet"]
 

@@ -78,7 +78,8 @@ def raw_embree_rate(dense: Path, low_uv: Path) -> float:
     from bake import _kernels
     from bake.io import load_mesh
     from bake.mesh import with_smooth_normals
-    from bake.raycast import build_scene, default_threads
+    from bake.parallel import default_threads
+    from bake.raycast import build_scene
     from bake.texels import texel_samples
 
     low = with_smooth_normals(load_mesh(low_uv))
@@ -134,8 +135,8 @@ def render_times(dense_path: Path, bake_folder: Path) -> None:
 
 def render_fidelity() -> None:
     """Mean FLIP against the dense mesh, bunny and armadillo simplified to 2 %, three views each."""
-    from bake.compare import image_error
     from bake.io import load_mesh
+    from bake.metrics import image_error
     from bake.pipeline import BakeSettings, run
     from bake.render import frame, light_from, load_relief_maps, render, render_relief
 
@@ -191,7 +192,7 @@ def compare_figures() -> None:
 def fit_figures() -> None:
     """Two-sided deviation of the simplifier's low-poly before and after the fit, and the fit's time."""
     from bake.io import load_mesh
-    from bake.levels import deviation
+    from bake.metrics import deviation
     from bake.simplify import fit_to_surface, simplify
 
     print("\nfit of the simplified vertices: two-sided deviation (% of the diagonal), simplifier -> fitted")

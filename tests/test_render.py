@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from bake.cli.main import main
-from bake.compare import image_error
 from bake.maps import bake_maps, low_poly_tangents
 from bake.mesh import with_smooth_normals
+from bake.metrics import image_error
 from bake.raycast import build_scene
 from bake.render import (
     TECHNIQUES,

@@ -151,7 +151,7 @@ def test_fit_moves_an_inscribed_sphere_onto_the_sphere_and_keeps_it_closed():
 
 
 def test_simplify_fits_by_default_and_lowers_the_deviation():
-    from bake.levels import deviation
+    from bake.metrics import deviation
 
     dense = shapes.bumpy_torus(faces=20_000)
     raw = simplify(dense, target_faces=1000, fit=False)

@@ -279,7 +279,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.command == "run" and (args.max_flip is not None or args.max_deviation is not None):
                 if args.faces is not None or args.ratio is not None:
                     parser.error("--max-flip/--max-deviation choose the face count: drop --faces/--ratio")
-                from bake.pipeline import run_within
+                from bake.search import run_within
 
                 m = run_within(args.dense, args.out, settings, max_flip=args.max_flip, max_deviation=args.max_deviation)
                 if not args.quiet:
@@ -316,8 +316,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif args.command == "batch":
             return _batch(args, parser)
         elif args.command == "compare":
+            from bake.comparison import CompareSettings, compare_levels
             from bake.io import load_mesh
-            from bake.levels import CompareSettings, compare_levels
 
             if args.ratios is not None:
                 count = load_mesh(args.dense).face_count

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from bake.cli.main import main
-from bake.compare import image_error
+from bake.comparison import CompareSettings, compare_levels
 from bake.io import load_mesh, write_obj
-from bake.levels import CompareSettings, compare_levels, gpu_bytes
+from bake.metrics import gpu_bytes, image_error
 from bake.render import frame, light_from, load_relief_maps, render, render_relief
 from fixtures import shapes
 
@@ -152,67 +152,3 @@ def test_the_page_loads_every_image_in_a_real_browser(report, tmp_path):
 
     pixels = read_image(shot)
     assert pixels.shape[:2] == (1600, 1200) and (pixels < 0.5).mean() > 0.05  # text, tables and renders drawn
-
-
-def test_max_flip_picks_within_ten_percent_of_the_smallest_count_of_a_sweep(tmp_path):
-    from bake.levels import level_error
-    from bake.pipeline import BakeSettings
-
-    dense = tmp_path / "torus.obj"
-    write_obj(dense, shapes.bumpy_torus(faces=20_000))
-    settings = BakeSettings(size_px=256, samples=1)
-    bound = 0.05
-    assert (
-        main(
-            [
-                "run",
-                str(dense),
-                "--out",
-                str(tmp_path / "out"),
-                "--max-flip",
-                str(bound),
-                "--size",
-                "256",
-                "--samples",
-                "1",
-                "--quiet",
-            ]
-        )
-        == 0
-    )
-    search = json.loads((tmp_path / "out" / "manifest.json").read_text())["search"]
-    chosen = search["chosen_faces"]
-    assert search["reached_flip_mean"] <= bound
-    # The sweep: every count from 300 to 3000 faces in 8 % steps, measured the same way.
-    counts = np.unique(np.round(300 * 1.08 ** np.arange(31)).astype(int))
-    passing = [int(c) for c in counts if level_error(dense, int(c), tmp_path / f"s{c}", settings)["flip_mean"] <= bound]
-    assert passing, "no count of the sweep is within the bound"
-    smallest = min(passing)
-    print(f"--max-flip {bound}: chose {chosen} faces; the sweep's smallest passing count is {smallest}")
-    assert abs(chosen - smallest) <= 0.1 * smallest
-
-
-def test_closest_distances_match_brute_force_and_deviation_of_offset_planes():
-    from bake import _kernels
-    from bake.levels import closest_distances, deviation
-    from bake.mesh import Mesh, closest_points
-
-    rng = np.random.default_rng(5)
-    torus = shapes.bumpy_torus(faces=600)
-    points = rng.uniform(-1.6, 1.6, (200, 3))
-    triangles = torus.positions[torus.faces]
-
-    def distance(p, t):
-        return np.linalg.norm(p - np.asarray(_kernels._closest_on_triangle(*p, t)) @ t)
-
-    brute = [min(distance(p, t) for t in triangles) for p in points]
-    assert np.allclose(closest_distances(points, torus), brute, rtol=0, atol=1e-12)
-    # The face and weights returned rebuild a point at that distance, inside the face.
-    closest = closest_points(points, torus)
-    rebuilt = np.einsum("pk,pkc->pc", closest.barycentric, triangles[closest.face])
-    assert np.allclose(np.linalg.norm(points - rebuilt, axis=1), brute, rtol=0, atol=1e-12)
-    assert closest.barycentric.min() >= 0.0 and np.allclose(closest.barycentric.sum(axis=1), 1.0)
-    a, b = shapes.plane(cells=3), shapes.plane(cells=5)
-    lifted = Mesh(b.positions + [0.0, 0.0, 0.3], b.faces)
-    d = deviation(a, lifted, samples=2000)
-    assert d["hausdorff"] == pytest.approx(0.3, abs=1e-12) and d["rms"] == pytest.approx(0.3, abs=1e-12)

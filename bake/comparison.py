@@ -22,26 +22,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.compare import flip_map, image_error
 from bake.errors import BakeError
 from bake.io import atomic_path, load_mesh, write_png8_srgb, write_text
-from bake.mesh import Mesh, closest_points, diagonal, surface_samples, topology, with_smooth_normals
+from bake.mesh import topology, with_smooth_normals
+from bake.metrics import deviation, flip_map, gpu_bytes, image_error
+from bake.pipeline import BakeSettings, _staging, run
+from bake.render import frame, light_from, load_relief_maps, render, render_relief, views_around
 
-__all__ = [
-    "REPORT_SCHEMA",
-    "CompareSettings",
-    "compare_levels",
-    "deviation",
-    "closest_distances",
-    "gpu_bytes",
-    "search_faces",
-    "level_error",
-]
+__all__ = ["REPORT_SCHEMA", "CompareSettings", "compare_levels"]
 
 REPORT_SCHEMA = 1
-
-# Surface samples on the dense mesh for its side of the deviation.
-DEVIATION_SAMPLES = 100_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,36 +44,6 @@ class CompareSettings:
     samples: int = 1  # per texel, for the bakes
     seed: int = 0
     fit: bool = True  # fit each level's vertices to the dense surface (bake.simplify)
-
-
-def gpu_bytes(vertices: int, faces: int, *, attributes_bytes: int) -> dict[str, int]:
-    """Vertex and index buffer bytes: float32 attributes, 16-bit indices when they fit."""
-    index = 2 if vertices <= 65_536 else 4
-    return {"vertex_buffer": vertices * attributes_bytes, "index_buffer": faces * 3 * index}
-
-
-def deviation(dense: Mesh, low: Mesh, *, samples: int = DEVIATION_SAMPLES, seed: int = 0) -> dict[str, float]:
-    """Two-sided geometric deviation from surface samples: each side's samples' exact distances
-    to the other surface; Hausdorff is the largest, RMS over both sides' samples."""
-    rng = np.random.default_rng(seed)
-    to_low = closest_distances(surface_samples(dense, samples, rng), low)
-    to_dense = closest_distances(surface_samples(low, samples, rng), dense)
-    diag = diagonal(dense)
-    both = np.concatenate([to_low, to_dense])
-    hausdorff, rms = float(both.max()), float(np.sqrt((both**2).mean()))
-    return {
-        "hausdorff": hausdorff,
-        "rms": rms,
-        "hausdorff_of_diagonal": hausdorff / diag,
-        "rms_of_diagonal": rms / diag,
-        "dense_to_low_max": float(to_low.max()),
-        "low_to_dense_max": float(to_dense.max()),
-        "samples_per_side": samples,
-    }
-
-
-def _views(count: int) -> list[tuple[float, float]]:
-    return [(30.0 + 360.0 * i / count, 25.0) for i in range(count)]
 
 
 def _heat(error: NDArray[np.float32]) -> NDArray[np.float32]:
@@ -99,13 +59,10 @@ def compare_levels(
     dense_path: str | os.PathLike[str], out: str | os.PathLike[str], settings: CompareSettings
 ) -> dict[str, Any]:
     """Bake, render and measure every level; write the report folder; return report.json's content."""
-    from bake.pipeline import BakeSettings, _staging, run
-    from bake.render import frame, light_from, load_relief_maps, render, render_relief
-
     dense_path, out = Path(dense_path), Path(out)
     dense = with_smooth_normals(load_mesh(dense_path))
     lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
-    views = _views(settings.views)
+    views = views_around(settings.views)
     report: dict[str, Any] = {
         "schema": REPORT_SCHEMA,
         "dense": {
@@ -305,115 +262,3 @@ dense mesh is marked torn.</p>
 
 def _shape(topology: dict[str, int]) -> str:
     return f"{topology['bodies']:,} bodies, {topology['boundary_edges']:,} boundary edges"
-
-
-@dataclass(frozen=True, slots=True)
-class SearchResult:
-    faces: int  # the fewest faces found within the bounds
-    flip_mean: float  # what that count reached
-    deviation: float  # largest |height| of its bake, object units
-    tried: list[dict[str, float]]  # every count evaluated, in order
-
-
-def level_error(
-    dense_path: Path, faces: int, folder: Path, settings: Any, *, views: int = 3, render_px: int = 256
-) -> dict[str, float]:
-    """Bake `faces` into `folder` with `settings` (a BakeSettings) and measure it.
-
-    Returns the normal-mapped render's mean FLIP against the dense mesh (mean over `views`) and
-    the largest distance between the two surfaces along the low-poly normals (the bake's heights).
-    """
-    from dataclasses import replace
-
-    from bake.pipeline import run
-    from bake.render import frame, light_from, load_relief_maps, render, render_relief
-
-    result = run(dense_path, folder, replace(settings, faces=faces, ratio=None))
-    maps = load_relief_maps(folder)
-    dense = _dense_cache(dense_path)
-    lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
-    flips = []
-    for az, el in _views(views):
-        camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=render_px)
-        lights = [light_from(az + 40.0, el + 25.0)]
-        ref = render(dense, camera, lights)
-        r = render_relief(maps, "normal_ts", camera, lights)
-        flips.append(image_error(ref.rgb, r.rgb, ref.mask | r.mask).flip_mean)
-    covered = result.maps.covered
-    assert maps.height is not None
-    deviation = float(np.abs(maps.height[covered]).max()) if covered.any() else 0.0
-    return {"faces": float(result.low.face_count), "flip_mean": float(np.mean(flips)), "deviation": deviation}
-
-
-_DENSE: dict[str, Mesh] = {}
-
-
-def _dense_cache(path: Path) -> Mesh:
-    key = str(Path(path).resolve())
-    if key not in _DENSE:
-        _DENSE.clear()
-        _DENSE[key] = with_smooth_normals(load_mesh(path))
-    return _DENSE[key]
-
-
-# The search stops once the bracket's two ends are within this factor of each other.
-SEARCH_RESOLUTION = 1.05
-
-
-def search_faces(
-    dense_path: str | os.PathLike[str],
-    workdir: Path,
-    settings: Any,
-    *,
-    max_flip: float | None,
-    max_deviation: float | None,
-    smallest: int = 16,
-) -> SearchResult:
-    """The fewest faces whose bake meets `max_flip` (mean FLIP of the normal-mapped render) and
-    `max_deviation` (object units), by bisection on a log scale of face counts.
-
-    Error falls with the face count but not strictly, so the answer is the smallest passing
-    count of the bracket, found to within SEARCH_RESOLUTION; every count tried is returned.
-    """
-    dense_path = Path(dense_path)
-    total = _dense_cache(dense_path).face_count
-    tried: list[dict[str, float]] = []
-
-    def passes(faces: int) -> bool:
-        try:
-            figures = level_error(dense_path, faces, workdir / f"candidate-{faces}", settings)
-        except BakeError as exc:  # too coarse to bake at all (rays miss, atlas overflows)
-            tried.append({"target_faces": float(faces), "passes": 0.0, "reason": str(exc)})  # type: ignore[dict-item]
-            return False
-        ok = (max_flip is None or figures["flip_mean"] <= max_flip) and (
-            max_deviation is None or figures["deviation"] <= max_deviation
-        )
-        tried.append({**figures, "target_faces": float(faces), "passes": float(ok)})
-        return ok
-
-    # The full mesh is taken to pass until the bracket closes on it: baking it is the slowest try.
-    low, high = min(smallest, total), total
-    if passes(low):
-        high = low
-    while high > low * SEARCH_RESOLUTION and high - low > 1:
-        middle = int(round(np.sqrt(low * high)))
-        if middle in (low, high):
-            break
-        if passes(middle):
-            high = middle
-        else:
-            low = middle
-    if not any(int(t["target_faces"]) == high for t in tried) and not passes(high):
-        best = tried[-1]
-        flip, deviation = best.get("flip_mean", float("nan")), best.get("deviation", float("nan"))
-        raise BakeError(
-            f"{dense_path}: even all {total:,} faces miss --max-flip/--max-deviation "
-            f"(mean FLIP {flip:.4f}, deviation {deviation:.4g})"
-        )
-    chosen = next(t for t in tried if int(t["target_faces"]) == high)
-    return SearchResult(high, chosen["flip_mean"], chosen["deviation"], tried)
-
-
-def closest_distances(points: NDArray[np.float64], mesh: Mesh) -> NDArray[np.float64]:
-    """(P,) exact distance from each point to the nearest point of `mesh`'s surface."""
-    return closest_points(points, mesh).distance

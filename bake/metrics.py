@@ -1,0 +1,88 @@
+"""How far a simplification is from the dense mesh: image error between renders and the
+geometric distance between the two surfaces, and what a level costs a GPU.
+
+Image error: FLIP (Andersson et al. 2020, flip-evaluator) and PSNR over a mask. Renders are
+linear RGB in [0, 1]; FLIP's LDR mode is given them as linear (inputsRGB=False).
+
+Geometric deviation: two-sided, from surface samples and exact point-to-surface distances
+(Hausdorff and RMS, object units and fraction of the dense diagonal).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bake.mesh import Mesh, closest_points, diagonal, surface_samples
+
+__all__ = ["ImageError", "image_error", "flip_map", "deviation", "closest_distances", "gpu_bytes", "DEVIATION_SAMPLES"]
+
+# Surface samples on each mesh for its side of the deviation.
+DEVIATION_SAMPLES = 100_000
+
+
+@dataclass(frozen=True, slots=True)
+class ImageError:
+    flip_mean: float  # mean FLIP over the masked pixels, 0 = identical, 1 = as different as can be
+    flip_p99: float
+    psnr_db: float  # over the masked pixels, peak 1.0
+    pixels: int
+
+
+def flip_map(reference: NDArray[np.floating], test: NDArray[np.floating]) -> NDArray[np.float32]:
+    """(H, W) per-pixel FLIP error of `test` against `reference`, both (H, W, 3) linear RGB."""
+    import flip_evaluator
+
+    error = flip_evaluator.evaluate(
+        np.ascontiguousarray(reference, dtype=np.float32),
+        np.ascontiguousarray(test, dtype=np.float32),
+        "LDR",
+        inputsRGB=False,
+        applyMagma=False,
+        computeMeanError=False,
+    )[0]
+    return np.asarray(error, dtype=np.float32).reshape(reference.shape[:2])
+
+
+def image_error(reference: NDArray[np.floating], test: NDArray[np.floating], mask: NDArray[np.bool_]) -> ImageError:
+    """FLIP and PSNR of `test` against `reference` over the pixels of `mask`."""
+    error = flip_map(reference, test)[mask]
+    diff = (np.asarray(reference, np.float64) - np.asarray(test, np.float64))[mask]
+    mse = float((diff**2).mean()) if diff.size else 0.0
+    return ImageError(
+        flip_mean=float(error.mean()) if error.size else 0.0,
+        flip_p99=float(np.percentile(error, 99)) if error.size else 0.0,
+        psnr_db=float(10.0 * np.log10(1.0 / mse)) if mse > 0 else float("inf"),
+        pixels=int(mask.sum()),
+    )
+
+
+def deviation(dense: Mesh, low: Mesh, *, samples: int = DEVIATION_SAMPLES, seed: int = 0) -> dict[str, float]:
+    """Two-sided geometric deviation from surface samples: each side's samples' exact distances
+    to the other surface; Hausdorff is the largest, RMS over both sides' samples."""
+    rng = np.random.default_rng(seed)
+    to_low = closest_distances(surface_samples(dense, samples, rng), low)
+    to_dense = closest_distances(surface_samples(low, samples, rng), dense)
+    diag = diagonal(dense)
+    both = np.concatenate([to_low, to_dense])
+    hausdorff, rms = float(both.max()), float(np.sqrt((both**2).mean()))
+    return {
+        "hausdorff": hausdorff,
+        "rms": rms,
+        "hausdorff_of_diagonal": hausdorff / diag,
+        "rms_of_diagonal": rms / diag,
+        "dense_to_low_max": float(to_low.max()),
+        "low_to_dense_max": float(to_dense.max()),
+        "samples_per_side": samples,
+    }
+
+
+def closest_distances(points: NDArray[np.float64], mesh: Mesh) -> NDArray[np.float64]:
+    """(P,) exact distance from each point to the nearest point of `mesh`'s surface."""
+    return closest_points(points, mesh).distance
+
+
+def gpu_bytes(vertices: int, faces: int, *, attributes_bytes: int) -> dict[str, int]:
+    """Vertex and index buffer bytes: float32 attributes, 16-bit indices when they fit."""
+    index = 2 if vertices <= 65_536 else 4
+    return {"vertex_buffer": vertices * attributes_bytes, "index_buffer": faces * 3 * index}

@@ -1,0 +1,159 @@
+"""The fewest faces within an error bound: `bake run --max-flip E [--max-deviation D]`.
+
+Candidates are baked with `bake.pipeline.run` and measured against the dense mesh (mean FLIP of
+the normal-mapped render, `bake.metrics`); the face count is found by bisection on a log scale.
+"""
+
+import json
+import os
+import shutil
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bake.errors import BakeError
+from bake.io import load_mesh, write_text
+from bake.manifest import manifest_text
+from bake.mesh import Mesh, with_smooth_normals
+from bake.metrics import image_error
+from bake.pipeline import BakeSettings, _staging, run
+from bake.render import frame, light_from, load_relief_maps, render, render_relief, views_around
+
+__all__ = ["SearchResult", "SEARCH_RESOLUTION", "level_error", "search_faces", "run_within"]
+
+
+@dataclass(frozen=True, slots=True)
+class SearchResult:
+    faces: int  # the fewest faces found within the bounds
+    flip_mean: float  # what that count reached
+    deviation: float  # largest |height| of its bake, object units
+    tried: list[dict[str, float]]  # every count evaluated, in order
+
+
+def level_error(
+    dense_path: Path,
+    faces: int,
+    folder: Path,
+    settings: BakeSettings,
+    *,
+    views: int = 3,
+    render_px: int = 256,
+    dense: Mesh | None = None,
+) -> dict[str, float]:
+    """Bake `faces` into `folder` with `settings` (a BakeSettings) and measure it.
+
+    Returns the normal-mapped render's mean FLIP against the dense mesh (mean over `views`) and
+    the largest distance between the two surfaces along the low-poly normals (the bake's heights).
+    `dense`: the dense mesh with smooth normals, where the caller has it loaded already.
+    """
+    result = run(dense_path, folder, replace(settings, faces=faces, ratio=None))
+    maps = load_relief_maps(folder)
+    dense = with_smooth_normals(load_mesh(dense_path)) if dense is None else dense
+    lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
+    flips = []
+    for az, el in views_around(views):
+        camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=render_px)
+        lights = [light_from(az + 40.0, el + 25.0)]
+        ref = render(dense, camera, lights)
+        r = render_relief(maps, "normal_ts", camera, lights)
+        flips.append(image_error(ref.rgb, r.rgb, ref.mask | r.mask).flip_mean)
+    covered = result.maps.covered
+    assert maps.height is not None
+    deviation = float(np.abs(maps.height[covered]).max()) if covered.any() else 0.0
+    return {"faces": float(result.low.face_count), "flip_mean": float(np.mean(flips)), "deviation": deviation}
+
+
+# The search stops once the bracket's two ends are within this factor of each other.
+SEARCH_RESOLUTION = 1.05
+
+
+def search_faces(
+    dense_path: str | os.PathLike[str],
+    workdir: Path,
+    settings: BakeSettings,
+    *,
+    max_flip: float | None,
+    max_deviation: float | None,
+    smallest: int = 16,
+) -> SearchResult:
+    """The fewest faces whose bake meets `max_flip` (mean FLIP of the normal-mapped render) and
+    `max_deviation` (object units), by bisection on a log scale of face counts.
+
+    Error falls with the face count but not strictly, so the answer is the smallest passing
+    count of the bracket, found to within SEARCH_RESOLUTION; every count tried is returned.
+    """
+    dense_path = Path(dense_path)
+    dense = with_smooth_normals(load_mesh(dense_path))
+    total = dense.face_count
+    tried: list[dict[str, float]] = []
+
+    def passes(faces: int) -> bool:
+        try:
+            figures = level_error(dense_path, faces, workdir / f"candidate-{faces}", settings, dense=dense)
+        except BakeError as exc:  # too coarse to bake at all (rays miss, atlas overflows)
+            tried.append({"target_faces": float(faces), "passes": 0.0, "reason": str(exc)})  # type: ignore[dict-item]
+            return False
+        ok = (max_flip is None or figures["flip_mean"] <= max_flip) and (
+            max_deviation is None or figures["deviation"] <= max_deviation
+        )
+        tried.append({**figures, "target_faces": float(faces), "passes": float(ok)})
+        return ok
+
+    # The full mesh is taken to pass until the bracket closes on it: baking it is the slowest try.
+    low, high = min(smallest, total), total
+    if passes(low):
+        high = low
+    while high > low * SEARCH_RESOLUTION and high - low > 1:
+        middle = int(round(np.sqrt(low * high)))
+        if middle in (low, high):
+            break
+        if passes(middle):
+            high = middle
+        else:
+            low = middle
+    if not any(int(t["target_faces"]) == high for t in tried) and not passes(high):
+        best = tried[-1]
+        flip, deviation = best.get("flip_mean", float("nan")), best.get("deviation", float("nan"))
+        raise BakeError(
+            f"{dense_path}: even all {total:,} faces miss --max-flip/--max-deviation "
+            f"(mean FLIP {flip:.4f}, deviation {deviation:.4g})"
+        )
+    chosen = next(t for t in tried if int(t["target_faces"]) == high)
+    return SearchResult(high, chosen["flip_mean"], chosen["deviation"], tried)
+
+
+def run_within(
+    dense_path: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    settings: BakeSettings,
+    *,
+    max_flip: float | None = None,
+    max_deviation: float | None = None,
+) -> dict[str, Any]:
+    """`bake run --max-flip E [--max-deviation D]`: the fewest faces within the bounds, baked.
+
+    Candidates are baked in a hidden folder inside the staging folder; the chosen one's files
+    become the output and its manifest says what was asked, chosen, reached and tried.
+    """
+    settings.check()
+    with _staging(Path(out)) as stage:
+        work = stage / ".search"
+        found = search_faces(dense_path, work, settings, max_flip=max_flip, max_deviation=max_deviation)
+        chosen = work / f"candidate-{found.faces}"
+        manifest = json.loads((chosen / "manifest.json").read_text())
+        manifest["search"] = {
+            "max_flip": max_flip,
+            "max_deviation": max_deviation,
+            "chosen_faces": found.faces,
+            "reached_flip_mean": found.flip_mean,
+            "reached_deviation": found.deviation,
+            "measured_on": "normal_ts renders, 3 views, 256 px, mean FLIP against the dense mesh",
+            "tried": found.tried,
+        }
+        for item in chosen.iterdir():
+            os.replace(item, stage / item.name)
+        write_text(stage / "manifest.json", manifest_text(manifest))
+        shutil.rmtree(work)
+    return manifest

@@ -1,0 +1,90 @@
+"""The library's import graph: no circles, imports inside functions included, and a command line
+that answers `--help` without loading the numerical code."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import bake
+
+LIBRARY = Path(bake.__file__).parent
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(LIBRARY.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path: Path, modules: set[str]) -> set[str]:
+    """The library modules `path` imports anywhere in its body (functions included; a block
+    under `if TYPE_CHECKING:` is for the type checker only and is left out)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    typing_only = {
+        id(node)
+        for block in ast.walk(tree)
+        if isinstance(block, ast.If) and isinstance(block.test, ast.Name) and block.test.id == "TYPE_CHECKING"
+        for node in ast.walk(block)
+    }
+    found = set()
+    for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
+        if isinstance(node, ast.Import):
+            found |= {alias.name for alias in node.names if alias.name in modules}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            for alias in node.names:
+                # `from bake import _kernels` imports a module; `from bake import __version__` a name.
+                child = f"{node.module}.{alias.name}"
+                found.add(child if child in modules else node.module)
+    return {m for m in found if m in modules}
+
+
+def _graph() -> dict[str, set[str]]:
+    paths = sorted(LIBRARY.rglob("*.py"))
+    modules = {_module_name(p) for p in paths}
+    return {_module_name(p): _imports(p, modules) - {_module_name(p)} for p in paths}
+
+
+def _circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Every circle found by depth-first search, each as the modules along it."""
+    found, state, stack = [], {}, []
+
+    def visit(module: str) -> None:
+        state[module] = "open"
+        stack.append(module)
+        for other in sorted(graph[module]):
+            if state.get(other) == "open":
+                found.append(stack[stack.index(other) :] + [other])
+            elif other not in state:
+                visit(other)
+        stack.pop()
+        state[module] = "done"
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module)
+    return found
+
+
+def test_the_import_walk_sees_imports_inside_functions():
+    graph = _graph()
+    # bake.pipeline imports bake.gltf inside a function only; the walk must count it.
+    assert "bake.gltf" in graph["bake.pipeline"]
+    assert _circles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]
+
+
+def test_the_library_has_no_import_circles():
+    circles = _circles(_graph())
+    assert not circles, "import circles: " + "; ".join(" -> ".join(c) for c in circles)
+
+
+def test_help_loads_no_numerical_code():
+    probe = (
+        "import sys\n"
+        "from bake.cli.main import main\n"
+        "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+        "print(sorted(m for m in ('numba', 'embreex', 'scipy', 'trimesh', 'OpenImageIO') if m in sys.modules))"
+    )
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert done.stdout.strip().splitlines()[-1] == "[]", done.stdout

@@ -1,0 +1,47 @@
+"""`bake run --max-flip`: the face-count search against a sweep measured the same way."""
+
+import json
+
+import numpy as np
+
+from bake.cli.main import main
+from bake.io import write_obj
+from fixtures import shapes
+
+
+def test_max_flip_picks_within_ten_percent_of_the_smallest_count_of_a_sweep(tmp_path):
+    from bake.pipeline import BakeSettings
+    from bake.search import level_error
+
+    dense = tmp_path / "torus.obj"
+    write_obj(dense, shapes.bumpy_torus(faces=20_000))
+    settings = BakeSettings(size_px=256, samples=1)
+    bound = 0.05
+    assert (
+        main(
+            [
+                "run",
+                str(dense),
+                "--out",
+                str(tmp_path / "out"),
+                "--max-flip",
+                str(bound),
+                "--size",
+                "256",
+                "--samples",
+                "1",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    search = json.loads((tmp_path / "out" / "manifest.json").read_text())["search"]
+    chosen = search["chosen_faces"]
+    assert search["reached_flip_mean"] <= bound
+    # The sweep: every count from 300 to 3000 faces in 8 % steps, measured the same way.
+    counts = np.unique(np.round(300 * 1.08 ** np.arange(31)).astype(int))
+    passing = [int(c) for c in counts if level_error(dense, int(c), tmp_path / f"s{c}", settings)["flip_mean"] <= bound]
+    assert passing, "no count of the sweep is within the bound"
+    smallest = min(passing)
+    print(f"--max-flip {bound}: chose {chosen} faces; the sweep's smallest passing count is {smallest}")
+    assert abs(chosen - smallest) <= 0.1 * smallest
