@@ -88,3 +88,26 @@ def test_help_loads_no_numerical_code():
     )
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     assert done.stdout.strip().splitlines()[-1] == "[]", done.stdout
+
+
+def test_the_python_api_names_what_the_library_has():
+    import importlib
+
+    assert set(bake.__all__) == {"__version__", *bake._API}
+    for name in bake.__all__:
+        assert getattr(bake, name) is not None, name
+    assert bake.run is importlib.import_module("bake.pipeline").run
+    assert issubclass(bake.TearError, bake.BakeError)
+    probe = "import sys, bake\nprint('numba' in sys.modules)"
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "False"  # `import bake` alone loads nothing heavy
+
+
+def test_python_api_bakes_a_mesh(tmp_path):
+    from bake.io import write_obj
+    from fixtures import shapes
+
+    write_obj(tmp_path / "torus.obj", shapes.bumpy_torus(faces=4000))
+    result = bake.run(tmp_path / "torus.obj", tmp_path / "out", bake.BakeSettings(faces=300, size_px=64, samples=1))
+    assert result.manifest["low_poly"]["faces"] == result.low.face_count
+    assert (tmp_path / "out" / "manifest.json").is_file()
