@@ -206,11 +206,11 @@ def _on_dask(scheduler: str, jobs: list[Job], out: Path, force: bool) -> Iterato
     except ImportError:
         from bake.errors import DependencyError
 
-        raise DependencyError("--scheduler needs Dask: pip install distributed") from None
+        raise DependencyError("`scheduler` needs Dask: pip install distributed") from None
     try:
         client = Client(scheduler, timeout="30s")
     except OSError as exc:
-        raise BakeError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})") from None
+        raise BakeError(f"`scheduler` {scheduler}: cannot reach the Dask scheduler ({exc})") from None
     with client:
         # retries: a job whose worker died is run again elsewhere.
         futures = [

@@ -28,6 +28,7 @@ from bake.mesh import topology, with_smooth_normals
 from bake.metrics import deviation, flip_map, gpu_bytes, image_error
 from bake.pipeline import BakeSettings, _staging, run
 from bake.render import frame, light_from, load_relief_maps, render, render_relief, views_around
+from bake.simplify import target_face_count
 
 __all__ = ["REPORT_SCHEMA", "CompareSettings", "compare_levels"]
 
@@ -37,6 +38,7 @@ REPORT_SCHEMA = 1
 @dataclass(frozen=True, slots=True)
 class CompareSettings:
     faces: tuple[int, ...] = (50_000, 10_000, 2_000, 500)
+    ratios: tuple[float, ...] | None = None  # instead of `faces`: fractions of the dense face count
     size_px: int = 2048  # map size of every level
     render_px: int = 384
     views: int = 3
@@ -83,7 +85,10 @@ def compare_levels(
             ref = render(dense, camera, light)
             references.append(ref)
             write_png8_srgb(stage / f"dense-view{v}.png", ref.rgb)
-        for faces in settings.faces:
+        levels = settings.faces
+        if settings.ratios is not None:
+            levels = tuple(target_face_count(dense.face_count, ratio=r) for r in settings.ratios)
+        for faces in levels:
             level: dict[str, Any] = {"target_faces": faces}
             folder = f"level-{faces}"
             try:

@@ -321,7 +321,7 @@ def bake_maps(
         raise MissError(
             f"{name}: {100.0 * missed / count:.1f}% of rays found no dense surface within "
             f"{max_front:.4g} in front and {max_back:.4g} behind (is the low-poly aligned "
-            "with the dense mesh? see --max-front/--max-back)"
+            "with the dense mesh? see `max_front`/`max_back`)"
         )
     covered = hits_per_texel > 0
     if want["ts"]:

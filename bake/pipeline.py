@@ -68,18 +68,18 @@ class BakeSettings:
 
     def check(self) -> None:
         if self.faces is not None and self.ratio is not None:
-            raise ValueError("give --faces or --ratio, not both")
+            raise ValueError("give `faces` or `ratio`, not both")
         if not 16 <= self.size_px <= 16384:
-            raise ValueError(f"--size: expected 16 to 16384 px, found {self.size_px}")
+            raise ValueError(f"`size_px`: expected 16 to 16384 px, found {self.size_px}")
         samples_per_side(self.samples)
         if not 0 <= self.padding_px <= 256:
-            raise ValueError(f"--padding: expected 0 to 256 px, found {self.padding_px}")
+            raise ValueError(f"`padding_px`: expected 0 to 256 px, found {self.padding_px}")
         unknown = [m for m in self.maps if m not in MAP_NAMES]
         if unknown or not self.maps:
             raise ValueError(
-                f"--maps: expected a comma-separated subset of {','.join(MAP_NAMES)}, found {','.join(self.maps)}"
+                f"`maps`: expected a comma-separated subset of {','.join(MAP_NAMES)}, found {','.join(self.maps)}"
             )
-        for name, value in (("--max-front", self.max_front), ("--max-back", self.max_back)):
+        for name, value in (("`max_front`", self.max_front), ("`max_back`", self.max_back)):
             if value is not None and not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}: expected a distance >= 0, found {value}")
 
@@ -148,7 +148,7 @@ def _check_tears(dense_path: Path, dense: Topology, low: Mesh, *, allow: bool) -
         raise TearError(
             f"{dense_path}: the simplified mesh tore: bodies {shape.bodies:,}, boundary edges "
             f"{shape.boundary_edges:,}, where the dense mesh has bodies {dense.bodies:,}, boundary edges "
-            f"{dense.boundary_edges:,} (--allow-tears keeps it)"
+            f"{dense.boundary_edges:,} (`allow_tears` keeps it)"
         )
     return shape
 
@@ -532,7 +532,7 @@ def render_file(
     lights = [light_from(*light)]
     if grid:
         if relief is None or folder is None:
-            raise BakeError(f"{mesh_path}: --grid needs a bake folder (MESH or --maps)")
+            raise BakeError(f"{mesh_path}: `grid` needs a bake folder (`mesh_path` or `maps`)")
         camera = frame(*relief.bounds, azimuth_deg=view[0], elevation_deg=view[1], size_px=size_px)
         manifest = json.loads((folder / "manifest.json").read_text())
         dense = load_mesh(manifest["inputs"]["dense"]["path"])
@@ -555,7 +555,7 @@ def render_file(
         image = render(mesh, camera, lights, samples=samples, shadows=shadows)
     else:
         if relief is None:
-            raise BakeError(f"{mesh_path}: --technique {technique} needs a bake folder (--maps DIR)")
+            raise BakeError(f"{mesh_path}: `technique` {technique} needs a bake folder (`maps`)")
         if not mesh_path.is_dir() and folder is not None and mesh_path.resolve() != (folder / "low.obj").resolve():
             relief = with_low(relief, with_smooth_normals(check_uvs(load_mesh(mesh_path), str(mesh_path))))
         camera = frame(*relief.bounds, azimuth_deg=view[0], elevation_deg=view[1], size_px=size_px)

@@ -303,7 +303,7 @@ def render(
 def _per_side(samples: int) -> int:
     k = math.isqrt(samples)
     if samples < 1 or k * k != samples:
-        raise ValueError(f"--samples: expected a square number, found {samples}")
+        raise ValueError(f"`samples`: expected a square number, found {samples}")
     return k
 
 
@@ -353,7 +353,7 @@ def _tangent_offset_to_uv(frame_: _Frame, offset: NDArray[np.float64]) -> NDArra
 def _need(maps: ReliefMaps, name: str) -> NDArray[np.float32]:
     image = getattr(maps, name)
     if image is None:
-        raise BakeError(f"the bake has no {name} map (bake it with --maps ...,{name})")
+        raise BakeError(f"the bake has no {name} map (bake it with `maps` including {name})")
     return np.asarray(image)
 
 
@@ -462,7 +462,7 @@ def render_relief(
 ) -> Render:
     """The low-poly of a bake drawn with one technique of TECHNIQUES."""
     if technique not in TECHNIQUES:
-        raise ValueError(f"--technique: expected one of {', '.join(TECHNIQUES)}, found {technique!r}")
+        raise ValueError(f"`technique`: expected one of {', '.join(TECHNIQUES)}, found {technique!r}")
     k = _per_side(samples)
     low = maps.low
     if technique == "displace":

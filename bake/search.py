@@ -117,7 +117,7 @@ def search_faces(
         best = tried[-1]
         flip, deviation = best.get("flip_mean", float("nan")), best.get("deviation", float("nan"))
         raise BakeError(
-            f"{dense_path}: even all {total:,} faces miss --max-flip/--max-deviation "
+            f"{dense_path}: even all {total:,} faces miss `max_flip`/`max_deviation` "
             f"(mean FLIP {flip:.4f}, deviation {deviation:.4g})"
         )
     chosen = next(t for t in tried if int(t["target_faces"]) == high)

@@ -115,11 +115,11 @@ def target_face_count(face_count: int, *, faces: int | None = None, ratio: float
         raise ValueError("give exactly one of faces and ratio")
     if faces is not None:
         if faces < 4:
-            raise MeshError(f"--faces: expected at least 4 faces, found {faces}")
+            raise ValueError(f"`faces`: expected at least 4 faces, found {faces}")
         return int(faces)
     assert ratio is not None
     if not 0.0 < ratio <= 1.0:
-        raise MeshError(f"--ratio: expected a fraction in (0, 1], found {ratio}")
+        raise ValueError(f"`ratio`: expected a fraction in (0, 1], found {ratio}")
     return max(4, int(round(face_count * ratio)))
 
 

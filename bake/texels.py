@@ -46,7 +46,7 @@ class TexelSamples:
 def samples_per_side(samples: int) -> int:
     k = math.isqrt(samples)
     if samples < 1 or k * k != samples:
-        raise ValueError(f"--samples: expected a square number (1, 4, 9, 16, ...), found {samples}")
+        raise ValueError(f"`samples`: expected a square number (1, 4, 9, 16, ...), found {samples}")
     return k
 
 

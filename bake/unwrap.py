@@ -125,7 +125,7 @@ def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4, name: str = "low-po
 def check_uvs(mesh: Mesh, name: str) -> Mesh:
     """The mesh if it has usable UVs, else `UVError` naming `name`."""
     if mesh.uvs is None:
-        raise UVError(f"{name}: the mesh has no texture coordinates (use --unwrap to make an atlas)")
+        raise UVError(f"{name}: the mesh has no texture coordinates (`unwrap` makes an atlas)")
     corner_uvs = mesh.uvs[mesh.faces]
     e1 = corner_uvs[:, 1] - corner_uvs[:, 0]
     e2 = corner_uvs[:, 2] - corner_uvs[:, 0]

@@ -228,6 +228,7 @@ def test_a_torn_simplification_exits_3_unless_allowed(torus_obj, tmp_path, capsy
     assert _run("run", torus_obj, *_fast(out), "--faces", "500", "--quiet") == 3
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "tore" in err and "boundary edges" in err and str(torus_obj) in err
+    assert "--allow-tears keeps it" in err and "`" not in err  # the library's parameter, as the flag
     assert not out.exists() and not list(tmp_path.glob(".out*"))
     assert _run("run", torus_obj, *_fast(out), "--faces", "500", "--allow-tears", "--quiet") == 0
     low = json.loads((out / "manifest.json").read_text())["low_poly"]

@@ -152,3 +152,13 @@ def test_the_page_loads_every_image_in_a_real_browser(report, tmp_path):
 
     pixels = read_image(shot)
     assert pixels.shape[:2] == (1600, 1200) and (pixels < 0.5).mean() > 0.05  # text, tables and renders drawn
+
+
+def test_ratios_choose_the_levels_from_the_dense_face_count(tmp_path):
+    dense = tmp_path / "torus.obj"
+    write_obj(dense, shapes.bumpy_torus(faces=4000))
+    count = load_mesh(dense).face_count
+    settings = CompareSettings(ratios=(0.1, 0.05), size_px=64, render_px=32, views=1, techniques=("normal_ts",))
+    data = compare_levels(dense, tmp_path / "r", settings)
+    assert [lv["target_faces"] for lv in data["levels"]] == [round(count * 0.1), round(count * 0.05)]
+    assert all(abs(lv["faces"] - lv["target_faces"]) <= max(1, 0.01 * lv["target_faces"]) for lv in data["levels"])

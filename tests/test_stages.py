@@ -123,8 +123,10 @@ def test_simplify_reaches_the_target_and_leaves_no_duplicates():
     _, info = clean(low)
     assert info.degenerate_faces == info.duplicate_faces == 0
     assert target_face_count(20_000, ratio=0.05) == 1000
-    with pytest.raises(MeshError, match="--ratio"):
+    with pytest.raises(ValueError, match="`ratio`") as refused:
         target_face_count(100, ratio=2.0)
+    # A bad argument is the caller's error, not a bad mesh.
+    assert not isinstance(refused.value, MeshError)
 
 
 def _radial_offsets(mesh: Mesh) -> np.ndarray:

@@ -8,6 +8,7 @@ import argparse
 import atexit
 import math
 import os
+import re
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -260,9 +261,34 @@ def _settings(args: argparse.Namespace) -> "BakeSettings":
     return BakeSettings(**fields)
 
 
+# The library's messages name parameters in backticks; the command names its flags instead.
+_FLAGS = {
+    "faces": "--faces",
+    "ratio": "--ratio",
+    "size_px": "--size",
+    "padding_px": "--padding",
+    "samples": "--samples",
+    "maps": "--maps",
+    "max_front": "--max-front",
+    "max_back": "--max-back",
+    "allow_tears": "--allow-tears",
+    "unwrap": "--unwrap",
+    "grid": "--grid",
+    "technique": "--technique",
+    "mesh_path": "MESH",
+    "max_flip": "--max-flip",
+    "max_deviation": "--max-deviation",
+    "scheduler": "--scheduler",
+}
+
+
+def _in_flags(message: str) -> str:
+    return re.sub(r"`(\w+)`", lambda m: _FLAGS.get(m.group(1), m.group(0)), message)
+
+
 def _notes(notes: list[str]) -> None:
     for note in notes:
-        print(f"bake: note: {note}", file=sys.stderr)
+        print(f"bake: note: {_in_flags(note)}", file=sys.stderr)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -317,18 +343,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _batch(args, parser)
         elif args.command == "compare":
             from bake.comparison import CompareSettings, compare_levels
-            from bake.io import load_mesh
 
-            if args.ratios is not None:
-                count = load_mesh(args.dense).face_count
-                faces = tuple(max(4, round(count * r)) for r in args.ratios)
-            else:
-                faces = args.faces or CompareSettings().faces
             summary = compare_levels(
                 args.dense,
                 args.out,
                 CompareSettings(
-                    faces=faces,
+                    faces=args.faces or CompareSettings().faces,
+                    ratios=args.ratios,
                     size_px=args.size,
                     render_px=args.render_size,
                     views=args.views,
@@ -366,7 +387,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
             print(f"{args.out}: " + ", ".join(f"{k} {v:.4f}" for k, v in figures.items()))
     except BakeError as exc:
-        print(f"bake: error: {exc}", file=sys.stderr)
+        print(f"bake: error: {_in_flags(str(exc))}", file=sys.stderr)
         return EXIT_INPUT
     return 0
 
