@@ -27,7 +27,7 @@ from bake.io import atomic_path, load_mesh, write_png8_srgb, write_text
 from bake.mesh import topology, with_smooth_normals
 from bake.metrics import deviation, flip_map, gpu_bytes, image_error
 from bake.pipeline import BakeSettings, _staging, run
-from bake.render import frame, light_from, load_relief_maps, render, render_relief, views_around
+from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief, views_around
 from bake.simplify import target_face_count
 
 __all__ = ["REPORT_SCHEMA", "CompareSettings", "compare_levels"]
@@ -79,7 +79,7 @@ def compare_levels(
     }
     with _staging(out) as stage:
         cameras = [frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=settings.render_px) for az, el in views]
-        lights = [[light_from(az + 40.0, el + 25.0)] for az, el in views]
+        lights = [[light_from(*light_for_view(az, el))] for az, el in views]
         references = []
         for v, (camera, light) in enumerate(zip(cameras, lights, strict=True)):
             ref = render(dense, camera, light)

@@ -29,6 +29,7 @@ __all__ = [
     "write_obj",
     "write_png16",
     "write_png8_srgb",
+    "to_srgb",
     "write_exr",
     "read_image",
     "write_text",
@@ -288,13 +289,17 @@ def write_png16(
         _write_png_chunk(out, b"IEND", b"")
 
 
+def to_srgb(rgb: NDArray[np.floating]) -> NDArray[np.float64]:
+    """Linear light in [0, 1] (clipped) to sRGB-encoded values in [0, 1] (IEC 61966-2-1)."""
+    linear = np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0)
+    return np.asarray(np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1 / 2.4) - 0.055))
+
+
 def write_png8_srgb(path: str | os.PathLike[str], rgb: NDArray[np.floating]) -> None:
     """8-bit sRGB PNG of a linear (H, W, 3) image in [0, 1], for looking at renders."""
     import OpenImageIO as oiio
 
-    linear = np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0)
-    srgb = np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1 / 2.4) - 0.055)
-    pixels = np.rint(srgb * 255.0).astype(np.uint8)
+    pixels = np.rint(to_srgb(rgb) * 255.0).astype(np.uint8)
     _write_image(Path(path), pixels, oiio.UINT8, {"png:compressionLevel": 6, "oiio:ColorSpace": "sRGB"})
 
 

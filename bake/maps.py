@@ -345,32 +345,6 @@ def bake_maps(
     )
 
 
-def _to_tangent_space(
-    low: Mesh, tangents: CornerTangents, samples: TexelSamples, a: int, b: int, normal: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    assert low.normals is not None
-    face = samples.face[a:b]
-    w = samples.barycentric[a:b, :, None]
-    t = (tangents.tangent[face] * w).sum(axis=1)
-    nn = (low.normals[low.faces[face]] * w).sum(axis=1)
-    s = np.where((tangents.sign[face] * w[:, :, 0]).sum(axis=1) < 0.0, -1.0, 1.0)
-    bt = s[:, None] * np.cross(nn, t)
-    # inv([T B N]) has rows (B x N, N x T, T x B) / det, with det = T . (B x N).
-    r0 = np.cross(bt, nn)
-    r1 = np.cross(nn, t)
-    r2 = np.cross(t, bt)
-    det = np.einsum("ij,ij->i", t, r0)
-    local = np.stack(
-        [np.einsum("ij,ij->i", r0, normal), np.einsum("ij,ij->i", r1, normal), np.einsum("ij,ij->i", r2, normal)],
-        axis=1,
-    )
-    good = np.abs(det) > 1e-300
-    local[good] /= det[good, None]
-    local[~good] = (0.0, 0.0, 1.0)
-    length = np.linalg.norm(local, axis=1, keepdims=True)
-    return local / np.maximum(length, 1e-300)
-
-
 def padding_rings(covered: NDArray[np.bool_], padding_px: int) -> list[NDArray[np.int64]]:
     """Flat texel indices of each of the `padding_px` rings that grow outward from `covered`."""
     if padding_px <= 0:

@@ -88,7 +88,7 @@ class BakeSettings:
 class BakeResult:
     out: Path
     manifest: dict[str, Any]
-    maps: Maps  # as written: padded in place
+    maps: Maps  # padded as written; normal_ts +Y (OpenGL) even with flip_green
     low: Mesh
 
 
@@ -433,7 +433,8 @@ def _pad_and_write(
     def normal_png(name: str, image: np.ndarray, flip_green: bool) -> None:
         dilate(image, maps.covered, pad, renormalise=True, rings=rings, in_place=True)
         if flip_green:
-            image[..., 1] *= -1.0
+            # A flipped copy: the returned maps stay in the bake's +Y convention.
+            image = image * np.array([1.0, -1.0, 1.0], np.float32)
         write_png16(stage / f"{name}.png", image, scale=0.5, offset=0.5)
 
     jobs: list[Callable[[], None]] = []
@@ -457,11 +458,9 @@ def _pad_and_write(
 
         png = stage / "normal_ts.png"
         if settings.flip_green:
-            # glTF's normal maps are +Y: embed a copy with green flipped back.
+            # glTF's normal maps are +Y: embed the map as baked, not the DirectX file.
             png = stage / ".normal_ts_gl.png"
-            opengl = maps.normal_ts.copy()
-            opengl[..., 1] *= -1.0
-            write_png16(png, opengl, scale=0.5, offset=0.5)
+            write_png16(png, maps.normal_ts, scale=0.5, offset=0.5)
         write_glb(stage / "low.glb", low, tangents, png.read_bytes())
         if settings.flip_green:
             png.unlink()
@@ -512,7 +511,7 @@ def render_file(
     maps: str | os.PathLike[str] | None = None,
     technique: str = "vertex",
     view: tuple[float, float] = (30.0, 25.0),
-    light: tuple[float, float] = (70.0, 50.0),
+    light: tuple[float, float] | None = None,
     size_px: int = 1024,
     samples: int = 1,
     shadows: bool = False,
@@ -522,14 +521,24 @@ def render_file(
 
     MESH may be a bake folder (its low-poly and maps) or a mesh file. The camera frames the
     bake's dense box when there is a bake, so dense and low-poly renders line up pixel for pixel.
+    `light` (azimuth, elevation) defaults to the view's own light (`bake.render.light_for_view`).
     """
     from bake.io import write_png8_srgb
-    from bake.render import TECHNIQUES, frame, light_from, load_relief_maps, render, render_relief, with_low
+    from bake.render import (
+        TECHNIQUES,
+        frame,
+        light_for_view,
+        light_from,
+        load_relief_maps,
+        render,
+        render_relief,
+        with_low,
+    )
 
     mesh_path = Path(mesh_path)
     folder = Path(maps) if maps is not None else (mesh_path if mesh_path.is_dir() else None)
     relief = load_relief_maps(folder) if folder is not None else None
-    lights = [light_from(*light)]
+    lights = [light_from(*(light_for_view(*view) if light is None else light))]
     if grid:
         if relief is None or folder is None:
             raise BakeError(f"{mesh_path}: `grid` needs a bake folder (`mesh_path` or `maps`)")

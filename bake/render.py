@@ -51,6 +51,7 @@ __all__ = [
     "ReliefMaps",
     "frame",
     "light_from",
+    "light_for_view",
     "load_relief_maps",
     "render",
     "render_relief",
@@ -152,6 +153,12 @@ def frame(
 def light_from(azimuth_deg: float, elevation_deg: float, intensity: float = 1.0) -> Light:
     """A directional light from (azimuth, elevation) in degrees, z up."""
     return Light(_direction(azimuth_deg, elevation_deg), intensity)
+
+
+def light_for_view(azimuth_deg: float, elevation_deg: float) -> tuple[float, float]:
+    """The default light of a view, (azimuth, elevation) in degrees: 40 degrees round and 25
+    above the camera (at most 89), so relief casts visible shading toward the viewer."""
+    return azimuth_deg + 40.0, min(elevation_deg + 25.0, 89.0)
 
 
 def _camera_rays(camera: Camera, per_side: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -19,7 +19,7 @@ from bake.manifest import manifest_text
 from bake.mesh import Mesh, with_smooth_normals
 from bake.metrics import image_error
 from bake.pipeline import BakeSettings, _staging, run
-from bake.render import frame, light_from, load_relief_maps, render, render_relief, views_around
+from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief, views_around
 
 __all__ = ["SearchResult", "SEARCH_RESOLUTION", "level_error", "search_faces", "run_within"]
 
@@ -55,7 +55,7 @@ def level_error(
     flips = []
     for az, el in views_around(views):
         camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=render_px)
-        lights = [light_from(az + 40.0, el + 25.0)]
+        lights = [light_from(*light_for_view(az, el))]
         ref = render(dense, camera, lights)
         r = render_relief(maps, "normal_ts", camera, lights)
         flips.append(image_error(ref.rgb, r.rgb, ref.mask | r.mask).flip_mean)

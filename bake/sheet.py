@@ -10,15 +10,10 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.io import atomic_path
+from bake.io import atomic_path, to_srgb
 from bake.metrics import flip_map
 
 __all__ = ["write_sheet"]
-
-
-def _srgb(rgb: NDArray[np.floating]) -> NDArray[np.float64]:
-    linear = np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0)
-    return np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1 / 2.4) - 0.055)
 
 
 def write_sheet(
@@ -38,7 +33,7 @@ def write_sheet(
     columns = len(panels) + 1
     fig, axes = plt.subplots(2, columns, figsize=(2.6 * columns, 5.6), dpi=150)
     figures: dict[str, float] = {}
-    axes[0, 0].imshow(_srgb(reference), interpolation="lanczos")
+    axes[0, 0].imshow(to_srgb(reference), interpolation="lanczos")
     axes[0, 0].set_title("dense (vertex normals)", fontsize=8)
     axes[1, 0].axis("off")
     image = None
@@ -46,7 +41,7 @@ def write_sheet(
         union = mask | panel_mask
         error = flip_map(reference, rgb)
         figures[name] = float(error[union].mean()) if union.any() else 0.0
-        axes[0, c].imshow(_srgb(rgb), interpolation="lanczos")
+        axes[0, c].imshow(to_srgb(rgb), interpolation="lanczos")
         axes[0, c].set_title(f"low-poly: {name}\nmean FLIP {figures[name]:.4f}", fontsize=8)
         image = axes[1, c].imshow(np.where(union, error, 0.0), cmap="magma", vmin=0.0, vmax=1.0)
         axes[1, c].set_title("FLIP error", fontsize=8)

@@ -138,7 +138,7 @@ def render_fidelity() -> None:
     from bake.io import load_mesh
     from bake.metrics import image_error
     from bake.pipeline import BakeSettings, run
-    from bake.render import frame, light_from, load_relief_maps, render, render_relief
+    from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief
 
     print("\nrender fidelity, 2 % of the faces, 1024 px maps, 320 px renders: mean FLIP against the dense mesh")
     for name in ("stanford-bunny.obj", "armadillo.obj"):
@@ -148,7 +148,7 @@ def render_fidelity() -> None:
         dense = load_mesh(SHARED / name)
         for az, el in ((30.0, 20.0), (120.0, 10.0), (250.0, 40.0)):
             camera = frame(*maps.bounds, azimuth_deg=az, elevation_deg=el, size_px=320)
-            lights = [light_from(az + 40.0, el + 25.0)]
+            lights = [light_from(*light_for_view(az, el))]
             reference = render(dense, camera, lights)
             err = {}
             for technique in ("vertex", "normal_ts", "normal_os", "displace"):

@@ -104,6 +104,14 @@ def test_maps_onto_an_artist_low_poly_and_flip_green(torus_obj, tmp_path):
     # The baked low.obj carries the uvs it was given.
     m = json.loads((tmp_path / "gl" / "manifest.json").read_text())
     assert m["inputs"]["low"]["has_uvs"] and m["command"] == "maps"
+    # Only the file is DirectX: the maps the library returns stay +Y, and the two GLBs agree.
+    from bake.pipeline import BakeSettings, bake_onto
+
+    settings = BakeSettings(size_px=128, samples=1, padding_px=2)
+    plain = bake_onto(torus_obj, tmp_path / "low_uv.obj", tmp_path / "gl2", settings)
+    flipped = bake_onto(torus_obj, tmp_path / "low_uv.obj", tmp_path / "dx2", replace(settings, flip_green=True))
+    assert np.array_equal(plain.maps.normal_ts, flipped.maps.normal_ts)
+    assert (tmp_path / "gl2" / "low.glb").read_bytes() == (tmp_path / "dx2" / "low.glb").read_bytes()
 
 
 def _broken(tmp_path: Path, kind: str) -> Path:

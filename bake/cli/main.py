@@ -372,14 +372,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             from bake.pipeline import render_file
 
-            light = args.light or (args.view[0] + 40.0, min(args.view[1] + 25.0, 89.0))
             figures = render_file(
                 args.mesh,
                 args.out,
                 maps=args.maps,
                 technique=args.technique,
                 view=args.view,
-                light=light,
+                light=args.light,
                 size_px=args.size,
                 samples=args.samples,
                 shadows=args.shadows,
