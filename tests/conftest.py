@@ -6,6 +6,10 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+from bake.io import write_obj
+from bake.mesh import Mesh
+from fixtures import shapes
+
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
 
@@ -22,3 +26,17 @@ def angle_deg(a: NDArray[np.floating], b: NDArray[np.floating]) -> NDArray[np.fl
     a = np.asarray(a, np.float64)
     b = np.asarray(b, np.float64)
     return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), (a * b).sum(axis=-1)))
+
+
+@pytest.fixture(scope="session")
+def torus() -> Mesh:
+    """The 20,000-face bumpy torus most stage and command tests bake (stages never modify it)."""
+    return shapes.bumpy_torus(faces=20_000)
+
+
+@pytest.fixture(scope="session")
+def torus_obj(tmp_path_factory, torus) -> Path:
+    """`torus` written as OBJ, once for the whole session."""
+    path = tmp_path_factory.mktemp("in") / "torus.obj"
+    write_obj(path, torus)
+    return path

@@ -13,13 +13,6 @@ from bake.mesh import Mesh
 from fixtures import shapes
 
 
-@pytest.fixture(scope="module")
-def torus_obj(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("in") / "torus.obj"
-    write_obj(path, shapes.bumpy_torus(faces=20_000))
-    return path
-
-
 def _run(*args: str) -> int:
     return main([str(a) for a in args])
 
@@ -28,7 +21,7 @@ def _fast(out: Path) -> list[str]:
     return ["--out", str(out), "--size", "128", "--samples", "1", "--padding", "2"]
 
 
-def test_run_writes_every_output_and_a_readable_manifest(torus_obj, tmp_path, capsys):
+def test_run_writes_every_output_and_a_readable_manifest(torus, torus_obj, tmp_path, capsys):
     out = tmp_path / "bake"
     assert _run("run", torus_obj, "--faces", "800", *_fast(out)) == 0
     names = {p.name for p in out.iterdir()}
@@ -42,10 +35,7 @@ def test_run_writes_every_output_and_a_readable_manifest(torus_obj, tmp_path, ca
         "manifest.json",
     }
     m = json.loads((out / "manifest.json").read_text())
-    assert (
-        m["inputs"]["dense"]["faces"] == shapes.bumpy_torus(faces=20_000).face_count
-        and len(m["inputs"]["dense"]["sha256"]) == 64
-    )
+    assert m["inputs"]["dense"]["faces"] == torus.face_count and len(m["inputs"]["dense"]["sha256"]) == 64
     assert m["low_poly"]["faces"] <= 800 and 0.2 < m["low_poly"]["atlas_coverage"] < 1.0
     assert m["rays"]["missed"] == 0 and m["rays"]["max_front"] > 0
     assert m["tangent_space"]["basis"].startswith("MikkTSpace")

@@ -14,11 +14,9 @@ from fixtures import shapes
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("compare")
-    dense = folder / "torus.obj"
-    write_obj(dense, shapes.bumpy_torus(faces=20_000))
-    out = folder / "report"
+def report(tmp_path_factory, torus_obj):
+    dense = torus_obj
+    out = tmp_path_factory.mktemp("compare") / "report"
     settings = CompareSettings(faces=(2000, 400), size_px=256, render_px=96, views=2)
     return dense, out, compare_levels(dense, out, settings)
 

@@ -11,10 +11,9 @@ import pytest
 from conftest import shared_mesh
 
 from bake.cli.main import main
-from bake.io import load_mesh, write_obj
+from bake.io import load_mesh
 from bake.maps import low_poly_tangents
 from bake.tangents import mikktspace
-from fixtures import shapes
 
 VALIDATOR = Path(__file__).resolve().parents[1] / ".cache" / "node" / "node_modules" / "gltf-validator"
 
@@ -48,10 +47,9 @@ def read_glb(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
 
 
 @pytest.fixture(scope="module")
-def baked(tmp_path_factory):
+def baked(tmp_path_factory, torus_obj):
     folder = tmp_path_factory.mktemp("glb")
-    dense = folder / "torus.obj"
-    write_obj(dense, shapes.bumpy_torus(faces=20_000))
+    dense = torus_obj
     out = folder / "bake"
     assert (
         main(
@@ -115,12 +113,12 @@ def test_khronos_mirror_test_tangents_are_mikktspace_on_obj_uvs():
     assert checked > 10_000
 
 
-def test_every_glb_passes_the_khronos_validator(baked, tmp_path):
+def test_every_glb_passes_the_khronos_validator(baked, torus_obj, tmp_path):
     node = shutil.which("node")
     if node is None or not VALIDATOR.is_dir():
         pytest.skip("the glTF-Validator is not installed (make validator: Node.js and npm)")
     dx = tmp_path / "dx"
-    dense = next(baked.parent.glob("*.obj"))
+    dense = torus_obj
     assert (
         main(
             [

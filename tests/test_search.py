@@ -5,16 +5,13 @@ import json
 import numpy as np
 
 from bake.cli.main import main
-from bake.io import write_obj
-from fixtures import shapes
 
 
-def test_max_flip_picks_within_ten_percent_of_the_smallest_count_of_a_sweep(tmp_path):
+def test_max_flip_picks_within_ten_percent_of_the_smallest_count_of_a_sweep(tmp_path, torus_obj):
     from bake.pipeline import BakeSettings
     from bake.search import level_error
 
-    dense = tmp_path / "torus.obj"
-    write_obj(dense, shapes.bumpy_torus(faces=20_000))
+    dense = torus_obj
     settings = BakeSettings(size_px=256, samples=1)
     bound = 0.05
     assert (

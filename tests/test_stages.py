@@ -116,8 +116,8 @@ def test_images_round_trip_with_row_zero_on_top(tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
-def test_simplify_reaches_the_target_and_leaves_no_duplicates():
-    dense = shapes.bumpy_torus(faces=20_000)
+def test_simplify_reaches_the_target_and_leaves_no_duplicates(torus):
+    dense = torus
     low = simplify(dense, target_faces=1000).mesh
     assert 900 <= low.face_count <= 1000
     _, info = clean(low)
@@ -152,10 +152,10 @@ def test_fit_moves_an_inscribed_sphere_onto_the_sphere_and_keeps_it_closed():
     assert np.array_equal(again.positions, fitted.positions)
 
 
-def test_simplify_fits_by_default_and_lowers_the_deviation():
+def test_simplify_fits_by_default_and_lowers_the_deviation(torus):
     from bake.metrics import deviation
 
-    dense = shapes.bumpy_torus(faces=20_000)
+    dense = torus
     raw = simplify(dense, target_faces=1000, fit=False)
     fitted = simplify(dense, target_faces=1000)
     assert raw.fit is None and fitted.fit is not None
@@ -165,8 +165,8 @@ def test_simplify_fits_by_default_and_lowers_the_deviation():
     assert fitted.fit.rms_after < fitted.fit.rms_before
 
 
-def test_unwrap_fits_the_texture_with_square_texels_and_a_gutter():
-    low = simplify(shapes.bumpy_torus(faces=20_000), target_faces=1000).mesh
+def test_unwrap_fits_the_texture_with_square_texels_and_a_gutter(torus):
+    low = simplify(torus, target_faces=1000).mesh
     result = unwrap(low, size_px=256, padding_px=4)
     uv = result.mesh.uvs
     assert uv.min() >= 0 and uv.max() <= 1
@@ -265,10 +265,10 @@ def _split_into_sectors(mesh: Mesh, sectors: int) -> Mesh:
     return Mesh(positions=mesh.positions[unique // sectors], faces=inverse.reshape(-1, 3))
 
 
-def test_simplify_keeps_a_mesh_split_at_seams_whole():
+def test_simplify_keeps_a_mesh_split_at_seams_whole(torus):
     # Split at 12 seams the vertex list falls apart, but the surface is one closed body: the
     # simplifier must see the surface (unwelded, the collapse opened every seam into a crack).
-    dense = _split_into_sectors(shapes.bumpy_torus(faces=20_000), 12)
+    dense = _split_into_sectors(torus, 12)
     shape = topology(dense)
     assert (shape.bodies, shape.boundary_edges, shape.nonmanifold_edges) == (1, 0, 0)
     assert dense.vertex_count > len(np.unique(weld_by_position(dense.positions)))  # split indeed
