@@ -13,8 +13,6 @@ from numpy.typing import NDArray
 __all__ = [
     "surface_rays",
     "nearest",
-    "accumulate",
-    "finish",
     "chessboard_rings",
     "fill_ring",
     "png16_rows",
@@ -108,91 +106,6 @@ def nearest(
 
 
 @numba.njit(nogil=True, cache=True)
-def accumulate(
-    texel: NDArray[np.int64],
-    low_face: NDArray[np.int64],
-    bary: NDArray[np.float64],
-    point: NDArray[np.float64],
-    normal: NDArray[np.float64],
-    hit_face: NDArray[np.int64],
-    signed: NDArray[np.float64],
-    uv: NDArray[np.float64],
-    low_faces: NDArray[np.int64],
-    low_normals: NDArray[np.float64],
-    corner_tangent: NDArray[np.float64],
-    corner_sign: NDArray[np.float64],
-    dense_faces: NDArray[np.int64],
-    dense_normals: NDArray[np.float64],
-    want_os: bool,
-    want_ts: bool,
-    want_h: bool,
-    want_p: bool,
-    sum_os: NDArray[np.float64],
-    sum_ts: NDArray[np.float64],
-    sum_h: NDArray[np.float64],
-    sum_p: NDArray[np.float64],
-    count: NDArray[np.int64],
-) -> None:
-    """Add each hit's maps to its texel's sums (callers give each thread whole texels)."""
-    for i in range(texel.shape[0]):
-        g = hit_face[i]
-        if g < 0:
-            continue
-        t = texel[i]
-        count[t] += 1
-        u, v = uv[i, 0], uv[i, 1]
-        a, b, c = dense_faces[g, 0], dense_faces[g, 1], dense_faces[g, 2]
-        w0 = 1.0 - u - v
-        dx = w0 * dense_normals[a, 0] + u * dense_normals[b, 0] + v * dense_normals[c, 0]
-        dy = w0 * dense_normals[a, 1] + u * dense_normals[b, 1] + v * dense_normals[c, 1]
-        dz = w0 * dense_normals[a, 2] + u * dense_normals[b, 2] + v * dense_normals[c, 2]
-        length = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-300)
-        dx, dy, dz = dx / length, dy / length, dz / length
-        if want_os:
-            sum_os[t, 0] += dx
-            sum_os[t, 1] += dy
-            sum_os[t, 2] += dz
-        if want_h:
-            sum_h[t] += signed[i]
-        if want_p:
-            for k in range(3):
-                sum_p[t, k] += point[i, k] + normal[i, k] * signed[i]
-        if want_ts:
-            f = low_face[i]
-            tx = ty = tz = nx = ny = nz = s = 0.0
-            for corner in range(3):
-                w = bary[i, corner]
-                vtx = low_faces[f, corner]
-                tx += w * corner_tangent[f, corner, 0]
-                ty += w * corner_tangent[f, corner, 1]
-                tz += w * corner_tangent[f, corner, 2]
-                nx += w * low_normals[vtx, 0]
-                ny += w * low_normals[vtx, 1]
-                nz += w * low_normals[vtx, 2]
-                s += w * corner_sign[f, corner]
-            sign = -1.0 if s < 0.0 else 1.0
-            # B = sign * (N x T), not renormalised, as Blender's baker builds it.
-            bx = sign * (ny * tz - nz * ty)
-            by = sign * (nz * tx - nx * tz)
-            bz = sign * (nx * ty - ny * tx)
-            # inv([T B N]) has rows (B x N, N x T, T x B) / det, det = T . (B x N).
-            r0x, r0y, r0z = by * nz - bz * ny, bz * nx - bx * nz, bx * ny - by * nx
-            r1x, r1y, r1z = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
-            r2x, r2y, r2z = ty * bz - tz * by, tz * bx - tx * bz, tx * by - ty * bx
-            det = tx * r0x + ty * r0y + tz * r0z
-            if abs(det) > 1e-300:
-                lx = (r0x * dx + r0y * dy + r0z * dz) / det
-                ly = (r1x * dx + r1y * dy + r1z * dz) / det
-                lz = (r2x * dx + r2y * dy + r2z * dz) / det
-                ll = max(math.sqrt(lx * lx + ly * ly + lz * lz), 1e-300)
-                sum_ts[t, 0] += lx / ll
-                sum_ts[t, 1] += ly / ll
-                sum_ts[t, 2] += lz / ll
-            else:
-                sum_ts[t, 2] += 1.0
-
-
-@numba.njit(nogil=True, cache=True)
 def fill_ring(
     image: NDArray[np.float32], filled: NDArray[np.bool_], indices: NDArray[np.int64], renormalise: bool
 ) -> None:
@@ -221,50 +134,6 @@ def fill_ring(
         y, x = indices[k] // w, indices[k] % w
         for ch in range(c):
             image[y, x, ch] = values[k, ch]
-
-
-@numba.njit(nogil=True, cache=True)
-def finish(
-    base: int,
-    count: NDArray[np.int64],
-    sum_os: NDArray[np.float64],
-    sum_ts: NDArray[np.float64],
-    sum_h: NDArray[np.float64],
-    sum_p: NDArray[np.float64],
-    out_count: NDArray[np.int32],
-    out_os: NDArray[np.float32],
-    out_ts: NDArray[np.float32],
-    out_h: NDArray[np.float32],
-    out_p: NDArray[np.float64],
-) -> None:
-    """Write one chunk's texel means (normals renormalised) into the full images at `base`.
-
-    Texels with no hit are left as they are; a tangent-space normal that sums to zero becomes
-    +Z. Empty sum arrays mean "map not asked for".
-    """
-    for i in range(count.shape[0]):
-        n = count[i]
-        if n == 0:
-            continue
-        t = base + i
-        out_count[t] = n
-        if sum_os.shape[0]:
-            length = math.sqrt(sum_os[i, 0] ** 2 + sum_os[i, 1] ** 2 + sum_os[i, 2] ** 2)
-            if length > 0.0:
-                for k in range(3):
-                    out_os[t, k] = sum_os[i, k] / length
-        if sum_ts.shape[0]:
-            length = math.sqrt(sum_ts[i, 0] ** 2 + sum_ts[i, 1] ** 2 + sum_ts[i, 2] ** 2)
-            if length > 0.0:
-                for k in range(3):
-                    out_ts[t, k] = sum_ts[i, k] / length
-            else:
-                out_ts[t, 2] = 1.0
-        if sum_h.shape[0]:
-            out_h[t] = sum_h[i] / n
-        if sum_p.shape[0]:
-            for k in range(3):
-                out_p[t, k] = sum_p[i, k] / n
 
 
 @numba.njit(nogil=True, cache=True)

@@ -231,60 +231,11 @@ def _warm_up() -> None:
 
     from bake import _kernels, pipeline  # noqa: F401  (the import itself is half the point)
     from bake._obj import read_plain_obj
-    from bake.maps import dilate, low_poly_tangents
-    from bake.mesh import Mesh, with_smooth_normals
-    from bake.texels import texel_samples
+    from bake.maps import warm_up
 
-    square = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
-    mesh = with_smooth_normals(Mesh(square, np.array([[0, 1, 2], [0, 2, 3]]), uvs=square[:, :2].copy()))
-    samples = texel_samples(mesh, size_px=8)
-    tangents = low_poly_tangents(mesh)
+    warm_up()  # the bake driver's kernels, every map kind's and the padding's
     read_plain_obj(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
-    dilate(np.zeros((8, 8), np.float32), samples.covered, 1)
     _kernels.png16_rows(np.zeros((2, 2, 3), np.float32), 1.0, 0.0)
-    # The per-sample kernels, on arrays shaped as the bake passes them, without tracing a ray.
-    r = len(samples.face)
-    point, normal = np.zeros((r, 3)), np.zeros((r, 3))
-    rays = [np.zeros((r, 3), np.float32) for _ in range(4)]
-    _kernels.surface_rays(
-        mesh.positions,
-        mesh.normals,
-        mesh.faces,
-        samples.face,
-        samples.barycentric,
-        np.zeros(3),
-        1e-5,
-        point,
-        normal,
-        *rays,
-    )
-    prim, t32 = np.full(r, -1, np.int32), np.zeros(r, np.float32)
-    face, signed, uv = np.zeros(r, np.int64), np.zeros(r), np.zeros((r, 2))
-    _kernels.nearest(prim, t32, t32, t32, prim, t32, t32, t32, 1e-5, face, signed, uv)
-    sums = [np.zeros((r, 3)), np.zeros((r, 3)), np.zeros(r), np.zeros((r, 3))]
-    count = np.zeros(r, np.int64)
-    _kernels.accumulate(
-        samples.texel,
-        samples.face,
-        samples.barycentric,
-        point,
-        normal,
-        face,
-        signed,
-        uv,
-        mesh.faces,
-        mesh.normals,
-        tangents.tangent,
-        tangents.sign,
-        mesh.faces,
-        mesh.normals,
-        True,
-        True,
-        True,
-        True,
-        *sums,
-        count,
-    )
 
 
 def _largest_first(jobs: list[Job]) -> list[Job]:

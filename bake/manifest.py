@@ -11,7 +11,7 @@ from typing import Any
 
 from bake import __version__
 
-__all__ = ["MANIFEST_SCHEMA", "versions", "manifest_text", "TANGENT_CONVENTION", "MAP_ENCODINGS"]
+__all__ = ["MANIFEST_SCHEMA", "versions", "manifest_text", "TANGENT_CONVENTION"]
 
 MANIFEST_SCHEMA = 1
 
@@ -21,13 +21,6 @@ TANGENT_CONVENTION = {
     "bitangent": "sign * cross(n, t) per pixel; sign from the interpolated corner signs",
     "normal": "the low-poly's interpolated smooth vertex normal (low.obj's vn)",
     "decode": "n_object = normalize(T * x + B * y + N * z)",
-}
-
-MAP_ENCODINGS = {
-    "normal_ts": "rgb = n_tangent * 0.5 + 0.5, 16-bit linear",
-    "normal_os": "rgb = n_object * 0.5 + 0.5, 16-bit linear",
-    "height_exr": "32-bit float, object units, signed distance along the low-poly normal, positive outward",
-    "height_png": "16-bit linear, value = (height - range[0]) / (range[1] - range[0])",
 }
 
 

@@ -4,10 +4,16 @@ Kept apart from the numerical code (numba, Embree) so that the command line can 
 and `bake --help` answer, without loading it.
 """
 
-__all__ = ["MAP_NAMES", "TECHNIQUES"]
+__all__ = ["MAP_KINDS", "MAP_NAMES", "TECHNIQUES"]
 
-# Maps a bake writes, in the order they are written and listed.
-MAP_NAMES = ("normal_ts", "normal_os", "height")
+# The map kinds, in the order they are baked and listed: name -> the module that defines it
+# (its `KIND`, a bake.maps.kind.MapKind). A new map is a new module and one line here.
+MAP_KINDS = {
+    "normal_ts": "bake.maps.normal_ts",
+    "normal_os": "bake.maps.normal_os",
+    "height": "bake.maps.height",
+}
+MAP_NAMES = tuple(MAP_KINDS)
 
 # Relief techniques of the verification renderer (bake.render), plainest first.
 TECHNIQUES = ("vertex", "normal_os", "normal_ts", "bump", "parallax", "pom", "displace")

@@ -15,7 +15,6 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -23,17 +22,19 @@ import numpy as np
 
 from bake.errors import BakeError, MeshError, TearError
 from bake.io import load_mesh, sha256, umask, write_exr, write_obj, write_png16, write_text
-from bake.manifest import MANIFEST_SCHEMA, MAP_ENCODINGS, TANGENT_CONVENTION, manifest_text, versions
+from bake.manifest import MANIFEST_SCHEMA, TANGENT_CONVENTION, manifest_text, versions
 from bake.maps import (
     MAP_NAMES,
     Deviation,
     Maps,
     bake_maps,
     dilate,
+    kind_of,
     low_poly_tangents,
     measure_deviation,
     padding_rings,
 )
+from bake.maps.kind import EncodeOptions, Output
 from bake.mesh import Cleaning, Mesh, Topology, clean, topology, with_smooth_normals
 from bake.parallel import default_threads
 from bake.raycast import build_scene
@@ -332,14 +333,10 @@ def _bake_and_write(
     overlapping = samples.overlapping
     # The samples and the Embree scene are done with: their memory serves the write stage.
     del samples, scene
-    height_range = None
-    if maps.height is not None:
-        values = maps.height[maps.covered]
-        lo, hi = (float(values.min()), float(values.max())) if values.size else (0.0, 0.0)
-        if hi <= lo:
-            lo, hi = lo - 0.5, lo + 0.5
-        height_range = [lo, hi]
-    outputs = _outputs(settings, height_range)
+    # Figures the kinds add to the manifest (the height map's range), from the unpadded maps.
+    summaries: dict[str, Any] = {}
+    for name, image in maps.images.items():
+        summaries.update(kind_of(name).summary(image, maps.covered))
     manifest: dict[str, Any] = {
         "schema": MANIFEST_SCHEMA,
         "command": command,
@@ -364,19 +361,20 @@ def _bake_and_write(
             "miss_fraction": round(maps.miss_fraction, 8),
             "rays_per_second": round(2 * maps.samples / max(ray_seconds, 1e-9)),
         },
-        "height_range": height_range,
+        "height_range": summaries.get("height_range"),
+        **{k: v for k, v in summaries.items() if k != "height_range"},
         "tangent_space": {
             **TANGENT_CONVENTION,
             "green": "-Y (DirectX)" if settings.flip_green else "+Y (OpenGL, glTF)",
         },
         "uv_convention": "v = 1 is image row 0 (OBJ, Blender)",
-        "outputs": outputs,
+        "outputs": {},  # filled in as the files are written
         "versions": versions(),
         "seconds": clock.seconds,
     }
     with _staging(out) as stage:
         with clock.stage("write"):
-            _pad_and_write(stage, maps, low, tangents, settings, height_range)
+            manifest["outputs"] = _pad_and_write(stage, maps, low, tangents, settings)
         manifest["seconds"] = dict(clock.seconds)
         write_text(stage / "manifest.json", manifest_text(manifest))
     return BakeResult(out=out, manifest=manifest, maps=maps, low=low)
@@ -395,75 +393,60 @@ def _settings_record(settings: BakeSettings) -> dict[str, Any]:
     return record
 
 
-def _outputs(settings: BakeSettings, height_range: list[float] | None) -> dict[str, Any]:
-    files: dict[str, Any] = {
-        "low.obj": {"content": "low-poly positions, uvs and the smooth normals the maps were baked with"}
-    }
-    if "normal_ts" in settings.maps:
-        files["low.glb"] = {
-            "content": "the low-poly as glTF 2.0: POSITION, NORMAL, TEXCOORD_0 (u, 1 - v), TANGENT (the bake's "
-            "MikkTSpace tangents, w = bitangent sign), the normal map embedded as its normalTexture"
-        }
-        files["normal_ts.png"] = {
-            "map": "normal_ts",
-            "encoding": MAP_ENCODINGS["normal_ts"],
-            "green": "-Y" if settings.flip_green else "+Y",
-        }
-    if "normal_os" in settings.maps:
-        files["normal_os.png"] = {"map": "normal_os", "encoding": MAP_ENCODINGS["normal_os"]}
-    if "height" in settings.maps:
-        files["height.exr"] = {"map": "height", "encoding": MAP_ENCODINGS["height_exr"], "channel": "Y"}
-        files["height.png"] = {"map": "height", "encoding": MAP_ENCODINGS["height_png"], "range": height_range}
-    files["manifest.json"] = {"content": "this file"}
-    return files
+# What the manifest says of the files that are not maps.
+LOW_OBJ = {"content": "low-poly positions, uvs and the smooth normals the maps were baked with"}
+LOW_GLB = {
+    "content": "the low-poly as glTF 2.0: POSITION, NORMAL, TEXCOORD_0 (u, 1 - v), TANGENT (the bake's "
+    "MikkTSpace tangents, w = bitangent sign), the normal map embedded as its normalTexture"
+}
+
+
+def _write_output(stage: Path, output: Output) -> None:
+    if output.format == "exr":
+        write_exr(stage / output.name, output.pixels, channels=output.channels)
+    else:
+        write_png16(stage / output.name, output.pixels, scale=output.scale, offset=output.offset)
 
 
 def _pad_and_write(
-    stage: Path,
-    maps: Maps,
-    low: Mesh,
-    tangents: CornerTangents | None,
-    settings: BakeSettings,
-    height_range: list[float] | None,
-) -> None:
-    """Grow each map outward by the padding and write it; the big PNGs go first, in parallel."""
+    stage: Path, maps: Maps, low: Mesh, tangents: CornerTangents | None, settings: BakeSettings
+) -> dict[str, Any]:
+    """Grow each map outward by the padding and write its files, maps in parallel; returns the
+    manifest's `outputs`, in the order low.obj, low.glb, each kind's files, manifest.json."""
     pad = settings.padding_px
     rings = padding_rings(maps.covered, pad)
+    options = EncodeOptions(flip_green=settings.flip_green)
 
-    def normal_png(name: str, image: np.ndarray, flip_green: bool) -> None:
-        dilate(image, maps.covered, pad, renormalise=True, rings=rings, in_place=True)
-        if flip_green:
-            # A flipped copy: the returned maps stay in the bake's +Y convention.
-            image = image * np.array([1.0, -1.0, 1.0], np.float32)
-        write_png16(stage / f"{name}.png", image, scale=0.5, offset=0.5)
+    def pad_and_encode(name: str) -> list[Output]:
+        kind = kind_of(name)
+        image = dilate(maps.images[name], maps.covered, pad, renormalise=kind.unit, rings=rings, in_place=True)
+        written = kind.encode(image, maps.covered, options)
+        for output in written:
+            _write_output(stage, output)
+        return written
 
-    jobs: list[Callable[[], None]] = []
-    if maps.normal_ts is not None:
-        jobs.append(partial(normal_png, "normal_ts", maps.normal_ts, settings.flip_green))
-    if maps.normal_os is not None:
-        jobs.append(partial(normal_png, "normal_os", maps.normal_os, False))
-    if maps.height is not None:
-        h = dilate(maps.height, maps.covered, pad, rings=rings, in_place=True)
-        assert height_range is not None
-        lo, span = height_range[0], height_range[1] - height_range[0]
-        jobs.append(partial(write_png16, stage / "height.png", h, scale=1.0 / span, offset=-lo / span))
-        jobs.append(partial(write_exr, stage / "height.exr", h, channels=("Y",)))
-    jobs.append(partial(write_obj, stage / "low.obj", low, header="bake low-poly: v, vt, vn in baked face order"))
     with ThreadPoolExecutor(max(1, settings.threads)) as pool:
-        for future in [pool.submit(job) for job in jobs]:
-            future.result()
+        jobs = [pool.submit(pad_and_encode, name) for name in maps.images]
+        obj = pool.submit(write_obj, stage / "low.obj", low, header="bake low-poly: v, vt, vn in baked face order")
+        written = [output for job in jobs for output in job.result()]
+        obj.result()
+    files: dict[str, Any] = {"low.obj": LOW_OBJ}
     if maps.normal_ts is not None and tangents is not None:
-        # The glTF embeds the normal map as written, so it follows the PNG.
+        # The glTF embeds the normal map as written, so it follows the PNG; glTF's normal maps
+        # are +Y, so with flip_green it embeds the map as baked instead of the DirectX file.
         from bake.gltf import write_glb
 
         png = stage / "normal_ts.png"
         if settings.flip_green:
-            # glTF's normal maps are +Y: embed the map as baked, not the DirectX file.
             png = stage / ".normal_ts_gl.png"
             write_png16(png, maps.normal_ts, scale=0.5, offset=0.5)
         write_glb(stage / "low.glb", low, tangents, png.read_bytes())
         if settings.flip_green:
             png.unlink()
+        files["low.glb"] = LOW_GLB
+    files.update({output.name: output.record for output in written})
+    files["manifest.json"] = {"content": "this file"}
+    return files
 
 
 def simplify_file(

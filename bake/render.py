@@ -32,14 +32,16 @@ import json
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import BakeError
-from bake.io import load_mesh, read_image
+from bake.io import load_mesh
+from bake.maps import kind_of
 from bake.mesh import Mesh, diagonal, with_smooth_normals
-from bake.names import TECHNIQUES
+from bake.names import MAP_KINDS, MAP_NAMES, TECHNIQUES
 from bake.raycast import Scene, build_scene, cast
 from bake.tangents import CornerTangents, mikktspace
 
@@ -98,15 +100,19 @@ class Render:
 
 @dataclass(frozen=True, slots=True)
 class ReliefMaps:
-    """What the relief techniques read from a bake folder."""
+    """What the relief techniques read from a bake folder: `maps.normal_ts` and the like read
+    `images` (None for a map the bake does not have)."""
 
     low: Mesh  # with uvs and the normals the maps were baked with
     tangents: CornerTangents
-    normal_os: NDArray[np.float32] | None  # (S, S, 3) unit vectors
-    normal_ts: NDArray[np.float32] | None  # (S, S, 3) unit vectors
-    height: NDArray[np.float32] | None  # (S, S) object units
+    images: dict[str, NDArray[np.float32]]  # by map kind, as baked: unit vectors (S, S, 3), heights (S, S)
     height_range: tuple[float, float]
     bounds: tuple[NDArray[np.float64], NDArray[np.float64]]  # the dense mesh's box
+
+    def __getattr__(self, name: str) -> Any:
+        if name in MAP_KINDS:
+            return self.images.get(name)
+        raise AttributeError(f"'ReliefMaps' object has no attribute {name!r}")
 
 
 def _direction(azimuth_deg: float, elevation_deg: float) -> NDArray[np.float64]:
@@ -573,25 +579,18 @@ def load_relief_maps(folder: str | Path) -> ReliefMaps:
     if low.uvs is None:
         raise BakeError(f"{folder / 'low.obj'}: no texture coordinates")
 
-    def unit_map(name: str) -> NDArray[np.float32] | None:
-        path = folder / f"{name}.png"
-        if not path.is_file():
-            return None
-        img = read_image(path)[:, :, :3] * 2.0 - 1.0
-        if name == "normal_ts" and str(manifest["tangent_space"]["green"]).startswith("-Y"):
-            img[..., 1] *= -1.0
-        return (img / np.maximum(np.linalg.norm(img, axis=2, keepdims=True), 1e-12)).astype(np.float32)
-
-    height = None
-    if (folder / "height.exr").is_file():
-        height = read_image(folder / "height.exr")[:, :, 0].copy()
+    images = {}
+    for name in MAP_NAMES:
+        image = kind_of(name).decode(folder, manifest)
+        if image is not None:
+            images[name] = image
     lo, hi = manifest.get("height_range") or (0.0, 0.0)
     bounds = manifest["inputs"]["dense"].get("bounds")
     box = (np.array(bounds[0]), np.array(bounds[1])) if bounds else (low.positions.min(0), low.positions.max(0))
     f = low.faces
     assert low.normals is not None
     tangents = mikktspace(low.positions[f], low.normals[f], low.uvs[f])
-    return ReliefMaps(low, tangents, unit_map("normal_os"), unit_map("normal_ts"), height, (float(lo), float(hi)), box)
+    return ReliefMaps(low, tangents, images, (float(lo), float(hi)), box)
 
 
 def with_low(maps: ReliefMaps, low: Mesh) -> ReliefMaps:

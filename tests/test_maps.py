@@ -171,3 +171,35 @@ def test_padding_rings_are_the_8_neighbour_growth_layers():
             filled.ravel()[ring] = True
         got = padding_rings(covered, 5)
         assert len(got) == len(expect) and all(np.array_equal(np.sort(a), b) for a, b in zip(got, expect, strict=True))
+
+
+def test_every_registered_kind_loads_under_its_name():
+    from bake.maps import kind_of
+    from bake.names import MAP_KINDS, MAP_NAMES
+
+    assert MAP_NAMES == tuple(MAP_KINDS)
+    for name in MAP_NAMES:
+        kind = kind_of(name)
+        assert kind.name == name and len(kind.fill) == kind.channels
+
+
+def test_a_new_kind_is_one_module_and_one_registry_line(monkeypatch, tmp_path):
+    # The registry line, as bake/names.py would hold it; the module is tests/distance_kind.py.
+    from bake.maps import kind_of
+    from bake.maps.kind import EncodeOptions
+    from bake.names import MAP_KINDS
+    from bake.pipeline import _write_output
+
+    monkeypatch.setitem(MAP_KINDS, "distance", "distance_kind")
+    dense = shapes.bumpy_plane(cells=64, amplitude=0.03)
+    low = with_smooth_normals(shapes.plane(cells=2))
+    samples = texel_samples(low, size_px=32)
+    maps = bake_maps(build_scene(dense), low, samples, max_front=0.1, max_back=0.1, maps=("height", "distance"))
+    # One sample a texel: the distance is the height's magnitude, texel for texel.
+    assert maps.distance is maps.images["distance"] and maps.normal_ts is None
+    assert np.allclose(maps.distance[maps.covered], np.abs(maps.height[maps.covered]), atol=1e-7)
+    assert (maps.distance[~maps.covered] == 0).all() and maps.covered.mean() > 0.9
+    kind = kind_of("distance")
+    for output in kind.encode(maps.distance, maps.covered, EncodeOptions()):
+        _write_output(tmp_path, output)
+    assert np.array_equal(kind.decode(tmp_path, {}), maps.distance)

@@ -131,7 +131,7 @@ def bumpy_plane():
     m = bake_maps(build_scene(dense), low, samples, max_front=0.1, max_back=0.1, tangents=tangents)
     lo, hi = float(m.height.min()), float(m.height.max())
     box = (dense.positions.min(axis=0), dense.positions.max(axis=0))
-    return dense, ReliefMaps(low, tangents, m.normal_os, m.normal_ts, m.height, (lo, hi), box)
+    return dense, ReliefMaps(low, tangents, m.images, (lo, hi), box)
 
 
 def test_techniques_rank_as_the_theory_says_at_70_degrees(bumpy_plane):

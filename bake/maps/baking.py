@@ -1,54 +1,39 @@
-"""Object-space normal, tangent-space normal and height maps, by ray casting.
+"""The bake driver: every sample's two rays traced once, and the hits handed to each map kind.
 
-Input: the dense mesh's Embree scene, the low-poly Mesh with uvs and smooth
-normals, and its TexelSamples. Output: Maps, float images of `size_px` squared,
-row 0 at v = 1 (see texels.py).
+Input: the dense mesh's Embree scene, the low-poly Mesh with uvs and smooth normals, and its
+TexelSamples. Output: Maps, float images of `size_px` squared, row 0 at v = 1 (see texels.py).
 
-For each sample p on the low-poly with interpolated smooth normal n, two rays
-are cast: along +n up to `max_front` and along -n up to `max_back`; the hit
-nearest the low-poly surface wins (the xNormal and Marmoset rule; Blender keeps
-the first hit from its cage instead). Then
+For each sample p on the low-poly with interpolated smooth normal n, two rays are cast: along
++n up to `max_front` and along -n up to `max_back`; the hit nearest the low-poly surface wins
+(the xNormal and Marmoset rule; Blender keeps the first hit from its cage instead). What each
+map makes of a hit is its kind's (bake/maps/<name>.py, listed in bake.names.MAP_KINDS).
 
-- normal_os is the dense mesh's interpolated smooth normal at the hit;
-- normal_ts is that normal in the MikkTSpace frame of the low-poly, rebuilt per
-  sample the way Blender's baker does (`RE_bake_normal_world_to_tangent`):
-  T and N interpolated, not renormalised, B = sign * cross(N, T) with the sign
-  of the interpolated corner signs, then normalize(inv([T B N]) @ n). +Y is up
-  (OpenGL, glTF); the writer flips green for DirectX;
-- height is the signed distance from p to the hit along n, positive outward,
-  in object units.
-
-Samples of one texel are averaged (normals renormalised). Texels with no hit
-keep a fixed fill and `covered` is False there; `dilate` then grows every map
-outward from the charts so bilinear filtering and mip-maps never read the fill.
+Samples of one texel are averaged (unit vectors renormalised). Texels with no hit keep the
+kind's fill and `covered` is False there; `dilate` (padding.py) then grows every map outward.
 """
 
+import math
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from importlib import import_module
+from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from bake import _kernels
 from bake.errors import MissError
+from bake.maps.kind import Chunk, MapKind
 from bake.mesh import Mesh, diagonal, with_smooth_normals
-from bake.names import MAP_NAMES
+from bake.names import MAP_KINDS, MAP_NAMES
 from bake.parallel import default_threads
 from bake.raycast import Scene
 from bake.tangents import CornerTangents, mikktspace
 from bake.texels import TexelSamples
 
-__all__ = [
-    "MAP_NAMES",
-    "Maps",
-    "Deviation",
-    "measure_deviation",
-    "bake_maps",
-    "dilate",
-    "padding_rings",
-    "low_poly_tangents",
-]
+__all__ = ["Maps", "Deviation", "measure_deviation", "bake_maps", "low_poly_tangents", "kind_of", "warm_up"]
 
 # Samples per worker task: large enough to keep Embree busy, small enough that each task's
 # buffers come back from the allocator warm (1 << 18 took 3x the page faults, and 0.1 to 0.3 s
@@ -81,12 +66,13 @@ class Deviation:
 
 @dataclass(frozen=True, slots=True)
 class Maps:
+    """The baked images by kind name, and what the rays did. `maps.normal_ts` and the like read
+    `images` (None for a kind not baked)."""
+
     size_px: int
     covered: NDArray[np.bool_]  # (S, S) texels with at least one hit
     in_atlas: NDArray[np.bool_]  # (S, S) texels with at least one sample
-    normal_os: NDArray[np.float32] | None  # (S, S, 3) unit; (0, 0, 0) where not covered
-    normal_ts: NDArray[np.float32] | None  # (S, S, 3) unit; (0, 0, 1) where not covered
-    height: NDArray[np.float32] | None  # (S, S) object units; 0 where not covered
+    images: dict[str, NDArray[np.float32]]  # (S, S, 3) or (S, S); the kind's fill where not covered
     hit_points: NDArray[np.float64] | None  # (S, S, 3) mean hit point, if asked for
     samples: int
     missed_samples: int
@@ -94,9 +80,90 @@ class Maps:
     max_front: float
     max_back: float
 
+    def __getattr__(self, name: str) -> Any:
+        if name in MAP_KINDS:
+            return self.images.get(name)
+        raise AttributeError(f"'Maps' object has no attribute {name!r}")
+
     @property
     def miss_fraction(self) -> float:
         return self.missed_samples / self.samples if self.samples else 0.0
+
+
+def kind_of(name: str) -> MapKind:
+    """The map kind called `name` (bake.names.MAP_KINDS)."""
+    if name not in MAP_KINDS:
+        raise ValueError(f"`maps`: unknown map {name!r}; expected one of {', '.join(MAP_NAMES)}")
+    kind: MapKind = import_module(MAP_KINDS[name]).KIND
+    return kind
+
+
+@numba.njit(nogil=True, cache=True)
+def _hit_normals(
+    hit_face: NDArray[np.int64],
+    uv: NDArray[np.float64],
+    dense_faces: NDArray[np.int64],
+    dense_normals: NDArray[np.float64],
+    out: NDArray[np.float64],
+) -> None:
+    """(R, 3) the dense mesh's unit interpolated smooth normal at each hit (zeros for a miss)."""
+    for i in range(hit_face.shape[0]):
+        g = hit_face[i]
+        if g < 0:
+            continue
+        u, v = uv[i, 0], uv[i, 1]
+        a, b, c = dense_faces[g, 0], dense_faces[g, 1], dense_faces[g, 2]
+        w0 = 1.0 - u - v
+        dx = w0 * dense_normals[a, 0] + u * dense_normals[b, 0] + v * dense_normals[c, 0]
+        dy = w0 * dense_normals[a, 1] + u * dense_normals[b, 1] + v * dense_normals[c, 1]
+        dz = w0 * dense_normals[a, 2] + u * dense_normals[b, 2] + v * dense_normals[c, 2]
+        length = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-300)
+        out[i, 0] = dx / length
+        out[i, 1] = dy / length
+        out[i, 2] = dz / length
+
+
+@numba.njit(nogil=True, cache=True)
+def _hit_point_sums(
+    texel: NDArray[np.int64],
+    hit_face: NDArray[np.int64],
+    point: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    signed: NDArray[np.float64],
+    sums: NDArray[np.float64],
+) -> None:
+    for i in range(texel.shape[0]):
+        if hit_face[i] >= 0:
+            for k in range(3):
+                sums[texel[i], k] += point[i, k] + normal[i, k] * signed[i]
+
+
+@numba.njit(nogil=True, cache=True)
+def _means(
+    base: int,
+    count: NDArray[np.int64],
+    sums: NDArray[np.float64],
+    unit: bool,
+    fill: NDArray[np.float64],
+    out: NDArray[np.floating],
+) -> None:
+    """One chunk's texel means into the full image at `base`: unit vectors renormalised (a sum
+    that cancels gets `fill`), others divided by the hit count; texels with no hit untouched."""
+    for i in range(count.shape[0]):
+        n = count[i]
+        if n == 0:
+            continue
+        t = base + i
+        if unit:
+            length = 0.0
+            for k in range(sums.shape[1]):
+                length += sums[i, k] ** 2
+            length = math.sqrt(length)
+            for k in range(sums.shape[1]):
+                out[t, k] = sums[i, k] / length if length > 0.0 else fill[k]
+        else:
+            for k in range(sums.shape[1]):
+                out[t, k] = sums[i, k] / n
 
 
 def low_poly_tangents(low: Mesh) -> CornerTangents:
@@ -235,14 +302,12 @@ def bake_maps(
     retry_distance : float, optional
         Samples with no hit within the limits are traced again up to this distance both ways.
     """
-    unknown = set(maps) - set(MAP_NAMES)
-    if unknown:
-        raise ValueError(f"unknown maps {sorted(unknown)}; expected some of {MAP_NAMES}")
+    kinds = [kind_of(name) for name in maps]
     low = with_smooth_normals(low)
     dense = with_smooth_normals(scene.mesh)
     assert dense.normals is not None and low.normals is not None
     dense_normals = dense.normals
-    if "normal_ts" in maps and tangents is None:
+    if any(k.needs_tangents for k in kinds) and tangents is None:
         tangents = low_poly_tangents(low)
     threads = default_threads() if threads is None else threads
     size = samples.size_px
@@ -250,16 +315,12 @@ def bake_maps(
     offset = START_OFFSET * diagonal(dense)
     count = len(samples.face)
 
-    want = {"os": "normal_os" in maps, "ts": "normal_ts" in maps, "h": "height" in maps, "p": keep_hit_points}
     # Full-size results in float32; each chunk sums its own texels in float64. Texels with no
     # hit are filled after the rays: the workers touch the pages first, in parallel.
-    out_os = np.zeros((texels if want["os"] else 0, 3), np.float32)
-    out_ts = np.zeros((texels if want["ts"] else 0, 3), np.float32)
-    out_h = np.zeros(texels if want["h"] else 0, np.float32)
-    out_p = np.zeros((texels if want["p"] else 0, 3), np.float64)
+    images = {k.name: np.zeros((texels, k.channels), np.float32) for k in kinds}
+    points = np.zeros((texels if keep_hit_points else 0, 3), np.float64)
     hits_per_texel = np.zeros(texels, np.int32)
-    corner_tangent = tangents.tangent if tangents is not None else np.zeros((0, 3, 3))
-    corner_sign = tangents.sign if tangents is not None else np.zeros((0, 3))
+    fills = {k.name: np.asarray(k.fill, np.float64) for k in kinds}
 
     retried: list[int] = []
 
@@ -270,36 +331,30 @@ def bake_maps(
         local = int(samples.texel[b - 1]) - base + 1
         traced = _trace(scene, low, face, bary, max_front, max_back, offset, retry_distance)
         retried.append(traced.retried)
-        sums = [
-            np.zeros((local if want["os"] else 0, 3)),
-            np.zeros((local if want["ts"] else 0, 3)),
-            np.zeros(local if want["h"] else 0),
-            np.zeros((local if want["p"] else 0, 3)),
-        ]
-        count = np.zeros(local, np.int64)
-        _kernels.accumulate(
-            samples.texel[a:b] - base,
-            face,
-            bary,
-            traced.point,
-            traced.normal,
-            traced.face,
-            traced.signed,
-            traced.uv,
-            low.faces,
-            low.normals,
-            corner_tangent,
-            corner_sign,
-            dense.faces,
-            dense_normals,
-            want["os"],
-            want["ts"],
-            want["h"],
-            want["p"],
-            *sums,
-            count,
+        hit_normal = np.zeros((b - a, 3))
+        _hit_normals(traced.face, traced.uv, dense.faces, dense_normals, hit_normal)
+        chunk = Chunk(
+            texel=samples.texel[a:b] - base,
+            low_face=face,
+            barycentric=bary,
+            point=traced.point,
+            normal=traced.normal,
+            hit_face=traced.face,
+            signed=traced.signed,
+            hit_normal=hit_normal,
+            low=low,
+            tangents=tangents,
         )
-        _kernels.finish(base, count, *sums, hits_per_texel, out_os, out_ts, out_h, out_p)
+        hits = np.bincount(chunk.texel[traced.face >= 0], minlength=local)
+        hits_per_texel[base : base + local] = hits
+        for kind in kinds:
+            sums = np.zeros((local, kind.channels))
+            kind.accumulate(chunk, sums)
+            _means(base, hits, sums, kind.unit, fills[kind.name], images[kind.name])
+        if keep_hit_points:
+            sums = np.zeros((local, 3))
+            _hit_point_sums(chunk.texel, traced.face, traced.point, traced.normal, traced.signed, sums)
+            _means(base, hits, sums, False, np.zeros(3), points)
 
     # Chunk bounds fall on texel boundaries, so no two threads add to one texel.
     bounds = [0]
@@ -324,8 +379,8 @@ def bake_maps(
             "with the dense mesh? see `max_front`/`max_back`)"
         )
     covered = hits_per_texel > 0
-    if want["ts"]:
-        out_ts[~covered, 2] = 1.0
+    for kind in kinds:
+        images[kind.name][~covered] = kind.fill
     in_atlas = np.zeros(texels, dtype=bool)
     in_atlas[samples.texel] = True
 
@@ -333,10 +388,8 @@ def bake_maps(
         size_px=size,
         covered=covered.reshape(size, size),
         in_atlas=in_atlas.reshape(size, size),
-        normal_os=out_os.reshape(size, size, 3) if want["os"] else None,
-        normal_ts=out_ts.reshape(size, size, 3) if want["ts"] else None,
-        height=out_h.reshape(size, size) if want["h"] else None,
-        hit_points=out_p.reshape(size, size, 3) if want["p"] else None,
+        images={k.name: images[k.name].reshape((size, size, 3) if k.channels == 3 else (size, size)) for k in kinds},
+        hit_points=points.reshape(size, size, 3) if keep_hit_points else None,
         samples=count,
         missed_samples=missed,
         retried_samples=sum(retried),
@@ -345,35 +398,56 @@ def bake_maps(
     )
 
 
-def padding_rings(covered: NDArray[np.bool_], padding_px: int) -> list[NDArray[np.int64]]:
-    """Flat texel indices of each of the `padding_px` rings that grow outward from `covered`."""
-    if padding_px <= 0:
-        return []
-    indices, starts = _kernels.chessboard_rings(covered, int(padding_px))
-    rings = [indices[starts[k - 1] : starts[k]] for k in range(1, int(padding_px) + 1)]
-    return [ring for ring in rings if ring.size]
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel of the driver, of each map kind and of
+    the padding, on a two-triangle square, without tracing a ray: batch workers forked after
+    this start warm."""
+    from bake.maps.padding import dilate
+    from bake.texels import texel_samples
 
-
-def dilate(
-    image: NDArray[np.float32],
-    covered: NDArray[np.bool_],
-    padding_px: int,
-    *,
-    renormalise: bool = False,
-    rings: list[NDArray[np.int64]] | None = None,
-    in_place: bool = False,
-) -> NDArray[np.float32]:
-    """Grow `image` outward from `covered` texels by `padding_px` rings.
-
-    Each ring takes the mean of its already-filled 8-neighbours, so values flow
-    outward from chart borders; texels further out keep their value. Pass the
-    `padding_rings` of `covered` to share them between maps; `in_place` pads a
-    float32 `image` itself instead of a copy.
-    """
-    img = image if in_place and image.dtype == np.float32 else np.array(image, dtype=np.float32, copy=True)
-    view = img[:, :, None] if img.ndim == 2 else img
-    filled = covered.copy()
-    for indices in padding_rings(covered, padding_px) if rings is None else rings:
-        _kernels.fill_ring(view, filled, indices, renormalise)
-        filled.ravel()[indices] = True
-    return img
+    square = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+    mesh = with_smooth_normals(Mesh(square, np.array([[0, 1, 2], [0, 2, 3]]), uvs=square[:, :2].copy()))
+    assert mesh.normals is not None
+    samples = texel_samples(mesh, size_px=8)
+    r = len(samples.face)
+    point, normal = np.zeros((r, 3)), np.zeros((r, 3))
+    rays = [np.zeros((r, 3), np.float32) for _ in range(4)]
+    _kernels.surface_rays(
+        mesh.positions,
+        mesh.normals,
+        mesh.faces,
+        samples.face,
+        samples.barycentric,
+        np.zeros(3),
+        1e-5,
+        point,
+        normal,
+        *rays,
+    )
+    prim, t32 = np.full(r, -1, np.int32), np.zeros(r, np.float32)
+    face, signed, uv = np.zeros(r, np.int64), np.zeros(r), np.zeros((r, 2))
+    _kernels.nearest(prim, t32, t32, t32, prim, t32, t32, t32, 1e-5, face, signed, uv)
+    hit_normal = np.zeros((r, 3))
+    _hit_normals(face, uv, mesh.faces, mesh.normals, hit_normal)
+    chunk = Chunk(
+        samples.texel,
+        samples.face,
+        samples.barycentric,
+        point,
+        normal,
+        face,
+        signed,
+        hit_normal,
+        mesh,
+        low_poly_tangents(mesh),
+    )
+    hits = np.zeros(64, np.int64)
+    for name in MAP_NAMES:
+        kind = kind_of(name)
+        sums = np.zeros((64, kind.channels))
+        kind.accumulate(chunk, sums)
+        _means(0, hits, sums, kind.unit, np.asarray(kind.fill, np.float64), np.zeros((64, kind.channels), np.float32))
+    sums = np.zeros((64, 3))
+    _hit_point_sums(samples.texel, face, point, normal, signed, sums)
+    _means(0, hits, sums, False, np.zeros(3), np.zeros((64, 3)))
+    dilate(np.zeros((8, 8), np.float32), samples.covered, 1)

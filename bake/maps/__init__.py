@@ -1,0 +1,27 @@
+"""The maps a bake makes: one module per kind, a driver that traces once for all of them.
+
+- `kind.py`: what a kind declares (`MapKind`: channels, fill, how it accumulates a chunk of
+  hits, how it is written and read back) and the `Chunk` of hits it is handed;
+- `normal_ts.py`, `normal_os.py`, `height.py`: the kinds, listed in `bake.names.MAP_KINDS`;
+- `baking.py`: the driver (`bake_maps`, `measure_deviation`, `Maps`);
+- `padding.py`: growing every map outward from its charts (`dilate`).
+
+A new map is one module here with its `KIND`, one line in `bake.names.MAP_KINDS`, and its tests.
+"""
+
+from bake.maps.baking import Deviation, Maps, bake_maps, kind_of, low_poly_tangents, measure_deviation, warm_up
+from bake.maps.padding import dilate, padding_rings
+from bake.names import MAP_NAMES
+
+__all__ = [
+    "MAP_NAMES",
+    "Maps",
+    "Deviation",
+    "measure_deviation",
+    "bake_maps",
+    "dilate",
+    "padding_rings",
+    "low_poly_tangents",
+    "kind_of",
+    "warm_up",
+]

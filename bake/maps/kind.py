@@ -1,0 +1,74 @@
+"""What a map kind declares, for the bake driver, the writer and the renderer to share.
+
+A kind is one module under bake/maps/ with a `KIND = MapKind(...)` and one line in
+`bake.names.MAP_KINDS`. The driver traces each sample once and hands every requested kind the
+same `Chunk` of hits; the kind adds them to its texel sums. The driver then takes each texel's
+mean (renormalised for unit vectors), fills texels no ray covered with `fill`, and pads the
+image outward; the kind says how the image is written (`encode`) and read back (`decode`).
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bake.mesh import Mesh
+from bake.tangents import CornerTangents
+
+__all__ = ["Chunk", "Output", "MapKind", "EncodeOptions"]
+
+
+@dataclass(frozen=True, slots=True)
+class Chunk:
+    """One worker's run of samples (whole texels) and what their rays found."""
+
+    texel: NDArray[np.int64]  # (R,) texel of each sample, counted from the chunk's first texel
+    low_face: NDArray[np.int64]  # (R,) low-poly face under the sample
+    barycentric: NDArray[np.float64]  # (R, 3) the sample's weights in that face
+    point: NDArray[np.float64]  # (R, 3) the sample on the low-poly
+    normal: NDArray[np.float64]  # (R, 3) its unit interpolated low-poly normal
+    hit_face: NDArray[np.int64]  # (R,) dense face hit, -1 for none
+    signed: NDArray[np.float64]  # (R,) distance along `normal` to the hit, positive outward
+    hit_normal: NDArray[np.float64]  # (R, 3) the dense mesh's unit smooth normal at the hit
+    low: Mesh  # with uvs and smooth normals
+    tangents: CornerTangents | None  # the low-poly's MikkTSpace frames, for kinds that need them
+
+
+@dataclass(frozen=True, slots=True)
+class EncodeOptions:
+    flip_green: bool = False  # DirectX tangent-space maps
+
+
+@dataclass(frozen=True, slots=True)
+class Output:
+    """One file a map writes: its name, its manifest entry and what goes into it."""
+
+    name: str  # file name in the bake folder
+    record: dict[str, Any]  # the manifest's `outputs` entry
+    pixels: NDArray[np.float32]
+    format: str  # "png16" (scale and offset into [0, 1]) or "exr" (`channels`)
+    scale: float = 1.0
+    offset: float = 0.0
+    channels: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class MapKind:
+    name: str
+    channels: int  # 3 for vectors, 1 for scalars
+    fill: tuple[float, ...]  # texels no ray covered, and a unit mean that cancels to zero
+    unit: bool  # unit vectors: texel means and padding are renormalised
+    # Add the chunk's hits to `sums` (texels of the chunk, channels), float64, in sample order.
+    accumulate: Callable[[Chunk, NDArray[np.float64]], None]
+    # The files of the padded image; `covered` marks texels some ray reached.
+    encode: Callable[[NDArray[np.float32], NDArray[np.bool_], EncodeOptions], list[Output]]
+    # The image from a bake folder and its manifest, as baked (None when the folder lacks it).
+    decode: Callable[[Path, dict[str, Any]], NDArray[np.float32] | None]
+    needs_tangents: bool = False
+    # Top-level manifest entries the kind adds (the height map's range), from the unpadded image.
+    summary: Callable[[NDArray[np.float32], NDArray[np.bool_]], dict[str, Any]] = field(
+        default=lambda image, covered: {}
+    )

@@ -1,0 +1,112 @@
+"""Tangent-space normal map: the dense normal at each hit in the low-poly's MikkTSpace frame.
+
+The frame is rebuilt per sample the way Blender's baker does (`RE_bake_normal_world_to_tangent`):
+T and N interpolated, not renormalised, B = sign * cross(N, T) with the sign of the
+interpolated corner signs, then normalize(inv([T B N]) @ n). Stored as 16-bit linear RGB,
+rgb = n * 0.5 + 0.5, +Y up (OpenGL, glTF); with `flip_green` the file is -Y (DirectX) and the
+manifest says so. (0, 0, 1) beyond the padding.
+"""
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output
+from bake.maps.unit import read_unit_png
+
+ENCODING = "rgb = n_tangent * 0.5 + 0.5, 16-bit linear"
+
+
+@numba.njit(nogil=True, cache=True)
+def _add(
+    texel: NDArray[np.int64],
+    low_face: NDArray[np.int64],
+    bary: NDArray[np.float64],
+    hit_face: NDArray[np.int64],
+    hit_normal: NDArray[np.float64],
+    low_faces: NDArray[np.int64],
+    low_normals: NDArray[np.float64],
+    corner_tangent: NDArray[np.float64],
+    corner_sign: NDArray[np.float64],
+    sums: NDArray[np.float64],
+) -> None:
+    for i in range(texel.shape[0]):
+        if hit_face[i] < 0:
+            continue
+        t = texel[i]
+        dx, dy, dz = hit_normal[i, 0], hit_normal[i, 1], hit_normal[i, 2]
+        f = low_face[i]
+        tx = ty = tz = nx = ny = nz = s = 0.0
+        for corner in range(3):
+            w = bary[i, corner]
+            vtx = low_faces[f, corner]
+            tx += w * corner_tangent[f, corner, 0]
+            ty += w * corner_tangent[f, corner, 1]
+            tz += w * corner_tangent[f, corner, 2]
+            nx += w * low_normals[vtx, 0]
+            ny += w * low_normals[vtx, 1]
+            nz += w * low_normals[vtx, 2]
+            s += w * corner_sign[f, corner]
+        sign = -1.0 if s < 0.0 else 1.0
+        # B = sign * (N x T), not renormalised, as Blender's baker builds it.
+        bx = sign * (ny * tz - nz * ty)
+        by = sign * (nz * tx - nx * tz)
+        bz = sign * (nx * ty - ny * tx)
+        # inv([T B N]) has rows (B x N, N x T, T x B) / det, det = T . (B x N).
+        r0x, r0y, r0z = by * nz - bz * ny, bz * nx - bx * nz, bx * ny - by * nx
+        r1x, r1y, r1z = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
+        r2x, r2y, r2z = ty * bz - tz * by, tz * bx - tx * bz, tx * by - ty * bx
+        det = tx * r0x + ty * r0y + tz * r0z
+        if abs(det) > 1e-300:
+            lx = (r0x * dx + r0y * dy + r0z * dz) / det
+            ly = (r1x * dx + r1y * dy + r1z * dz) / det
+            lz = (r2x * dx + r2y * dy + r2z * dz) / det
+            ll = max(math.sqrt(lx * lx + ly * ly + lz * lz), 1e-300)
+            sums[t, 0] += lx / ll
+            sums[t, 1] += ly / ll
+            sums[t, 2] += lz / ll
+        else:
+            sums[t, 2] += 1.0
+
+
+def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
+    assert chunk.tangents is not None and chunk.low.normals is not None
+    _add(
+        chunk.texel,
+        chunk.low_face,
+        chunk.barycentric,
+        chunk.hit_face,
+        chunk.hit_normal,
+        chunk.low.faces,
+        chunk.low.normals,
+        chunk.tangents.tangent,
+        chunk.tangents.sign,
+        sums,
+    )
+
+
+def _encode(image: NDArray[np.float32], covered: NDArray[np.bool_], options: EncodeOptions) -> list[Output]:
+    pixels = image * np.array([1.0, -1.0, 1.0], np.float32) if options.flip_green else image
+    record = {"map": "normal_ts", "encoding": ENCODING, "green": "-Y" if options.flip_green else "+Y"}
+    return [Output("normal_ts.png", record, pixels, "png16", scale=0.5, offset=0.5)]
+
+
+def _decode(folder: Path, manifest: dict[str, Any]) -> NDArray[np.float32] | None:
+    flipped = str(manifest["tangent_space"]["green"]).startswith("-Y")
+    return read_unit_png(folder / "normal_ts.png", flip_green=flipped)
+
+
+KIND = MapKind(
+    name="normal_ts",
+    channels=3,
+    fill=(0.0, 0.0, 1.0),
+    unit=True,
+    accumulate=_accumulate,
+    encode=_encode,
+    decode=_decode,
+    needs_tangents=True,
+)
