@@ -230,7 +230,7 @@ def _warm_up() -> None:
     import numpy as np
 
     from bake import _kernels, pipeline  # noqa: F401  (the import itself is half the point)
-    from bake._obj import read_plain_obj
+    from bake.io.obj import read_plain_obj
     from bake.maps import warm_up
 
     warm_up()  # the bake driver's kernels, every map kind's and the padding's

@@ -23,10 +23,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import BakeError
-from bake.io import atomic_path, load_mesh, write_png8_srgb, write_text
+from bake.io import atomic_path, load_mesh, staging, write_png8_srgb, write_text
 from bake.mesh import topology, with_smooth_normals
 from bake.metrics import deviation, flip_map, gpu_bytes, image_error
-from bake.pipeline import BakeSettings, _staging, run
+from bake.pipeline import BakeSettings, run
 from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief, views_around
 from bake.simplify import target_face_count
 
@@ -77,7 +77,7 @@ def compare_levels(
         "settings": {**{k: getattr(settings, k) for k in CompareSettings.__slots__}, "views": views},
         "levels": [],
     }
-    with _staging(out) as stage:
+    with staging(out) as stage:
         cameras = [frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=settings.render_px) for az, el in views]
         lights = [[light_from(*light_for_view(az, el))] for az, el in views]
         references = []

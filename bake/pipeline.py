@@ -8,8 +8,6 @@ leaves no partial output.
 
 import json
 import os
-import shutil
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -21,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from bake.errors import BakeError, MeshError, TearError
-from bake.io import load_mesh, sha256, umask, write_exr, write_obj, write_png16, write_text
+from bake.io import load_mesh, sha256, staging, write_exr, write_obj, write_png16, write_text
 from bake.manifest import MANIFEST_SCHEMA, TANGENT_CONVENTION, manifest_text, versions
 from bake.maps import (
     MAP_NAMES,
@@ -172,37 +170,6 @@ def _gutter_notes(unwrapped: Unwrapped, settings: BakeSettings) -> list[str]:
         f"{unwrapped.charts:,} charts leave room for a {unwrapped.gutter_px:.1f} px gutter at {settings.size_px} px, "
         f"not the {settings.padding_px} px asked"
     ]
-
-
-@contextmanager
-def _staging(out: Path) -> Iterator[Path]:
-    """A fresh folder beside `out`; its files replace those in `out` when the block succeeds."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise BakeError(f"{out}: exists and is not a folder")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
-    os.chmod(stage, 0o777 & ~umask())
-    try:
-        yield stage
-        if not out.exists():
-            os.rename(stage, out)
-            return
-        names = sorted(p.name for p in stage.iterdir())
-        # The manifest goes last: a reader that finds it finds the files it lists.
-        names.sort(key=lambda n: n == "manifest.json")
-        for name in names:
-            target = out / name
-            if (stage / name).is_dir() and target.is_dir():
-                # A folder cannot be replaced by rename: move the old one aside first.
-                old = Path(tempfile.mkdtemp(prefix=f".{name}.", suffix=".old", dir=out))
-                os.replace(target, old / name)
-                os.replace(stage / name, target)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.replace(stage / name, target)
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
 
 
 def run(
@@ -372,7 +339,7 @@ def _bake_and_write(
         "versions": versions(),
         "seconds": clock.seconds,
     }
-    with _staging(out) as stage:
+    with staging(out) as stage:
         with clock.stage("write"):
             manifest["outputs"] = _pad_and_write(stage, maps, low, tangents, settings)
         manifest["seconds"] = dict(clock.seconds)
@@ -434,7 +401,7 @@ def _pad_and_write(
     if maps.normal_ts is not None and tangents is not None:
         # The glTF embeds the normal map as written, so it follows the PNG; glTF's normal maps
         # are +Y, so with flip_green it embeds the map as baked instead of the DirectX file.
-        from bake.gltf import write_glb
+        from bake.io.gltf import write_glb
 
         png = stage / "normal_ts.png"
         if settings.flip_green:

@@ -14,11 +14,11 @@ from typing import Any
 import numpy as np
 
 from bake.errors import BakeError
-from bake.io import load_mesh, write_text
+from bake.io import load_mesh, staging, write_text
 from bake.manifest import manifest_text
 from bake.mesh import Mesh, with_smooth_normals
 from bake.metrics import image_error
-from bake.pipeline import BakeSettings, _staging, run
+from bake.pipeline import BakeSettings, run
 from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief, views_around
 
 __all__ = ["SearchResult", "SEARCH_RESOLUTION", "level_error", "search_faces", "run_within"]
@@ -138,7 +138,7 @@ def run_within(
     become the output and its manifest says what was asked, chosen, reached and tried.
     """
     settings.check()
-    with _staging(Path(out)) as stage:
+    with staging(Path(out)) as stage:
         work = stage / ".search"
         found = search_faces(dense_path, work, settings, max_flip=max_flip, max_deviation=max_deviation)
         chosen = work / f"candidate-{found.faces}"

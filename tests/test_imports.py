@@ -69,8 +69,8 @@ def _circles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_the_import_walk_sees_imports_inside_functions():
     graph = _graph()
-    # bake.pipeline imports bake.gltf inside a function only; the walk must count it.
-    assert "bake.gltf" in graph["bake.pipeline"]
+    # bake.pipeline imports bake.io.gltf inside a function only; the walk must count it.
+    assert "bake.io.gltf" in graph["bake.pipeline"]
     assert _circles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]
 
 

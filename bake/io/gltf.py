@@ -18,7 +18,7 @@ import struct
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.io import atomic_path
+from bake.io.files import atomic_path
 from bake.mesh import Mesh
 from bake.tangents import CornerTangents
 

@@ -1,0 +1,33 @@
+"""What bake reads and writes: meshes (by a table of readers), images, the GLB, and the bake
+folder (staged, then committed by renames).
+
+- `meshes.py`: `load_mesh` (READERS: one reader per file suffix) and `write_obj`;
+- `obj.py`: the fast reader of plain OBJ files;
+- `images.py`: 16-bit PNG, 8-bit sRGB PNG, EXR, `read_image`;
+- `gltf.py`: the low-poly as a GLB with its normal map;
+- `files.py`: atomic writes, checksums, the umask;
+- `folder.py`: the staging folder of a bake and its commit.
+"""
+
+from bake.io.files import atomic_path, sha256, umask, write_text
+from bake.io.folder import staging
+from bake.io.images import FIXED_DATETIME, read_image, to_srgb, write_exr, write_png8_srgb, write_png16
+from bake.io.meshes import MESH_SUFFIXES, READERS, load_mesh, write_obj
+
+__all__ = [
+    "MESH_SUFFIXES",
+    "READERS",
+    "FIXED_DATETIME",
+    "load_mesh",
+    "write_obj",
+    "write_png16",
+    "write_png8_srgb",
+    "write_exr",
+    "read_image",
+    "to_srgb",
+    "write_text",
+    "atomic_path",
+    "sha256",
+    "umask",
+    "staging",
+]

@@ -1,0 +1,160 @@
+"""Meshes in (by a table of readers, one per file suffix) and out (OBJ).
+
+Loading keeps vertex and face order; plain OBJ files take a fast reader (obj.py) that gives what
+trimesh gives, everything else goes through trimesh with processing off. glTF's flipped v is
+converted by trimesh on load, so every Mesh here uses the OBJ convention (v = 1 is the top
+image row). A new input format is one reader function and one row of READERS.
+"""
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bake.errors import MeshError
+from bake.io.files import one_line, write_lines
+from bake.mesh import Mesh, validate
+
+__all__ = ["READERS", "MESH_SUFFIXES", "load_mesh", "write_obj"]
+
+
+def load_mesh(path: str | os.PathLike[str]) -> Mesh:
+    """Read a triangle mesh without reordering anything, and validate it.
+
+    Raises
+    ------
+    MeshError
+        Unreadable or unsupported file, no faces, non-finite coordinates, bad indices.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MeshError(f"{path}: no such file")
+    read = READERS.get(path.suffix.lower())
+    if read is None:
+        raise MeshError(f"{path}: unsupported mesh format {path.suffix!r} (expected one of {', '.join(MESH_SUFFIXES)})")
+    return validate(read(path), str(path))
+
+
+def _read_obj(path: Path) -> Mesh:
+    """Plain OBJ files by the fast reader (obj.py), anything else it does not handle by trimesh."""
+    from bake.io.obj import read_plain_obj
+
+    try:
+        plain = read_plain_obj(path.read_bytes())
+    except OSError as exc:
+        raise MeshError(f"{path}: cannot read the file: {one_line(exc)}") from None
+    if plain is None:
+        return _read_trimesh(path)
+    positions, faces, uvs, normals = plain
+    return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals)
+
+
+def _read_trimesh(path: Path) -> Mesh:
+    """Any format trimesh reads, processing off; a scene's meshes are placed and joined."""
+    import trimesh
+
+    try:
+        loaded = trimesh.load(path, process=False)
+    except Exception as exc:  # trimesh raises many types for a broken file
+        raise MeshError(f"{path}: cannot read the file: {one_line(exc)}") from None
+    parts = _parts(loaded)
+    if not parts:
+        raise MeshError(f"{path}: the file holds no triangle mesh")
+    return _concatenate(parts)
+
+
+def _parts(loaded: object) -> list[Mesh]:
+    import trimesh
+
+    if isinstance(loaded, trimesh.Trimesh):
+        return [_from_trimesh(loaded, np.eye(4))]
+    if isinstance(loaded, trimesh.Scene):
+        parts = []
+        for node in loaded.graph.nodes_geometry:
+            transform, name = loaded.graph[node]
+            geometry = loaded.geometry[name]
+            if isinstance(geometry, trimesh.Trimesh):
+                parts.append(_from_trimesh(geometry, np.asarray(transform, dtype=np.float64)))
+        return parts
+    return []
+
+
+def _from_trimesh(tm: object, transform: NDArray[np.float64]) -> Mesh:
+    import trimesh
+
+    assert isinstance(tm, trimesh.Trimesh)
+    positions = np.array(tm.vertices, dtype=np.float64)
+    faces = np.array(tm.faces, dtype=np.int64).reshape(-1, 3)
+    # Only normals that came from the file are kept; trimesh computes others lazily.
+    normals = tm._cache.cache.get("vertex_normals")
+    normals = None if normals is None else np.array(normals, dtype=np.float64)
+    uvs = None
+    uv = getattr(tm.visual, "uv", None)
+    if uv is not None and len(uv) == len(positions):
+        uvs = np.array(uv, dtype=np.float64)
+    if not np.array_equal(transform, np.eye(4)):
+        positions = positions @ transform[:3, :3].T + transform[:3, 3]
+        if normals is not None:
+            normals = normals @ np.linalg.inv(transform[:3, :3])
+    return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals)
+
+
+def _concatenate(parts: list[Mesh]) -> Mesh:
+    if len(parts) == 1:
+        return parts[0]
+    offsets = np.cumsum([0] + [p.vertex_count for p in parts])
+    uvs = normals = None
+    if all(p.uvs is not None for p in parts):
+        uvs = np.concatenate([p.uvs for p in parts if p.uvs is not None])
+    if all(p.normals is not None for p in parts):
+        normals = np.concatenate([p.normals for p in parts if p.normals is not None])
+    return Mesh(
+        positions=np.concatenate([p.positions for p in parts]),
+        faces=np.concatenate([p.faces + o for p, o in zip(parts, offsets, strict=False)]),
+        uvs=uvs,
+        normals=normals,
+    )
+
+
+# Readers by file suffix (lower case): each returns the file's Mesh, unvalidated, or raises
+# MeshError naming the file.
+READERS: dict[str, Callable[[Path], Mesh]] = {
+    ".obj": _read_obj,
+    ".ply": _read_trimesh,
+    ".stl": _read_trimesh,
+    ".off": _read_trimesh,
+    ".glb": _read_trimesh,
+    ".gltf": _read_trimesh,
+}
+MESH_SUFFIXES = tuple(READERS)
+
+
+def write_obj(path: str | os.PathLike[str], mesh: Mesh, *, header: str = "") -> None:
+    """OBJ with v, vt (if uvs), vn (if normals) and f lines, one index per vertex.
+
+    Coordinates are written with 17 significant digits so that float64 survives the
+    round trip, and faces keep their order.
+    """
+
+    def write(f: object) -> None:
+        assert hasattr(f, "write")
+        for line in header.splitlines():
+            f.write(f"# {line}\n")
+        f.write("".join("v %.17g %.17g %.17g\n" % tuple(p) for p in mesh.positions.tolist()))
+        if mesh.uvs is not None:
+            f.write("".join("vt %.17g %.17g\n" % tuple(t) for t in mesh.uvs.tolist()))
+        if mesh.normals is not None:
+            f.write("".join("vn %.17g %.17g %.17g\n" % tuple(n) for n in mesh.normals.tolist()))
+        one = (mesh.faces + 1).tolist()
+        if mesh.uvs is not None and mesh.normals is not None:
+            f.write("".join("f {0}/{0}/{0} {1}/{1}/{1} {2}/{2}/{2}\n".format(*t) for t in one))
+        elif mesh.uvs is not None:
+            f.write("".join("f {0}/{0} {1}/{1} {2}/{2}\n".format(*t) for t in one))
+        elif mesh.normals is not None:
+            f.write("".join("f {0}//{0} {1}//{1} {2}//{2}\n".format(*t) for t in one))
+        else:
+            f.write("".join("f {0} {1} {2}\n".format(*t) for t in one))
+
+    write_lines(path, write)
