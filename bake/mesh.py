@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import MeshError, UVError
-from bake.parallel import default_threads
+from bake.parallel import default_threads, even_spans, run_spans
 
 __all__ = [
     "Mesh",
@@ -151,21 +151,19 @@ class SurfaceGrid:
     def closest(self, points: NDArray[np.float64], *, threads: int | None = None) -> Closest:
         """The nearest surface point to each of `points` (P, 3); large batches are split over
         `threads` (default: one per core)."""
-        from concurrent.futures import ThreadPoolExecutor
-
         from bake import _kernels
 
         points = np.ascontiguousarray(points, dtype=np.float64)
 
-        def part(chunk: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+        def part(a: int, b: int) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
             return _kernels.closest_points(  # type: ignore[no-any-return]
-                chunk, self.triangles, self.lo, self.cell, self.dims, self.start, self.items
+                points[a:b], self.triangles, self.lo, self.cell, self.dims, self.start, self.items
             )
 
         threads = default_threads() if threads is None else max(1, threads)
-        chunks = np.array_split(points, threads) if len(points) >= 10_000 * threads else [points]
-        with ThreadPoolExecutor(len(chunks)) as pool:
-            parts = list(pool.map(part, chunks))
+        # One span per thread, for batches large enough to be worth splitting.
+        per_thread = -(-len(points) // threads) if len(points) >= 10_000 * threads else len(points)
+        parts = run_spans(part, even_spans(len(points), per_thread), threads=threads)
         return Closest(
             face=np.concatenate([p[0] for p in parts]),
             barycentric=np.concatenate([p[1] for p in parts]),

@@ -6,7 +6,6 @@ hit from both sides. One `EmbreeScene.run` traces serially but releases the
 GIL, so `cast` splits large batches over threads.
 """
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -14,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from bake.mesh import Mesh
-from bake.parallel import default_threads
+from bake.parallel import default_threads, even_spans, run_spans
 
 __all__ = ["Hits", "Scene", "build_scene", "cast", "hit_points"]
 
@@ -85,13 +84,9 @@ def cast(
     limit = np.broadcast_to(np.asarray(max_distance, dtype=np.float64), (r,))
     dists = np.ascontiguousarray(np.minimum(limit, np.finfo(np.float32).max), dtype=np.float32)
     threads = default_threads() if threads is None else threads
-    bounds = list(range(0, r, THREAD_CHUNK)) + [r]
-    spans = list(zip(bounds[:-1], bounds[1:], strict=False))
-    if threads > 1 and len(spans) > 1:
-        with ThreadPoolExecutor(threads) as pool:
-            parts = list(pool.map(lambda s: _run(scene, o[s[0] : s[1]], d[s[0] : s[1]], dists[s[0] : s[1]]), spans))
-    else:
-        parts = [_run(scene, o[a:b], d[a:b], dists[a:b]) for a, b in spans]
+    parts = run_spans(
+        lambda a, b: _run(scene, o[a:b], d[a:b], dists[a:b]), even_spans(r, THREAD_CHUNK), threads=threads
+    )
     prim = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int32)
     tfar = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0, np.float32)
     u = np.concatenate([p[2] for p in parts]) if parts else np.zeros(0, np.float32)

@@ -14,7 +14,6 @@ kind's fill and `covered` is False there; `dilate` (padding.py) then grows every
 
 import math
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from importlib import import_module
 from typing import Any
@@ -28,7 +27,7 @@ from bake.errors import MissError
 from bake.maps.kind import Chunk, MapKind
 from bake.mesh import Mesh, diagonal, with_smooth_normals
 from bake.names import MAP_KINDS, MAP_NAMES
-from bake.parallel import default_threads
+from bake.parallel import default_threads, run_spans
 from bake.raycast import Scene
 from bake.tangents import CornerTangents, mikktspace
 from bake.texels import TexelSamples
@@ -324,8 +323,7 @@ def bake_maps(
 
     retried: list[int] = []
 
-    def work(span: tuple[int, int]) -> None:
-        a, b = span
+    def work(a: int, b: int) -> None:
         face, bary = samples.face[a:b], samples.barycentric[a:b]
         base = int(samples.texel[a])
         local = int(samples.texel[b - 1]) - base + 1
@@ -363,13 +361,15 @@ def bake_maps(
         while end < count and samples.texel[end] == samples.texel[end - 1]:
             end += 1
         bounds.append(end)
-    spans = list(zip(bounds[:-1], bounds[1:], strict=False))
-    done = 0
-    with ThreadPoolExecutor(max(1, threads)) as pool:
-        for (a, b), _ in zip(spans, pool.map(work, spans), strict=False):
-            done += b - a
-            if progress is not None:
-                progress("rays", done, count)
+    traced = 0
+
+    def report(a: int, b: int) -> None:
+        nonlocal traced
+        traced += b - a
+        if progress is not None:
+            progress("rays", traced, count)
+
+    run_spans(work, list(zip(bounds[:-1], bounds[1:], strict=False)), threads=max(1, threads), done=report)
 
     missed = count - int(hits_per_texel.sum(dtype=np.int64))
     if count and missed / count > max_miss_fraction:
