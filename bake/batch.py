@@ -229,13 +229,14 @@ def _warm_up() -> None:
     """
     import numpy as np
 
-    from bake import _kernels, pipeline  # noqa: F401  (the import itself is half the point)
+    from bake import pipeline  # noqa: F401  (the import itself is half the point)
+    from bake.io.images import png16_rows
     from bake.io.obj import read_plain_obj
     from bake.maps import warm_up
 
     warm_up()  # the bake driver's kernels, every map kind's and the padding's
     read_plain_obj(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
-    _kernels.png16_rows(np.zeros((2, 2, 3), np.float32), 1.0, 0.0)
+    png16_rows(np.zeros((2, 2, 3), np.float32), 1.0, 0.0)
 
 
 def _largest_first(jobs: list[Job]) -> list[Job]:

@@ -8,13 +8,14 @@ do not crack at seams (Blender's smooth vertex normals: each face normal
 weighted by its corner angle, Thürmer and Wüthrich 1998).
 """
 
+import math
 from dataclasses import dataclass, replace
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import MeshError, UVError
-from bake.parallel import default_threads, even_spans, run_spans
 
 __all__ = [
     "Mesh",
@@ -22,13 +23,11 @@ __all__ = [
     "validate",
     "clean",
     "weld_by_position",
+    "first_equal",
     "smooth_normals",
     "face_normals",
     "with_smooth_normals",
     "diagonal",
-    "Closest",
-    "SurfaceGrid",
-    "closest_points",
     "surface_samples",
     "Topology",
     "topology",
@@ -61,6 +60,70 @@ class Cleaning:
     degenerate_faces: int  # a repeated vertex, or zero area
     duplicate_faces: int  # same three positions as an earlier face, either winding
     unreferenced_vertices: int
+
+
+@numba.njit(nogil=True, cache=True)
+def first_equal(bits: NDArray[np.uint64]) -> NDArray[np.int64]:
+    """(N,) index of the first row equal to each row of an (N, 3) array, by open-addressing hash."""
+    n = bits.shape[0]
+    size = 1
+    while size < 2 * n:
+        size *= 2
+    mask = np.uint64(size - 1)
+    table = np.full(size, -1, np.int64)
+    first = np.zeros(n, np.int64)
+    for i in range(n):
+        a, b, c = bits[i, 0], bits[i, 1], bits[i, 2]
+        h = a * np.uint64(0x9E3779B97F4A7C15)
+        h = (h ^ (h >> np.uint64(29)) ^ b) * np.uint64(0xBF58476D1CE4E5B9)
+        h = (h ^ (h >> np.uint64(32)) ^ c) * np.uint64(0x94D049BB133111EB)
+        slot = (h ^ (h >> np.uint64(31))) & mask
+        while True:
+            j = table[slot]
+            if j < 0:
+                table[slot] = i
+                first[i] = i
+                break
+            if bits[j, 0] == a and bits[j, 1] == b and bits[j, 2] == c:
+                first[i] = j
+                break
+            slot = (slot + np.uint64(1)) & mask
+    return first
+
+
+@numba.njit(nogil=True, cache=True)
+def _angle_weighted_sums(
+    positions: NDArray[np.float64], faces: NDArray[np.int64], welded: NDArray[np.int64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per welded vertex: sum of unit face normals times corner angle, and of raw face normals."""
+    v = positions.shape[0]
+    weighted = np.zeros((v, 3), np.float64)
+    raw = np.zeros((v, 3), np.float64)
+    q = np.zeros((3, 3), np.float64)
+    for f in range(faces.shape[0]):
+        for c in range(3):
+            for k in range(3):
+                q[c, k] = positions[faces[f, c], k]
+        e1x, e1y, e1z = q[1, 0] - q[0, 0], q[1, 1] - q[0, 1], q[1, 2] - q[0, 2]
+        e2x, e2y, e2z = q[2, 0] - q[0, 0], q[2, 1] - q[0, 1], q[2, 2] - q[0, 2]
+        nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+        length = math.sqrt(nx * nx + ny * ny + nz * nz)
+        for c in range(3):
+            c1, c2 = (c + 1) % 3, (c + 2) % 3
+            ax, ay, az = q[c1, 0] - q[c, 0], q[c1, 1] - q[c, 1], q[c1, 2] - q[c, 2]
+            bx, by, bz = q[c2, 0] - q[c, 0], q[c2, 1] - q[c, 1], q[c2, 2] - q[c, 2]
+            xx, xy, xz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+            angle = math.atan2(math.sqrt(xx * xx + xy * xy + xz * xz), ax * bx + ay * by + az * bz)
+            w = welded[faces[f, c]]
+            raw[w, 0] += nx
+            raw[w, 1] += ny
+            raw[w, 2] += nz
+            if length > 0.0:
+                scale = angle / length
+                weighted[w, 0] += nx * scale
+                weighted[w, 1] += ny * scale
+                weighted[w, 2] += nz * scale
+    return weighted, raw
 
 
 def validate(mesh: Mesh, name: str) -> Mesh:
@@ -117,69 +180,6 @@ def diagonal(mesh: Mesh) -> float:
     return float(np.linalg.norm(mesh.positions.max(axis=0) - mesh.positions.min(axis=0)))
 
 
-@dataclass(frozen=True, slots=True)
-class Closest:
-    """The nearest surface point of a mesh to each of P points."""
-
-    face: NDArray[np.int64]  # (P,)
-    barycentric: NDArray[np.float64]  # (P, 3) weights of the face's three vertices
-    distance: NDArray[np.float64]  # (P,) object units
-
-
-class SurfaceGrid:
-    """A mesh's triangles binned in a uniform grid, for exact nearest-point queries.
-
-    The grid covers the mesh's bounds grown by `margin` on every side; query points outside
-    it are still answered exactly, only more slowly.
-    """
-
-    def __init__(self, mesh: Mesh, *, margin: float = 0.0) -> None:
-        from bake import _kernels
-
-        self.triangles = np.ascontiguousarray(mesh.positions[mesh.faces], dtype=np.float64)
-        corners = self.triangles.reshape(-1, 3)
-        self.lo = corners.min(axis=0) - margin
-        extent = np.maximum(corners.max(axis=0) + margin - self.lo, 1e-12)
-        # About eight cells per triangle, at most 2^21 cells (a quarter faster than two,
-        # measured on 200k points against 1.7k and 20k faces).
-        cells = min(max(8 * mesh.face_count, 1), 1 << 21)
-        cell = float((np.prod(extent) / cells) ** (1 / 3))
-        self.cell = max(cell, float(extent.max()) / 256)
-        self.dims = np.maximum(np.ceil(extent / self.cell).astype(np.int64), 1)
-        self.start, self.items = _kernels.bin_triangles(self.triangles, self.lo, self.cell, self.dims)
-
-    def closest(self, points: NDArray[np.float64], *, threads: int | None = None) -> Closest:
-        """The nearest surface point to each of `points` (P, 3); large batches are split over
-        `threads` (default: one per core)."""
-        from bake import _kernels
-
-        points = np.ascontiguousarray(points, dtype=np.float64)
-
-        def part(a: int, b: int) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
-            return _kernels.closest_points(  # type: ignore[no-any-return]
-                points[a:b], self.triangles, self.lo, self.cell, self.dims, self.start, self.items
-            )
-
-        threads = default_threads() if threads is None else max(1, threads)
-        # One span per thread, for batches large enough to be worth splitting.
-        per_thread = -(-len(points) // threads) if len(points) >= 10_000 * threads else len(points)
-        parts = run_spans(part, even_spans(len(points), per_thread), threads=threads)
-        return Closest(
-            face=np.concatenate([p[0] for p in parts]),
-            barycentric=np.concatenate([p[1] for p in parts]),
-            distance=np.concatenate([p[2] for p in parts]),
-        )
-
-
-def closest_points(points: NDArray[np.float64], mesh: Mesh, *, threads: int | None = None) -> Closest:
-    """Exact nearest point of `mesh`'s surface to each of `points` (P, 3)."""
-    points = np.asarray(points, dtype=np.float64)
-    lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
-    # Grow the grid to cover the points too: a point outside it searches ring after ring.
-    margin = float(max(np.max(lo - points.min(axis=0)), np.max(points.max(axis=0) - hi), 0.0))
-    return SurfaceGrid(mesh, margin=margin).closest(points, threads=threads)
-
-
 def surface_samples(mesh: Mesh, count: int, rng: np.random.Generator) -> NDArray[np.float64]:
     """(count, 3) points spread uniformly over the surface (area-weighted faces, uniform inside)."""
     area = np.linalg.norm(face_normals(mesh.positions, mesh.faces), axis=1)
@@ -203,8 +203,6 @@ def clean(mesh: Mesh) -> tuple[Mesh, Cleaning]:
     zero; it is a duplicate when an earlier face has the same three positions in either winding
     (fast-simplification leaves such back-to-back pairs).
     """
-    from bake._kernels import first_equal
-
     welded = weld_by_position(mesh.positions)
     wf = welded[mesh.faces]
     repeated = (wf[:, 0] == wf[:, 1]) | (wf[:, 1] == wf[:, 2]) | (wf[:, 0] == wf[:, 2])
@@ -234,8 +232,6 @@ def clean(mesh: Mesh) -> tuple[Mesh, Cleaning]:
 
 def weld_by_position(positions: NDArray[np.float64]) -> NDArray[np.int64]:
     """(V,) index of the first vertex with an equal position, for each vertex (positions finite)."""
-    from bake._kernels import first_equal
-
     if positions.shape[0] == 0:
         return np.zeros(0, np.int64)
     # Adding 0.0 turns -0.0 into 0.0, so equal coordinates have equal bits; hashing the bits
@@ -286,8 +282,6 @@ def _bodies(f: NDArray[np.int64], count: int) -> NDArray[np.int64]:
 
 def edge_uses(faces: NDArray[np.int64]) -> NDArray[np.int64]:
     """(F, 3) how many faces share each face's edges (v0 v1, v1 v2, v2 v0), by vertex index."""
-    from bake._kernels import first_equal
-
     edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
     keys = np.zeros((len(edges), 3), np.int64)
     keys[:, :2] = edges
@@ -313,10 +307,8 @@ def smooth_normals(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> 
     Vertices with the same position get the same normal. A vertex whose faces cancel
     (or have zero area) falls back to the unweighted sum of its face normals, then +z.
     """
-    from bake._kernels import angle_weighted_sums
-
     welded = weld_by_position(positions)
-    acc, fallback = angle_weighted_sums(
+    acc, fallback = _angle_weighted_sums(
         np.ascontiguousarray(positions, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64), welded
     )
     acc = acc[welded]

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.mesh import Mesh, closest_points, diagonal, surface_samples
+from bake.mesh import Mesh, diagonal, surface_samples
+from bake.nearest import closest_points
 
 __all__ = ["ImageError", "image_error", "flip_map", "deviation", "closest_distances", "gpu_bytes", "DEVIATION_SAMPLES"]
 

@@ -30,17 +30,17 @@ from bake.errors import MeshError
 from bake.mesh import (
     Cleaning,
     Mesh,
-    SurfaceGrid,
     bodies,
     clean,
-    closest_points,
     diagonal,
     edge_uses,
     face_normals,
+    first_equal,
     smooth_normals,
     surface_samples,
     welded,
 )
+from bake.nearest import SurfaceGrid, closest_points
 
 __all__ = ["Fit", "Simplified", "fit_to_surface", "simplify", "target_face_count"]
 
@@ -262,8 +262,6 @@ def _drop_fins(faces: NDArray[np.int64]) -> NDArray[np.int64]:
     and spot at 2 % and 0.5 % of their faces). Glued to the surface along an edge, a fin makes
     that edge non-manifold, and keeping one of its faces would leave a hole: both go.
     """
-    from bake._kernels import first_equal
-
     # Rotate each face to start at its lowest vertex: the same triple in the same winding
     # then reads the same, and the opposite winding reads with its last two swapped.
     turn = np.argmin(faces, axis=1)

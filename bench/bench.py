@@ -75,8 +75,8 @@ def raw_embree_rate(dense: Path, low_uv: Path) -> float:
     """Rays per second of bare EmbreeScene.run on the bake's own forward rays, on every core."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from bake import _kernels
     from bake.io import load_mesh
+    from bake.maps.baking import _surface_rays
     from bake.mesh import with_smooth_normals
     from bake.parallel import default_threads
     from bake.raycast import build_scene
@@ -88,7 +88,7 @@ def raw_embree_rate(dense: Path, low_uv: Path) -> float:
     r = len(s.face)
     point, normal = np.zeros((r, 3)), np.zeros((r, 3))
     rays = [np.zeros((r, 3), np.float32) for _ in range(4)]
-    _kernels.surface_rays(
+    _surface_rays(
         low.positions, low.normals, low.faces, s.face, s.barycentric, scene.centre, 1e-5, point, normal, *rays
     )
     dists = np.full(r, 0.05, np.float32)

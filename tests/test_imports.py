@@ -34,7 +34,7 @@ def _imports(path: Path, modules: set[str]) -> set[str]:
             found |= {alias.name for alias in node.names if alias.name in modules}
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             for alias in node.names:
-                # `from bake import _kernels` imports a module; `from bake import __version__` a name.
+                # `from bake import pipeline` imports a module; `from bake import __version__` a name.
                 child = f"{node.module}.{alias.name}"
                 found.add(child if child in modules else node.module)
     return {m for m in found if m in modules}

@@ -7,9 +7,9 @@ from fixtures import shapes
 
 
 def test_closest_distances_match_brute_force_and_deviation_of_offset_planes():
-    from bake import _kernels
-    from bake.mesh import Mesh, closest_points
+    from bake.mesh import Mesh
     from bake.metrics import closest_distances, deviation
+    from bake.nearest import _closest_on_triangle, closest_points
 
     rng = np.random.default_rng(5)
     torus = shapes.bumpy_torus(faces=600)
@@ -17,7 +17,7 @@ def test_closest_distances_match_brute_force_and_deviation_of_offset_planes():
     triangles = torus.positions[torus.faces]
 
     def distance(p, t):
-        return np.linalg.norm(p - np.asarray(_kernels._closest_on_triangle(*p, t)) @ t)
+        return np.linalg.norm(p - np.asarray(_closest_on_triangle(*p, t)) @ t)
 
     brute = [min(distance(p, t) for t in triangles) for p in points]
     assert np.allclose(closest_distances(points, torus), brute, rtol=0, atol=1e-12)

@@ -10,6 +10,7 @@ import zlib
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -64,13 +65,39 @@ def _write_png_chunk(out: BinaryIO, kind: bytes, data: bytes) -> None:
     out.write(struct.pack(">I", zlib.crc32(data, zlib.crc32(kind))))
 
 
+@numba.njit(nogil=True, cache=True)
+def png16_rows(image: NDArray[np.float32], scale: float, offset: float) -> NDArray[np.uint8]:
+    """The filtered scanlines of a 16-bit PNG of round(clip(image * scale + offset, 0, 1) * 65535).
+
+    (H, W, C) in, C-contiguous, (H, 1 + W * C * 2) bytes out: each row is filter type 1 (Sub)
+    followed by its big-endian samples minus those of the pixel to the left, byte by byte,
+    modulo 256.
+    """
+    height, width, channels = image.shape
+    flat = image.reshape(height, width * channels)
+    out = np.zeros((height, 1 + width * channels * 2), np.uint8)
+    left = np.zeros(channels, np.int64)
+    for y in range(height):
+        out[y, 0] = 1
+        left[:] = 0
+        j = 1
+        for i in range(width * channels):
+            v = min(max(flat[y, i] * scale + offset, 0.0), 1.0)
+            q = int(v * 65535.0 + 0.5)
+            c = i % channels
+            p = left[c]
+            out[y, j] = ((q >> 8) - (p >> 8)) & 255
+            out[y, j + 1] = ((q & 255) - (p & 255)) & 255
+            left[c] = q
+            j += 2
+    return out
+
+
 def write_png16(
     path: str | os.PathLike[str], pixels: NDArray[np.floating], *, scale: float = 1.0, offset: float = 0.0
 ) -> None:
     """16-bit PNG of clip(pixels * scale + offset, 0, 1); (H, W[, C]), C in 1..4; row 0 is the top row; linear."""
     from isal import isal_zlib
-
-    from bake._kernels import png16_rows
 
     image = np.ascontiguousarray(pixels, dtype=np.float32)
     if image.ndim == 2:

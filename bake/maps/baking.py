@@ -22,7 +22,6 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from bake import _kernels
 from bake.errors import MissError
 from bake.maps.kind import Chunk, MapKind
 from bake.mesh import Mesh, diagonal, with_smooth_normals
@@ -172,6 +171,89 @@ def low_poly_tangents(low: Mesh) -> CornerTangents:
     return mikktspace(low.positions[f], low.normals[f], low.uvs[f])
 
 
+@numba.njit(nogil=True, cache=True)
+def _surface_rays(
+    positions: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    face: NDArray[np.int64],
+    bary: NDArray[np.float64],
+    centre: NDArray[np.float64],
+    offset: float,
+    point: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    ahead_origin: NDArray[np.float32],
+    behind_origin: NDArray[np.float32],
+    ahead_dir: NDArray[np.float32],
+    behind_dir: NDArray[np.float32],
+) -> None:
+    """Sample points, unit interpolated normals, and both rays (float32, centred for Embree)."""
+    for i in range(face.shape[0]):
+        f = face[i]
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        w0, w1, w2 = bary[i, 0], bary[i, 1], bary[i, 2]
+        nx = w0 * normals[a, 0] + w1 * normals[b, 0] + w2 * normals[c, 0]
+        ny = w0 * normals[a, 1] + w1 * normals[b, 1] + w2 * normals[c, 1]
+        nz = w0 * normals[a, 2] + w1 * normals[b, 2] + w2 * normals[c, 2]
+        length = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if length < 1e-12:
+            # Opposite corner normals cancel: use the face normal.
+            e1 = positions[b] - positions[a]
+            e2 = positions[c] - positions[a]
+            nx = e1[1] * e2[2] - e1[2] * e2[1]
+            ny = e1[2] * e2[0] - e1[0] * e2[2]
+            nz = e1[0] * e2[1] - e1[1] * e2[0]
+            length = max(math.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
+        nx, ny, nz = nx / length, ny / length, nz / length
+        for k, nk in ((0, nx), (1, ny), (2, nz)):
+            pk = w0 * positions[a, k] + w1 * positions[b, k] + w2 * positions[c, k]
+            point[i, k] = pk
+            normal[i, k] = nk
+            ahead_origin[i, k] = pk - nk * offset - centre[k]
+            behind_origin[i, k] = pk + nk * offset - centre[k]
+            ahead_dir[i, k] = nk
+            behind_dir[i, k] = -nk
+
+
+@numba.njit(nogil=True, cache=True)
+def _nearest(
+    ahead_prim: NDArray[np.int32],
+    ahead_t: NDArray[np.float32],
+    ahead_u: NDArray[np.float32],
+    ahead_v: NDArray[np.float32],
+    behind_prim: NDArray[np.int32],
+    behind_t: NDArray[np.float32],
+    behind_u: NDArray[np.float32],
+    behind_v: NDArray[np.float32],
+    offset: float,
+    face: NDArray[np.int64],
+    signed: NDArray[np.float64],
+    uv: NDArray[np.float64],
+) -> int:
+    """The hit nearest the sample of the two rays; returns the number of samples with none."""
+    missed = 0
+    for i in range(face.shape[0]):
+        da = (ahead_t[i] - offset) if ahead_prim[i] >= 0 else np.inf
+        db = (behind_t[i] - offset) if behind_prim[i] >= 0 else np.inf
+        if ahead_prim[i] < 0 and behind_prim[i] < 0:
+            face[i] = -1
+            signed[i] = 0.0
+            uv[i, 0] = 0.0
+            uv[i, 1] = 0.0
+            missed += 1
+        elif abs(da) <= abs(db):
+            face[i] = ahead_prim[i]
+            signed[i] = da
+            uv[i, 0] = ahead_u[i]
+            uv[i, 1] = ahead_v[i]
+        else:
+            face[i] = behind_prim[i]
+            signed[i] = -db
+            uv[i, 0] = behind_u[i]
+            uv[i, 1] = behind_v[i]
+    return missed
+
+
 @dataclass(frozen=True, slots=True)
 class _Traced:
     point: NDArray[np.float64]  # (R, 3) sample on the low-poly
@@ -198,7 +280,7 @@ def _trace(
     point = np.zeros((r, 3), np.float64)
     normal = np.zeros((r, 3), np.float64)
     rays = [np.zeros((r, 3), np.float32) for _ in range(4)]
-    _kernels.surface_rays(low.positions, low.normals, low.faces, face, bary, scene.centre, offset, point, normal, *rays)
+    _surface_rays(low.positions, low.normals, low.faces, face, bary, scene.centre, offset, point, normal, *rays)
     top = float(np.finfo(np.float32).max)
     ahead = scene.embree.run(
         rays[0],
@@ -215,7 +297,7 @@ def _trace(
     hit = np.zeros(r, np.int64)
     signed = np.zeros(r, np.float64)
     uv = np.zeros((r, 2), np.float64)
-    missed = _kernels.nearest(
+    missed = _nearest(
         ahead["primID"],
         ahead["tfar"],
         ahead["u"],
@@ -412,7 +494,7 @@ def warm_up() -> None:
     r = len(samples.face)
     point, normal = np.zeros((r, 3)), np.zeros((r, 3))
     rays = [np.zeros((r, 3), np.float32) for _ in range(4)]
-    _kernels.surface_rays(
+    _surface_rays(
         mesh.positions,
         mesh.normals,
         mesh.faces,
@@ -426,7 +508,7 @@ def warm_up() -> None:
     )
     prim, t32 = np.full(r, -1, np.int32), np.zeros(r, np.float32)
     face, signed, uv = np.zeros(r, np.int64), np.zeros(r), np.zeros((r, 2))
-    _kernels.nearest(prim, t32, t32, t32, prim, t32, t32, t32, 1e-5, face, signed, uv)
+    _nearest(prim, t32, t32, t32, prim, t32, t32, t32, 1e-5, face, signed, uv)
     hit_normal = np.zeros((r, 3))
     _hit_normals(face, uv, mesh.faces, mesh.normals, hit_normal)
     chunk = Chunk(
