@@ -23,13 +23,13 @@ __version__ = "0.1.0"
 
 # The public names and the module each comes from.
 _API = {
-    "BakeSettings": "bake.pipeline",
+    "BakeSettings": "bake.settings",
     "BakeResult": "bake.pipeline",
     "run": "bake.pipeline",
     "bake_onto": "bake.pipeline",
-    "simplify_file": "bake.pipeline",
-    "unwrap_file": "bake.pipeline",
-    "render_file": "bake.pipeline",
+    "simplify_file": "bake.tools",
+    "unwrap_file": "bake.tools",
+    "render_file": "bake.tools",
     "CompareSettings": "bake.comparison",
     "compare_levels": "bake.comparison",
     "run_within": "bake.search",
@@ -73,8 +73,10 @@ if TYPE_CHECKING:
     from bake.batch import Job, discover, load_config, run_batch
     from bake.comparison import CompareSettings, compare_levels
     from bake.errors import BakeError, DependencyError, MeshError, MissError, TearError, UVError
-    from bake.pipeline import BakeResult, BakeSettings, bake_onto, render_file, run, simplify_file, unwrap_file
+    from bake.pipeline import BakeResult, bake_onto, run
     from bake.search import run_within
+    from bake.settings import BakeSettings
+    from bake.tools import render_file, simplify_file, unwrap_file
 
 
 def __getattr__(name: str) -> Any:

@@ -151,7 +151,9 @@ def _up_to_date(folder: Path, job: Job, settings_record: dict[str, Any]) -> bool
 def _bake_one(job: Job, out: str, force: bool) -> dict[str, Any]:
     """One asset, in a worker process: its record for batch.json, never an exception."""
     from bake._malloc import keep_freed_memory
-    from bake.pipeline import BakeSettings, _settings_record, bake_onto, run
+    from bake.manifest import settings_record
+    from bake.pipeline import bake_onto, run
+    from bake.settings import BakeSettings
 
     # A Dask worker's nanny sets MALLOC_TRIM_THRESHOLD_=65536: undo its cost for the bake.
     keep_freed_memory()
@@ -167,7 +169,7 @@ def _bake_one(job: Job, out: str, force: bool) -> dict[str, Any]:
         folder = safe_output(Path(out), job.name)
         settings = replace(BakeSettings(threads=1), **job.settings)
         settings.check()
-        record["settings"] = _settings_record(settings)
+        record["settings"] = settings_record(settings)
         if not force and _up_to_date(folder, job, record["settings"]):
             record.update(status="skipped", reason="inputs and settings match the existing manifest")
         else:

@@ -26,8 +26,9 @@ from bake.errors import BakeError
 from bake.io import atomic_path, load_mesh, staging, write_png8_srgb, write_text
 from bake.mesh import topology, with_smooth_normals
 from bake.metrics import deviation, flip_map, gpu_bytes, image_error
-from bake.pipeline import BakeSettings, run
+from bake.pipeline import run
 from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief, views_around
+from bake.settings import BakeSettings
 from bake.simplify import target_face_count
 
 __all__ = ["REPORT_SCHEMA", "CompareSettings", "compare_levels"]

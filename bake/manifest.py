@@ -6,12 +6,19 @@ Everything in it is deterministic for the same inputs and settings except the
 
 import json
 import platform
+from dataclasses import asdict
 from importlib import metadata
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from bake import __version__
+from bake.io import sha256
+from bake.mesh import Cleaning, Mesh, topology
 
-__all__ = ["MANIFEST_SCHEMA", "versions", "manifest_text", "TANGENT_CONVENTION"]
+if TYPE_CHECKING:
+    from bake.settings import BakeSettings
+
+__all__ = ["MANIFEST_SCHEMA", "versions", "manifest_text", "TANGENT_CONVENTION", "input_record", "settings_record"]
 
 MANIFEST_SCHEMA = 1
 
@@ -36,3 +43,25 @@ def versions() -> dict[str, str]:
 
 def manifest_text(manifest: dict[str, Any]) -> str:
     return json.dumps(manifest, indent=2, sort_keys=False, allow_nan=False) + "\n"
+
+
+def input_record(path: Path, mesh: Mesh, cleaning: Cleaning) -> dict[str, Any]:
+    return {
+        "path": str(path),
+        "sha256": sha256(path),
+        "faces": mesh.face_count + cleaning.degenerate_faces + cleaning.duplicate_faces,
+        "vertices": mesh.vertex_count + cleaning.unreferenced_vertices,
+        "dropped": asdict(cleaning),
+        "has_uvs": mesh.uvs is not None,
+        "has_normals": mesh.normals is not None,
+        "topology": asdict(topology(mesh)),
+        # Renders of the dense mesh and of the low-poly frame the same box, so cameras match.
+        "bounds": [mesh.positions.min(axis=0).tolist(), mesh.positions.max(axis=0).tolist()],
+    }
+
+
+def settings_record(settings: "BakeSettings") -> dict[str, Any]:
+    record = asdict(settings)
+    record["maps"] = list(settings.maps)
+    record.pop("threads")  # does not change the output
+    return record

@@ -18,8 +18,9 @@ from bake.io import load_mesh, staging, write_text
 from bake.manifest import manifest_text
 from bake.mesh import Mesh, with_smooth_normals
 from bake.metrics import image_error
-from bake.pipeline import BakeSettings, run
+from bake.pipeline import run
 from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief, views_around
+from bake.settings import BakeSettings
 
 __all__ = ["SearchResult", "SEARCH_RESOLUTION", "level_error", "search_faces", "run_within"]
 

@@ -21,15 +21,17 @@ casts its rays along those normals.
 """
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.errors import MeshError
+from bake.errors import MeshError, TearError
 from bake.mesh import (
     Cleaning,
     Mesh,
+    Topology,
     bodies,
     clean,
     diagonal,
@@ -38,11 +40,21 @@ from bake.mesh import (
     first_equal,
     smooth_normals,
     surface_samples,
+    topology,
     welded,
 )
 from bake.nearest import SurfaceGrid, closest_points
 
-__all__ = ["Fit", "Simplified", "fit_to_surface", "simplify", "target_face_count"]
+__all__ = [
+    "Fit",
+    "Simplified",
+    "fit_to_surface",
+    "simplify",
+    "target_face_count",
+    "tears",
+    "check_tears",
+    "target_notes",
+]
 
 # fast-simplification's `agg` (how freely it collapses): a pass at 3, finished at the library's
 # default of 7 where the first stops short of the target (at 3 it often does: the armadillo at
@@ -272,6 +284,35 @@ def _drop_fins(faces: NDArray[np.int64]) -> NDArray[np.int64]:
     # A face whose reversed copy appears among the faces is half of a fin.
     reversed_copy = first_of[len(faces) :] < len(faces)
     return faces[~reversed_copy]
+
+
+def tears(dense: Topology, low: Topology) -> bool:
+    """Whether the low-poly has more bodies or boundary edges than the dense mesh."""
+    return low.bodies > dense.bodies or low.boundary_edges > dense.boundary_edges
+
+
+def check_tears(dense_path: Path, dense: Topology, low: Mesh, *, allow: bool) -> Topology:
+    """The low-poly's topology; `TearError` where it has more bodies or boundary edges than the
+    dense mesh (welded by position), unless `allow`."""
+    shape = topology(low)
+    if tears(dense, shape) and not allow:
+        raise TearError(
+            f"{dense_path}: the simplified mesh tore: bodies {shape.bodies:,}, boundary edges "
+            f"{shape.boundary_edges:,}, where the dense mesh has bodies {dense.bodies:,}, boundary edges "
+            f"{dense.boundary_edges:,} (`allow_tears` keeps it)"
+        )
+    return shape
+
+
+def target_notes(dense_path: Path, dense: Mesh, low: Mesh, target: int, shape: Topology) -> list[str]:
+    """What a user should hear about the face count: a target the mesh does not exceed, or one
+    missed by more than 1 %."""
+    if target >= dense.face_count:
+        return [f"{dense_path} has {dense.face_count:,} faces, no more than the {target:,} asked: kept whole"]
+    if abs(low.face_count - target) <= max(1, 0.01 * target):
+        return []
+    why = f": the fewest that keep its {shape.bodies:,} separate parts" if low.face_count > target else ""
+    return [f"{low.face_count:,} faces for the {target:,} asked{why}"]
 
 
 def fit_to_surface(

@@ -137,8 +137,9 @@ def render_fidelity() -> None:
     """Mean FLIP against the dense mesh, bunny and armadillo simplified to 2 %, three views each."""
     from bake.io import load_mesh
     from bake.metrics import image_error
-    from bake.pipeline import BakeSettings, run
+    from bake.pipeline import run
     from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief
+    from bake.settings import BakeSettings
 
     print("\nrender fidelity, 2 % of the faces, 1024 px maps, 320 px renders: mean FLIP against the dense mesh")
     for name in ("stanford-bunny.obj", "armadillo.obj"):

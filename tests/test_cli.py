@@ -95,7 +95,8 @@ def test_maps_onto_an_artist_low_poly_and_flip_green(torus_obj, tmp_path):
     m = json.loads((tmp_path / "gl" / "manifest.json").read_text())
     assert m["inputs"]["low"]["has_uvs"] and m["command"] == "maps"
     # Only the file is DirectX: the maps the library returns stay +Y, and the two GLBs agree.
-    from bake.pipeline import BakeSettings, bake_onto
+    from bake.pipeline import bake_onto
+    from bake.settings import BakeSettings
 
     settings = BakeSettings(size_px=128, samples=1, padding_px=2)
     plain = bake_onto(torus_obj, tmp_path / "low_uv.obj", tmp_path / "gl2", settings)

@@ -161,7 +161,8 @@ def test_real_meshes_at_two_percent_normal_mapping_is_three_times_closer(name, t
     from conftest import shared_mesh
 
     from bake.io import load_mesh
-    from bake.pipeline import BakeSettings, run
+    from bake.pipeline import run
+    from bake.settings import BakeSettings
 
     path = shared_mesh(name)
     run(path, tmp_path / "bake", BakeSettings(ratio=0.02, size_px=1024, samples=1, max_miss_fraction=0.02))

@@ -8,8 +8,8 @@ from bake.cli.main import main
 
 
 def test_max_flip_picks_within_ten_percent_of_the_smallest_count_of_a_sweep(tmp_path, torus_obj):
-    from bake.pipeline import BakeSettings
     from bake.search import level_error
+    from bake.settings import BakeSettings
 
     dense = torus_obj
     settings = BakeSettings(size_px=256, samples=1)

@@ -19,7 +19,7 @@ from bake.errors import BakeError
 from bake.names import MAP_NAMES, TECHNIQUES
 
 if TYPE_CHECKING:
-    from bake.pipeline import BakeSettings
+    from bake.settings import BakeSettings
 
 EXIT_ARGUMENTS = 2
 EXIT_INPUT = 3
@@ -240,7 +240,7 @@ class _Reporter:
 
 
 def _settings(args: argparse.Namespace) -> "BakeSettings":
-    from bake.pipeline import BakeSettings
+    from bake.settings import BakeSettings
 
     fields = dict(
         size_px=args.size,
@@ -296,7 +296,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     # The numerical code (numba, Embree) loads only once there is work: `bake --help` and
     # argument errors answer without it.
-    from bake.pipeline import bake_onto, run, simplify_file, unwrap_file
+    from bake.pipeline import bake_onto, run
+    from bake.tools import simplify_file, unwrap_file
 
     try:
         if args.command in ("run", "maps"):
@@ -370,7 +371,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 )
             print(f"{args.out}: report.json, index.html")
         else:
-            from bake.pipeline import render_file
+            from bake.tools import render_file
 
             figures = render_file(
                 args.mesh,

@@ -12,13 +12,14 @@ folder (staged, then committed by renames).
 from bake.io.files import atomic_path, sha256, umask, write_text
 from bake.io.folder import staging
 from bake.io.images import FIXED_DATETIME, read_image, to_srgb, write_exr, write_png8_srgb, write_png16
-from bake.io.meshes import MESH_SUFFIXES, READERS, load_mesh, write_obj
+from bake.io.meshes import MESH_SUFFIXES, READERS, load_clean, load_mesh, write_obj
 
 __all__ = [
     "MESH_SUFFIXES",
     "READERS",
     "FIXED_DATETIME",
     "load_mesh",
+    "load_clean",
     "write_obj",
     "write_png16",
     "write_png8_srgb",

@@ -15,9 +15,9 @@ from numpy.typing import NDArray
 
 from bake.errors import MeshError
 from bake.io.files import one_line, write_lines
-from bake.mesh import Mesh, validate
+from bake.mesh import Cleaning, Mesh, clean, validate
 
-__all__ = ["READERS", "MESH_SUFFIXES", "load_mesh", "write_obj"]
+__all__ = ["READERS", "MESH_SUFFIXES", "load_mesh", "load_clean", "write_obj"]
 
 
 def load_mesh(path: str | os.PathLike[str]) -> Mesh:
@@ -35,6 +35,15 @@ def load_mesh(path: str | os.PathLike[str]) -> Mesh:
     if read is None:
         raise MeshError(f"{path}: unsupported mesh format {path.suffix!r} (expected one of {', '.join(MESH_SUFFIXES)})")
     return validate(read(path), str(path))
+
+
+def load_clean(path: Path) -> tuple[Mesh, Cleaning]:
+    """`load_mesh`, then degenerate and duplicate faces dropped (mesh.clean); a file with none
+    left is refused."""
+    mesh, cleaning = clean(load_mesh(path))
+    if mesh.face_count == 0:
+        raise MeshError(f"{path}: every face is degenerate or a duplicate")
+    return mesh, cleaning
 
 
 def _read_obj(path: Path) -> Mesh:

@@ -1,0 +1,61 @@
+"""BakeSettings: every choice a bake takes, checked once, named as the Python API names it.
+
+The command line builds one from its flags (bake/cli), a batch config from its keys
+(bake/batch.py); messages name the fields in backticks, and the command maps them to flags.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bake.names import MAP_NAMES
+from bake.parallel import default_threads
+from bake.simplify import target_face_count
+from bake.texels import samples_per_side
+
+__all__ = ["BakeSettings", "DEFAULT_FACES", "target_faces"]
+
+DEFAULT_FACES = 5_000
+
+
+@dataclass(frozen=True, slots=True)
+class BakeSettings:
+    faces: int | None = None  # target face count of the simplification
+    ratio: float | None = None  # or a fraction of the dense face count
+    size_px: int = 2048
+    samples: int = 4  # per texel, a square number
+    maps: tuple[str, ...] = MAP_NAMES
+    padding_px: int = 8
+    max_front: float | None = None  # None: derived from the measured deviation
+    max_back: float | None = None
+    flip_green: bool = False  # DirectX-style tangent-space maps (-Y)
+    unwrap: bool = False  # bake_onto: make a new atlas even if the low-poly has uvs
+    max_miss_fraction: float = 0.05
+    fit: bool = True  # run: fit the simplified vertices to the dense surface (bake.simplify)
+    allow_tears: bool = False  # run: keep a low-poly with more bodies or boundary edges than the dense mesh
+    threads: int = field(default_factory=default_threads)
+
+    def check(self) -> None:
+        if self.faces is not None and self.ratio is not None:
+            raise ValueError("give `faces` or `ratio`, not both")
+        if not 16 <= self.size_px <= 16384:
+            raise ValueError(f"`size_px`: expected 16 to 16384 px, found {self.size_px}")
+        samples_per_side(self.samples)
+        if not 0 <= self.padding_px <= 256:
+            raise ValueError(f"`padding_px`: expected 0 to 256 px, found {self.padding_px}")
+        unknown = [m for m in self.maps if m not in MAP_NAMES]
+        if unknown or not self.maps:
+            raise ValueError(
+                f"`maps`: expected a comma-separated subset of {','.join(MAP_NAMES)}, found {','.join(self.maps)}"
+            )
+        for name, value in (("`max_front`", self.max_front), ("`max_back`", self.max_back)):
+            if value is not None and not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}: expected a distance >= 0, found {value}")
+
+
+def target_faces(face_count: int, faces: int | None, ratio: float | None) -> int:
+    """The low-poly's target for a dense mesh of `face_count` faces: `faces`, or `ratio` of
+    them, or DEFAULT_FACES (at most all of them) when neither is given."""
+    if faces is None and ratio is None:
+        return min(DEFAULT_FACES, face_count)
+    return target_face_count(face_count, faces=faces, ratio=ratio)
