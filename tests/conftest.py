@@ -40,3 +40,15 @@ def torus_obj(tmp_path_factory, torus) -> Path:
     path = tmp_path_factory.mktemp("in") / "torus.obj"
     write_obj(path, torus)
     return path
+
+
+def split_into_sectors(mesh: Mesh, sectors: int) -> Mesh:
+    """`mesh` with each vertex copied once per sector (by the angle of face centres around z)
+    that uses it: the vertex list of an unwrapped, textured file, seams at every sector edge."""
+    centre = mesh.positions[mesh.faces].mean(axis=1)
+    sector = (np.floor((np.arctan2(centre[:, 1], centre[:, 0]) + np.pi) / (2 * np.pi) * sectors) % sectors).astype(
+        np.int64
+    )
+    keys = mesh.faces * sectors + sector[:, None]
+    unique, inverse = np.unique(keys.ravel(), return_inverse=True)
+    return Mesh(positions=mesh.positions[unique // sectors], faces=inverse.reshape(-1, 3))

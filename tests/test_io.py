@@ -1,0 +1,100 @@
+"""Reading and writing: every mesh format in file order, OBJ and image round trips, the fast OBJ reader."""
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+import trimesh
+
+from bake.io import load_mesh, read_image, write_exr, write_obj, write_png16
+from bake.mesh import (
+    Mesh,
+    smooth_normals,
+)
+from fixtures import shapes
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".ply", ".stl", ".off", ".glb"])
+def test_every_format_loads_in_file_order(tmp_path, suffix):
+    torus = shapes.bumpy_torus(faces=600)
+    path = tmp_path / f"t{suffix}"
+    trimesh.Trimesh(torus.positions, torus.faces, process=False).export(path)
+    mesh = load_mesh(path)
+    if suffix == ".stl":  # STL stores corners, not shared vertices
+        assert np.allclose(mesh.positions[mesh.faces], torus.positions[torus.faces], atol=1e-6)
+    else:
+        assert np.array_equal(mesh.faces, torus.faces)
+        assert np.allclose(mesh.positions, torus.positions, atol=1e-6)
+
+
+def test_obj_round_trip_is_exact(tmp_path):
+    sphere = shapes.uv_sphere(rings=8)
+    mesh = Mesh(sphere.positions, sphere.faces, sphere.uvs, smooth_normals(sphere.positions, sphere.faces))
+    write_obj(tmp_path / "s.obj", mesh)
+    back = load_mesh(tmp_path / "s.obj")
+    assert np.array_equal(back.positions, mesh.positions) and np.array_equal(back.uvs, mesh.uvs)
+    assert np.allclose(back.normals, mesh.normals, atol=1e-15)
+
+
+@pytest.mark.parametrize("channels", [1, 3])
+def test_png16_holds_every_rounded_value_across_strips(tmp_path, channels):
+    # 700 rows span several compressed strips; values outside [0, 1] are clipped.
+    rng = np.random.default_rng(channels)
+    img = rng.uniform(-0.2, 1.2, (700, 301, channels)).astype(np.float32)
+    write_png16(tmp_path / "a.png", img, scale=0.5, offset=0.25)
+    expected = np.floor(np.clip(img.astype(np.float64) * 0.5 + 0.25, 0.0, 1.0) * 65535.0 + 0.5)
+    source = oiio.ImageInput.open(str(tmp_path / "a.png"))
+    spec = source.spec()
+    stored = source.read_image(oiio.UINT16)
+    source.close()
+    assert (spec.width, spec.height, spec.nchannels, spec.format) == (301, 700, channels, oiio.UINT16)
+    assert np.array_equal(stored.reshape(700, 301, channels), expected)
+    data = (tmp_path / "a.png").read_bytes()
+    write_png16(tmp_path / "a.png", img, scale=0.5, offset=0.25)
+    assert (tmp_path / "a.png").read_bytes() == data
+
+
+def test_images_round_trip_with_row_zero_on_top(tmp_path):
+    img = np.zeros((4, 6, 3), np.float32)
+    img[0, :, 0] = 1.0  # top row red
+    write_png16(tmp_path / "a.png", img)
+    back = read_image(tmp_path / "a.png")
+    assert back.shape == (4, 6, 3) and np.array_equal(back, img)
+    h = np.arange(24, dtype=np.float32).reshape(4, 6) / 7
+    write_exr(tmp_path / "h.exr", h, channels=("Y",))
+    data = (tmp_path / "h.exr").read_bytes()
+    write_exr(tmp_path / "h.exr", h, channels=("Y",))
+    assert (tmp_path / "h.exr").read_bytes() == data  # no time stamp
+    assert np.array_equal(read_image(tmp_path / "h.exr")[..., 0], h)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n",
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nvt 1 1\nf 1/1 2/2 3/3\nf -3/-3 -1/-1 -2/-2\n",
+        "# c\no a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nvn 0 0 1\ns 1\nf 1//1 2//1 3//1\ng b\nf 2//1 4//1 3//1\n",
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nvn 0 0 1\n"
+        "f 1/1/1 2/2/1 3/3/1\nf 2/2/1 4/1/1 3/3/1\n",
+        # Vertex colours and a quad: the fast reader hands the file to trimesh.
+        "v 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv 0 1 0 0 0 1\nv 1 1 0 1 1 1\nf 1 2 4 3\n",
+    ],
+)
+def test_the_fast_obj_reader_gives_what_trimesh_gives(tmp_path, text):
+    path = tmp_path / "m.obj"
+    path.write_text(text)
+    ours = load_mesh(path)
+    theirs = trimesh.load(path, process=False)
+    # Same corners in the same order; split vertices may be numbered differently.
+    assert np.array_equal(ours.positions[ours.faces], theirs.vertices[theirs.faces])
+    if ours.uvs is not None:
+        assert np.array_equal(ours.uvs[ours.faces], theirs.visual.uv[theirs.faces])
+
+
+def test_the_fast_obj_reader_takes_indented_lines_crlf_and_comments(tmp_path):
+    # trimesh loses the indented vertex here; the reader keeps every line.
+    path = tmp_path / "m.obj"
+    path.write_bytes(b"  v 0 0 0\n\tv 1 0 0\nv 0 1 0 \r\nv 1 1 0 # corner\n\n   f 1 2 3\r\nf 2 4 3")
+    mesh = load_mesh(path)
+    assert mesh.positions.tolist() == [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]]
+    assert mesh.faces.tolist() == [[0, 1, 2], [1, 3, 2]]

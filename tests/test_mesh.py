@@ -1,0 +1,70 @@
+"""The Mesh: validation, cleaning, smooth normals and topology, on tiny hand-built meshes."""
+
+import numpy as np
+import pytest
+from conftest import angle_deg, split_into_sectors
+
+from bake.errors import MeshError
+from bake.mesh import (
+    Mesh,
+    Topology,
+    clean,
+    smooth_normals,
+    topology,
+    validate,
+)
+from fixtures import shapes
+
+TRI = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+
+
+@pytest.mark.parametrize(
+    ("positions", "faces", "message"),
+    [
+        (TRI, np.zeros((0, 3), np.int64), "no faces"),
+        (TRI, np.array([[0, 1]]), "triangles"),
+        (np.where(np.arange(9).reshape(3, 3) == 4, np.inf, TRI), np.array([[0, 1, 2]]), "non-finite"),
+        (TRI, np.array([[0, 1, 3]]), "face 0 uses vertex 3, but the mesh has 3 vertices"),
+    ],
+)
+def test_validate_names_the_problem(positions, faces, message):
+    with pytest.raises(MeshError, match=message):
+        validate(Mesh(positions, faces), "m.obj")
+
+
+def test_clean_drops_degenerate_and_back_to_back_faces_and_keeps_order():
+    p = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [2, 0, 0]])
+    f = np.array([[0, 1, 2], [1, 3, 2], [2, 1, 0], [0, 1, 4], [1, 1, 3]])
+    out, info = clean(Mesh(p, f))
+    assert info.degenerate_faces == 2 and info.duplicate_faces == 1 and info.unreferenced_vertices == 1
+    assert out.faces.tolist() == [[0, 1, 2], [1, 3, 2]]
+
+
+def test_smooth_normals_do_not_crack_at_uv_seams():
+    sphere = shapes.uv_sphere(rings=24)  # split along the u = 0 seam
+    n = smooth_normals(sphere.positions, sphere.faces)
+    seam = np.isclose(sphere.positions[:, 1], 0.0) & (sphere.positions[:, 0] > 0)
+    left, right = seam & (sphere.uvs[:, 0] == 0.0), seam & (sphere.uvs[:, 0] == 1.0)
+    assert left.sum() == right.sum() > 10
+    assert np.array_equal(n[left], n[right])  # the two sides of the seam: identical normals
+    # A unit sphere's normal is its point; one diagonal per quad tilts it by up to half a ring (3.75 deg).
+    assert angle_deg(n, sphere.positions).max() < 3.76
+
+
+def test_topology_welds_by_position_and_counts_boundaries():
+    square = shapes.plane(cells=2)  # 8 triangles, a boundary of 8 edges
+    assert topology(square) == Topology(bodies=1, boundary_edges=8, nonmanifold_edges=0)
+    centred = Mesh(positions=square.positions - (0.5, 0.5, 0.0), faces=square.faces)
+    split = split_into_sectors(centred, 4)  # vertices split, surface the same
+    assert split.vertex_count > square.vertex_count and topology(split) == topology(square)
+    apart = Mesh(
+        positions=np.concatenate([square.positions, square.positions + (2.0, 0.0, 0.0)]),
+        faces=np.concatenate([square.faces, square.faces + square.vertex_count]),
+    )
+    assert topology(apart).bodies == 2 and topology(apart).boundary_edges == 16
+    fin = Mesh(positions=square.positions, faces=np.concatenate([square.faces, square.faces[:1, ::-1]]))
+    # The reversed copy of a corner face: its two inner edges now have three faces, its outer
+    # edge two.
+    assert topology(fin) == Topology(bodies=1, boundary_edges=7, nonmanifold_edges=2)
+    sphere = shapes.uv_sphere(rings=8)
+    assert topology(sphere) == Topology(bodies=1, boundary_edges=0, nonmanifold_edges=0)

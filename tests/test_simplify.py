@@ -1,0 +1,115 @@
+"""Simplification and the fit: targets, seams, separate parts, fins, deviation."""
+
+import numpy as np
+import pytest
+from conftest import split_into_sectors
+
+from bake.errors import MeshError
+from bake.mesh import (
+    Mesh,
+    clean,
+    face_normals,
+    surface_samples,
+    topology,
+    weld_by_position,
+)
+from bake.simplify import _budgets, _drop_fins, fit_to_surface, simplify, target_face_count
+from fixtures import shapes
+
+
+def test_simplify_reaches_the_target_and_leaves_no_duplicates(torus):
+    dense = torus
+    low = simplify(dense, target_faces=1000).mesh
+    assert 900 <= low.face_count <= 1000
+    _, info = clean(low)
+    assert info.degenerate_faces == info.duplicate_faces == 0
+    assert target_face_count(20_000, ratio=0.05) == 1000
+    with pytest.raises(ValueError, match="`ratio`") as refused:
+        target_face_count(100, ratio=2.0)
+    # A bad argument is the caller's error, not a bad mesh.
+    assert not isinstance(refused.value, MeshError)
+
+
+def _radial_offsets(mesh: Mesh) -> np.ndarray:
+    """Distance from the unit sphere of points spread over `mesh`, signed outward."""
+    return np.linalg.norm(surface_samples(mesh, 50_000, np.random.default_rng(1)), axis=1) - 1.0
+
+
+def test_fit_moves_an_inscribed_sphere_onto_the_sphere_and_keeps_it_closed():
+    # A coarse uv sphere has its vertices on the unit sphere and its faces inside it; the
+    # least-squares fit to a fine one pushes it out until the surface straddles the sphere.
+    dense, coarse = shapes.uv_sphere(rings=96), shapes.uv_sphere(rings=8)
+    fitted, fit = fit_to_surface(coarse, dense)
+    before, after = _radial_offsets(coarse), _radial_offsets(fitted)
+    assert before.mean() < -0.02 and abs(after.mean()) < 0.05 * abs(before.mean())
+    assert np.sqrt((after**2).mean()) < 0.4 * np.sqrt((before**2).mean())
+    assert fit.rms_after < 0.4 * fit.rms_before and fit.damped_vertices == 0
+    # Same faces; the seam's split vertices still share their positions; no face turned over.
+    assert np.array_equal(fitted.faces, coarse.faces) and np.array_equal(fitted.uvs, coarse.uvs)
+    assert np.array_equal(weld_by_position(fitted.positions), weld_by_position(coarse.positions))
+    turned = (face_normals(fitted.positions, fitted.faces) * face_normals(coarse.positions, coarse.faces)).sum(axis=1)
+    assert turned.min() > 0
+    again, _ = fit_to_surface(coarse, dense, threads=1)  # the default splits the queries over 2+
+    assert np.array_equal(again.positions, fitted.positions)
+
+
+def test_simplify_fits_by_default_and_lowers_the_deviation(torus):
+    from bake.metrics import deviation
+
+    dense = torus
+    raw = simplify(dense, target_faces=1000, fit=False)
+    fitted = simplify(dense, target_faces=1000)
+    assert raw.fit is None and fitted.fit is not None
+    assert np.array_equal(raw.mesh.faces, fitted.mesh.faces)
+    d_raw, d_fit = deviation(dense, raw.mesh), deviation(dense, fitted.mesh)
+    assert d_fit["rms"] < 0.9 * d_raw["rms"], (d_raw["rms"], d_fit["rms"])
+    assert fitted.fit.rms_after < fitted.fit.rms_before
+
+
+def test_simplify_keeps_a_mesh_split_at_seams_whole(torus):
+    # Split at 12 seams the vertex list falls apart, but the surface is one closed body: the
+    # simplifier must see the surface (unwelded, the collapse opened every seam into a crack).
+    dense = split_into_sectors(torus, 12)
+    shape = topology(dense)
+    assert (shape.bodies, shape.boundary_edges, shape.nonmanifold_edges) == (1, 0, 0)
+    assert dense.vertex_count > len(np.unique(weld_by_position(dense.positions)))  # split indeed
+    for target in (2_000, 400, 100):
+        low = simplify(dense, target_faces=target, fit=False).mesh
+        after = topology(low)
+        assert (after.bodies, after.boundary_edges, after.nonmanifold_edges) == (1, 0, 0), (target, after)
+        # Within 1 % of the target, or a face (a closed mesh has an even face count).
+        assert abs(low.face_count - target) <= max(1, 0.01 * target), (target, low.face_count)
+
+
+def test_simplify_keeps_every_separate_part():
+    # Thirty spheres of three sizes: one budget shared in proportion to faces, none dropped.
+    spheres = [shapes.uv_sphere(rings=r) for r in (6, 12, 24) for _ in range(10)]
+    offsets = np.cumsum([0] + [s.vertex_count for s in spheres])
+    dense = Mesh(
+        positions=np.concatenate([s.positions + (3.0 * i, 0.0, 0.0) for i, s in enumerate(spheres)]),
+        faces=np.concatenate([s.faces + o for s, o in zip(spheres, offsets, strict=False)]),
+    )
+    assert topology(dense).bodies == 30
+    for target in (3_000, 400, 120):
+        low = simplify(dense, target_faces=target, fit=False).mesh
+        shape = topology(low)
+        assert (shape.bodies, shape.boundary_edges, shape.nonmanifold_edges) == (30, 0, 0), (target, shape)
+        assert abs(low.face_count - target) <= max(1, 0.01 * target), (target, low.face_count)
+    # Below four faces a sphere the target cannot be met without dropping parts: each keeps four.
+    low = simplify(dense, target_faces=60, fit=False).mesh
+    assert topology(low).bodies == 30 and low.face_count == 120
+
+
+def test_budgets_add_up_within_floors_and_counts():
+    counts = np.array([1000, 100, 10, 3])
+    budget = _budgets(counts, np.full(4, 4), 200)
+    assert budget.sum() == 200 and (budget <= counts).all() and (budget >= np.minimum(counts, 4)).all()
+    assert budget[0] > budget[1] > budget[2]
+    assert np.array_equal(_budgets(counts, np.full(4, 4), 5), [4, 4, 4, 3])  # floors exceed the target
+    assert np.array_equal(_budgets(counts, np.full(4, 4), 5_000), counts)
+
+
+def test_fins_go_both_faces_and_duplicates_in_one_winding_stay():
+    faces = np.array([[0, 1, 2], [2, 1, 0], [1, 2, 3], [3, 1, 2], [4, 5, 6]])
+    # (0 1 2) and (2 1 0) are back to back; (1 2 3) and (3 1 2) are one face twice.
+    assert _drop_fins(faces).tolist() == [[1, 2, 3], [3, 1, 2], [4, 5, 6]]
