@@ -25,7 +25,7 @@ from typing import Any
 from bake.errors import BakeError
 from bake.io import MESH_SUFFIXES, sha256, write_text
 
-__all__ = ["Job", "BATCH_SCHEMA", "discover", "load_config", "run_batch", "safe_output"]
+__all__ = ["Job", "BATCH_SCHEMA", "discover", "load_config", "config_out", "run_batch", "safe_output"]
 
 BATCH_SCHEMA = 1
 _PAIR = re.compile(r"^(?P<name>.+)_(?P<role>high|low)$", re.IGNORECASE)
@@ -119,6 +119,16 @@ def load_config(path: str | os.PathLike[str]) -> list[Job]:
             )
         )
     return sorted(jobs, key=lambda j: j.name)
+
+
+def config_out(path: str | os.PathLike[str]) -> Path | None:
+    """The output folder a TOML config names (`out`, relative to the config's folder), or None."""
+    path = Path(path)
+    try:
+        out = tomllib.loads(path.read_text(encoding="utf-8")).get("out")
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return None
+    return None if out is None else path.parent / str(out)
 
 
 def safe_output(out: Path, name: str) -> Path:

@@ -396,21 +396,16 @@ def _batch(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     import json
     from pathlib import Path
 
-    from bake.batch import discover, load_config, run_batch
+    from bake.batch import config_out, discover, load_config, run_batch
 
     if len(args.inputs) == 1 and args.inputs[0].endswith(".toml"):
         config = Path(args.inputs[0])
         jobs = load_config(config)
         if args.out is None:
-            import tomllib
-
-            try:
-                out = tomllib.loads(config.read_text(encoding="utf-8")).get("out")
-            except (OSError, tomllib.TOMLDecodeError):
-                out = None
+            out = config_out(config)
             if out is None:
                 parser.error("batch: give --out or an `out` in the config")
-            args.out = str(config.parent / out)
+            args.out = str(out)
     else:
         if args.out is None:
             parser.error("batch: --out is required with meshes or globs")
