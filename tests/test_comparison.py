@@ -53,6 +53,58 @@ def test_report_figures_match_a_separate_computation(report):
     assert np.isfinite(coarse["images"]["vertex"]["psnr_db"])
 
 
+def _distance_to_triangles(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(P,) exact distance from each point to the nearest of `triangles` (T, 3, 3), by brute force:
+    the nearest point of each triangle's plane where it falls inside, else of its three edges.
+    Written here, apart from bake.nearest's grid and kernel, to check the report against."""
+    best = np.full(len(points), np.inf)
+    a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
+    n = np.cross(b - a, c - a)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    for start in range(0, len(points), 64):
+        p = points[start : start + 64, None, :]  # (p, 1, 3) against (T, 3)
+        height = ((p - a) * n).sum(axis=2)
+        foot = p - height[..., None] * n
+        inside = np.ones(height.shape, bool)
+        for u, v in ((a, b), (b, c), (c, a)):
+            inside &= (np.cross(v - u, foot - u) * n).sum(axis=2) >= 0
+        d = np.where(inside, np.abs(height), np.inf)
+        for u, v in ((a, b), (b, c), (c, a)):
+            e = v - u
+            t = np.clip(((p - u) * e).sum(axis=2) / (e * e).sum(axis=1), 0.0, 1.0)
+            d = np.minimum(d, np.linalg.norm(p - (u + t[..., None] * e), axis=2))
+        best[start : start + 64] = d.min(axis=1)
+    return best
+
+
+def test_report_deviation_matches_a_brute_force_estimate(report):
+    # Points on each surface, drawn independently of the report's samples, their exact distance
+    # to the other surface by brute force: the report's RMS must agree within sampling error,
+    # and its Hausdorff (a maximum over 100,000 samples a side) cannot be far below theirs.
+    dense_path, out, data = report
+    dense = load_mesh(dense_path)
+    level = data["levels"][1]
+    low = load_mesh(out / level["folder"] / "low.obj")
+    rng = np.random.default_rng(11)
+
+    def samples(mesh, count):
+        tri = mesh.positions[mesh.faces]
+        area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        pick = rng.choice(len(tri), count, p=area / area.sum())
+        r1, r2 = np.sqrt(rng.random(count)), rng.random(count)
+        w = np.stack([1 - r1, r1 * (1 - r2), r1 * r2], axis=1)
+        return (tri[pick] * w[:, :, None]).sum(axis=1)
+
+    to_low = _distance_to_triangles(samples(dense, 1500), low.positions[low.faces])
+    to_dense = _distance_to_triangles(samples(low, 1500), dense.positions[dense.faces])
+    both = np.concatenate([to_low, to_dense])
+    rms, largest = float(np.sqrt((both**2).mean())), float(both.max())
+    reported = level["deviation"]
+    print(f"RMS {reported['rms']:.5g} reported, {rms:.5g} brute force; max {reported['hausdorff']:.5g}, {largest:.5g}")
+    assert reported["rms"] == pytest.approx(rms, rel=0.1)
+    assert largest <= reported["hausdorff"] * 1.02
+
+
 def _normal_map_over_vertex(level: dict) -> float:
     return level["images"]["normal_ts"]["flip_mean"] / level["images"]["vertex"]["flip_mean"]
 
