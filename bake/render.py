@@ -43,7 +43,7 @@ from bake.maps import kind_of
 from bake.mesh import Mesh, diagonal, with_smooth_normals
 from bake.names import MAP_KINDS, MAP_NAMES, TECHNIQUES
 from bake.raycast import Scene, build_scene, cast
-from bake.tangents import CornerTangents, mikktspace
+from bake.tangents import CornerTangents, mikktspace, pixel_frames
 
 __all__ = [
     "TECHNIQUES",
@@ -338,10 +338,8 @@ def _texture_frame(low: Mesh, tangents: CornerTangents, surface: _Surface) -> _F
     f = surface.face
     corners = low.faces[f]
     uv = (low.uvs[corners] * w).sum(axis=1)
-    t = (tangents.tangent[f] * w).sum(axis=1)
-    sign = np.where((tangents.sign[f] * surface.weights).sum(axis=1) < 0, -1.0, 1.0)
     n = surface.normal
-    b = sign[:, None] * np.cross(n, t)
+    t, b = pixel_frames(tangents, f, surface.weights, n)
     # dP/du, dP/dv from [e1 e2] = [Pu Pv] [duv1 duv2].
     p = low.positions[corners]
     q = low.uvs[corners]

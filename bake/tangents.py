@@ -51,12 +51,13 @@ Sources
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from bake.errors import MeshError, UVError
 
-__all__ = ["CornerTangents", "mikktspace"]
+__all__ = ["CornerTangents", "mikktspace", "frame_at", "pixel_frames"]
 
 # Blender's "not zero" test is |x| > FLT_MIN, the smallest normal float32.
 _FLT_MIN = np.float32(np.finfo(np.float32).tiny)
@@ -429,3 +430,63 @@ def _components(count: int, a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArr
     links = coo_matrix((np.ones(len(a)), (a, b)), shape=(count, count))
     _, label = connected_components(links, directed=False)
     return np.asarray(label, dtype=np.int64)
+
+
+@numba.njit(nogil=True, cache=True)
+def frame_at(
+    corner_tangent: NDArray[np.float64],
+    corner_sign: NDArray[np.float64],
+    f: int,
+    bary: NDArray[np.float64],
+    nx: float,
+    ny: float,
+    nz: float,
+) -> tuple[float, float, float, float, float, float]:
+    """The tangent T and bitangent B at a point of face `f` with corner weights `bary` and
+    normal N, the way Blender's baker builds them per pixel: T the interpolated corner tangent,
+    not renormalised; B = sign * (N x T), the sign of the interpolated corner signs. The one
+    definition the tangent-space bake and the renderer share."""
+    tx = ty = tz = s = 0.0
+    for corner in range(3):
+        w = bary[corner]
+        tx += w * corner_tangent[f, corner, 0]
+        ty += w * corner_tangent[f, corner, 1]
+        tz += w * corner_tangent[f, corner, 2]
+        s += w * corner_sign[f, corner]
+    sign = -1.0 if s < 0.0 else 1.0
+    return tx, ty, tz, sign * (ny * tz - nz * ty), sign * (nz * tx - nx * tz), sign * (nx * ty - ny * tx)
+
+
+@numba.njit(nogil=True, cache=True)
+def _frames(
+    corner_tangent: NDArray[np.float64],
+    corner_sign: NDArray[np.float64],
+    face: NDArray[np.int64],
+    bary: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    tangent: NDArray[np.float64],
+    bitangent: NDArray[np.float64],
+) -> None:
+    for i in range(face.shape[0]):
+        frame = frame_at(corner_tangent, corner_sign, face[i], bary[i], normal[i, 0], normal[i, 1], normal[i, 2])
+        for k in range(3):
+            tangent[i, k] = frame[k]
+            bitangent[i, k] = frame[3 + k]
+
+
+def pixel_frames(
+    tangents: CornerTangents, face: NDArray[np.int64], bary: NDArray[np.float64], normal: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(P, 3) tangents and bitangents (`frame_at`) at P points: faces, (P, 3) corner weights,
+    (P, 3) normals."""
+    tangent, bitangent = np.zeros((len(face), 3)), np.zeros((len(face), 3))
+    _frames(
+        np.ascontiguousarray(tangents.tangent, dtype=np.float64),
+        np.ascontiguousarray(tangents.sign, dtype=np.float64),
+        np.ascontiguousarray(face, dtype=np.int64),
+        np.ascontiguousarray(bary, dtype=np.float64),
+        np.ascontiguousarray(normal, dtype=np.float64),
+        tangent,
+        bitangent,
+    )
+    return tangent, bitangent

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output
 from bake.maps.unit import read_unit_png
+from bake.tangents import frame_at
 
 ENCODING = "rgb = n_tangent * 0.5 + 0.5, 16-bit linear"
 
@@ -40,22 +41,14 @@ def _add(
         t = texel[i]
         dx, dy, dz = hit_normal[i, 0], hit_normal[i, 1], hit_normal[i, 2]
         f = low_face[i]
-        tx = ty = tz = nx = ny = nz = s = 0.0
+        nx = ny = nz = 0.0
         for corner in range(3):
             w = bary[i, corner]
             vtx = low_faces[f, corner]
-            tx += w * corner_tangent[f, corner, 0]
-            ty += w * corner_tangent[f, corner, 1]
-            tz += w * corner_tangent[f, corner, 2]
             nx += w * low_normals[vtx, 0]
             ny += w * low_normals[vtx, 1]
             nz += w * low_normals[vtx, 2]
-            s += w * corner_sign[f, corner]
-        sign = -1.0 if s < 0.0 else 1.0
-        # B = sign * (N x T), not renormalised, as Blender's baker builds it.
-        bx = sign * (ny * tz - nz * ty)
-        by = sign * (nz * tx - nx * tz)
-        bz = sign * (nx * ty - ny * tx)
+        tx, ty, tz, bx, by, bz = frame_at(corner_tangent, corner_sign, f, bary[i], nx, ny, nz)
         # inv([T B N]) has rows (B x N, N x T, T x B) / det, det = T . (B x N).
         r0x, r0y, r0z = by * nz - bz * ny, bz * nx - bx * nz, bx * ny - by * nx
         r1x, r1y, r1z = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
