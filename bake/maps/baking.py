@@ -97,28 +97,15 @@ def kind_of(name: str) -> MapKind:
 
 
 @numba.njit(nogil=True, cache=True)
-def _hit_normals(
-    hit_face: NDArray[np.int64],
-    uv: NDArray[np.float64],
-    dense_faces: NDArray[np.int64],
-    dense_normals: NDArray[np.float64],
-    out: NDArray[np.float64],
+def _count_hits(
+    texel: NDArray[np.int64], hit_face: NDArray[np.int64], count: NDArray[np.int64], out: NDArray[np.int32]
 ) -> None:
-    """(R, 3) the dense mesh's unit interpolated smooth normal at each hit (zeros for a miss)."""
-    for i in range(hit_face.shape[0]):
-        g = hit_face[i]
-        if g < 0:
-            continue
-        u, v = uv[i, 0], uv[i, 1]
-        a, b, c = dense_faces[g, 0], dense_faces[g, 1], dense_faces[g, 2]
-        w0 = 1.0 - u - v
-        dx = w0 * dense_normals[a, 0] + u * dense_normals[b, 0] + v * dense_normals[c, 0]
-        dy = w0 * dense_normals[a, 1] + u * dense_normals[b, 1] + v * dense_normals[c, 1]
-        dz = w0 * dense_normals[a, 2] + u * dense_normals[b, 2] + v * dense_normals[c, 2]
-        length = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-300)
-        out[i, 0] = dx / length
-        out[i, 1] = dy / length
-        out[i, 2] = dz / length
+    """Hits per texel of a chunk, into `count` and the full image's slice `out` (GIL released)."""
+    for i in range(texel.shape[0]):
+        if hit_face[i] >= 0:
+            count[texel[i]] += 1
+    for t in range(count.shape[0]):
+        out[t] = count[t]
 
 
 @numba.njit(nogil=True, cache=True)
@@ -387,7 +374,6 @@ def bake_maps(
     low = with_smooth_normals(low)
     dense = with_smooth_normals(scene.mesh)
     assert dense.normals is not None and low.normals is not None
-    dense_normals = dense.normals
     if any(k.needs_tangents for k in kinds) and tangents is None:
         tangents = low_poly_tangents(low)
     threads = default_threads() if threads is None else threads
@@ -411,8 +397,6 @@ def bake_maps(
         local = int(samples.texel[b - 1]) - base + 1
         traced = _trace(scene, low, face, bary, max_front, max_back, offset, retry_distance)
         retried.append(traced.retried)
-        hit_normal = np.zeros((b - a, 3))
-        _hit_normals(traced.face, traced.uv, dense.faces, dense_normals, hit_normal)
         chunk = Chunk(
             texel=samples.texel[a:b] - base,
             low_face=face,
@@ -421,12 +405,13 @@ def bake_maps(
             normal=traced.normal,
             hit_face=traced.face,
             signed=traced.signed,
-            hit_normal=hit_normal,
+            hit_uv=traced.uv,
+            dense=dense,
             low=low,
             tangents=tangents,
         )
-        hits = np.bincount(chunk.texel[traced.face >= 0], minlength=local)
-        hits_per_texel[base : base + local] = hits
+        hits = np.zeros(local, np.int64)
+        _count_hits(chunk.texel, traced.face, hits, hits_per_texel[base : base + local])
         for kind in kinds:
             sums = np.zeros((local, kind.channels))
             kind.accumulate(chunk, sums)
@@ -461,8 +446,12 @@ def bake_maps(
             "with the dense mesh? see `max_front`/`max_back`)"
         )
     covered = hits_per_texel > 0
+    uncovered = ~covered
     for kind in kinds:
-        images[kind.name][~covered] = kind.fill
+        # Images start at zero: only the fill's other channels need writing (+Z of normal_ts).
+        for channel, value in enumerate(kind.fill):
+            if value != 0.0:
+                images[kind.name][uncovered, channel] = value
     in_atlas = np.zeros(texels, dtype=bool)
     in_atlas[samples.texel] = True
 
@@ -509,8 +498,6 @@ def warm_up() -> None:
     prim, t32 = np.full(r, -1, np.int32), np.zeros(r, np.float32)
     face, signed, uv = np.zeros(r, np.int64), np.zeros(r), np.zeros((r, 2))
     _nearest(prim, t32, t32, t32, prim, t32, t32, t32, 1e-5, face, signed, uv)
-    hit_normal = np.zeros((r, 3))
-    _hit_normals(face, uv, mesh.faces, mesh.normals, hit_normal)
     chunk = Chunk(
         samples.texel,
         samples.face,
@@ -519,11 +506,13 @@ def warm_up() -> None:
         normal,
         face,
         signed,
-        hit_normal,
+        uv,
+        mesh,
         mesh,
         low_poly_tangents(mesh),
     )
     hits = np.zeros(64, np.int64)
+    _count_hits(samples.texel, face, hits, np.zeros(64, np.int32))
     for name in MAP_NAMES:
         kind = kind_of(name)
         sums = np.zeros((64, kind.channels))

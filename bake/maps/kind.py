@@ -7,18 +7,20 @@ mean (renormalised for unit vectors), fills texels no ray covered with `fill`, a
 image outward; the kind says how the image is written (`encode`) and read back (`decode`).
 """
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from bake.mesh import Mesh
 from bake.tangents import CornerTangents
 
-__all__ = ["Chunk", "Output", "MapKind", "EncodeOptions"]
+__all__ = ["Chunk", "Output", "MapKind", "EncodeOptions", "dense_normal_at"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,9 +34,26 @@ class Chunk:
     normal: NDArray[np.float64]  # (R, 3) its unit interpolated low-poly normal
     hit_face: NDArray[np.int64]  # (R,) dense face hit, -1 for none
     signed: NDArray[np.float64]  # (R,) distance along `normal` to the hit, positive outward
-    hit_normal: NDArray[np.float64]  # (R, 3) the dense mesh's unit smooth normal at the hit
+    hit_uv: NDArray[np.float64]  # (R, 2) barycentrics of the hit's 2nd and 3rd vertex
+    dense: Mesh  # with smooth normals: `dense_normal_at` reads the normal at a hit
     low: Mesh  # with uvs and smooth normals
     tangents: CornerTangents | None  # the low-poly's MikkTSpace frames, for kinds that need them
+
+
+@numba.njit(nogil=True, cache=True)
+def dense_normal_at(
+    g: int, u: float, v: float, dense_faces: NDArray[np.int64], dense_normals: NDArray[np.float64]
+) -> tuple[float, float, float]:
+    """The dense mesh's unit interpolated smooth normal on face `g` at barycentrics (u, v) of its
+    2nd and 3rd vertex. Computed in each kernel that needs it rather than stored per sample: a
+    (R, 3) array per chunk was 1.5 MB of fresh memory, 0.1 s of a 2048 px bake here."""
+    a, b, c = dense_faces[g, 0], dense_faces[g, 1], dense_faces[g, 2]
+    w0 = 1.0 - u - v
+    dx = w0 * dense_normals[a, 0] + u * dense_normals[b, 0] + v * dense_normals[c, 0]
+    dy = w0 * dense_normals[a, 1] + u * dense_normals[b, 1] + v * dense_normals[c, 1]
+    dz = w0 * dense_normals[a, 2] + u * dense_normals[b, 2] + v * dense_normals[c, 2]
+    length = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-300)
+    return dx / length, dy / length, dz / length
 
 
 @dataclass(frozen=True, slots=True)

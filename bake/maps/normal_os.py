@@ -10,7 +10,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output
+from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, dense_normal_at
 from bake.maps.unit import read_unit_png
 
 ENCODING = "rgb = n_object * 0.5 + 0.5, 16-bit linear"
@@ -18,19 +18,27 @@ ENCODING = "rgb = n_object * 0.5 + 0.5, 16-bit linear"
 
 @numba.njit(nogil=True, cache=True)
 def _add(
-    texel: NDArray[np.int64], hit_face: NDArray[np.int64], hit_normal: NDArray[np.float64], sums: NDArray[np.float64]
+    texel: NDArray[np.int64],
+    hit_face: NDArray[np.int64],
+    hit_uv: NDArray[np.float64],
+    dense_faces: NDArray[np.int64],
+    dense_normals: NDArray[np.float64],
+    sums: NDArray[np.float64],
 ) -> None:
     for i in range(texel.shape[0]):
-        if hit_face[i] < 0:
+        g = hit_face[i]
+        if g < 0:
             continue
         t = texel[i]
-        sums[t, 0] += hit_normal[i, 0]
-        sums[t, 1] += hit_normal[i, 1]
-        sums[t, 2] += hit_normal[i, 2]
+        dx, dy, dz = dense_normal_at(g, hit_uv[i, 0], hit_uv[i, 1], dense_faces, dense_normals)
+        sums[t, 0] += dx
+        sums[t, 1] += dy
+        sums[t, 2] += dz
 
 
 def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
-    _add(chunk.texel, chunk.hit_face, chunk.hit_normal, sums)
+    assert chunk.dense.normals is not None
+    _add(chunk.texel, chunk.hit_face, chunk.hit_uv, chunk.dense.faces, chunk.dense.normals, sums)
 
 
 def _encode(image: NDArray[np.float32], covered: NDArray[np.bool_], options: EncodeOptions) -> list[Output]:

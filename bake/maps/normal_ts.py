@@ -15,7 +15,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output
+from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, dense_normal_at
 from bake.maps.unit import read_unit_png
 from bake.tangents import frame_at
 
@@ -28,7 +28,9 @@ def _add(
     low_face: NDArray[np.int64],
     bary: NDArray[np.float64],
     hit_face: NDArray[np.int64],
-    hit_normal: NDArray[np.float64],
+    hit_uv: NDArray[np.float64],
+    dense_faces: NDArray[np.int64],
+    dense_normals: NDArray[np.float64],
     low_faces: NDArray[np.int64],
     low_normals: NDArray[np.float64],
     corner_tangent: NDArray[np.float64],
@@ -36,10 +38,11 @@ def _add(
     sums: NDArray[np.float64],
 ) -> None:
     for i in range(texel.shape[0]):
-        if hit_face[i] < 0:
+        g = hit_face[i]
+        if g < 0:
             continue
         t = texel[i]
-        dx, dy, dz = hit_normal[i, 0], hit_normal[i, 1], hit_normal[i, 2]
+        dx, dy, dz = dense_normal_at(g, hit_uv[i, 0], hit_uv[i, 1], dense_faces, dense_normals)
         f = low_face[i]
         nx = ny = nz = 0.0
         for corner in range(3):
@@ -67,13 +70,15 @@ def _add(
 
 
 def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
-    assert chunk.tangents is not None and chunk.low.normals is not None
+    assert chunk.tangents is not None and chunk.low.normals is not None and chunk.dense.normals is not None
     _add(
         chunk.texel,
         chunk.low_face,
         chunk.barycentric,
         chunk.hit_face,
-        chunk.hit_normal,
+        chunk.hit_uv,
+        chunk.dense.faces,
+        chunk.dense.normals,
         chunk.low.faces,
         chunk.low.normals,
         chunk.tangents.tangent,
