@@ -87,6 +87,9 @@ def run(
     dense_path = Path(dense_path)
     with clock.stage("load"):
         dense, cleaning = load_clean(dense_path)
+    # The input's record holds its checksum and topology (bodies, boundary edges): timed apart.
+    with clock.stage("inputs"):
+        inputs = {"dense": input_record(dense_path, dense, cleaning)}
     target = target_faces(dense.face_count, settings.faces, settings.ratio)
     with clock.stage("simplify"):
         simplified = simplify(dense, target_faces=target, fit=False)
@@ -94,7 +97,6 @@ def run(
     if settings.fit and target < dense.face_count:
         with clock.stage("fit"):
             low, fit = fit_to_surface(low, dense, threads=settings.threads)
-    inputs = {"dense": input_record(dense_path, dense, cleaning)}
     dense_shape = Topology(**inputs["dense"]["topology"])
     shape = check_tears(dense_path, dense_shape, low, allow=settings.allow_tears)
     with clock.stage("unwrap"):
@@ -130,10 +132,11 @@ def bake_onto(
     with clock.stage("load"):
         dense, dense_cleaning = load_clean(dense_path)
         low, low_cleaning = load_clean(low_path)
-    inputs = {
-        "dense": input_record(dense_path, dense, dense_cleaning),
-        "low": input_record(low_path, low, low_cleaning),
-    }
+    with clock.stage("inputs"):
+        inputs = {
+            "dense": input_record(dense_path, dense, dense_cleaning),
+            "low": input_record(low_path, low, low_cleaning),
+        }
     if settings.unwrap:
         with clock.stage("unwrap"):
             unwrapped = unwrap(
