@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import BakeError
-from bake.io import atomic_path, load_mesh, staging, write_png8_srgb, write_text
+from bake.io import atomic_path, check_output, load_mesh, staging, write_png8_display, write_png8_srgb, write_text
 from bake.mesh import topology, with_smooth_normals
 from bake.metrics import deviation, flip_map, gpu_bytes, image_error
 from bake.pipeline import run
@@ -34,6 +34,7 @@ from bake.simplify import target_face_count
 __all__ = ["REPORT_SCHEMA", "CompareSettings", "compare_levels"]
 
 REPORT_SCHEMA = 1
+REPORT_MARKER = "report.json"  # the file that makes a folder a comparison report, replaced as a whole
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +51,7 @@ class CompareSettings:
 
 
 def _heat(error: NDArray[np.float32]) -> NDArray[np.float32]:
+    """FLIP error in [0, 1] as magma's sRGB display colours."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -62,7 +64,7 @@ def compare_levels(
     dense_path: str | os.PathLike[str], out: str | os.PathLike[str], settings: CompareSettings
 ) -> dict[str, Any]:
     """Bake, render and measure every level; write the report folder; return report.json's content."""
-    dense_path, out = Path(dense_path), Path(out)
+    dense_path, out = Path(dense_path), check_output(out, REPORT_MARKER)
     dense = with_smooth_normals(load_mesh(dense_path))
     lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
     views = views_around(settings.views)
@@ -78,7 +80,7 @@ def compare_levels(
         "settings": {**{k: getattr(settings, k) for k in CompareSettings.__slots__}, "views": views},
         "levels": [],
     }
-    with staging(out) as stage:
+    with staging(out, REPORT_MARKER) as stage:
         cameras = [frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=settings.render_px) for az, el in views]
         lights = [[light_from(*light_for_view(az, el))] for az, el in views]
         references = []
@@ -141,7 +143,8 @@ def compare_levels(
                     errors[technique].append({"flip_mean": e.flip_mean, "flip_p99": e.flip_p99, "psnr_db": psnr})
                     write_png8_srgb(stage / f"{folder}-{technique}-view{v}.png", r.rgb)
                     heat = np.where(mask[..., None], _heat(flip_map(ref.rgb, r.rgb)), 0.0)
-                    write_png8_srgb(stage / f"{folder}-{technique}-view{v}-flip.png", heat)
+                    # magma's colours are display values already: written as they are, not encoded again
+                    write_png8_display(stage / f"{folder}-{technique}-view{v}-flip.png", heat)
             level["images"] = {
                 t: {k: float(np.mean([x[k] for x in errors[t]])) for k in ("flip_mean", "flip_p99", "psnr_db")}
                 | {"per_view": errors[t]}

@@ -5,6 +5,7 @@ Everything in it is deterministic for the same inputs and settings except the
 """
 
 import json
+import os
 import platform
 from dataclasses import asdict
 from importlib import metadata
@@ -48,6 +49,8 @@ def manifest_text(manifest: dict[str, Any]) -> str:
 def input_record(path: Path, mesh: Mesh, cleaning: Cleaning) -> dict[str, Any]:
     return {
         "path": str(path),
+        # The folder is read from anywhere (`bake render --grid`), not only where the bake ran.
+        "absolute_path": str(Path(os.path.abspath(path))),
         "sha256": sha256(path),
         "faces": mesh.face_count + cleaning.degenerate_faces + cleaning.duplicate_faces,
         "vertices": mesh.vertex_count + cleaning.unreferenced_vertices,

@@ -126,6 +126,13 @@ def _angle_weighted_sums(
     return weighted, raw
 
 
+# Embree intersects in float32 (largest 3.4e38) and forms products of three coordinates
+# (a triangle's plane offset, dot(v0, cross(e1, e2))): 1e12 leaves a factor of 300 to spare.
+MAX_COORDINATE = 1e12
+# The same products underflow float32 (smallest normal 1.2e-38) for a mesh narrower than this.
+MIN_EXTENT = 1e-12
+
+
 def validate(mesh: Mesh, name: str) -> Mesh:
     """Check shapes, finiteness and index range; return the mesh with canonical dtypes.
 
@@ -149,6 +156,20 @@ def validate(mesh: Mesh, name: str) -> Mesh:
         raise MeshError(
             f"{name}: {int(bad.sum())} vertices have non-finite coordinates "
             f"(first: vertex {first} at {positions[first].tolist()})"
+        )
+    large = np.abs(positions).max(axis=1) > MAX_COORDINATE
+    if large.any():
+        first = int(np.flatnonzero(large)[0])
+        raise MeshError(
+            f"{name}: {int(large.sum())} vertices lie beyond ±{MAX_COORDINATE:.0e} (first: vertex {first} at "
+            f"{positions[first].tolist()}); ray tracing works in 32-bit floats, whose products of such "
+            "coordinates overflow: scale the mesh down"
+        )
+    extent = float((positions.max(axis=0) - positions.min(axis=0)).max()) if positions.size else 0.0
+    if 0 < extent < MIN_EXTENT:
+        raise MeshError(
+            f"{name}: the mesh spans only {extent:.3g}; below {MIN_EXTENT:.0e} the ray tracer's 32-bit float "
+            "products of its coordinates underflow: scale the mesh up"
         )
     out_of_range = (faces < 0) | (faces >= positions.shape[0])
     if out_of_range.any():

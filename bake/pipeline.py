@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from bake.errors import BakeError
-from bake.io import load_clean, staging, write_exr, write_obj, write_png16, write_text
+from bake.io import check_output, load_clean, staging, write_exr, write_obj, write_png16, write_text
 from bake.manifest import MANIFEST_SCHEMA, TANGENT_CONVENTION, input_record, manifest_text, settings_record, versions
 from bake.maps import (
     Deviation,
@@ -83,6 +83,7 @@ def run(
 ) -> BakeResult:
     """Load, simplify, unwrap and bake `dense_path` into `out`."""
     settings.check()
+    check_output(out)
     clock = _Clock(progress)
     dense_path = Path(dense_path)
     with clock.stage("load"):
@@ -127,6 +128,7 @@ def bake_onto(
 ) -> BakeResult:
     """Bake `dense_path` onto the artist's low-poly `low_path` (its own uvs, or a new atlas)."""
     settings.check()
+    check_output(out)
     clock = _Clock(progress)
     dense_path, low_path = Path(dense_path), Path(low_path)
     with clock.stage("load"):

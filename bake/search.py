@@ -30,7 +30,7 @@ class SearchResult:
     faces: int  # the fewest faces found within the bounds
     flip_mean: float  # what that count reached
     deviation: float  # largest |height| of its bake, object units
-    tried: list[dict[str, float]]  # every count evaluated, in order
+    tried: list[dict[str, Any]]  # every count evaluated, in order
 
 
 def level_error(
@@ -88,18 +88,18 @@ def search_faces(
     dense_path = Path(dense_path)
     dense = with_smooth_normals(load_mesh(dense_path))
     total = dense.face_count
-    tried: list[dict[str, float]] = []
+    tried: list[dict[str, Any]] = []
 
     def passes(faces: int) -> bool:
         try:
             figures = level_error(dense_path, faces, workdir / f"candidate-{faces}", settings, dense=dense)
         except BakeError as exc:  # too coarse to bake at all (rays miss, atlas overflows)
-            tried.append({"target_faces": float(faces), "passes": 0.0, "reason": str(exc)})  # type: ignore[dict-item]
+            tried.append({"target_faces": faces, "passes": False, "reason": str(exc)})
             return False
         ok = (max_flip is None or figures["flip_mean"] <= max_flip) and (
             max_deviation is None or figures["deviation"] <= max_deviation
         )
-        tried.append({**figures, "target_faces": float(faces), "passes": float(ok)})
+        tried.append({**figures, "target_faces": faces, "passes": ok})
         return ok
 
     # The full mesh is taken to pass until the bracket closes on it: baking it is the slowest try.

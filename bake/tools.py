@@ -11,13 +11,20 @@ from pathlib import Path
 from typing import Any
 
 from bake.errors import BakeError
-from bake.io import load_clean, load_mesh, write_obj
+from bake.io import check_file_output, load_clean, load_mesh, write_obj
 from bake.mesh import topology, with_smooth_normals
 from bake.settings import target_faces
 from bake.simplify import check_tears, simplify, target_notes
 from bake.unwrap import check_uvs, unwrap
 
-__all__ = ["simplify_file", "unwrap_file", "render_file"]
+__all__ = ["simplify_file", "unwrap_file", "render_file", "dense_input_path"]
+
+
+def dense_input_path(manifest: dict[str, Any]) -> Path:
+    """The dense mesh a bake folder was baked from, by its absolute path (a manifest written
+    before that field has only the path as given, relative to where the bake ran)."""
+    record = manifest["inputs"]["dense"]
+    return Path(record.get("absolute_path", record["path"]))
 
 
 def simplify_file(
@@ -30,7 +37,7 @@ def simplify_file(
     allow_tears: bool = False,
 ) -> dict[str, Any]:
     """`bake simplify`: write the cleaned (and fitted) simplification of `dense_path` as OBJ."""
-    dense_path = Path(dense_path)
+    dense_path, out = Path(dense_path), check_file_output(out, (".obj",))
     dense, _ = load_clean(dense_path)
     target = target_faces(dense.face_count, faces, ratio)
     result = simplify(dense, target_faces=target, fit=fit)
@@ -52,6 +59,7 @@ def unwrap_file(
     low_path: str | os.PathLike[str], out: str | os.PathLike[str], *, size_px: int = 2048, padding_px: int = 8
 ) -> dict[str, Any]:
     """`bake unwrap`: write `low_path` with a new xatlas atlas as OBJ."""
+    out = check_file_output(out, (".obj",))
     low, _ = load_clean(Path(low_path))
     result = unwrap(replace(low, uvs=None), size_px=size_px, padding_px=padding_px)
     write_obj(out, result.mesh, header=f"bake unwrap: {result.charts} charts for {size_px} px")
@@ -98,7 +106,7 @@ def render_file(
             raise BakeError(f"{mesh_path}: `grid` needs a bake folder (`mesh_path` or `maps`)")
         camera = frame(*relief.bounds, azimuth_deg=view[0], elevation_deg=view[1], size_px=size_px)
         manifest = json.loads((folder / "manifest.json").read_text())
-        dense = load_mesh(manifest["inputs"]["dense"]["path"])
+        dense = load_mesh(dense_input_path(manifest))
         reference = render(dense, camera, lights, samples=samples, shadows=shadows)
         panels = []
         for name in TECHNIQUES:

@@ -20,6 +20,9 @@ from bake.mesh import Mesh, with_smooth_normals
 
 __all__ = ["Unwrapped", "unwrap", "check_uvs"]
 
+# Square root of the surface area, and distance of the box centre from the origin, within which
+# xatlas is given the mesh as it is (see _pack).
+ORDINARY_SIZE = (1e-3, 1e4)
 # Gutters are packed this much wider than asked, so the atlas can be scaled down to fit.
 PAD_HEADROOM = 1.25
 
@@ -34,21 +37,42 @@ class Unwrapped:
 
 
 def _pack(mesh: Mesh, texels_per_unit: float, padding_px: int) -> tuple[object, int, int]:
+    """xatlas's charts and packing, in coordinates it can work with.
+
+    xatlas needs only the shape, and works in float32: at 1e19 its squared lengths overflow
+    (an `isNormalized` assertion that loops while memory grows), at 1e-20 they underflow, and
+    far from the origin the shape drowns in rounding.
+    """
     import xatlas
 
+    positions, scale = mesh.positions, 1.0
+    size = math.sqrt(_area(positions, mesh.faces))
+    centre = 0.5 * (positions.min(axis=0) + positions.max(axis=0))
+    # xatlas's tolerances are absolute, tuned for meshes of about unit size: a mesh of ordinary
+    # size and place is given as it is (the atlas of every earlier bake stays bit for bit), any
+    # other is moved to the origin and scaled to unit area.
+    if not (ORDINARY_SIZE[0] <= size <= ORDINARY_SIZE[1]) or np.abs(centre).max() > ORDINARY_SIZE[1]:
+        positions, scale = (positions - centre) / max(size, 1e-300), max(size, 1e-300)
     atlas = xatlas.Atlas()
     atlas.add_mesh(
-        mesh.positions.astype(np.float32),
+        positions.astype(np.float32),
         mesh.faces.astype(np.uint32),
         None if mesh.normals is None else mesh.normals.astype(np.float32),
     )
     pack = xatlas.PackOptions()
     pack.padding = int(padding_px)
     pack.bilinear = True
-    pack.texels_per_unit = float(texels_per_unit)
+    pack.texels_per_unit = float(texels_per_unit * scale)
     pack.resolution = 0
     atlas.generate(pack_options=pack)
     return atlas, int(atlas.width), int(atlas.height)
+
+
+def _area(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> float:
+    corners = positions[faces]
+    return float(
+        0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1).sum()
+    )
 
 
 def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4, name: str = "low-poly") -> Unwrapped:
@@ -65,16 +89,7 @@ def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4, name: str = "low-po
         Minimum gutter between charts, in texels.
     """
     mesh = with_smooth_normals(mesh)
-    area = (
-        0.5
-        * np.linalg.norm(
-            np.cross(
-                mesh.positions[mesh.faces[:, 1]] - mesh.positions[mesh.faces[:, 0]],
-                mesh.positions[mesh.faces[:, 2]] - mesh.positions[mesh.faces[:, 0]],
-            ),
-            axis=1,
-        ).sum()
-    )
+    area = _area(mesh.positions, mesh.faces)
     # First guess: charts cover about half of the texture.
     tpu = float(np.sqrt(0.5 * size_px * size_px / max(area, 1e-300)))
     # Pack once with wider gutters, then scale the whole atlas to the texture: the gutters

@@ -115,6 +115,12 @@ def _broken(tmp_path: Path, kind: str) -> Path:
         path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n")
     elif kind == "two-corner-face":
         path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n")
+    elif kind == "huge":  # xatlas looped on its float32 overflow, memory past 10 GB
+        path.write_text("v 0 0 0\nv 1e38 0 0\nv 0 1e38 0\nf 1 2 3\n")
+    elif kind == "vast":  # float64 products overflowed in the fit's surface samples
+        path.write_text("v 0 0 0\nv 1e308 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\n")
+    elif kind == "tiny":
+        path.write_text("v 0 0 0\nv 1e-20 0 0\nv 0 1e-20 0\nf 1 2 3\n")
     elif kind == "polyline":
         path.write_text("v 0 0 0\nv 1 0 0\nl 1 2\n")
     elif kind == "degenerate":
@@ -131,7 +137,21 @@ def _broken(tmp_path: Path, kind: str) -> Path:
 
 
 @pytest.mark.parametrize(
-    "kind", ["empty", "nan", "index", "two-corner-face", "polyline", "degenerate", "garbage", "missing", "format"]
+    "kind",
+    [
+        "empty",
+        "nan",
+        "huge",
+        "vast",
+        "tiny",
+        "index",
+        "two-corner-face",
+        "polyline",
+        "degenerate",
+        "garbage",
+        "missing",
+        "format",
+    ],
 )
 def test_bad_dense_mesh_exits_3_with_one_line_and_no_output(kind, tmp_path, capsys):
     path = _broken(tmp_path, kind)
@@ -181,13 +201,66 @@ def test_bad_arguments_exit_2(torus_obj, tmp_path, args):
     assert not (tmp_path / "out").exists()
 
 
-def test_rerun_replaces_files_in_an_existing_folder(torus_obj, tmp_path):
+def test_rerun_replaces_the_folder_as_a_whole(torus_obj, tmp_path, capsys):
     out = tmp_path / "out"
-    assert _run("run", torus_obj, "--faces", "500", *_fast(out), "--maps", "height", "--quiet") == 0
-    assert {p.name for p in out.iterdir()} == {"low.obj", "height.exr", "height.png", "manifest.json"}
-    assert _run("run", torus_obj, "--faces", "500", *_fast(out), "--maps", "normal_os", "--quiet") == 0
+    assert _run("run", torus_obj, "--faces", "500", *_fast(out), "--quiet") == 0
+    assert (out / "low.glb").exists() and (out / "height.exr").exists()
+    # The earlier run's maps and GLB must not stay beside the new ones.
+    assert _run("run", torus_obj, "--faces", "300", *_fast(out), "--maps", "normal_os", "--quiet") == 0
+    names = {p.name for p in out.iterdir()}
+    assert names == {"low.obj", "normal_os.png", "manifest.json"}
     m = json.loads((out / "manifest.json").read_text())
-    assert m["settings"]["maps"] == ["normal_os"] and (out / "normal_os.png").exists()
+    assert m["settings"]["maps"] == ["normal_os"] and set(m["outputs"]) == names
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+    # A folder of other files is not bake's to replace: refused before anything runs.
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    assert _run("run", torus_obj, "--faces", "300", *_fast(mine), "--quiet") == 3
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"bake: error: {mine}: ") and "not one of bake's" in err and "\n" not in err
+    assert [p.name for p in mine.iterdir()] == ["notes.txt"]
+
+
+@pytest.mark.parametrize("where", ["proc", "file", "under-file"])
+def test_an_output_that_cannot_be_written_is_refused_before_the_first_stage(
+    torus_obj, tmp_path, capsys, monkeypatch, where
+):
+    import bake.pipeline
+
+    def no_stage(*args, **kwargs):
+        raise AssertionError("a stage ran before the output was checked")
+
+    monkeypatch.setattr(bake.pipeline, "load_clean", no_stage)
+    (tmp_path / "a-file").write_text("x")
+    out = {"proc": Path("/proc/nope"), "file": tmp_path / "a-file", "under-file": tmp_path / "a-file" / "out"}[where]
+    assert _run("run", torus_obj, *_fast(out), "--quiet") == 3
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"bake: error: {out}: ") and "\n" not in err, err
+    assert (tmp_path / "a-file").read_text() == "x"
+
+
+def test_simplify_and_unwrap_refuse_a_suffix_they_do_not_write(torus_obj, tmp_path, capsys):
+    # `-o low.ply` used to get OBJ text, and the next step failed with "Not a ply file!".
+    for command in (["simplify", torus_obj, "--faces", "300"], ["unwrap", torus_obj]):
+        assert _run(*command, "-o", tmp_path / "low.ply") == 3
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"bake: error: {tmp_path / 'low.ply'}: ") and ".obj" in err
+        assert not (tmp_path / "low.ply").exists()
+
+
+def test_render_grid_reads_a_bake_folder_from_anywhere(torus_obj, tmp_path, monkeypatch):
+    # The manifest kept the dense path as typed: `--grid` worked only from the bake's directory.
+    import shutil
+
+    work = tmp_path / "work"
+    work.mkdir()
+    shutil.copy(torus_obj, work / "dense.obj")
+    monkeypatch.chdir(work)
+    assert _run("run", "dense.obj", "--faces", "400", *_fast(Path("bake")), "--quiet") == 0
+    monkeypatch.chdir(tmp_path)
+    assert _run("render", "work/bake", "--grid", "--out", "sheet.png", "--size", "64") == 0
+    assert (tmp_path / "sheet.png").is_file()
 
 
 def test_render_a_bake_and_its_sheet(torus_obj, tmp_path, capsys):

@@ -7,8 +7,8 @@ import pytest
 
 from bake.cli.main import main
 from bake.comparison import CompareSettings, compare_levels
-from bake.io import load_mesh, write_obj
-from bake.metrics import gpu_bytes, image_error
+from bake.io import load_mesh, read_image, write_obj
+from bake.metrics import flip_map, gpu_bytes, image_error
 from bake.render import frame, light_from, load_relief_maps, render, render_relief
 from fixtures import shapes
 
@@ -51,6 +51,24 @@ def test_report_figures_match_a_separate_computation(report):
     assert coarse["deviation"]["hausdorff"] > fine["deviation"]["hausdorff"] > 0
     assert coarse["texture_normal_error_deg"]["p50"] > fine["texture_normal_error_deg"]["p50"]
     assert np.isfinite(coarse["images"]["vertex"]["psnr_db"])
+
+
+def test_heat_maps_are_magma_colours_encoded_once(report):
+    # matplotlib's magma gives display (sRGB) values: written as they are, not encoded again.
+    from matplotlib import colormaps
+
+    dense_path, out, data = report
+    level = data["levels"][1]
+    maps = load_relief_maps(out / level["folder"])
+    az, el = data["settings"]["views"][0]
+    dense = load_mesh(dense_path)
+    camera = frame(dense.positions.min(0), dense.positions.max(0), azimuth_deg=az, elevation_deg=el, size_px=96)
+    lights = [light_from(az + 40.0, el + 25.0)]
+    ref, r = render(dense, camera, lights), render_relief(maps, "normal_ts", camera, lights)
+    error = flip_map(ref.rgb, r.rgb)
+    expected = np.where((ref.mask | r.mask)[..., None], colormaps["magma"](np.clip(error, 0, 1))[..., :3], 0.0)
+    heat = read_image(out / f"{level['folder']}-normal_ts-view0-flip.png")
+    assert np.abs(heat - expected).max() <= 0.5 / 255 + 1e-6
 
 
 def _distance_to_triangles(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:

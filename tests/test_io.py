@@ -6,6 +6,7 @@ import pytest
 import trimesh
 
 from bake.io import load_mesh, read_image, write_exr, write_obj, write_png16
+from bake.io.obj import corner_key
 from bake.mesh import (
     Mesh,
     smooth_normals,
@@ -98,3 +99,20 @@ def test_the_fast_obj_reader_takes_indented_lines_crlf_and_comments(tmp_path):
     mesh = load_mesh(path)
     assert mesh.positions.tolist() == [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]]
     assert mesh.faces.tolist() == [[0, 1, 2], [1, 3, 2]]
+
+
+def test_corner_keys_stay_distinct_past_the_int64_limit():
+    # 4.2 million vertices, UVs and normals: the packed key (vi * nt + ti) * nn + ni wraps
+    # around 2**64, and v = 0 and v = 2**20 (with the same vt and vn) would share one key.
+    count = 2**22
+    vi = np.array([0, 2**20, 2**20, 5, count - 1], np.int64)
+    ti = np.array([7, 7, 8, 3, count - 1], np.int64)
+    ni = np.array([9, 9, 9, 2, count - 1], np.int64)
+    wrapped = (vi * count + ti) * count + ni
+    assert wrapped[0] == wrapped[1]  # the collision the old key made
+    key = corner_key(vi, ti, ni, count, count, count)
+    assert len(np.unique(key)) == 5
+    # Ordered as the triples are, as the packed key orders them below the limit.
+    assert np.argsort(key).tolist() == np.lexsort((ni, ti, vi)).tolist()
+    small = corner_key(vi % 1000, ti % 1000, ni % 1000, 1000, 1000, 1000)
+    assert np.array_equal(small, (vi % 1000 * 1000 + ti % 1000) * 1000 + ni % 1000)

@@ -39,3 +39,18 @@ def test_unwrap_fits_many_charts_into_a_small_texture():
     assert result.mesh.uvs.min() >= 0 and result.mesh.uvs.max() <= 1
     assert 0 < result.gutter_px <= 4
     print(f"{result.charts} charts at 64 px: gutter {result.gutter_px:.2f} px")
+
+
+def test_the_atlas_does_not_depend_on_the_mesh_scale_or_place():
+    # xatlas sees a mesh of any size or place at unit area about the origin (at 1e19 its float32
+    # squares overflowed and it looped); a mesh of ordinary size is given to it as it is.
+    mesh = shapes.uv_sphere(rings=10)
+
+    def atlas(scale: float, offset: float):
+        return unwrap(Mesh(mesh.positions * scale + offset, mesh.faces), size_px=256, padding_px=4)
+
+    ordinary, tiny, huge, far = atlas(1.0, 0.0), atlas(1e-9, 0.0), atlas(1e11, 3e11), atlas(1.0, 1e7)
+    for other in (huge, far):
+        assert other.charts == tiny.charts and other.atlas_px == tiny.atlas_px
+        assert np.abs(other.mesh.uvs - tiny.mesh.uvs).max() < 1e-4
+    assert abs(tiny.charts - ordinary.charts) <= 2 and tiny.gutter_px == ordinary.gutter_px == 4

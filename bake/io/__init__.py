@@ -10,8 +10,16 @@ folder (staged, then committed by renames).
 """
 
 from bake.io.files import atomic_path, sha256, umask, write_text
-from bake.io.folder import staging
-from bake.io.images import FIXED_DATETIME, read_image, to_srgb, write_exr, write_png8_srgb, write_png16
+from bake.io.folder import check_file_output, check_output, staging
+from bake.io.images import (
+    FIXED_DATETIME,
+    read_image,
+    to_srgb,
+    write_exr,
+    write_png8_display,
+    write_png8_srgb,
+    write_png16,
+)
 from bake.io.meshes import MESH_SUFFIXES, READERS, load_clean, load_mesh, write_obj
 
 __all__ = [
@@ -23,10 +31,13 @@ __all__ = [
     "write_obj",
     "write_png16",
     "write_png8_srgb",
+    "write_png8_display",
     "write_exr",
     "read_image",
     "to_srgb",
     "write_text",
+    "check_output",
+    "check_file_output",
     "atomic_path",
     "sha256",
     "umask",

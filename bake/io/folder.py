@@ -1,5 +1,10 @@
 """The bake folder as a whole: outputs are made in a staging folder beside it and moved into
-place only when every stage has succeeded, so a failed run leaves no partial output."""
+place only when every stage has succeeded, so a failed run leaves no partial output.
+
+A new bake replaces the folder as a whole (no stale files of an earlier run stay beside the new
+ones), and refuses a folder that holds other files: `check_output` says so before the first
+stage, and so does a folder that cannot be written.
+"""
 
 import os
 import shutil
@@ -9,37 +14,69 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from bake.errors import BakeError
-from bake.io.files import umask
+from bake.io.files import one_line, umask
 
-__all__ = ["staging"]
+__all__ = ["staging", "check_output", "check_file_output"]
+
+
+def _writable(folder: Path, what: Path) -> None:
+    """Raise BakeError naming `what` unless a file can be made in `folder` or its nearest
+    existing ancestor (tried for real: a probe folder made and removed, nothing left behind)."""
+    ancestor = folder
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise BakeError(f"{what}: {ancestor} is not a folder")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".bake-probe.", dir=ancestor))
+    except OSError as exc:
+        raise BakeError(f"{what}: cannot write there: {one_line(exc)}") from None
+
+
+def check_output(out: str | os.PathLike[str], marker: str = "manifest.json") -> Path:
+    """`out` as a Path, if a bake can be written there: a new folder, an empty one, or one of
+    bake's own (holding `marker`), whose outputs the new bake replaces. Otherwise BakeError."""
+    out = Path(out)
+    if out.exists() or out.is_symlink():
+        if not out.is_dir():
+            raise BakeError(f"{out}: exists and is not a folder")
+        if not (out / marker).is_file() and any(out.iterdir()):
+            raise BakeError(
+                f"{out}: the folder holds other files and no {marker}, so it is not one of bake's: "
+                "name a new or empty folder (a bake replaces its folder as a whole)"
+            )
+    _writable(out.parent, out)
+    return out
+
+
+def check_file_output(path: str | os.PathLike[str], suffixes: tuple[str, ...]) -> Path:
+    """`path` as a Path, if a file of one of `suffixes` can be written there; otherwise BakeError."""
+    path = Path(path)
+    if path.suffix.lower() not in suffixes:
+        raise BakeError(f"{path}: writes {' or '.join(suffixes)} files only; name the output with that suffix")
+    if path.is_dir():
+        raise BakeError(f"{path}: is a folder")
+    _writable(path.parent, path)
+    return path
 
 
 @contextmanager
-def staging(out: Path) -> Iterator[Path]:
-    """A fresh folder beside `out`; its files replace those in `out` when the block succeeds."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise BakeError(f"{out}: exists and is not a folder")
+def staging(out: Path, marker: str = "manifest.json") -> Iterator[Path]:
+    """A fresh folder beside `out`; it replaces `out` as a whole when the block succeeds."""
+    out = check_output(out, marker)
     out.parent.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
     os.chmod(stage, 0o777 & ~umask())
     try:
         yield stage
-        if not out.exists():
+        check_output(out, marker)  # still ours: nothing else wrote there while the bake ran
+        if out.exists() or out.is_symlink():
+            # Two renames: the old folder moves aside, the new one takes its name.
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
+            os.replace(out, old / out.name)
             os.rename(stage, out)
-            return
-        names = sorted(p.name for p in stage.iterdir())
-        # The manifest goes last: a reader that finds it finds the files it lists.
-        names.sort(key=lambda n: n == "manifest.json")
-        for name in names:
-            target = out / name
-            if (stage / name).is_dir() and target.is_dir():
-                # A folder cannot be replaced by rename: move the old one aside first.
-                old = Path(tempfile.mkdtemp(prefix=f".{name}.", suffix=".old", dir=out))
-                os.replace(target, old / name)
-                os.replace(stage / name, target)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.replace(stage / name, target)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(stage, out)
     finally:
         shutil.rmtree(stage, ignore_errors=True)

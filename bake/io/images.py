@@ -17,7 +17,15 @@ from numpy.typing import NDArray
 from bake.errors import BakeError
 from bake.io.files import atomic_path
 
-__all__ = ["write_png16", "write_png8_srgb", "write_exr", "read_image", "to_srgb", "FIXED_DATETIME"]
+__all__ = [
+    "write_png16",
+    "write_png8_srgb",
+    "write_png8_display",
+    "write_exr",
+    "read_image",
+    "to_srgb",
+    "FIXED_DATETIME",
+]
 
 # EXR writers stamp the current time; a fixed stamp keeps two bakes byte-identical.
 FIXED_DATETIME = "2000:01:01 00:00:00"
@@ -129,9 +137,14 @@ def to_srgb(rgb: NDArray[np.floating]) -> NDArray[np.float64]:
 
 def write_png8_srgb(path: str | os.PathLike[str], rgb: NDArray[np.floating]) -> None:
     """8-bit sRGB PNG of a linear (H, W, 3) image in [0, 1], for looking at renders."""
+    write_png8_display(path, to_srgb(rgb))
+
+
+def write_png8_display(path: str | os.PathLike[str], display: NDArray[np.floating]) -> None:
+    """8-bit sRGB PNG of values already encoded for display, such as a colour map's colours."""
     import OpenImageIO as oiio
 
-    pixels = np.rint(to_srgb(rgb) * 255.0).astype(np.uint8)
+    pixels = np.rint(np.clip(np.asarray(display, dtype=np.float64), 0.0, 1.0) * 255.0).astype(np.uint8)
     _write_image(Path(path), pixels, oiio.UINT8, {"png:compressionLevel": 6, "oiio:ColorSpace": "sRGB"})
 
 

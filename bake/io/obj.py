@@ -16,7 +16,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["read_plain_obj"]
+__all__ = ["read_plain_obj", "corner_key"]
 
 _SPACE, _TAB, _CR, _LF, _HASH = 32, 9, 13, 10, 35
 
@@ -188,6 +188,20 @@ def _resolve(index: NDArray[np.int64], count: int) -> NDArray[np.int64] | None:
     return out
 
 
+def corner_key(
+    vi: NDArray[np.int64], ti: NDArray[np.int64], ni: NDArray[np.int64], nv: int, nt: int, nn: int
+) -> NDArray[np.int64]:
+    """One int64 per corner, equal for equal (v, vt, vn) triples and ordered as the triples are.
+
+    The packed key `(vi * nt + ti) * nn + ni` is exact while nv * nt * nn fits in int64 (each
+    count up to about 2 million); past that the triples are ranked as rows instead (slower).
+    """
+    if nv * max(nt, 1) * max(nn, 1) < 2**63:  # Python integers: the test itself cannot overflow
+        return (vi * max(nt, 1) + ti) * max(nn, 1) + ni
+    rows = np.stack((vi, ti, ni), axis=1)
+    return np.unique(rows, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
+
+
 def read_plain_obj(
     data: bytes,
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64] | None, NDArray[np.float64] | None] | None:
@@ -224,8 +238,7 @@ def read_plain_obj(
         return None
     # One vertex per distinct (v, vt, vn), in v order as trimesh keeps them (ties by first use),
     # so a file whose corners read i/i/i keeps its vertex order.
-    key = (vi * max(nt, 1) + ti) * max(nn, 1) + ni
-    unique, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    unique, first, inverse = np.unique(corner_key(vi, ti, ni, nv, nt, nn), return_index=True, return_inverse=True)
     order = np.lexsort((first, vi[first]))
     rank = np.zeros(unique.size, np.int64)
     rank[order] = np.arange(unique.size)
