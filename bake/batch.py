@@ -10,41 +10,30 @@ An asset whose inputs (sha256) and settings match its existing manifest is skipp
 that resolves outside OUT (`..`, absolute paths, links), is refused.
 """
 
+import fcntl
 import glob
 import json
 import os
 import re
 import time
-import tomllib
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from bake.config import check_settings, config_out, read_config
 from bake.errors import BakeError
 from bake.io import MESH_SUFFIXES, sha256, write_text
 
 __all__ = ["Job", "BATCH_SCHEMA", "discover", "load_config", "config_out", "run_batch", "safe_output"]
 
 BATCH_SCHEMA = 1
+BATCH_REPORT = "batch.json"
+# Held (flock) while a batch writes into its folder; removed when it is done.
+LOCK_NAME = ".bake-batch.lock"
 _PAIR = re.compile(r"^(?P<name>.+)_(?P<role>high|low)$", re.IGNORECASE)
-# Settings a config may set, with their BakeSettings names.
-_KEYS = {
-    "faces": "faces",
-    "ratio": "ratio",
-    "size": "size_px",
-    "samples": "samples",
-    "padding": "padding_px",
-    "maps": "maps",
-    "max_front": "max_front",
-    "max_back": "max_back",
-    "flip_green": "flip_green",
-    "max_miss": "max_miss_fraction",
-    "unwrap": "unwrap",
-    "fit": "fit",
-    "allow_tears": "allow_tears",
-}
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,7 +53,10 @@ def _mesh_files(patterns: list[str]) -> list[Path]:
 
 
 def discover(patterns: list[str], defaults: dict[str, Any] | None = None) -> list[Job]:
-    """Jobs for the meshes matching `patterns`: NAME_high with NAME_low pairs, others dense-only."""
+    """Jobs for the meshes matching `patterns`: NAME_high with NAME_low pairs, others dense-only.
+
+    `defaults` are every job's settings (BakeSettings fields), checked as a config's are."""
+    defaults = check_settings(defaults or {}, "`defaults`")
     files = _mesh_files(patterns)
     pairs: dict[str, dict[str, Path]] = {}
     single: list[Path] = []
@@ -85,56 +77,26 @@ def discover(patterns: list[str], defaults: dict[str, Any] | None = None) -> lis
     return sorted(jobs, key=lambda j: j.name)
 
 
-def _settings_from(table: dict[str, Any], where: str) -> dict[str, Any]:
-    unknown = sorted(set(table) - set(_KEYS) - {"name", "dense", "low"})
-    if unknown:
-        raise BakeError(f"{where}: unknown settings {', '.join(unknown)} (expected some of {', '.join(_KEYS)})")
-    out = {_KEYS[k]: v for k, v in table.items() if k in _KEYS}
-    if "maps" in out and isinstance(out["maps"], str):
-        out["maps"] = tuple(m.strip() for m in out["maps"].split(","))
-    return out
+def load_config(path: str | os.PathLike[str], command_line: dict[str, Any] | None = None) -> list[Job]:
+    """Jobs from a TOML config (bake.config: checked whole, `FILE:LINE: ...` otherwise).
 
-
-def load_config(path: str | os.PathLike[str]) -> list[Job]:
-    """Jobs from a TOML config: `[defaults]` settings, `[[asset]]` tables (name, dense, low, overrides),
-    and `include = ["glob", ...]` for meshes found by name."""
-    path = Path(path)
-    try:
-        config = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise BakeError(f"{path}: cannot read the config: {exc}") from None
-    base = path.parent
-    defaults = _settings_from(config.get("defaults", {}), f"{path} [defaults]")
-    jobs = discover([str(base / p) for p in config.get("include", [])], defaults)
-    for i, table in enumerate(config.get("asset", [])):
-        where = f"{path} [[asset]] {i + 1}"
-        if "name" not in table or "dense" not in table:
-            raise BakeError(f"{where}: needs a name and a dense mesh")
-        jobs.append(
-            Job(
-                str(table["name"]),
-                str(base / table["dense"]),
-                None if "low" not in table else str(base / table["low"]),
-                {**defaults, **_settings_from(table, where)},
-            )
-        )
+    `command_line` settings (BakeSettings fields) lie over the config's `[defaults]` and under
+    each `[[asset]]`'s own. An `[[asset]]` whose dense mesh an `include` glob also finds
+    replaces the found job, so no mesh is baked twice.
+    """
+    assets, include, defaults = read_config(path, check_settings(command_line or {}, "the command line"))
+    explicit = {os.path.realpath(a["dense"]) for a in assets}
+    jobs = [j for j in discover(include, defaults) if os.path.realpath(j.dense) not in explicit]
+    jobs.extend(Job(a["name"], a["dense"], a["low"], a["settings"]) for a in assets)
     return sorted(jobs, key=lambda j: j.name)
-
-
-def config_out(path: str | os.PathLike[str]) -> Path | None:
-    """The output folder a TOML config names (`out`, relative to the config's folder), or None."""
-    path = Path(path)
-    try:
-        out = tomllib.loads(path.read_text(encoding="utf-8")).get("out")
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-        return None
-    return None if out is None else path.parent / str(out)
 
 
 def safe_output(out: Path, name: str) -> Path:
     """OUT/name, or BakeError if the name could write anywhere else."""
     if not name or name in (".", "..") or "/" in name or "\\" in name or "\0" in name or name.startswith("."):
         raise BakeError(f"asset name {name!r}: must be one plain file name (no '/', '..' or leading '.')")
+    if name.lower() == BATCH_REPORT:
+        raise BakeError(f"asset name {name!r}: is the batch's own report file")
     target = out / name
     root = out.resolve()
     if target.is_symlink() or target.resolve().parent != root:
@@ -297,12 +259,57 @@ def run_batch(
     """Bake every job in `workers` local processes, or on the existing Dask cluster at `scheduler`
     (tcp://HOST:PORT; Dask is the engine, bake writes no scheduler); write and return batch.json."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    _clean_partials(out)
     names = [j.name for j in jobs]
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
         raise BakeError(f"two assets would write to the same folder: {', '.join(duplicates)}")
+    if out.exists() and not out.is_dir():
+        raise BakeError(f"{out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BakeError(f"{out}: cannot make the output folder: {exc.strerror or exc}") from None
+    with _exclusive(out):
+        return _run_locked(jobs, out, workers, force, report, scheduler)
+
+
+@contextmanager
+def _exclusive(out: Path) -> Iterator[None]:
+    """Hold OUT/LOCK_NAME for the batch: a second batch into the same folder is refused at once
+    instead of deleting the first one's staging folders and interleaving batch.json writes."""
+    path = out / LOCK_NAME
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise BakeError(
+                f"{out}: another batch is writing into this folder; wait for it to finish or choose another `out`"
+            ) from None
+        # The batch that held it may have removed the file as it let go: lock the file at the path.
+        try:
+            if os.fstat(fd).st_ino == os.stat(path).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+    try:
+        yield
+    finally:
+        os.unlink(path)
+        os.close(fd)
+
+
+def _run_locked(
+    jobs: list[Job],
+    out: Path,
+    workers: int,
+    force: bool,
+    report: Callable[[dict[str, Any], int, int], None] | None,
+    scheduler: str | None,
+) -> dict[str, Any]:
+    _clean_partials(out)
     start = time.perf_counter()
     records: list[dict[str, Any]] = []
     results = _on_dask(scheduler, jobs, out, force) if scheduler else _local(jobs, out, force, workers)
@@ -323,5 +330,5 @@ def run_batch(
         "assets": records,
         "jobs": [asdict(j) for j in jobs],
     }
-    write_text(out / "batch.json", json.dumps(summary, indent=2, default=list) + "\n")
+    write_text(out / BATCH_REPORT, json.dumps(summary, indent=2, default=list) + "\n")
     return summary

@@ -4,7 +4,7 @@ A `BakeError` carries a one-line message for the user that names the file or
 argument, what was expected and what was found; the CLI prints it and exits 3.
 """
 
-__all__ = ["BakeError", "MeshError", "UVError", "MissError", "TearError", "DependencyError"]
+__all__ = ["BakeError", "MeshError", "UVError", "MissError", "TearError", "DependencyError", "ConfigError"]
 
 
 class BakeError(Exception):
@@ -29,3 +29,7 @@ class TearError(BakeError):
 
 class DependencyError(BakeError, ImportError):
     """An optional package is missing."""
+
+
+class ConfigError(BakeError, ValueError):
+    """A batch config that breaks its schema; its backticks name the file's own keys."""

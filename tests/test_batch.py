@@ -83,7 +83,7 @@ def test_high_and_low_pair_up_and_a_changed_input_is_rebaked(tmp_path):
     assert report["assets"][0]["status"] == "ok"  # the dense mesh changed: baked again
 
 
-@pytest.mark.parametrize("name", ["../escape", "/abs", ".hidden", "a/b"])
+@pytest.mark.parametrize("name", ["../escape", "/abs", ".hidden", "a/b", "batch.json"])
 def test_names_that_would_write_outside_out_are_refused(tmp_path, name):
     inputs = _assets(tmp_path / "in")
     config = _config(inputs, SMALL + f'[[asset]]\nname = "{name}"\ndense = "torus_a.obj"\n')
@@ -363,3 +363,104 @@ def test_a_config_can_turn_the_fit_off(tmp_path):
     assert main(["batch", str(config), *FAST, "--quiet"]) == 0
     manifest = json.loads((tmp_path / "out" / "torus" / "manifest.json").read_text())
     assert manifest["settings"]["fit"] is False and manifest["low_poly"]["fit"] is None
+
+
+@pytest.mark.parametrize(
+    "body, line, words",
+    [
+        ('includes = ["*.obj"]\n', 1, "unknown key or table `includes`"),
+        ('out = "x"\noutt = "y"\n', 2, "unknown key or table `outt`"),
+        ("[default]\nfaces = 300\n", 1, "`default`"),
+        ('[[assets]]\nname = "a"\ndense = "torus_a.obj"\n', 1, "`assets`"),
+        ('[defaults]\nfaces = 300\nsize = "4096"\n', 3, "`size` must be a whole number px, found '4096' (a string)"),
+        ('include = "*.obj"\n', 1, "`include` must be a list of glob strings"),
+        ('[[asset]]\nname = "a"\ndense = 5\n', 3, "`dense` must be a file path string, found 5 (an integer)"),
+        ("out = 3\n", 1, "`out` must be a folder path string"),
+        ('[defaults]\nfit = "no"\n', 2, "`fit` must be true or false, found 'no'"),
+        ('\n[defaults]\nflip_green = "yes"\n', 3, "`flip_green` must be true or false"),
+        ("[defaults]\nsamples = 3\n", 2, "`samples` must be a square number"),
+        ('[defaults]\nmaps = "albedo"\n', 2, "`maps` must be a comma-separated string or a list"),
+        ('[[asset]]\nname = "a"\ndense = "a.obj"\n[[asset]]\nname = "b"\nsize = 8\n', 6, "`size` must be 16 to 16384"),
+        ('[[asset]]\nname = "a"\ndense = "a.obj"\n[[asset]]\nname = "b"\n', 4, "[[asset]] 2 needs a `dense`"),
+        ("[defaults]\nfaces = 300\nratio = 0.5\n", 3, "give `faces` or `ratio`, not both"),
+        ("faces = [\n", 1, "not valid TOML"),
+        ("[defaults]\nsize = = 3\n", 2, "not valid TOML: Invalid value"),
+    ],
+)
+def test_a_config_is_checked_whole_before_any_job(tmp_path, capsys, body, line, words):
+    # Typos were ignored (a bake with the wrong settings), wrong types failed per asset later.
+    inputs = _assets(tmp_path / "in")
+    config = _config(inputs, 'include = ["*.obj"]\n' + body if "include" not in body else body)
+    line += "include" not in body
+    out = tmp_path / "out"
+    assert main(["batch", str(config), "--out", str(out), "--quiet"]) == 3
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"bake: error: {config}:{line}: ") and words in err and "\n" not in err, err
+    assert not out.exists()
+
+
+def test_settings_layer_defaults_then_the_command_line_then_the_asset(tmp_path):
+    from bake.batch import load_config
+
+    inputs = _assets(tmp_path / "in")
+    body = (
+        'include = ["torus_*.obj"]\n[defaults]\nsize = 128\nfaces = 300\nsamples = 1\n'
+        '[[asset]]\nname = "own"\ndense = "torus_b.obj"\nsize = 32\nratio = 0.05\n'
+    )
+    config = _config(inputs, body)
+    # torus_b.obj is named by an [[asset]] too: that job replaces the found one (baked once).
+    jobs = {j.name: j.settings for j in load_config(config, {"size_px": 64, "padding_px": 2})}
+    assert set(jobs) == {"own", "torus_a"}
+    assert jobs["torus_a"] == {"size_px": 64, "faces": 300, "samples": 1, "padding_px": 2}
+    assert jobs["own"] == {"size_px": 32, "ratio": 0.05, "samples": 1, "padding_px": 2}
+
+
+def test_map_options_on_the_batch_command_line(tmp_path, capsys):
+    inputs = _assets(tmp_path / "in")
+    out = tmp_path / "out"
+    args = ["--size", "64", "--faces", "300", "--samples", "1", "--padding", "2", "--maps", "height", "--no-fit"]
+    assert main(["batch", "--out", str(out), str(inputs / "torus_a.obj"), *args, "--quiet"]) == 0
+    settings = json.loads((out / "torus_a" / "manifest.json").read_text())["settings"]
+    assert (settings["size_px"], settings["faces"], settings["maps"], settings["fit"]) == (64, 300, ["height"], False)
+    with pytest.raises(SystemExit) as stop:
+        main(["batch", "--out", str(out), str(inputs / "torus_a.obj"), "--size", "4"])
+    assert stop.value.code == 2
+
+
+def test_a_second_batch_into_the_same_folder_is_refused_while_the_first_runs(tmp_path, capsys):
+    import fcntl
+
+    from bake.batch import LOCK_NAME
+
+    inputs = _assets(tmp_path / "in")
+    out = tmp_path / "out"
+    out.mkdir()
+    with open(out / LOCK_NAME, "w") as held:  # the first batch's lock
+        fcntl.flock(held, fcntl.LOCK_EX)
+        assert main(["batch", "--out", str(out), str(inputs / "torus_a.obj"), "--size", "64", "--quiet"]) == 3
+    err = capsys.readouterr().err.strip()
+    assert err == f"bake: error: {out}: another batch is writing into this folder; wait for it to finish or " + (
+        "choose another --out"
+    )
+    assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]
+
+
+def test_two_batches_started_together_leave_complete_outputs(tmp_path):
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    for i in range(3):
+        write_obj(inputs / f"t{i}.obj", shapes.bumpy_torus(faces=4000 + 500 * i))
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "bake", "batch", "--out", str(out), str(inputs / "*.obj"), "--quiet"]
+    cmd += ["--size", "64", "--faces", "200", "--samples", "1", "--padding", "2", "--jobs", "1"]
+    runs = [subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    results = [(r.communicate(timeout=300)[1], r.returncode)[::-1] for r in runs]
+    assert sorted(code for code, _ in results)[0] == 0
+    for code, err in results:
+        assert code == 0 or (code == 3 and "another batch is writing" in err), err
+    report = json.loads((out / "batch.json").read_text())
+    assert [a["status"] for a in report["assets"]] in (["ok"] * 3, ["skipped"] * 3)
+    for i in range(3):
+        manifest = json.loads((out / f"t{i}" / "manifest.json").read_text())
+        assert {p.name for p in (out / f"t{i}").iterdir()} == set(manifest["outputs"])
+    assert sorted(p.name for p in out.iterdir()) == ["batch.json", "t0", "t1", "t2"]

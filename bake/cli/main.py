@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from bake import __version__
-from bake.errors import BakeError
+from bake.errors import BakeError, ConfigError
 from bake.names import MAP_NAMES, TECHNIQUES
 
 if TYPE_CHECKING:
@@ -131,6 +131,46 @@ def _map_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
 
+# `bake batch`'s options for every asset: those of `bake run` and `bake maps`, with the
+# BakeSettings field each sets. Given ones lie over a config's [defaults], under an [[asset]]'s own.
+_BATCH_SETTINGS: list[tuple[tuple[str, ...], str, dict[str, Any]]] = [
+    (("--faces",), "faces", dict(type=_count, help="target face count of each low-poly")),
+    (("--ratio",), "ratio", dict(type=_ratio, help="target face count as a fraction of each dense mesh's")),
+    (("--no-fit",), "fit", dict(action="store_const", const=False, help="keep the simplifier's vertex positions")),
+    (("--allow-tears",), "allow_tears", dict(action="store_const", const=True, help="keep torn low-polys")),
+    (("--size",), "size_px", dict(type=_size, help="map side in pixels")),
+    (("--samples",), "samples", dict(type=_samples, help="samples per texel, a square number")),
+    (("--maps",), "maps", dict(type=_maps, help=f"maps to bake (of {','.join(MAP_NAMES)})")),
+    (("--padding",), "padding_px", dict(type=_padding, help="gutter and dilation in pixels")),
+    (("--max-front",), "max_front", dict(type=_distance, help="ray length outward from the low-poly")),
+    (("--max-back",), "max_back", dict(type=_distance, help="ray length inward from the low-poly")),
+    (("--flip-green",), "flip_green", dict(action="store_const", const=True, help="DirectX tangent-space maps")),
+    (("--max-miss",), "max_miss_fraction", dict(type=_fraction, help="fail an asset past this fraction of misses")),
+    (("--unwrap",), "unwrap", dict(action="store_const", const=True, help="new atlases for NAME_low meshes")),
+    (("--threads",), "threads", dict(type=_threads, help="threads per worker process (default 1)")),
+]
+
+
+def _batch_settings(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group(
+        "settings of every asset",
+        "the options of `bake run` and `bake maps`, with their defaults; given here, they lie over "
+        "a config's [defaults] and under each [[asset]]'s own settings",
+    )
+    target = group.add_mutually_exclusive_group()
+    for flags, field, options in _BATCH_SETTINGS:
+        where = target if field in ("faces", "ratio") else group
+        if "type" in options:
+            options = {"metavar": flags[0][2:].upper().replace("-", "_"), **options}
+        where.add_argument(*flags, dest=f"setting_{field}", default=None, **options)
+
+
+def _batch_command_line(args: argparse.Namespace) -> dict[str, Any]:
+    """The settings `bake batch` was given (BakeSettings fields), none of those left out."""
+    given = {field: getattr(args, f"setting_{field}") for _, field, _ in _BATCH_SETTINGS}
+    return {field: value for field, value in given.items() if value is not None}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="bake", description="Simplify a dense mesh and bake its detail into maps.")
     parser.add_argument("--version", action="version", version=f"bake {__version__}")
@@ -192,6 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.add_argument("--json", action="store_true", help="print batch.json to stdout")
     p.add_argument("--scheduler", help="run the jobs on an existing Dask cluster: tcp://HOST:PORT")
+    _batch_settings(p)
 
     p = sub.add_parser("compare", help="bake several simplification levels and report their error")
     p.add_argument("dense", help="dense mesh")
@@ -279,6 +320,7 @@ _FLAGS = {
     "max_flip": "--max-flip",
     "max_deviation": "--max-deviation",
     "scheduler": "--scheduler",
+    "out": "--out",
 }
 
 
@@ -386,6 +428,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 grid=args.grid,
             )
             print(f"{args.out}: " + ", ".join(f"{k} {v:.4f}" for k, v in figures.items()))
+    except ConfigError as exc:  # in the config file's own keys
+        print(f"bake: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
     except BakeError as exc:
         print(f"bake: error: {_in_flags(str(exc))}", file=sys.stderr)
         return EXIT_INPUT
@@ -400,7 +445,7 @@ def _batch(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
     if len(args.inputs) == 1 and args.inputs[0].endswith(".toml"):
         config = Path(args.inputs[0])
-        jobs = load_config(config)
+        jobs = load_config(config, _batch_command_line(args))
         if args.out is None:
             out = config_out(config)
             if out is None:
@@ -409,7 +454,7 @@ def _batch(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     else:
         if args.out is None:
             parser.error("batch: --out is required with meshes or globs")
-        jobs = discover(args.inputs)
+        jobs = discover(args.inputs, _batch_command_line(args))
     if not jobs:
         raise BakeError(f"{' '.join(args.inputs)}: no meshes found")
 
