@@ -54,7 +54,9 @@ def input_record(path: Path, mesh: Mesh, cleaning: Cleaning) -> dict[str, Any]:
         "sha256": sha256(path),
         "faces": mesh.face_count + cleaning.degenerate_faces + cleaning.duplicate_faces,
         "vertices": mesh.vertex_count + cleaning.unreferenced_vertices,
-        "dropped": asdict(cleaning),
+        "dropped": {k: v for k, v in asdict(cleaning).items() if k != "notes"},
+        # What the reader merged (objects, scene nodes) or ignored (lines, points, materials).
+        "notes": list(cleaning.notes),
         "has_uvs": mesh.uvs is not None,
         "has_normals": mesh.normals is not None,
         "topology": asdict(topology(mesh)),

@@ -55,11 +55,12 @@ class Mesh:
 
 @dataclass(frozen=True, slots=True)
 class Cleaning:
-    """What `clean` dropped."""
+    """What `clean` dropped (and what the reader merged or ignored, in `notes`)."""
 
     degenerate_faces: int  # a repeated vertex, or zero area
     duplicate_faces: int  # same three positions as an earlier face, either winding
     unreferenced_vertices: int
+    notes: tuple[str, ...] = ()  # one line each, naming the file: "3 objects ... are merged into one mesh"
 
 
 @numba.njit(nogil=True, cache=True)

@@ -156,7 +156,7 @@ def bake_onto(
         }
     else:
         low = check_uvs(low, str(low_path))
-        low_info = {"source": f"{low_path}, its own uvs"}
+        low_info = {"source": f"{low_path}, its own uvs", "notes": []}
     return _bake_and_write("maps", dense, low, out, settings, clock, inputs, low_info, low_name=str(low_path))
 
 

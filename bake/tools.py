@@ -38,7 +38,7 @@ def simplify_file(
 ) -> dict[str, Any]:
     """`bake simplify`: write the cleaned (and fitted) simplification of `dense_path` as OBJ."""
     dense_path, out = Path(dense_path), check_file_output(out, (".obj",))
-    dense, _ = load_clean(dense_path)
+    dense, cleaning = load_clean(dense_path)
     target = target_faces(dense.face_count, faces, ratio)
     result = simplify(dense, target_faces=target, fit=fit)
     shape = check_tears(dense_path, topology(dense), result.mesh, allow=allow_tears)
@@ -48,7 +48,7 @@ def simplify_file(
         "faces_in": dense.face_count,
         "faces_out": low.face_count,
         "topology": asdict(shape),
-        "notes": target_notes(dense_path, dense, low, target, shape),
+        "notes": list(cleaning.notes) + target_notes(dense_path, dense, low, target, shape),
     }
     if result.fit is not None:
         info["fit"] = asdict(result.fit)

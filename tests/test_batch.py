@@ -284,7 +284,7 @@ def test_forty_assets_five_broken(tmp_path):
         "b_far",
         "b_unreadable",
     }
-    assert "no faces" in status["b_lines"]["reason"] or "no triangle" in status["b_lines"]["reason"]
+    assert "b_lines.obj:4: a face needs 3 corners, this one has 2" in status["b_lines"]["reason"]
     assert "rays found no dense surface" in status["b_far"]["reason"] and status["b_far"]["stage"] == "rays"
     for name, a in status.items():
         if a["status"] == "ok":

@@ -321,3 +321,25 @@ def test_topology_and_target_notes_reach_the_manifest(torus_obj, tmp_path, capsy
     m = json.loads((out / "manifest.json").read_text())
     assert m["low_poly"]["target_faces"] == 50_000 and m["low_poly"]["faces"] == m["inputs"]["dense"]["faces"]
     assert m["low_poly"]["notes"]
+
+
+def test_merged_objects_are_said_on_stderr_and_in_the_manifest(tmp_path, capsys):
+    # Two `o` objects and a missing mtllib were merged and passed without a word.
+    a, b = shapes.bumpy_torus(faces=3000), shapes.uv_sphere(rings=12)
+    path = tmp_path / "two.obj"
+    write_obj(
+        path,
+        Mesh(np.concatenate([a.positions, b.positions * 0.3]), np.concatenate([a.faces, b.faces + a.vertex_count])),
+    )
+    text = path.read_text().splitlines(keepends=True)
+    first_face = next(i for i, line in enumerate(text) if line.startswith("f "))
+    text.insert(first_face, "o ring\n")
+    text.insert(first_face + 1 + a.face_count, "o ball\n")
+    path.write_text("mtllib two.mtl\n" + "".join(text))
+    out = tmp_path / "out"
+    assert _run("run", path, *_fast(out), "--faces", "600") == 0
+    err = capsys.readouterr().err
+    assert "bake: note: " in err and "2 objects (ring, ball) are merged into one mesh" in err
+    assert "mtllib 'two.mtl' not found" in err
+    notes = json.loads((out / "manifest.json").read_text())["inputs"]["dense"]["notes"]
+    assert len(notes) == 2 and all(n.startswith(str(path)) for n in notes)

@@ -5,6 +5,7 @@ import OpenImageIO as oiio
 import pytest
 import trimesh
 
+from bake.errors import MeshError
 from bake.io import load_mesh, read_image, write_exr, write_obj, write_png16
 from bake.io.obj import corner_key
 from bake.mesh import (
@@ -77,8 +78,6 @@ def test_images_round_trip_with_row_zero_on_top(tmp_path):
         "# c\no a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nvn 0 0 1\ns 1\nf 1//1 2//1 3//1\ng b\nf 2//1 4//1 3//1\n",
         "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nvn 0 0 1\n"
         "f 1/1/1 2/2/1 3/3/1\nf 2/2/1 4/1/1 3/3/1\n",
-        # Vertex colours and a quad: the fast reader hands the file to trimesh.
-        "v 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv 0 1 0 0 0 1\nv 1 1 0 1 1 1\nf 1 2 4 3\n",
     ],
 )
 def test_the_fast_obj_reader_gives_what_trimesh_gives(tmp_path, text):
@@ -90,6 +89,83 @@ def test_the_fast_obj_reader_gives_what_trimesh_gives(tmp_path, text):
     assert np.array_equal(ours.positions[ours.faces], theirs.vertices[theirs.faces])
     if ours.uvs is not None:
         assert np.array_equal(ours.uvs[ours.faces], theirs.visual.uv[theirs.faces])
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        # Vertex colours and a quad, a pentagon, `l` and `p` elements, mixed corners.
+        "v 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv 0 1 0 0 0 1\nv 1 1 0 1 1 1\nf 1 2 4 3\n",
+        "v 0 0 0\nv 1 0 0\nv 2 1 0\nv 1 2 0\nv 0 1 0\nf 1 2 3 4 5\nl 1 2\np 3\n",
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\nf 2 4 3\n",
+    ],
+)
+def test_the_line_reader_gives_trimeshs_triangles_for_what_the_fast_one_hands_back(tmp_path, text):
+    from bake.io.obj import read_plain_obj
+
+    path = tmp_path / "m.obj"
+    path.write_text(text)
+    assert read_plain_obj(path.read_bytes()) is None  # this file takes the line reader
+    ours = load_mesh(path)
+    theirs = trimesh.load(path, process=False)
+
+    # The same triangles with the same winding; trimesh orders a quad's halves differently
+    # (all first halves, then all second ones) and starts the second at another corner.
+    def triangles(mesh):
+        corners = [tuple(map(tuple, t)) for t in mesh.positions[mesh.faces].tolist()]
+        return sorted(min(t[i:] + t[:i] for i in range(3)) for t in corners)
+
+    assert triangles(ours) == triangles(trimesh_mesh(theirs))
+
+
+def trimesh_mesh(loaded) -> Mesh:
+    return Mesh(np.asarray(loaded.vertices), np.asarray(loaded.faces))
+
+
+@pytest.mark.parametrize(
+    "text, line, words",
+    [
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 8\n", 4, "a face refers to vertex 8, the file has 3 vertices"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n", 4, "a face refers to vertex 0 (OBJ counts from 1)"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\n\nf 1 2 -4\n", 5, "a face refers to vertex -4, the file has 3 vertices"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 99999999999\n", 4, "vertex 99999999999, the file has 3"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1/9 2/1 3/1\n", 4, "a face refers to texture coordinate 9, the file has none"),
+        ("v 0 0 0\nv 1 x 0\nv 0 1 0\nf 1 2 3\n", 2, "'x' is not a number"),
+        ("v 0 0 0\nv 1 0\nv 0 1 0\nf 1 2 3\n", 2, "a vertex needs 3 coordinates, this one has 2"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n", 4, "a face needs 3 corners, this one has 2"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 a\n", 4, "'a' is not a vertex index"),
+        ("v 0 0 0\r\nv 1 0 0\r\nv 0 1 0\r\nf 1 2 4\r\n", 4, "vertex 4, the file has 3"),
+        ("\ufeffv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3 4\n", 4, "vertex 4, the file has 3"),
+    ],
+)
+def test_a_broken_obj_is_answered_with_its_line(tmp_path, text, line, words):
+    path = tmp_path / "m.obj"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(MeshError) as caught:
+        load_mesh(path)
+    message = str(caught.value)
+    assert message.startswith(f"{path}:{line}: ") and words in message and "\n" not in message, message
+
+
+def test_a_png_named_obj_is_not_an_obj(tmp_path):
+    path = tmp_path / "image.obj"
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
+    with pytest.raises(MeshError, match=r"image.obj: not an OBJ text file"):
+        load_mesh(path)
+
+
+def test_merged_objects_and_a_missing_material_library_are_said(tmp_path):
+    from bake.io import load_clean
+
+    path = tmp_path / "m.obj"
+    path.write_text("mtllib gone.mtl\no a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\no b\nv 0 0 1\nf 1 2 4\n")
+    _, cleaning = load_clean(path)
+    assert any("2 objects (a, b) are merged into one mesh" in n for n in cleaning.notes)
+    assert any("mtllib 'gone.mtl' not found" in n for n in cleaning.notes)
+    (tmp_path / "sub").mkdir()
+    inner = tmp_path / "sub" / "m.obj"
+    inner.write_text("mtllib ../../etc/passwd\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    assert any("outside the file's folder" in n for n in load_clean(inner)[1].notes)
 
 
 def test_the_fast_obj_reader_takes_indented_lines_crlf_and_comments(tmp_path):

@@ -364,7 +364,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 result = bake_onto(args.dense, args.low, args.out, settings, progress=report)
             if not args.quiet:
                 m = result.manifest
-                _notes(m["low_poly"].get("notes", []))
+                _notes([n for record in m["inputs"].values() for n in record["notes"]] + m["low_poly"]["notes"])
                 print(f"{result.out}: {', '.join(m['outputs'])}")
                 print(
                     f"  low-poly {m['low_poly']['faces']:,} faces, atlas coverage "

@@ -7,7 +7,9 @@ image row). A new input format is one reader function and one row of READERS.
 """
 
 import os
+import re
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +19,7 @@ from bake.errors import MeshError
 from bake.io.files import one_line, write_lines
 from bake.mesh import Cleaning, Mesh, clean, validate
 
-__all__ = ["READERS", "MESH_SUFFIXES", "load_mesh", "load_clean", "write_obj"]
+__all__ = ["READERS", "MESH_SUFFIXES", "load_mesh", "read_mesh", "load_clean", "write_obj"]
 
 
 def load_mesh(path: str | os.PathLike[str]) -> Mesh:
@@ -28,39 +30,72 @@ def load_mesh(path: str | os.PathLike[str]) -> Mesh:
     MeshError
         Unreadable or unsupported file, no faces, non-finite coordinates, bad indices.
     """
+    return read_mesh(path)[0]
+
+
+def read_mesh(path: str | os.PathLike[str]) -> tuple[Mesh, list[str]]:
+    """`load_mesh`, with the reader's notes: what it merged (objects, glTF nodes) or ignored."""
     path = Path(path)
     if not path.is_file():
         raise MeshError(f"{path}: no such file")
     read = READERS.get(path.suffix.lower())
     if read is None:
         raise MeshError(f"{path}: unsupported mesh format {path.suffix!r} (expected one of {', '.join(MESH_SUFFIXES)})")
-    return validate(read(path), str(path))
+    mesh, notes = read(path)
+    return validate(mesh, str(path)), notes
 
 
 def load_clean(path: Path) -> tuple[Mesh, Cleaning]:
     """`load_mesh`, then degenerate and duplicate faces dropped (mesh.clean); a file with none
-    left is refused."""
-    mesh, cleaning = clean(load_mesh(path))
+    left is refused. The reader's notes are the Cleaning's."""
+    mesh, notes = read_mesh(path)
+    mesh, cleaning = clean(mesh)
     if mesh.face_count == 0:
         raise MeshError(f"{path}: every face is degenerate or a duplicate")
-    return mesh, cleaning
+    return mesh, replace(cleaning, notes=tuple(notes))
 
 
-def _read_obj(path: Path) -> Mesh:
-    """Plain OBJ files by the fast reader (obj.py), anything else it does not handle by trimesh."""
-    from bake.io.obj import read_plain_obj
-
+def _read_bytes(path: Path) -> bytes:
     try:
-        plain = read_plain_obj(path.read_bytes())
+        return path.read_bytes()
     except OSError as exc:
-        raise MeshError(f"{path}: cannot read the file: {one_line(exc)}") from None
+        raise MeshError(f"{path}: cannot read the file: {exc.strerror or one_line(exc)}") from None
+
+
+# `o NAME`, `g NAME` and `mtllib FILE` lines, found in the raw bytes (0.05 s for a 30 MB file).
+_OBJ_NAMES = re.compile(rb"^[ \t]*(o|g|mtllib)[ \t]+([^\r\n#]*)", re.MULTILINE)
+
+
+def _read_obj(path: Path) -> tuple[Mesh, list[str]]:
+    """Plain OBJ files by the fast reader, any other by the line reader (obj.py)."""
+    from bake.io.obj import read_obj_lines, read_plain_obj
+
+    data = _read_bytes(path)
+    plain = read_plain_obj(data)
+    notes: list[str] = []
     if plain is None:
-        return _read_trimesh(path)
-    positions, faces, uvs, normals = plain
-    return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals)
+        positions, faces, uvs, normals, notes = read_obj_lines(data, str(path))
+    else:
+        positions, faces, uvs, normals = plain
+    objects: dict[bytes, list[str]] = {b"o": [], b"g": [], b"mtllib": []}
+    for key, value in _OBJ_NAMES.findall(data):
+        objects[key].append(value.decode("utf-8", errors="replace").strip() or "(unnamed)")
+    for key, what in ((b"o", "objects"), (b"g", "groups")):
+        names = list(dict.fromkeys(objects[key]))
+        if len(names) > 1:
+            shown = ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")
+            notes.append(f"{path}: {len(names)} {what} ({shown}) are merged into one mesh")
+    for library in objects[b"mtllib"]:
+        # Materials are not read yet; a missing library is said, and one outside the folder never opened.
+        target = (path.parent / library).resolve()
+        if not target.is_relative_to(path.parent.resolve()):
+            notes.append(f"{path}: mtllib {library!r} lies outside the file's folder: not read")
+        elif not target.is_file():
+            notes.append(f"{path}: mtllib {library!r} not found: materials ignored")
+    return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals), notes
 
 
-def _read_trimesh(path: Path) -> Mesh:
+def _read_trimesh(path: Path) -> tuple[Mesh, list[str]]:
     """Any format trimesh reads, processing off; a scene's meshes are placed and joined."""
     import trimesh
 
@@ -71,7 +106,8 @@ def _read_trimesh(path: Path) -> Mesh:
     parts = _parts(loaded)
     if not parts:
         raise MeshError(f"{path}: the file holds no triangle mesh")
-    return _concatenate(parts)
+    notes = [] if len(parts) == 1 else [f"{path}: {len(parts)} meshes (scene nodes) are merged into one mesh"]
+    return _concatenate(parts), notes
 
 
 def _parts(loaded: object) -> list[Mesh]:
@@ -127,9 +163,10 @@ def _concatenate(parts: list[Mesh]) -> Mesh:
     )
 
 
-# Readers by file suffix (lower case): each returns the file's Mesh, unvalidated, or raises
-# MeshError naming the file.
-READERS: dict[str, Callable[[Path], Mesh]] = {
+# Readers by file suffix (lower case): each returns the file's Mesh, unvalidated, with notes
+# (one line each, naming the file) of what it merged or ignored, or raises MeshError naming
+# the file and, where it can, the line or element.
+READERS: dict[str, Callable[[Path], tuple[Mesh, list[str]]]] = {
     ".obj": _read_obj,
     ".ply": _read_trimesh,
     ".stl": _read_trimesh,

@@ -5,9 +5,10 @@ this reader takes about 0.1 s. A numba pass sorts the lines and parses face
 indices; numbers are parsed by numpy's C parser, so values round exactly as
 trimesh's do. It keeps what `trimesh.load(path, process=False)` keeps: face
 order, corner order, and one vertex per distinct (v, vt, vn) triple, in v
-order. Anything it does not handle returns None, and the caller falls
-back to trimesh: `v` lines with colours or w, polygons, `l`/`p` elements,
-corners with and without vt in one file, out-of-range indices.
+order. Anything it does not handle returns None: `v` lines with colours or w,
+polygons, `l`/`p` elements, corners with and without vt in one file,
+out-of-range indices, anything that is not a number. `read_obj_lines` reads
+those files line by line, and names the line of anything wrong in them.
 """
 
 import warnings
@@ -16,7 +17,9 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["read_plain_obj", "corner_key"]
+from bake.errors import MeshError
+
+__all__ = ["read_plain_obj", "read_obj_lines", "corner_key"]
 
 _SPACE, _TAB, _CR, _LF, _HASH = 32, 9, 13, 10, 35
 
@@ -229,6 +232,8 @@ def read_plain_obj(
     has_t, has_n = corner[:, 1] != 0, corner[:, 2] != 0
     if vi is None or has_t.any() != has_t.all() or has_n.any() != has_n.all():
         return None
+    if (has_t.any() and nt == 0) or (has_n.any() and nn == 0):
+        return None  # corners refer to texture coordinates or normals the file lacks
     use_t, use_n = bool(has_t.all()) and nt > 0, bool(has_n.all()) and nn > 0
     if not use_t and not use_n:
         return v, vi.reshape(nf, 3), None, None
@@ -236,12 +241,162 @@ def read_plain_obj(
     ni = _resolve(corner[:, 2], nn) if use_n else np.zeros(nf * 3, np.int64)
     if ti is None or ni is None:
         return None
+    return _split_vertices(v, vt, vn, vi, ti, ni, use_t, use_n)
+
+
+def _split_vertices(
+    v: NDArray[np.float64],
+    vt: NDArray[np.float64],
+    vn: NDArray[np.float64],
+    vi: NDArray[np.int64],
+    ti: NDArray[np.int64],
+    ni: NDArray[np.int64],
+    use_t: bool,
+    use_n: bool,
+) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64] | None, NDArray[np.float64] | None]:
+    """Mesh arrays from the corners' (v, vt, vn) indices (0-based, three corners a face)."""
+    nf = len(vi) // 3
     # One vertex per distinct (v, vt, vn), in v order as trimesh keeps them (ties by first use),
     # so a file whose corners read i/i/i keeps its vertex order.
-    unique, first, inverse = np.unique(corner_key(vi, ti, ni, nv, nt, nn), return_index=True, return_inverse=True)
+    unique, first, inverse = np.unique(
+        corner_key(vi, ti, ni, len(v), len(vt), len(vn)), return_index=True, return_inverse=True
+    )
     order = np.lexsort((first, vi[first]))
     rank = np.zeros(unique.size, np.int64)
     rank[order] = np.arange(unique.size)
     faces = rank[inverse.ravel()].reshape(nf, 3)
     pick = first[order]
     return v[vi[pick]], faces, vt[ti[pick]] if use_t else None, vn[ni[pick]] if use_n else None
+
+
+def _number(token: str, where: str) -> float:
+    try:
+        return float(token)
+    except ValueError:
+        raise MeshError(f"{where}: {token[:40]!r} is not a number") from None
+
+
+def _index(token: str, where: str, kind: str) -> int:
+    if not token or not (token.isdigit() or (token[0] == "-" and token[1:].isdigit())):
+        raise MeshError(f"{where}: {token[:40]!r} is not a {kind} index")
+    value = int(token)  # Python integers: 99999999999 stays 99999999999
+    if value == 0:
+        raise MeshError(f"{where}: a face refers to {kind} 0 (OBJ counts from 1)")
+    if abs(value) >= 2**62:
+        raise MeshError(f"{where}: a face refers to {kind} {value}, beyond what any file holds")
+    return value
+
+
+def read_obj_lines(
+    data: bytes, name: str
+) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64] | None, NDArray[np.float64] | None, list[str]]:
+    """Any OBJ the fast reader hands back, line by line: (positions, faces, uvs, normals, notes).
+
+    Polygons are fan-triangulated ([0, 1, 2], [0, 2, 3], ...), as trimesh does; `l` and `p`
+    elements, extra `v` values (colours, w) and corners without the UVs or normals that other
+    corners have are ignored and said in `notes`. Anything else wrong is a MeshError naming
+    `name`, the line and what is wrong there, in the file's terms (OBJ counts from 1).
+    About 1 s per million lines, against 0.1 s for the fast reader: only the files it cannot
+    read come here.
+    """
+    head = data[:1024]
+    if b"\0" in head or head.startswith(b"\x89PNG"):
+        raise MeshError(f"{name}: not an OBJ text file (it starts with {data[:8]!r})")
+    text = data.decode("utf-8", errors="replace").lstrip("\ufeff")
+    v: list[tuple[float, float, float]] = []
+    vt: list[tuple[float, float]] = []
+    vn: list[tuple[float, float, float]] = []
+    corners: list[tuple[int, int, int]] = []  # 1-based or negative, as written; 0 for none
+    corner_line: list[int] = []
+    ignored = {"l": 0, "p": 0}
+    extra_values = 0
+    for number, raw in enumerate(text.splitlines(), start=1):
+        line = raw.split("#", 1)[0].split()
+        if not line:
+            continue
+        where = f"{name}:{number}"
+        key = line[0]
+        if key == "v":
+            if len(line) < 4:
+                raise MeshError(f"{where}: a vertex needs 3 coordinates, this one has {len(line) - 1}")
+            extra_values += len(line) > 4
+            v.append((_number(line[1], where), _number(line[2], where), _number(line[3], where)))
+        elif key == "vt":
+            if len(line) < 2:
+                raise MeshError(f"{where}: a texture coordinate needs a value")
+            vt.append((_number(line[1], where), _number(line[2], where) if len(line) > 2 else 0.0))
+        elif key == "vn":
+            if len(line) < 4:
+                raise MeshError(f"{where}: a normal needs 3 values, this one has {len(line) - 1}")
+            vn.append((_number(line[1], where), _number(line[2], where), _number(line[3], where)))
+        elif key == "f":
+            if len(line) < 4:
+                raise MeshError(f"{where}: a face needs 3 corners, this one has {len(line) - 1}")
+            face = []
+            for token in line[1:]:
+                parts = token.split("/")
+                if len(parts) > 3:
+                    raise MeshError(f"{where}: {token[:40]!r} is not a face corner (v, v/vt, v//vn or v/vt/vn)")
+                vi = _index(parts[0], where, "vertex")
+                ti = _index(parts[1], where, "texture coordinate") if len(parts) > 1 and parts[1] else 0
+                ni = _index(parts[2], where, "normal") if len(parts) > 2 and parts[2] else 0
+                face.append((vi, ti, ni))
+            for k in range(1, len(face) - 1):
+                corners.extend((face[0], face[k], face[k + 1]))
+                corner_line.extend((number, number, number))
+        elif key in ignored:
+            ignored[key] += 1
+    if not corners:
+        raise MeshError(f"{name}: the file holds no triangle mesh (no `f` lines)")
+    index = np.array(corners, np.int64)
+    lines = np.array(corner_line, np.int64)
+    notes: list[str] = []
+    resolved: list[NDArray[np.int64] | None] = []
+    kinds = (
+        ("vertex", "vertices", len(v)),
+        ("texture coordinate", "texture coordinates", len(vt)),
+        ("normal", "normals", len(vn)),
+    )
+    for column, (kind, plural, count) in enumerate(kinds):
+        raw_index = index[:, column]
+        given = raw_index != 0
+        if column and not given.all():
+            if given.any():
+                what = "texture coordinates" if column == 1 else "normals"
+                notes.append(f"{name}: some face corners have {what} and some do not: the {what} are ignored")
+            resolved.append(None)
+            continue
+        # Negative indices count back from the file's last element, as the fast reader and trimesh
+        # count (the OBJ spec counts back from the face's line: the same wherever faces come last).
+        out = np.where(raw_index < 0, raw_index + count, raw_index - 1)
+        bad = np.flatnonzero((out < 0) | (out >= count))
+        if bad.size:
+            i = int(bad[0])
+            raise MeshError(
+                f"{name}:{lines[i]}: a face refers to {kind} {raw_index[i]}, the file has {count} {plural}"
+                if count
+                else f"{name}:{lines[i]}: a face refers to {kind} {raw_index[i]}, the file has none"
+            )
+        resolved.append(out.astype(np.int64))
+    if extra_values:
+        notes.append(f"{name}: {extra_values} vertices have more than 3 values (colours or w): only x y z are read")
+    for key, count in ignored.items():
+        if count:
+            notes.append(f"{name}: {count} `{key}` elements (lines or points) are not surfaces: ignored")
+    positions = np.array(v, np.float64).reshape(-1, 3)
+    uv_array = np.array(vt, np.float64).reshape(-1, 2)
+    normal_array = np.array(vn, np.float64).reshape(-1, 3)
+    vertex_of, uv_of, normal_of = resolved
+    assert vertex_of is not None  # every corner has a vertex
+    zeros = np.zeros(len(vertex_of), np.int64)
+    positions, faces, uvs, normals = _split_vertices(
+        positions,
+        uv_array,
+        normal_array,
+        vertex_of,
+        zeros if uv_of is None else uv_of,
+        zeros if normal_of is None else normal_of,
+        uv_of is not None,
+        normal_of is not None,
+    )
+    return positions, faces, uvs, normals, notes
