@@ -23,7 +23,8 @@ demo: $(STAMP) ## bake the bundled bumpy torus into out/demo
 	mkdir -p out
 	$(BIN)/python -m fixtures.shapes torus out/bumpy-torus.obj --faces 300000
 	$(BIN)/bake run out/bumpy-torus.obj --out $(DEMO) --faces 3000 --size 1024 --samples 4
-	$(BIN)/bake render $(DEMO) --grid --out $(DEMO)/sheet.png --size 512 --view 30,35
+	# the fixture torus lies in the XY plane: its up axis is +Z (files default to +Y, as glTF and most scans)
+	$(BIN)/bake render $(DEMO) --grid --out $(DEMO)/sheet.png --size 512 --view 30,35 --up z
 	@echo "maps, low.obj, manifest.json and the render sheet (sheet.png) are in $(DEMO)/"
 
 test: $(STAMP) ## run the whole test suite

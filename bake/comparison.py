@@ -15,6 +15,7 @@ index buffers as a GPU holds them and of the maps; bake seconds per stage.
 import html
 import json
 import os
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -48,6 +49,7 @@ class CompareSettings:
     samples: int = 1  # per texel, for the bakes
     seed: int = 0
     fit: bool = True  # fit each level's vertices to the dense surface (bake.simplify)
+    up: str = "y"  # the mesh's up axis, which the views circle ("y" or "z")
 
 
 def _heat(error: NDArray[np.float32]) -> NDArray[np.float32]:
@@ -61,9 +63,14 @@ def _heat(error: NDArray[np.float32]) -> NDArray[np.float32]:
 
 
 def compare_levels(
-    dense_path: str | os.PathLike[str], out: str | os.PathLike[str], settings: CompareSettings
+    dense_path: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    settings: CompareSettings,
+    report_level: Callable[[dict[str, Any], int, int], None] | None = None,
 ) -> dict[str, Any]:
-    """Bake, render and measure every level; write the report folder; return report.json's content."""
+    """Bake, render and measure every level; write the report folder; return report.json's content.
+
+    `report_level(level, done, total)` is called as each level is measured (progress)."""
     dense_path, out = Path(dense_path), check_output(out, REPORT_MARKER)
     dense = with_smooth_normals(load_mesh(dense_path))
     lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
@@ -81,8 +88,11 @@ def compare_levels(
         "levels": [],
     }
     with staging(out, REPORT_MARKER) as stage:
-        cameras = [frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=settings.render_px) for az, el in views]
-        lights = [[light_from(*light_for_view(az, el))] for az, el in views]
+        cameras = [
+            frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=settings.render_px, up=settings.up)
+            for az, el in views
+        ]
+        lights = [[light_from(*light_for_view(az, el), up=settings.up)] for az, el in views]
         references = []
         for v, (camera, light) in enumerate(zip(cameras, lights, strict=True)):
             ref = render(dense, camera, light)
@@ -111,6 +121,8 @@ def compare_levels(
             except BakeError as exc:
                 level.update(status="failed", reason=str(exc))
                 report["levels"].append(level)
+                if report_level is not None:
+                    report_level(level, len(report["levels"]), len(levels))
                 continue
             manifest = result.manifest
             maps = load_relief_maps(stage / folder)
@@ -151,6 +163,8 @@ def compare_levels(
                 for t in settings.techniques
             }
             report["levels"].append(level)
+            if report_level is not None:
+                report_level(level, len(report["levels"]), len(levels))
         _plot(stage / "error.png", report)
         text = json.dumps(report, indent=2, allow_nan=False) + "\n"
         write_text(stage / "report.json", text)

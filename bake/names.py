@@ -4,7 +4,7 @@ Kept apart from the numerical code (numba, Embree) so that the command line can 
 and `bake --help` answer, without loading it.
 """
 
-__all__ = ["MAP_KINDS", "MAP_NAMES", "TECHNIQUES"]
+__all__ = ["MAP_KINDS", "MAP_NAMES", "TECHNIQUES", "UP_AXES"]
 
 # The map kinds, in the order they are baked and listed: name -> the module that defines it
 # (its `KIND`, a bake.maps.kind.MapKind). A new map is a new module and one line here.
@@ -17,3 +17,8 @@ MAP_NAMES = tuple(MAP_KINDS)
 
 # Relief techniques of the verification renderer (bake.render), plainest first.
 TECHNIQUES = ("vertex", "normal_os", "normal_ts", "bump", "parallax", "pom", "displace")
+
+# The up axis of a mesh, which the renderer's views circle: +Y by glTF's specification and by
+# the convention of most OBJ, PLY and STL scans (spot, the armadillo); +Z for CAD and for
+# bake's own fixtures.
+UP_AXES = ("y", "z")

@@ -41,12 +41,13 @@ from bake.errors import BakeError
 from bake.io import load_mesh
 from bake.maps import kind_of
 from bake.mesh import Mesh, diagonal, with_smooth_normals
-from bake.names import MAP_KINDS, MAP_NAMES, TECHNIQUES
+from bake.names import MAP_KINDS, MAP_NAMES, TECHNIQUES, UP_AXES
 from bake.raycast import Scene, build_scene, cast
 from bake.tangents import CornerTangents, mikktspace, pixel_frames
 
 __all__ = [
     "TECHNIQUES",
+    "UP_AXES",
     "Camera",
     "Light",
     "Render",
@@ -115,9 +116,16 @@ class ReliefMaps:
         raise AttributeError(f"'ReliefMaps' object has no attribute {name!r}")
 
 
-def _direction(azimuth_deg: float, elevation_deg: float) -> NDArray[np.float64]:
+def _direction(azimuth_deg: float, elevation_deg: float, up: str = "y") -> NDArray[np.float64]:
+    """Unit vector toward (azimuth, elevation): elevation above the plane normal to `up`;
+    azimuth 0 is the front (+Z) with +Y up, +X with +Z up, and grows counter-clockwise seen
+    from above (toward +X, resp. +Y)."""
     az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
-    return np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    if up == "y":
+        return np.array([math.cos(el) * math.sin(az), math.sin(el), math.cos(el) * math.cos(az)])
+    if up == "z":
+        return np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    raise ValueError(f"`up`: expected one of {', '.join(UP_AXES)}, found {up!r}")
 
 
 def views_around(count: int) -> list[tuple[float, float]]:
@@ -133,8 +141,10 @@ def frame(
     elevation_deg: float = 20.0,
     size_px: int = 1024,
     fov_deg: float = 30.0,
+    up: str = "y",
 ) -> Camera:
-    """Perspective camera looking at the box (lo, hi) from (azimuth, elevation), z up.
+    """Perspective camera looking at the box (lo, hi) from (azimuth, elevation) about the `up`
+    axis ("y" or "z"), that axis pointing up in the image.
 
     The eye is as near as lets every corner of the box project inside the view, so the same
     box and view always give the same camera, whatever mesh is drawn.
@@ -142,23 +152,24 @@ def frame(
     lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     centre = 0.5 * (lo + hi)
     half = math.radians(fov_deg) / 2.0
-    back = _direction(azimuth_deg, elevation_deg)
+    back = _direction(azimuth_deg, elevation_deg, up)
     forward = -back
-    world_up = np.array([0.0, 0.0, 1.0]) if abs(back[2]) < 0.999 else np.array([0.0, 1.0, 0.0])
+    axis = UP_AXES.index(up) + 1
+    world_up = np.eye(3)[axis] if abs(back[axis]) < 0.999 else np.eye(3)[3 - axis]
     right = np.cross(forward, world_up)
     right /= np.linalg.norm(right)
-    up = np.cross(right, forward)
+    image_up = np.cross(right, forward)
     # Near enough that the box fills the view: every corner projects inside it, with 4% margin.
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]) - centre
-    spread = np.maximum(np.abs(corners @ right), np.abs(corners @ up))
+    spread = np.maximum(np.abs(corners @ right), np.abs(corners @ image_up))
     distance = float(np.max(spread / (math.tan(half) / 1.04) + corners @ back))
     eye = centre + back * max(distance, 1e-9)
-    return Camera(eye, forward, right, up, math.tan(half), int(size_px))
+    return Camera(eye, forward, right, image_up, math.tan(half), int(size_px))
 
 
-def light_from(azimuth_deg: float, elevation_deg: float, intensity: float = 1.0) -> Light:
-    """A directional light from (azimuth, elevation) in degrees, z up."""
-    return Light(_direction(azimuth_deg, elevation_deg), intensity)
+def light_from(azimuth_deg: float, elevation_deg: float, intensity: float = 1.0, up: str = "y") -> Light:
+    """A directional light from (azimuth, elevation) in degrees about the `up` axis."""
+    return Light(_direction(azimuth_deg, elevation_deg, up), intensity)
 
 
 def light_for_view(azimuth_deg: float, elevation_deg: float) -> tuple[float, float]:

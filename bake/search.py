@@ -7,6 +7,7 @@ the normal-mapped render, `bake.metrics`); the face count is found by bisection 
 import json
 import os
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -42,12 +43,14 @@ def level_error(
     views: int = 3,
     render_px: int = 256,
     dense: Mesh | None = None,
-) -> dict[str, float]:
+    up: str = "y",
+) -> dict[str, Any]:
     """Bake `faces` into `folder` with `settings` (a BakeSettings) and measure it.
 
     Returns the normal-mapped render's mean FLIP against the dense mesh (mean over `views`) and
     the largest distance between the two surfaces along the low-poly normals (the bake's heights).
-    `dense`: the dense mesh with smooth normals, where the caller has it loaded already.
+    `dense`: the dense mesh with smooth normals, where the caller has it loaded already; `up`:
+    its up axis, which the views circle.
     """
     result = run(dense_path, folder, replace(settings, faces=faces, ratio=None))
     maps = load_relief_maps(folder)
@@ -55,15 +58,15 @@ def level_error(
     lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
     flips = []
     for az, el in views_around(views):
-        camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=render_px)
-        lights = [light_from(*light_for_view(az, el))]
+        camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=render_px, up=up)
+        lights = [light_from(*light_for_view(az, el), up=up)]
         ref = render(dense, camera, lights)
         r = render_relief(maps, "normal_ts", camera, lights)
         flips.append(image_error(ref.rgb, r.rgb, ref.mask | r.mask).flip_mean)
     covered = result.maps.covered
     assert maps.height is not None
     deviation = float(np.abs(maps.height[covered]).max()) if covered.any() else 0.0
-    return {"faces": float(result.low.face_count), "flip_mean": float(np.mean(flips)), "deviation": deviation}
+    return {"faces": result.low.face_count, "flip_mean": float(np.mean(flips)), "deviation": deviation}
 
 
 # The search stops once the bracket's two ends are within this factor of each other.
@@ -78,12 +81,15 @@ def search_faces(
     max_flip: float | None,
     max_deviation: float | None,
     smallest: int = 16,
+    up: str = "y",
+    report: Callable[[dict[str, Any]], None] | None = None,
 ) -> SearchResult:
     """The fewest faces whose bake meets `max_flip` (mean FLIP of the normal-mapped render) and
     `max_deviation` (object units), by bisection on a log scale of face counts.
 
     Error falls with the face count but not strictly, so the answer is the smallest passing
-    count of the bracket, found to within SEARCH_RESOLUTION; every count tried is returned.
+    count of the bracket, found to within SEARCH_RESOLUTION; every count tried is returned, and
+    handed to `report` as it is measured (each one is a whole bake: progress for a caller).
     """
     dense_path = Path(dense_path)
     dense = with_smooth_normals(load_mesh(dense_path))
@@ -92,14 +98,18 @@ def search_faces(
 
     def passes(faces: int) -> bool:
         try:
-            figures = level_error(dense_path, faces, workdir / f"candidate-{faces}", settings, dense=dense)
+            figures = level_error(dense_path, faces, workdir / f"candidate-{faces}", settings, dense=dense, up=up)
         except BakeError as exc:  # too coarse to bake at all (rays miss, atlas overflows)
             tried.append({"target_faces": faces, "passes": False, "reason": str(exc)})
+            if report is not None:
+                report(tried[-1])
             return False
         ok = (max_flip is None or figures["flip_mean"] <= max_flip) and (
             max_deviation is None or figures["deviation"] <= max_deviation
         )
         tried.append({**figures, "target_faces": faces, "passes": ok})
+        if report is not None:
+            report(tried[-1])
         return ok
 
     # The full mesh is taken to pass until the bracket closes on it: baking it is the slowest try.
@@ -132,6 +142,8 @@ def run_within(
     *,
     max_flip: float | None = None,
     max_deviation: float | None = None,
+    up: str = "y",
+    report: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """`bake run --max-flip E [--max-deviation D]`: the fewest faces within the bounds, baked.
 
@@ -141,7 +153,9 @@ def run_within(
     settings.check()
     with staging(Path(out)) as stage:
         work = stage / ".search"
-        found = search_faces(dense_path, work, settings, max_flip=max_flip, max_deviation=max_deviation)
+        found = search_faces(
+            dense_path, work, settings, max_flip=max_flip, max_deviation=max_deviation, up=up, report=report
+        )
         chosen = work / f"candidate-{found.faces}"
         manifest = json.loads((chosen / "manifest.json").read_text())
         manifest["search"] = {
@@ -150,7 +164,7 @@ def run_within(
             "chosen_faces": found.faces,
             "reached_flip_mean": found.flip_mean,
             "reached_deviation": found.deviation,
-            "measured_on": "normal_ts renders, 3 views, 256 px, mean FLIP against the dense mesh",
+            "measured_on": f"normal_ts renders, 3 views about +{up.upper()}, 256 px, mean FLIP against the dense mesh",
             "tried": found.tried,
         }
         for item in chosen.iterdir():

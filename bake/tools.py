@@ -78,12 +78,14 @@ def render_file(
     samples: int = 1,
     shadows: bool = False,
     grid: bool = False,
+    up: str = "y",
 ) -> dict[str, float]:
     """`bake render`: one image, or with `grid` one sheet of every technique; returns figures.
 
     MESH may be a bake folder (its low-poly and maps) or a mesh file. The camera frames the
     bake's dense box when there is a bake, so dense and low-poly renders line up pixel for pixel.
-    `light` (azimuth, elevation) defaults to the view's own light (`bake.render.light_for_view`).
+    `light` (azimuth, elevation) defaults to the view's own light (`bake.render.light_for_view`);
+    both are angles about the mesh's `up` axis ("y", glTF's and most scans', or "z").
     """
     from bake.io import write_png8_srgb
     from bake.render import (
@@ -100,11 +102,11 @@ def render_file(
     mesh_path = Path(mesh_path)
     folder = Path(maps) if maps is not None else (mesh_path if mesh_path.is_dir() else None)
     relief = load_relief_maps(folder) if folder is not None else None
-    lights = [light_from(*(light_for_view(*view) if light is None else light))]
+    lights = [light_from(*(light_for_view(*view) if light is None else light), up=up)]
     if grid:
         if relief is None or folder is None:
             raise BakeError(f"{mesh_path}: `grid` needs a bake folder (`mesh_path` or `maps`)")
-        camera = frame(*relief.bounds, azimuth_deg=view[0], elevation_deg=view[1], size_px=size_px)
+        camera = frame(*relief.bounds, azimuth_deg=view[0], elevation_deg=view[1], size_px=size_px, up=up)
         manifest = json.loads((folder / "manifest.json").read_text())
         dense = load_mesh(dense_input_path(manifest))
         reference = render(dense, camera, lights, samples=samples, shadows=shadows)
@@ -122,14 +124,14 @@ def render_file(
     if technique == "vertex" and not mesh_path.is_dir():
         mesh = load_mesh(mesh_path)
         lo, hi = relief.bounds if relief is not None else (mesh.positions.min(axis=0), mesh.positions.max(axis=0))
-        camera = frame(lo, hi, azimuth_deg=view[0], elevation_deg=view[1], size_px=size_px)
+        camera = frame(lo, hi, azimuth_deg=view[0], elevation_deg=view[1], size_px=size_px, up=up)
         image = render(mesh, camera, lights, samples=samples, shadows=shadows)
     else:
         if relief is None:
             raise BakeError(f"{mesh_path}: `technique` {technique} needs a bake folder (`maps`)")
         if not mesh_path.is_dir() and folder is not None and mesh_path.resolve() != (folder / "low.obj").resolve():
             relief = with_low(relief, with_smooth_normals(check_uvs(load_mesh(mesh_path), str(mesh_path))))
-        camera = frame(*relief.bounds, azimuth_deg=view[0], elevation_deg=view[1], size_px=size_px)
+        camera = frame(*relief.bounds, azimuth_deg=view[0], elevation_deg=view[1], size_px=size_px, up=up)
         image = render_relief(relief, technique, camera, lights, samples=samples, shadows=shadows)
     write_png8_srgb(out, image.rgb)
     return {"coverage": float(image.mask.mean())}

@@ -17,7 +17,7 @@ from fixtures import shapes
 def report(tmp_path_factory, torus_obj):
     dense = torus_obj
     out = tmp_path_factory.mktemp("compare") / "report"
-    settings = CompareSettings(faces=(2000, 400), size_px=256, render_px=96, views=2)
+    settings = CompareSettings(faces=(2000, 400), size_px=256, render_px=96, views=2, up="z")  # the torus is z-up
     return dense, out, compare_levels(dense, out, settings)
 
 
@@ -40,8 +40,8 @@ def test_report_figures_match_a_separate_computation(report):
     assert level["gpu_bytes"] == gpu_bytes(maps.low.vertex_count, maps.low.face_count, attributes_bytes=48)
     assert level["gpu_bytes"]["index_buffer"] == maps.low.face_count * 3 * 2  # 16-bit indices
     az, el = data["settings"]["views"][1]
-    camera = frame(dense.positions.min(0), dense.positions.max(0), azimuth_deg=az, elevation_deg=el, size_px=96)
-    lights = [light_from(az + 40.0, el + 25.0)]
+    camera = frame(dense.positions.min(0), dense.positions.max(0), azimuth_deg=az, elevation_deg=el, size_px=96, up="z")
+    lights = [light_from(az + 40.0, el + 25.0, up="z")]
     ref = render(dense, camera, lights)
     r = render_relief(maps, "normal_ts", camera, lights)
     again = image_error(ref.rgb, r.rgb, ref.mask | r.mask)
@@ -62,8 +62,8 @@ def test_heat_maps_are_magma_colours_encoded_once(report):
     maps = load_relief_maps(out / level["folder"])
     az, el = data["settings"]["views"][0]
     dense = load_mesh(dense_path)
-    camera = frame(dense.positions.min(0), dense.positions.max(0), azimuth_deg=az, elevation_deg=el, size_px=96)
-    lights = [light_from(az + 40.0, el + 25.0)]
+    camera = frame(dense.positions.min(0), dense.positions.max(0), azimuth_deg=az, elevation_deg=el, size_px=96, up="z")
+    lights = [light_from(az + 40.0, el + 25.0, up="z")]
     ref, r = render(dense, camera, lights), render_relief(maps, "normal_ts", camera, lights)
     error = flip_map(ref.rgb, r.rgb)
     expected = np.where((ref.mask | r.mask)[..., None], colormaps["magma"](np.clip(error, 0, 1))[..., :3], 0.0)

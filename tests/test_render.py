@@ -17,6 +17,7 @@ from bake.render import (
     render,
     render_relief,
     sample_bilinear,
+    views_around,
 )
 from bake.texels import texel_samples
 from fixtures import shapes
@@ -58,8 +59,8 @@ def torus(tmp_path_factory):
 
 
 def _views(maps, elevation):
-    camera = frame(*maps.bounds, azimuth_deg=30.0, elevation_deg=elevation, size_px=SIZE)
-    return camera, [light_from(70.0, 50.0)]
+    camera = frame(*maps.bounds, azimuth_deg=30.0, elevation_deg=elevation, size_px=SIZE, up="z")
+    return camera, [light_from(70.0, 50.0, up="z")]
 
 
 def test_normal_mapping_is_three_times_closer_than_vertex_normals(torus):
@@ -137,8 +138,8 @@ def bumpy_plane():
 def test_techniques_rank_as_the_theory_says_at_70_degrees(bumpy_plane):
     dense, maps = bumpy_plane
     # 70 degrees from the plane's normal is 20 degrees of elevation.
-    camera = frame(*maps.bounds, azimuth_deg=-90.0, elevation_deg=20.0, size_px=SIZE)
-    lights = [light_from(-30.0, 40.0)]
+    camera = frame(*maps.bounds, azimuth_deg=-90.0, elevation_deg=20.0, size_px=SIZE, up="z")
+    lights = [light_from(-30.0, 40.0, up="z")]
     truth = render(dense, camera, lights)
     err = {}
     for name in ("vertex", "bump", "parallax", "pom"):
@@ -169,8 +170,8 @@ def test_real_meshes_at_two_percent_normal_mapping_is_three_times_closer(name, t
     maps = load_relief_maps(tmp_path / "bake")
     dense = load_mesh(path)
     for az, el in ((30.0, 20.0), (120.0, 10.0), (250.0, 40.0)):
-        camera = frame(*maps.bounds, azimuth_deg=az, elevation_deg=el, size_px=SIZE)
-        lights = [light_from(az + 40.0, el + 25.0)]
+        camera = frame(*maps.bounds, azimuth_deg=az, elevation_deg=el, size_px=SIZE, up="z")
+        lights = [light_from(az + 40.0, el + 25.0, up="z")]
         reference = render(dense, camera, lights)
         err = {}
         for technique in ("vertex", "normal_ts"):
@@ -182,3 +183,18 @@ def test_real_meshes_at_two_percent_normal_mapping_is_three_times_closer(name, t
             f"normal_ts {err['normal_ts']:.4f} ratio {ratio:.2f}"
         )
         assert ratio >= 3.0, f"{name} view {az},{el}: vertex / normal_ts = {ratio:.2f}"
+
+
+def test_views_circle_the_up_axis_and_y_is_up_by_default():
+    # Y-up files (glTF, spot, the armadillo) were drawn lying on their side, their views circling +Z.
+    lo, hi = np.array([-1.0, -2.0, -0.5]), np.array([1.0, 2.0, 0.5])
+    for up, axis in (("y", 1), ("z", 2)):
+        cameras = [frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=64, up=up) for az, el in views_around(3)]
+        for camera in cameras:  # each eye 25 degrees above the plane normal to the up axis
+            back = (camera.eye - 0.5 * (lo + hi)) / np.linalg.norm(camera.eye - 0.5 * (lo + hi))
+            assert back[axis] == pytest.approx(np.sin(np.radians(25.0)))
+        for camera in cameras:
+            assert camera.up[axis] > 0.9  # that axis points up in the image
+    default = frame(lo, hi, azimuth_deg=0.0, elevation_deg=0.0, size_px=64)
+    assert np.allclose(default.forward, [0.0, 0.0, -1.0]) and np.allclose(default.up, [0.0, 1.0, 0.0])
+    assert np.allclose(default.right, [1.0, 0.0, 0.0])  # the front view: +X to the right

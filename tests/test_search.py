@@ -27,6 +27,8 @@ def test_max_flip_picks_within_ten_percent_of_the_smallest_count_of_a_sweep(tmp_
                 "256",
                 "--samples",
                 "1",
+                "--up",
+                "z",  # the torus's axis
                 "--quiet",
             ]
         )
@@ -37,8 +39,27 @@ def test_max_flip_picks_within_ten_percent_of_the_smallest_count_of_a_sweep(tmp_
     assert search["reached_flip_mean"] <= bound
     # The sweep: every count from 300 to 3000 faces in 8 % steps, measured the same way.
     counts = np.unique(np.round(300 * 1.08 ** np.arange(31)).astype(int))
-    passing = [int(c) for c in counts if level_error(dense, int(c), tmp_path / f"s{c}", settings)["flip_mean"] <= bound]
+    passing = [
+        int(c) for c in counts if level_error(dense, int(c), tmp_path / f"s{c}", settings, up="z")["flip_mean"] <= bound
+    ]
     assert passing, "no count of the sweep is within the bound"
     smallest = min(passing)
     print(f"--max-flip {bound}: chose {chosen} faces; the sweep's smallest passing count is {smallest}")
     assert abs(chosen - smallest) <= 0.1 * smallest
+    # Counts as integers, verdicts as booleans (they were floats: "faces": 16.0, "passes": 1.0).
+    assert all(isinstance(t["target_faces"], int) and isinstance(t["passes"], bool) for t in search["tried"])
+    assert all(isinstance(t["faces"], int) for t in search["tried"] if "faces" in t)
+
+
+def test_the_search_shows_progress_and_its_usage_errors_are_run_s(tmp_path, torus_obj, capsys):
+    import pytest
+
+    args = ["run", str(torus_obj), "--out", str(tmp_path / "out"), "--size", "64", "--samples", "1"]
+    assert main([*args, "--max-flip", "0.5", "--up", "z"]) == 0
+    err = capsys.readouterr().err
+    assert "bake: search: 16 faces, failed: " in err and "bake: search: 24 faces, mean FLIP 0." in err
+    with pytest.raises(SystemExit) as stop:
+        main([*args, "--max-flip", "0.05", "--faces", "100"])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: bake run ") and "drop --faces/--ratio" in err

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from bake import __version__
 from bake.errors import BakeError, ConfigError
-from bake.names import MAP_NAMES, TECHNIQUES
+from bake.names import MAP_NAMES, TECHNIQUES, UP_AXES
 
 if TYPE_CHECKING:
     from bake.settings import BakeSettings
@@ -103,6 +103,15 @@ def _target(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _up_option(parser: argparse.ArgumentParser, prefix: str = "") -> None:
+    parser.add_argument(
+        "--up",
+        choices=UP_AXES,
+        default="y",
+        help=f"{prefix}the mesh's up axis, which views circle (default y: glTF's, and most OBJ, PLY and STL scans')",
+    )
+
+
 def _fit_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-fit",
@@ -177,6 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("run", help="simplify, unwrap and bake a dense mesh")
+    p.set_defaults(command_parser=p)  # its usage errors show its own usage
     p.add_argument("dense", help="dense mesh (OBJ, PLY, STL, OFF, GLB, glTF)")
     _target(p)
     _map_options(p)
@@ -192,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="and whose surface stays within this distance of the dense one (object units)",
     )
+    _up_option(p, "for --max-flip's renders: ")
 
     p = sub.add_parser("maps", help="bake a dense mesh onto an existing low-poly")
     p.add_argument("dense", help="dense mesh")
@@ -215,7 +226,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output PNG (8-bit sRGB)")
     p.add_argument("--maps", help="a bake's output folder: its maps, low-poly and framing box")
     p.add_argument("--technique", choices=TECHNIQUES, default="vertex", help="relief technique (default vertex)")
-    p.add_argument("--view", type=_angles, default=(30.0, 25.0), help="camera azimuth,elevation in degrees")
+    p.add_argument(
+        "--view",
+        type=_angles,
+        default=(30.0, 25.0),
+        help="camera azimuth,elevation in degrees about the up axis (default 30,25: azimuth 0 is the front, "
+        "+Z, with +Y up; +X with +Z up)",
+    )
+    _up_option(p)
     p.add_argument("--light", type=_angles, default=None, help="light azimuth,elevation (default: view + 40,+25)")
     p.add_argument("--size", type=_size, default=1024, help="image side in pixels (default 1024)")
     p.add_argument("--samples", type=_samples, default=1, help="samples per pixel, a square number (default 1)")
@@ -225,6 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     p = sub.add_parser("batch", help="bake many assets in worker processes; resumable")
+    p.set_defaults(command_parser=p)
     p.add_argument("inputs", nargs="+", help="a CONFIG.toml, or meshes and globs (NAME_high/NAME_low pair up)")
     p.add_argument("--out", help="output folder (default: the config's `out`)")
     p.add_argument("--jobs", type=_threads, default=2, help="worker processes (default 2)")
@@ -250,6 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="techniques to render (default vertex,normal_ts)",
     )
     _fit_option(p)
+    _up_option(p)
     return parser
 
 
@@ -328,6 +348,28 @@ def _in_flags(message: str) -> str:
     return re.sub(r"`(\w+)`", lambda m: _FLAGS.get(m.group(1), m.group(0)), message)
 
 
+def _tried(tried: dict[str, Any]) -> None:
+    """One line on stderr per face count the --max-flip search has baked and measured."""
+    if "flip_mean" in tried:
+        verdict = "within" if tried["passes"] else "outside"
+        figures = f"mean FLIP {tried['flip_mean']:.4f}, deviation {tried['deviation']:.4g}: {verdict} the bounds"
+    else:
+        figures = f"failed: {_in_flags(tried['reason'])}"
+    print(f"bake: search: {tried['target_faces']:,} faces, {figures}", file=sys.stderr, flush=True)
+
+
+def _level_done(level: dict[str, Any], done: int, total: int) -> None:
+    """One line on stderr per level `bake compare` has measured."""
+    figures = (
+        ", ".join(f"{t} {v['flip_mean']:.4f}" for t, v in level["images"].items())
+        if level["status"] == "ok"
+        else "failed"
+    )
+    print(
+        f"bake: compare: level {done}/{total} ({level['target_faces']:,} faces): {figures}", file=sys.stderr, flush=True
+    )
+
+
 def _notes(notes: list[str]) -> None:
     for note in notes:
         print(f"bake: note: {_in_flags(note)}", file=sys.stderr)
@@ -347,10 +389,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             report = _Reporter(args.quiet)
             if args.command == "run" and (args.max_flip is not None or args.max_deviation is not None):
                 if args.faces is not None or args.ratio is not None:
-                    parser.error("--max-flip/--max-deviation choose the face count: drop --faces/--ratio")
+                    args.command_parser.error("--max-flip/--max-deviation choose the face count: drop --faces/--ratio")
                 from bake.search import run_within
 
-                m = run_within(args.dense, args.out, settings, max_flip=args.max_flip, max_deviation=args.max_deviation)
+                m = run_within(
+                    args.dense,
+                    args.out,
+                    settings,
+                    max_flip=args.max_flip,
+                    max_deviation=args.max_deviation,
+                    up=args.up,
+                    report=None if args.quiet else _tried,
+                )
                 if not args.quiet:
                     search = m["search"]
                     print(
@@ -383,7 +433,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             info = unwrap_file(args.low, args.output, size_px=args.size, padding_px=args.padding)
             print(f"{args.output}: {info['faces']:,} faces, {info['charts']} charts")
         elif args.command == "batch":
-            return _batch(args, parser)
+            return _batch(args, args.command_parser)
         elif args.command == "compare":
             from bake.comparison import CompareSettings, compare_levels
 
@@ -398,7 +448,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     views=args.views,
                     techniques=args.techniques,
                     fit=args.fit,
+                    up=args.up,
                 ),
+                _level_done,
             )
             for level in summary["levels"]:
                 if level["status"] != "ok":
@@ -426,6 +478,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 samples=args.samples,
                 shadows=args.shadows,
                 grid=args.grid,
+                up=args.up,
             )
             print(f"{args.out}: " + ", ".join(f"{k} {v:.4f}" for k, v in figures.items()))
     except ConfigError as exc:  # in the config file's own keys
@@ -449,11 +502,11 @@ def _batch(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         if args.out is None:
             out = config_out(config)
             if out is None:
-                parser.error("batch: give --out or an `out` in the config")
+                parser.error("give --out or an `out` in the config")
             args.out = str(out)
     else:
         if args.out is None:
-            parser.error("batch: --out is required with meshes or globs")
+            parser.error("--out is required with meshes or globs")
         jobs = discover(args.inputs, _batch_command_line(args))
     if not jobs:
         raise BakeError(f"{' '.join(args.inputs)}: no meshes found")
