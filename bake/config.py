@@ -17,7 +17,7 @@ size = 2048
 
 Settings are the options of `bake run` and `bake maps` without their dashes: `faces`, `ratio`,
 `size`, `samples`, `padding`, `maps`, `max_front`, `max_back`, `flip_green`, `max_miss`,
-`unwrap`, `fit`, `allow_tears`. An unknown key or table, or a value of the wrong type or range,
+`unwrap`, `fit`, `allow_tears`, `keep_backfaces`. An unknown key or table, or a value of the wrong type or range,
 is refused as `FILE:LINE: ...`. An asset takes `[defaults]`, then the command line's options,
 then its own table; a `faces` in a later layer replaces an earlier `ratio`, and the other way.
 """
@@ -98,6 +98,7 @@ SETTINGS: dict[str, tuple[str, Callable[[Any], Any]]] = {
     "unwrap": ("unwrap", _boolean),
     "fit": ("fit", _boolean),
     "allow_tears": ("allow_tears", _boolean),
+    "keep_backfaces": ("keep_backfaces", _boolean),
 }
 _TOP = ("out", "include", "defaults", "asset")
 _ASSET = ("name", "dense", "low")

@@ -185,7 +185,9 @@ def _bake_and_write(
     front, back = settings.max_front, settings.max_back
     if front is None or back is None:
         with clock.stage("deviation"):
-            deviation = measure_deviation(scene, low, samples, threads=settings.threads)
+            deviation = measure_deviation(
+                scene, low, samples, threads=settings.threads, keep_backfaces=settings.keep_backfaces
+            )
         front = deviation.max_distance if front is None else front
         back = deviation.max_distance if back is None else back
     start = time.perf_counter()
@@ -203,6 +205,7 @@ def _bake_and_write(
             threads=settings.threads,
             progress=clock.progress,
             name=low_name,
+            keep_backfaces=settings.keep_backfaces,
         )
     ray_seconds = time.perf_counter() - start
     overlapping = samples.overlapping
@@ -232,7 +235,10 @@ def _bake_and_write(
             "derived_from": None if deviation is None else asdict(deviation),
             "samples": maps.samples,
             "retried": maps.retried_samples,
+            "found_on_retry": maps.found_on_retry,
             "missed": maps.missed_samples,
+            # Texels where no front-facing hit was found: only the far sides of thin parts.
+            "backface_only_texels": maps.backface_only_texels,
             "miss_fraction": round(maps.miss_fraction, 8),
             "rays_per_second": round(2 * maps.samples / max(ray_seconds, 1e-9)),
         },

@@ -33,6 +33,7 @@ class BakeSettings:
     max_miss_fraction: float = 0.05
     fit: bool = True  # run: fit the simplified vertices to the dense surface (bake.simplify)
     allow_tears: bool = False  # run: keep a low-poly with more bodies or boundary edges than the dense mesh
+    keep_backfaces: bool = False  # keep hits on dense faces that face away from the low-poly (thin parts)
     threads: int = field(default_factory=default_threads)
 
     def check(self) -> None:

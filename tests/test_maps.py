@@ -203,3 +203,53 @@ def test_a_new_kind_is_one_module_and_one_registry_line(monkeypatch, tmp_path):
     for output in kind.encode(maps.distance, maps.covered, EncodeOptions()):
         _write_output(tmp_path, output)
     assert np.array_equal(kind.decode(tmp_path, {}), maps.distance)
+
+
+def _thin_part_scene():
+    """A low-poly square at z = 0 over the ground (a box topped at z = -0.01), with a thin slab
+    hovering just above part of it (z = 0.004 .. 0.006): a ray up from the square reaches the
+    slab's underside first, a face that points back at the low-poly."""
+    import trimesh
+
+    ground = trimesh.creation.box(extents=(3.0, 3.0, 1.0))
+    ground.apply_translation((0.5, 0.5, -0.51))
+    slab = trimesh.creation.box(extents=(0.4, 0.4, 0.002))
+    slab.apply_translation((0.5, 0.5, 0.005))
+    both = trimesh.util.concatenate([ground, slab])
+    dense = with_smooth_normals(Mesh(np.asarray(both.vertices, np.float64), np.asarray(both.faces, np.int64)))
+    square = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+    low = with_smooth_normals(Mesh(square, np.array([[0, 1, 2], [0, 2, 3]]), uvs=square[:, :2].copy()))
+    return dense, low
+
+
+def test_back_facing_hits_are_skipped_unless_kept():
+    # On scans with thin parts, rays reached a thin part's far side and baked a normal that
+    # points into the low-poly (tangent-space z < 0); Substance and Marmoset skip such hits.
+    dense, low = _thin_part_scene()
+    samples = texel_samples(low, size_px=64)
+    scene = build_scene(dense)
+    kept = bake_maps(scene, low, samples, max_front=0.05, max_back=0.05, keep_backfaces=True)
+    skipped = bake_maps(scene, low, samples, max_front=0.05, max_back=0.05)
+    under_slab = kept.covered & (kept.normal_ts[..., 2] < 0)
+    assert under_slab.mean() > 0.1  # the slab's underside, as it was baked
+    assert skipped.covered.all() and (skipped.normal_ts[..., 2] > 0).all()
+    # Past the underside the ray goes on: the slab's top (z = 0.006) is nearer than the ground.
+    height = bake_maps(scene, low, samples, max_front=0.05, max_back=0.05, maps=("height",)).height
+    assert np.allclose(height[under_slab], 0.006, atol=1e-6)
+    assert skipped.backface_only_texels == 0
+
+
+def test_texels_that_meet_only_back_faces_are_counted():
+    import trimesh
+
+    dense, low = _thin_part_scene()
+    slab = trimesh.creation.box(extents=(0.4, 0.4, 0.002))
+    slab.apply_translation((0.5, 0.5, 0.005))
+    # Only the slab, within reach of the rays above but not its top: its underside alone.
+    only = with_smooth_normals(Mesh(np.asarray(slab.vertices, np.float64), np.asarray(slab.faces, np.int64)))
+    samples = texel_samples(low, size_px=64)
+    maps = bake_maps(build_scene(only), low, samples, max_front=0.0055, max_back=0.0055)
+    # Nothing front-facing is in reach anywhere; under the slab (0.4 x 0.4 of the square) the
+    # rays met its underside, and those texels are counted.
+    assert not maps.covered.any()
+    assert 0.14 < maps.backface_only_texels / maps.in_atlas.sum() < 0.18

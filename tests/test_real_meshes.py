@@ -62,7 +62,12 @@ def test_bunny_and_armadillo_figures(name, max_miss, tmp_path):
     lo, hi = m["height_range"]
     reach = rays["max_front"] if rays["retried"] == 0 else dev["retry_distance"]
     assert lo < 0 < hi and max(-lo, hi) <= reach * (1 + 1e-6)
-    assert rays["retried"] < 0.001 * rays["samples"]
+    # Few samples find the surface only beyond the derived limit. (Samples at the bunny's holes
+    # are retried and miss again: that is the hole, not a short estimate. Before back faces were
+    # skipped, a pilot ray through a hole hit the inside far away, and the limit jumped to the
+    # retry distance, so no sample was counted as retried.)
+    assert rays["found_on_retry"] < 0.001 * rays["samples"]
+    assert rays["retried"] - rays["found_on_retry"] <= rays["missed"]
     # Charts and their padding hold unit normals; normal_os is (0, 0, 0) beyond the padding.
     for f in ("normal_os.png", "normal_ts.png"):
         n = read_image(tmp_path / "out" / f) * 2 - 1
@@ -100,3 +105,19 @@ def test_simplification_keeps_the_surface_whole(name, ratio):
         # Fewer faces than four a part: the glTF scenes at 2 % and 0.5 %. Every part is kept,
         # each in as few faces as the collapse reaches.
         assert target < low.face_count <= 4 * before.bodies, (target, low.face_count)
+
+
+@pytest.mark.parametrize("name", CLOSED + OPEN)
+def test_few_tangent_space_texels_point_into_the_low_poly(name, tmp_path):
+    # Rays that went through a thin part and hit its far side baked normals pointing into the
+    # surface (z < 0); such back-facing hits are skipped now. Measured at 500 faces, where the
+    # low-poly lies farthest from the scan (with --keep-backfaces: armadillo 0.115 %, nefertiti
+    # 0.054 %, bunny 0.055 %; now 0.027 %, 0.005 %, 0).
+    from bake.pipeline import run
+    from bake.settings import BakeSettings
+
+    settings = BakeSettings(faces=500, size_px=512, samples=1, maps=("normal_ts",), max_miss_fraction=0.05)
+    maps = run(shared_mesh(name), tmp_path / "out", settings).maps
+    inward = float(np.mean(maps.normal_ts[..., 2][maps.covered] < 0))
+    print(f"{name}: {100 * inward:.3f}% of covered texels have z < 0")
+    assert inward < 0.001

@@ -131,6 +131,11 @@ def _map_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-back", type=_distance, help="ray length inward from the low-poly (default: measured)")
     parser.add_argument("--flip-green", action="store_true", help="DirectX tangent-space maps (-Y green)")
     parser.add_argument(
+        "--keep-backfaces",
+        action="store_true",
+        help="keep hits on dense faces facing away from the low-poly (default: skipped, the ray goes on)",
+    )
+    parser.add_argument(
         "--max-miss",
         type=_fraction,
         default=0.05,
@@ -156,6 +161,11 @@ _BATCH_SETTINGS: list[tuple[tuple[str, ...], str, dict[str, Any]]] = [
     (("--flip-green",), "flip_green", dict(action="store_const", const=True, help="DirectX tangent-space maps")),
     (("--max-miss",), "max_miss_fraction", dict(type=_fraction, help="fail an asset past this fraction of misses")),
     (("--unwrap",), "unwrap", dict(action="store_const", const=True, help="new atlases for NAME_low meshes")),
+    (
+        ("--keep-backfaces",),
+        "keep_backfaces",
+        dict(action="store_const", const=True, help="keep hits on back faces"),
+    ),
     (("--threads",), "threads", dict(type=_threads, help="threads per worker process (default 1)")),
 ]
 
@@ -312,6 +322,7 @@ def _settings(args: argparse.Namespace) -> "BakeSettings":
         max_back=args.max_back,
         flip_green=args.flip_green,
         max_miss_fraction=args.max_miss,
+        keep_backfaces=args.keep_backfaces,
     )
     if args.threads is not None:
         fields["threads"] = args.threads

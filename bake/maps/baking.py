@@ -75,6 +75,8 @@ class Maps:
     samples: int
     missed_samples: int
     retried_samples: int  # found no hit within the limits and were traced again
+    found_on_retry: int  # of those, the ones whose longer rays found the dense surface
+    backface_only_texels: int  # texels left uncovered because every hit on the way was a back face
     max_front: float
     max_back: float
 
@@ -241,6 +243,77 @@ def _nearest(
     return missed
 
 
+# A ray that hits only back faces is continued past each at most this many times.
+BACKFACE_CONTINUATIONS = 16
+
+
+@numba.njit(nogil=True, cache=True)
+def _facing_away(
+    prim: NDArray[np.int32], ng: NDArray[np.float32], normal: NDArray[np.float64], away: NDArray[np.bool_]
+) -> int:
+    """Mark hits whose dense face's geometric normal (Embree's Ng, outward for faces wound
+    counter-clockwise) points against the sample's normal: the far side of a thin part,
+    reached through it. Returns how many."""
+    count = 0
+    for i in range(prim.shape[0]):
+        away[i] = False
+        if prim[i] >= 0 and ng[i, 0] * normal[i, 0] + ng[i, 1] * normal[i, 1] + ng[i, 2] * normal[i, 2] <= 0.0:
+            away[i] = True
+            count += 1
+    return count
+
+
+def _cast_front_facing(
+    scene: Scene,
+    origin: NDArray[np.float32],
+    direction: NDArray[np.float32],
+    limit: NDArray[np.float32],
+    normal: NDArray[np.float64],
+    skip_backfaces: bool,
+    step: float,
+) -> tuple[dict[str, NDArray[Any]], NDArray[np.bool_]]:
+    """Embree's nearest hit of each ray, past the hits on back faces with `skip_backfaces` (each
+    continued from just beyond the face). Returns the hits and which rays skipped a back face
+    (a ray left with only back faces is a miss)."""
+    # EmbreeScene.run writes each ray's hit distance into `dists`: give it a copy, the limits
+    # are needed again for the rays that go on.
+    hit = scene.embree.run(origin, direction, dists=limit.copy() if skip_backfaces else limit, output=1)
+    skipped = np.zeros(len(limit), np.bool_)
+    if not skip_backfaces:
+        return hit, skipped
+    away = np.zeros(len(limit), np.bool_)
+    if not _facing_away(hit["primID"], hit["Ng"], normal, away):
+        return hit, skipped
+    pending = np.arange(len(limit))
+    travelled = np.zeros(len(limit), np.float32)  # where each pending ray now starts, along it
+    for attempt in range(BACKFACE_CONTINUATIONS + 1):
+        if attempt and not _facing_away(
+            hit["primID"][pending], hit["Ng"][pending], normal[pending], away[: len(pending)]
+        ):
+            break
+        pending = pending[away[: len(pending)]]
+        skipped[pending] = True
+        travelled[pending] = hit["tfar"][pending] + np.float32(step)
+        left = limit[pending] - travelled[pending]
+        hit["primID"][pending] = -1
+        if attempt == BACKFACE_CONTINUATIONS:
+            break
+        pending = pending[left > 0]
+        if not len(pending):
+            break
+        again = scene.embree.run(
+            np.ascontiguousarray(origin[pending] + direction[pending] * travelled[pending, None]),
+            np.ascontiguousarray(direction[pending]),
+            dists=np.ascontiguousarray(limit[pending] - travelled[pending]),
+            output=1,
+        )
+        found = again["primID"] >= 0
+        hit["primID"][pending] = again["primID"]
+        hit["tfar"][pending] = np.where(found, travelled[pending] + again["tfar"], hit["tfar"][pending])
+        hit["u"][pending], hit["v"][pending], hit["Ng"][pending] = again["u"], again["v"], again["Ng"]
+    return hit, skipped
+
+
 @dataclass(frozen=True, slots=True)
 class _Traced:
     point: NDArray[np.float64]  # (R, 3) sample on the low-poly
@@ -249,6 +322,8 @@ class _Traced:
     signed: NDArray[np.float64]  # (R,) distance along normal to the hit, positive outward
     uv: NDArray[np.float64]  # (R, 2) barycentrics of the hit's 2nd and 3rd vertex
     retried: int  # samples traced a second time, up to the retry distance
+    found_on_retry: int  # of those, the ones that found the dense surface then
+    backface_only: NDArray[np.bool_]  # (R,) no hit, but a back face was skipped on the way
 
 
 def _trace(
@@ -260,8 +335,12 @@ def _trace(
     back: float,
     offset: float,
     retry: float | None = None,
+    skip_backfaces: bool = False,
 ) -> _Traced:
-    """Both rays of each sample, nearest hit kept (one thread; callers run chunks in parallel)."""
+    """Both rays of each sample, nearest hit kept (one thread; callers run chunks in parallel).
+
+    With `skip_backfaces`, hits on dense faces that point against the sample's normal are
+    skipped and the ray goes on, as Substance and Marmoset do."""
     assert low.normals is not None
     r = face.shape[0]
     point = np.zeros((r, 3), np.float64)
@@ -269,18 +348,15 @@ def _trace(
     rays = [np.zeros((r, 3), np.float32) for _ in range(4)]
     _surface_rays(low.positions, low.normals, low.faces, face, bary, scene.centre, offset, point, normal, *rays)
     top = float(np.finfo(np.float32).max)
-    ahead = scene.embree.run(
-        rays[0],
-        rays[2],
-        dists=np.full(r, min(front + offset, top), np.float32),
-        output=1,
+    ahead, skipped_ahead = _cast_front_facing(
+        scene, rays[0], rays[2], np.full(r, min(front + offset, top), np.float32), normal, skip_backfaces, offset
     )
     # A hit behind wins only if nearer than the hit in front: shorter rays trace faster.
     behind_limit = np.full(r, min(back + offset, top), np.float32)
     found = ahead["primID"] >= 0
     nearer = np.abs(ahead["tfar"][found] - np.float32(offset)) + np.float32(offset)
     behind_limit[found] = np.minimum(behind_limit[found], nearer * np.float32(1.0 + 1e-6))
-    behind = scene.embree.run(rays[1], rays[3], dists=behind_limit, output=1)
+    behind, skipped_behind = _cast_front_facing(scene, rays[1], rays[3], behind_limit, normal, skip_backfaces, offset)
     hit = np.zeros(r, np.int64)
     signed = np.zeros(r, np.float64)
     uv = np.zeros((r, 2), np.float64)
@@ -300,15 +376,22 @@ def _trace(
     )
     if retry is not None and retry <= max(front, back):
         retry = None  # nothing farther to look
+    backface_only = (hit < 0) & (skipped_ahead | skipped_behind)
+    found_again = 0
     if missed and retry is not None:
         # A derived limit is an estimate; a sample beyond it gets one more, longer try.
         again = np.flatnonzero(hit < 0)
-        second = _trace(scene, low, face[again], bary[again], retry, retry, offset)
+        second = _trace(scene, low, face[again], bary[again], retry, retry, offset, skip_backfaces=skip_backfaces)
         hit[again], signed[again], uv[again] = second.face, second.signed, second.uv
-    return _Traced(point, normal, hit, signed, uv, int(missed) if retry is not None else 0)
+        backface_only[again] = second.backface_only
+        found_again = int((second.face >= 0).sum())
+    retried = int(missed) if retry is not None else 0
+    return _Traced(point, normal, hit, signed, uv, retried, found_again, backface_only)
 
 
-def measure_deviation(scene: Scene, low: Mesh, samples: TexelSamples, *, threads: int | None = None) -> Deviation:
+def measure_deviation(
+    scene: Scene, low: Mesh, samples: TexelSamples, *, threads: int | None = None, keep_backfaces: bool = False
+) -> Deviation:
     """Trace every PILOT_STRIDE-th sample with no distance limit and summarise the distances.
 
     The derived limit is twice the largest nearest-hit distance (margin for the samples
@@ -318,7 +401,16 @@ def measure_deviation(scene: Scene, low: Mesh, samples: TexelSamples, *, threads
     low = with_smooth_normals(low)
     pick = np.arange(0, len(samples.face), PILOT_STRIDE)
     diag = diagonal(scene.mesh)
-    traced = _trace(scene, low, samples.face[pick], samples.barycentric[pick], np.inf, np.inf, START_OFFSET * diag)
+    traced = _trace(
+        scene,
+        low,
+        samples.face[pick],
+        samples.barycentric[pick],
+        np.inf,
+        np.inf,
+        START_OFFSET * diag,
+        skip_backfaces=not keep_backfaces,
+    )
     face, signed = traced.face, traced.signed
     hit = face >= 0
     d = np.abs(signed[hit])
@@ -352,6 +444,7 @@ def bake_maps(
     threads: int | None = None,
     progress: Progress | None = None,
     name: str = "low-poly",
+    keep_backfaces: bool = False,
 ) -> Maps:
     """Cast the rays of every sample and accumulate the requested maps per texel.
 
@@ -369,6 +462,9 @@ def bake_maps(
         Raise `MissError` when a larger fraction of samples finds no hit.
     retry_distance : float, optional
         Samples with no hit within the limits are traced again up to this distance both ways.
+    keep_backfaces : bool
+        Keep hits on dense faces that point against the low-poly normal (the far side of a thin
+        part); by default they are skipped and the ray goes on, as in Substance and Marmoset.
     """
     kinds = [kind_of(name) for name in maps]
     low = with_smooth_normals(low)
@@ -390,13 +486,17 @@ def bake_maps(
     fills = {k.name: np.asarray(k.fill, np.float64) for k in kinds}
 
     retried: list[int] = []
+    found_on_retry: list[int] = []
+    backface_only = np.zeros(texels, np.bool_)  # texels with a sample that met only back faces
 
     def work(a: int, b: int) -> None:
         face, bary = samples.face[a:b], samples.barycentric[a:b]
         base = int(samples.texel[a])
         local = int(samples.texel[b - 1]) - base + 1
-        traced = _trace(scene, low, face, bary, max_front, max_back, offset, retry_distance)
+        traced = _trace(scene, low, face, bary, max_front, max_back, offset, retry_distance, not keep_backfaces)
         retried.append(traced.retried)
+        found_on_retry.append(traced.found_on_retry)
+        backface_only[samples.texel[a:b][traced.backface_only]] = True
         chunk = Chunk(
             texel=samples.texel[a:b] - base,
             low_face=face,
@@ -464,6 +564,8 @@ def bake_maps(
         samples=count,
         missed_samples=missed,
         retried_samples=sum(retried),
+        found_on_retry=sum(found_on_retry),
+        backface_only_texels=int((backface_only & uncovered).sum()),
         max_front=float(max_front),
         max_back=float(max_back),
     )
