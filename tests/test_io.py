@@ -192,3 +192,23 @@ def test_corner_keys_stay_distinct_past_the_int64_limit():
     assert np.argsort(key).tolist() == np.lexsort((ni, ti, vi)).tolist()
     small = corner_key(vi % 1000, ti % 1000, ni % 1000, 1000, 1000, 1000)
     assert np.array_equal(small, (vi % 1000 * 1000 + ti % 1000) * 1000 + ni % 1000)
+
+
+def test_an_stl_is_welded_on_load_and_unwraps_as_its_obj_does(tmp_path):
+    # STL is a triangle soup by design: unwelded, a 200-face simplification of it unwrapped into
+    # 169 charts where the same mesh as OBJ gave 7, and was refused as "atlas does not fit".
+    from bake.io import load_clean
+    from bake.mesh import topology
+    from bake.simplify import simplify
+    from bake.unwrap import unwrap
+
+    torus = shapes.bumpy_torus(faces=4000)
+    write_obj(tmp_path / "t.obj", torus)
+    trimesh.Trimesh(torus.positions, torus.faces, process=False).export(tmp_path / "t.stl")
+    charts = []
+    for name in ("t.obj", "t.stl"):
+        mesh, _ = load_clean(tmp_path / name)
+        assert topology(mesh).bodies == 1 and topology(mesh).boundary_edges == 0
+        charts.append(unwrap(simplify(mesh, target_faces=200).mesh, size_px=256, padding_px=2).charts)
+    # The welded vertex order (first use) differs from the OBJ's, so the collapse differs a little.
+    assert abs(charts[0] - charts[1]) <= 2, charts

@@ -8,6 +8,7 @@ image row). A new input format is one reader function and one row of READERS.
 
 import os
 import re
+import warnings
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -17,6 +18,8 @@ from numpy.typing import NDArray
 
 from bake.errors import MeshError
 from bake.io.files import one_line, write_lines
+from bake.io.off import read_off
+from bake.io.stl import read_stl
 from bake.mesh import Cleaning, Mesh, clean, validate
 
 __all__ = ["READERS", "MESH_SUFFIXES", "load_mesh", "read_mesh", "load_clean", "write_obj"]
@@ -95,15 +98,28 @@ def _read_obj(path: Path) -> tuple[Mesh, list[str]]:
     return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals), notes
 
 
+def _read_gltf(path: Path) -> tuple[Mesh, list[str]]:
+    """glTF and GLB: the structure checked first (gltf_check: every index, length and URI, in
+    glTF's own terms), then read by trimesh."""
+    from bake.io.gltf_check import check_gltf
+
+    check_gltf(path)
+    return _read_trimesh(path)
+
+
 def _read_trimesh(path: Path) -> tuple[Mesh, list[str]]:
     """Any format trimesh reads, processing off; a scene's meshes are placed and joined."""
     import trimesh
 
     try:
-        loaded = trimesh.load(path, process=False)
+        # A file that passed its checks and still fails here is said in one line, never with
+        # numpy's warnings on stderr.
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore")
+            loaded = trimesh.load(path, process=False)
+            parts = _parts(loaded)
     except Exception as exc:  # trimesh raises many types for a broken file
         raise MeshError(f"{path}: cannot read the file: {one_line(exc)}") from None
-    parts = _parts(loaded)
     if not parts:
         raise MeshError(f"{path}: the file holds no triangle mesh")
     notes = [] if len(parts) == 1 else [f"{path}: {len(parts)} meshes (scene nodes) are merged into one mesh"]
@@ -163,16 +179,21 @@ def _concatenate(parts: list[Mesh]) -> Mesh:
     )
 
 
+def _noted(read: Callable[[Path], Mesh]) -> Callable[[Path], tuple[Mesh, list[str]]]:
+    """A reader of a format that merges or ignores nothing, with no notes to give."""
+    return lambda path: (read(path), [])
+
+
 # Readers by file suffix (lower case): each returns the file's Mesh, unvalidated, with notes
 # (one line each, naming the file) of what it merged or ignored, or raises MeshError naming
 # the file and, where it can, the line or element.
 READERS: dict[str, Callable[[Path], tuple[Mesh, list[str]]]] = {
     ".obj": _read_obj,
     ".ply": _read_trimesh,
-    ".stl": _read_trimesh,
-    ".off": _read_trimesh,
-    ".glb": _read_trimesh,
-    ".gltf": _read_trimesh,
+    ".stl": _noted(read_stl),
+    ".off": _noted(read_off),
+    ".glb": _read_gltf,
+    ".gltf": _read_gltf,
 }
 MESH_SUFFIXES = tuple(READERS)
 
