@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from bake.errors import MeshError
 from bake.io.files import one_line, write_lines
 from bake.io.off import read_off
+from bake.io.ply import read_ply
 from bake.io.stl import read_stl
 from bake.mesh import Cleaning, Mesh, clean, validate
 
@@ -189,7 +190,7 @@ def _noted(read: Callable[[Path], Mesh]) -> Callable[[Path], tuple[Mesh, list[st
 # the file and, where it can, the line or element.
 READERS: dict[str, Callable[[Path], tuple[Mesh, list[str]]]] = {
     ".obj": _read_obj,
-    ".ply": _read_trimesh,
+    ".ply": _noted(read_ply),
     ".stl": _noted(read_stl),
     ".off": _noted(read_off),
     ".glb": _read_gltf,
