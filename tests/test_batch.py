@@ -47,7 +47,7 @@ def test_broken_assets_are_reported_and_the_others_finish(tmp_path, capsys):
     reasons = {a["name"]: a for a in report["assets"] if a["status"] == "failed"}
     assert "no triangle mesh" in reasons["empty"]["reason"] and reasons["empty"]["stage"] == "load"
     assert "non-finite" in reasons["nan"]["reason"]
-    assert "cannot read" in reasons["broken"]["reason"]
+    assert "broken.ply: the header never ends" in reasons["broken"]["reason"]
     assert {p.name for p in out.iterdir()} == {"batch.json", "torus_a", "torus_b"}
     assert json.loads((out / "torus_a" / "manifest.json").read_text())["settings"]["size_px"] == 64
     # Run again: nothing to do; --force bakes again.

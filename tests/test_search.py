@@ -57,7 +57,10 @@ def test_the_search_shows_progress_and_its_usage_errors_are_run_s(tmp_path, toru
     args = ["run", str(torus_obj), "--out", str(tmp_path / "out"), "--size", "64", "--samples", "1"]
     assert main([*args, "--max-flip", "0.5", "--up", "z"]) == 0
     err = capsys.readouterr().err
-    assert "bake: search: 16 faces, failed: " in err and "bake: search: 24 faces, mean FLIP 0." in err
+    import re
+
+    assert "bake: search: 16 faces, failed: " in err  # too coarse to bake: said, and the search goes on
+    assert re.search(r"bake: search: [\d,]+ faces, mean FLIP 0\.\d+, deviation \S+: within the bounds", err), err
     with pytest.raises(SystemExit) as stop:
         main([*args, "--max-flip", "0.05", "--faces", "100"])
     assert stop.value.code == 2
