@@ -183,8 +183,14 @@ def validate(mesh: Mesh, name: str) -> Mesh:
         uvs = np.asarray(uvs, dtype=np.float64)
         if uvs.shape != (positions.shape[0], 2):
             raise UVError(f"{name}: uvs must be (V, 2) = {(positions.shape[0], 2)}, found {uvs.shape}")
-        if not np.isfinite(uvs[np.unique(faces)]).all():
+        used = uvs[np.unique(faces)]
+        if not np.isfinite(used).all():
             raise UVError(f"{name}: some texture coordinates are not finite")
+        if used.size and np.abs(used).max() > MAX_COORDINATE:
+            raise UVError(
+                f"{name}: texture coordinates reach {np.abs(used).max():.3g}; beyond ±{MAX_COORDINATE:.0e} "
+                "they overflow the 32-bit floats of the tangent frames"
+            )
     normals = mesh.normals
     if normals is not None:
         normals = np.asarray(normals, dtype=np.float64)

@@ -29,6 +29,7 @@ from bake.maps import (
     padding_rings,
 )
 from bake.maps.kind import EncodeOptions, Output
+from bake.memory import check_fits
 from bake.mesh import Mesh, Topology, with_smooth_normals
 from bake.raycast import build_scene
 from bake.settings import BakeSettings, target_faces
@@ -88,6 +89,7 @@ def run(
     dense_path = Path(dense_path)
     with clock.stage("load"):
         dense, cleaning = load_clean(dense_path)
+    check_fits(dense_path, dense.face_count, settings.size_px, settings.samples, simplify=True)
     # The input's record holds its checksum and topology (bodies, boundary edges): timed apart.
     with clock.stage("inputs"):
         inputs = {"dense": input_record(dense_path, dense, cleaning)}
@@ -133,6 +135,7 @@ def bake_onto(
     dense_path, low_path = Path(dense_path), Path(low_path)
     with clock.stage("load"):
         dense, dense_cleaning = load_clean(dense_path)
+        check_fits(dense_path, dense.face_count, settings.size_px, settings.samples, simplify=False)
         low, low_cleaning = load_clean(low_path)
     with clock.stage("inputs"):
         inputs = {

@@ -343,3 +343,40 @@ def test_merged_objects_are_said_on_stderr_and_in_the_manifest(tmp_path, capsys)
     assert "mtllib 'two.mtl' not found" in err
     notes = json.loads((out / "manifest.json").read_text())["inputs"]["dense"]["notes"]
     assert len(notes) == 2 and all(n.startswith(str(path)) for n in notes)
+
+
+def test_texture_coordinates_too_large_for_float32_are_refused_naming_the_file(torus_obj, tmp_path, capsys):
+    # They reached MikkTSpace and came back as "corner_uvs: face 5 ...", an internal array's name.
+    sphere = shapes.uv_sphere(rings=12)
+    low = tmp_path / "low.obj"
+    write_obj(low, Mesh(sphere.positions, sphere.faces, uvs=sphere.uvs * 1e39))
+    assert _run("maps", torus_obj, low, *_fast(tmp_path / "out")) == 3
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"bake: error: {low}: texture coordinates reach") and "corner_uvs" not in err
+
+
+def test_a_bake_that_cannot_fit_in_memory_is_refused_up_front(torus_obj, tmp_path, capsys, monkeypatch):
+    # It was killed by the kernel half-way instead.
+    import bake.memory
+
+    monkeypatch.setattr(bake.memory, "available_bytes", lambda: 300e6)
+    out = tmp_path / "out"
+    assert _run("run", torus_obj, *_fast(out), "--size", "4096") == 3
+    err = capsys.readouterr().err.strip().splitlines()[-1]  # after the load stage's time
+    assert err.startswith(f"bake: error: {torus_obj}: this bake needs about ") and "GB of memory available" in err
+    assert "--size" in err and not out.exists()
+
+
+def test_the_memory_estimate_covers_what_a_bake_takes():
+    # Measured peaks (bake.memory's table) lie below the estimate, and not far below.
+    from bake.memory import bake_bytes
+
+    for faces, size, samples, simplify, measured in [
+        (300_000, 256, 1, False, 281e6),
+        (1_200_000, 256, 1, False, 527e6),
+        (1_200_000, 256, 1, True, 843e6),
+        (300_000, 4096, 1, False, 1189e6),
+        (300_000, 2048, 4, False, 716e6),
+    ]:
+        estimate = bake_bytes(faces, size, samples, simplify=simplify)
+        assert measured <= estimate * 1.05 and estimate < 1.6 * measured, (faces, size, samples, estimate)
