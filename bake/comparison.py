@@ -12,6 +12,7 @@ point-to-surface distances (Hausdorff and RMS, object units and fraction of the 
 index buffers as a GPU holds them and of the maps; bake seconds per stage.
 """
 
+import base64
 import html
 import json
 import os
@@ -168,7 +169,7 @@ def compare_levels(
         _plot(stage / "error.png", report)
         text = json.dumps(report, indent=2, allow_nan=False) + "\n"
         write_text(stage / "report.json", text)
-        write_text(stage / "index.html", _page(report))
+        write_text(stage / "index.html", _page(report, stage))
     return dict(json.loads(text))  # exactly what report.json holds
 
 
@@ -214,7 +215,15 @@ def _plot(path: Path, report: dict[str, Any]) -> None:
     plt.close(fig)
 
 
-def _page(report: dict[str, Any]) -> str:
+def _embedded(folder: Path, name: str, alt: str) -> str:
+    """An <img> holding the PNG `name` of `folder` as a data URI, so the page is one file."""
+    data = base64.b64encode((folder / name).read_bytes()).decode("ascii")
+    return f"<img data-file='{html.escape(name)}' alt='{html.escape(alt)}' src='data:image/png;base64,{data}'>"
+
+
+def _page(report: dict[str, Any], folder: Path) -> str:
+    """index.html: one self-contained page (images embedded), every column labelled, laid out
+    to fit a laptop screen (no sideways scrolling at 1,400 px)."""
     e = html.escape
     views = range(len(report["settings"]["views"]))
     techniques = report["settings"]["techniques"]
@@ -229,7 +238,8 @@ def _page(report: dict[str, Any]) -> str:
         rows.append(
             f"<tr><td>{lv['faces']:,}</td>{flips}<td>{lv['texture_normal_error_deg']['p50']:.2f}</td>"
             f"<td>{lv['deviation']['hausdorff']:.4g} ({100 * lv['deviation']['hausdorff_of_diagonal']:.2f}%)</td>"
-            f"<td>{lv['deviation']['rms']:.4g}</td><td>{gpu / 1e6:.2f}</td><td>{maps / 1e6:.2f}</td>"
+            f"<td>{lv['deviation']['rms']:.4g} ({100 * lv['deviation']['rms_of_diagonal']:.3f}%)</td>"
+            f"<td>{gpu / 1e6:.2f}</td><td>{maps / 1e6:.2f}</td>"
             f"<td>{sum(lv['bake_seconds'].values()):.1f}</td>"
             + (
                 f"<td class=tear>{_shape(lv['topology'])}, torn</td>"
@@ -238,46 +248,58 @@ def _page(report: dict[str, Any]) -> str:
             )
             + "</tr>"
         )
-    head = "".join(f"<th>mean FLIP {e(t)}</th>" for t in techniques)
+    head = "".join(f"<th>mean FLIP, {e(t)}</th>" for t in techniques)
     dense_gpu = report["dense"]["gpu_bytes"]["vertex_buffer"] + report["dense"]["gpu_bytes"]["index_buffer"]
+    labels = "".join(f"<th>{e(t)}</th><th>{e(t)}: FLIP error</th>" for t in techniques)
     figures = []
     for lv in report["levels"]:
         if lv["status"] != "ok":
             continue
-        cells = []
+        lines = []
         for v in views:
-            cells.append(f"<td><img src='dense-view{v}.png' alt='dense view {v}'></td>")
+            cells = [f"<th>view {v + 1}</th><td>{_embedded(folder, f'dense-view{v}.png', f'dense, view {v + 1}')}</td>"]
             for t in techniques:
-                cells.append(
-                    f"<td><img src='{lv['folder']}-{t}-view{v}.png' alt='{e(t)} view {v}'><br>"
-                    f"<img src='{lv['folder']}-{t}-view{v}-flip.png' alt='FLIP {e(t)} view {v}'></td>"
-                )
-        figures.append(f"<h3>{lv['faces']:,} triangles</h3><table class='imgs'><tr>{''.join(cells)}</tr></table>")
+                base = f"{lv['folder']}-{t}-view{v}"
+                cells.append(f"<td>{_embedded(folder, base + '.png', f'{t}, view {v + 1}')}</td>")
+                cells.append(f"<td>{_embedded(folder, base + '-flip.png', f'FLIP of {t}, view {v + 1}')}</td>")
+            lines.append(f"<tr>{''.join(cells)}</tr>")
+        figures.append(
+            f"<h3>{lv['faces']:,} triangles</h3><table class='imgs'><tr><th></th><th>dense mesh</th>{labels}</tr>"
+            f"{''.join(lines)}</table>"
+        )
     name = e(Path(report["dense"]["path"]).name)
     return f"""<!doctype html>
-<html lang="en"><head><meta charset="utf-8"><title>bake compare: {name}</title>
-<style>body{{font-family:sans-serif;margin:2em}} table{{border-collapse:collapse}}
-td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}} .imgs td{{border:none}}
-img{{width:192px}} .tear{{color:#b00;font-weight:bold}}</style>
+<html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width">
+<title>bake compare: {name}</title>
+<style>body{{font-family:sans-serif;margin:1.5em;max-width:1320px}} table{{border-collapse:collapse}}
+td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}} th{{font-weight:600;vertical-align:bottom}}
+.figures th{{text-align:left}} .imgs{{width:100%;table-layout:fixed}} .imgs td,.imgs th{{border:none;padding:2px}}
+.imgs th{{text-align:center;font-size:90%}} .imgs tr th:first-child{{width:4.5em}}
+img{{width:100%;height:auto;display:block}} .plot{{width:600px;max-width:100%}} .tear{{color:#b00;font-weight:bold}}</style>
 <script>
-// Marks the page once loaded: data-images is "ok" when every image decoded (checked by the tests).
+// Marks the page once loaded: data-images is "ok" when every image decoded, data-fits "yes"
+// when nothing runs past the window's width (both checked by the tests in a browser).
 window.addEventListener("load", () => {{
   const all = [...document.images];
   document.body.dataset.images = all.every((i) => i.complete && i.naturalWidth > 0) ? "ok" : "broken";
+  document.body.dataset.fits = document.documentElement.scrollWidth <= window.innerWidth ? "yes" : "no";
 }});
 </script></head><body>
 <h1>{name}: {report["dense"]["faces"]:,} triangles, {dense_gpu / 1e6:.2f} MB of GPU buffers,
 {_shape(report["dense"]["topology"])}</h1>
 <p>Each level is simplified, unwrapped and baked; the renders use the same camera and light as the
 dense mesh's. Mean FLIP is over the mesh's pixels (0 identical, 1 as different as can be).
-Deviation: exact distances from 100,000 surface samples of each mesh to the other. Bodies and
-boundary edges are counted with vertices welded by position; a level with more of either than the
-dense mesh is marked torn.</p>
-<table><tr><th>triangles</th>{head}<th>texture normal error p50 (deg)</th><th>Hausdorff</th><th>RMS</th>
-<th>GPU buffers (MB)</th><th>map files (MB)</th><th>bake (s)</th><th>bodies, boundary edges</th></tr>
+Deviation: exact distances from 100,000 surface samples of each mesh to the other, in the mesh's
+own units and as a percentage of the dense mesh's bounding-box diagonal. Bodies and boundary
+edges are counted with vertices welded by position; a level with more of either than the dense
+mesh is marked torn. This page holds its images; the PNG files beside it are the same images.</p>
+<table><tr><th>triangles</th>{head}<th>texture normal error, median (degrees)</th>
+<th>Hausdorff distance (units, % of diagonal)</th><th>RMS distance (units, % of diagonal)</th>
+<th>GPU vertex and index buffers (MB)</th><th>map files (MB)</th><th>bake time (s)</th>
+<th>bodies, boundary edges</th></tr>
 {"".join(rows)}</table>
-<h2>Error against triangle count</h2><img src="error.png" alt="error plot" style="width:600px">
-<h2>Renders: dense, then each technique with its FLIP heat map</h2>
+<h2>Error against triangle count</h2><div class="plot">{_embedded(folder, "error.png", "error plot")}</div>
+<h2>Renders: the dense mesh, then each technique with its FLIP heat map</h2>
 {"".join(figures)}
 </body></html>
 """

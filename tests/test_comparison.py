@@ -1,6 +1,7 @@
 """bake compare: the report's figures against separately computed ones, and failures per level."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -27,7 +28,11 @@ def test_report_files_and_schema(report):
     assert data["schema"] == 1 and [lv["status"] for lv in data["levels"]] == ["ok", "ok"]
     page = (out / "index.html").read_text()
     for name in ["error.png", "dense-view0.png", "level-400-normal_ts-view1-flip.png"]:
-        assert (out / name).is_file() and name in page
+        assert (out / name).is_file() and f"data-file='{name}'" in page
+    # Self-contained: every image is a data URI, and every table column has a label with its unit.
+    sources = re.findall(r"src='([^']*)'", page)
+    assert sources and all(s.startswith("data:image/png;base64,") for s in sources)
+    assert "RMS distance (units, % of diagonal)" in page and "bake time (s)" in page
     assert not list(out.parent.glob(".*partial*"))
 
 
@@ -206,9 +211,17 @@ def test_the_page_loads_every_image_in_a_real_browser(report, tmp_path):
         f"--user-data-dir={tmp_path / 'profile'}",
         "--virtual-time-budget=10000",
     ]
-    page = (out / "index.html").as_uri()
-    dom = subprocess.run([browser, *flags, "--dump-dom", page], capture_output=True, text=True, timeout=120).stdout
+    # The page alone, away from its folder's PNGs: it must hold every image itself (it linked
+    # 61 by relative path while described as self-contained).
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    shutil.copy(out / "index.html", alone / "index.html")
+    page = (alone / "index.html").as_uri()
+    dom = subprocess.run(
+        [browser, *flags, "--window-size=1400,900", "--dump-dom", page], capture_output=True, text=True, timeout=120
+    ).stdout
     assert 'data-images="ok"' in dom, dom[:500]
+    assert 'data-fits="yes"' in dom, "the page scrolls sideways at 1,400 px"
     shot = tmp_path / "page.png"
     subprocess.run(
         [browser, *flags, "--window-size=1200,1600", f"--screenshot={shot}", page],
