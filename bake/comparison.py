@@ -273,9 +273,10 @@ def _page(report: dict[str, Any], folder: Path) -> str:
 <title>bake compare: {name}</title>
 <style>body{{font-family:sans-serif;margin:1.5em;max-width:1320px}} table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}} th{{font-weight:600;vertical-align:bottom}}
-.figures th{{text-align:left}} .imgs{{width:100%;table-layout:fixed}} .imgs td,.imgs th{{border:none;padding:2px}}
+.imgs{{width:100%;table-layout:fixed}} .imgs td,.imgs th{{border:none;padding:2px}}
 .imgs th{{text-align:center;font-size:90%}} .imgs tr th:first-child{{width:4.5em}}
-img{{width:100%;height:auto;display:block}} .plot{{width:600px;max-width:100%}} .tear{{color:#b00;font-weight:bold}}</style>
+img{{width:100%;height:auto;display:block}} .plot{{width:600px;max-width:100%}}
+.tear{{color:#b00;font-weight:bold}}</style>
 <script>
 // Marks the page once loaded: data-images is "ok" when every image decoded, data-fits "yes"
 // when nothing runs past the window's width (both checked by the tests in a browser).
