@@ -117,8 +117,8 @@ def render_times(dense_path: Path, bake_folder: Path) -> None:
 
     maps = load_relief_maps(bake_folder)
     dense = load_mesh(dense_path)
-    camera = frame(*maps.bounds, azimuth_deg=30.0, elevation_deg=35.0, size_px=1024)
-    lights = [light_from(70.0, 60.0)]
+    camera = frame(*maps.bounds, azimuth_deg=30.0, elevation_deg=35.0, size_px=1024, up="z")  # the torus is z-up
+    lights = [light_from(70.0, 60.0, up="z")]
     render(dense, camera, lights)  # warm the kernels
     times = {}
     start = time.perf_counter()
