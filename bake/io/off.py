@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 
 from bake.errors import MeshError
 from bake.io.files import one_line
+from bake.io.tokens import is_number
 from bake.mesh import Mesh
 
 __all__ = ["read_off"]
@@ -48,9 +49,6 @@ _SIGNATURES = {
     b"\x1f\x8b": "a gzip archive",
     b"ply": "a PLY file",
 }
-_NAN = np.frombuffer(b"nan", np.uint8)
-_INF = np.frombuffer(b"inf", np.uint8)
-_INFINITY = np.frombuffer(b"infinity", np.uint8)
 # _faces' status codes.
 _NOT_INT, _BEYOND_INT64, _FEW_CORNERS, _SHORT_LINE, _OUT_OF_RANGE = 1, 2, 3, 4, 5
 
@@ -93,50 +91,6 @@ def _lines(data: NDArray[np.uint8], rows: int) -> NDArray[np.int64]:
             table[k, 0], table[k, 1], table[k, 2], table[k, 3] = line, start, end, tokens
             k += 1
     return table[:k]
-
-
-@numba.njit(cache=True)
-def _is_word(data: NDArray[np.uint8], s: int, e: int, word: NDArray[np.uint8]) -> bool:
-    """Whether data[s:e] spells `word` (lower case), in any case."""
-    if e - s != word.shape[0]:
-        return False
-    for j in range(e - s):
-        if data[s + j] | 32 != word[j]:
-            return False
-    return True
-
-
-@numba.njit(cache=True)
-def _is_number(data: NDArray[np.uint8], s: int, e: int) -> bool:
-    """Whether data[s:e] is a decimal float, nan, inf or infinity, signed or not: a subset of
-    what numpy's parser takes, so a buffer of such tokens parses whole."""
-    p = s
-    if p < e and (data[p] == _PLUS or data[p] == _MINUS):
-        p += 1
-    if _is_word(data, p, e, _NAN) or _is_word(data, p, e, _INF) or _is_word(data, p, e, _INFINITY):
-        return True
-    digits = 0
-    while p < e and 48 <= data[p] <= 57:
-        p += 1
-        digits += 1
-    if p < e and data[p] == _DOT:
-        p += 1
-        while p < e and 48 <= data[p] <= 57:
-            p += 1
-            digits += 1
-    if digits == 0:
-        return False
-    if p < e and data[p] | 32 == 101:  # e or E
-        p += 1
-        if p < e and (data[p] == _PLUS or data[p] == _MINUS):
-            p += 1
-        exponent = 0
-        while p < e and 48 <= data[p] <= 57:
-            p += 1
-            exponent += 1
-        if exponent == 0:
-            return False
-    return p == e
 
 
 @numba.njit(cache=True)
@@ -189,7 +143,7 @@ def _copy_xyz(data: NDArray[np.uint8], table: NDArray[np.int64], out: NDArray[np
         p, e = table[r, 1], table[r, 2]
         for _ in range(3):
             s, p = _next_token(data, p, e)
-            if not _is_number(data, s, p):
+            if not is_number(data, s, p):
                 return h, r, s, p
             for j in range(s, p):
                 out[h] = data[j]

@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 
 from bake.errors import MeshError
 from bake.io.files import one_line
+from bake.io.tokens import is_number, is_word
 from bake.mesh import Mesh, weld_by_position
 
 __all__ = ["read_stl"]
@@ -58,9 +59,6 @@ _LOOP = np.frombuffer(b"loop", np.uint8)
 _VERTEX = np.frombuffer(b"vertex", np.uint8)
 _ENDLOOP = np.frombuffer(b"endloop", np.uint8)
 _ENDFACET = np.frombuffer(b"endfacet", np.uint8)
-_NAN = np.frombuffer(b"nan", np.uint8)
-_INF = np.frombuffer(b"inf", np.uint8)
-_INFINITY = np.frombuffer(b"infinity", np.uint8)
 # _scan_ascii's states (what the next line must be) and what a message says it expected.
 _OUTSIDE, _IN_SOLID, _FACET_OPEN, _IN_LOOP, _LOOP_FULL, _LOOP_CLOSED = 0, 1, 2, 3, 4, 5
 _EXPECTED = {
@@ -78,50 +76,6 @@ _OUT_OF_PLACE, _NOT_NUMBER, _ENDS_EARLY = 1, 2, 3
 @numba.njit(cache=True)
 def _is_space(c: int) -> bool:
     return c == _SPACE or (9 <= c <= 13 and c != _LF)
-
-
-@numba.njit(cache=True)
-def _is_word(data: NDArray[np.uint8], s: int, e: int, word: NDArray[np.uint8]) -> bool:
-    """Whether data[s:e] spells `word` (lower case), in any case."""
-    if e - s != word.shape[0]:
-        return False
-    for j in range(e - s):
-        if data[s + j] | 32 != word[j]:
-            return False
-    return True
-
-
-@numba.njit(cache=True)
-def _is_number(data: NDArray[np.uint8], s: int, e: int) -> bool:
-    """Whether data[s:e] is a decimal float, nan, inf or infinity, signed or not: a subset of
-    what numpy's parser takes, so a buffer of such tokens parses whole."""
-    p = s
-    if p < e and (data[p] == _PLUS or data[p] == _MINUS):
-        p += 1
-    if _is_word(data, p, e, _NAN) or _is_word(data, p, e, _INF) or _is_word(data, p, e, _INFINITY):
-        return True
-    digits = 0
-    while p < e and 48 <= data[p] <= 57:
-        p += 1
-        digits += 1
-    if p < e and data[p] == _DOT:
-        p += 1
-        while p < e and 48 <= data[p] <= 57:
-            p += 1
-            digits += 1
-    if digits == 0:
-        return False
-    if p < e and data[p] | 32 == 101:  # e or E
-        p += 1
-        if p < e and (data[p] == _PLUS or data[p] == _MINUS):
-            p += 1
-        exponent = 0
-        while p < e and 48 <= data[p] <= 57:
-            p += 1
-            exponent += 1
-        if exponent == 0:
-            return False
-    return p == e
 
 
 @numba.njit(cache=True)
@@ -165,25 +119,25 @@ def _scan_ascii(data: NDArray[np.uint8], out: NDArray[np.uint8]) -> NDArray[np.i
         ok = False
         numbers = 0  # tokens from starts[1] on that must be numbers
         if state == _OUTSIDE:
-            ok = _is_word(data, s0, e0, _SOLID)
+            ok = is_word(data, s0, e0, _SOLID)
             next_state = _IN_SOLID
         elif state == _IN_SOLID:
-            if _is_word(data, s0, e0, _ENDSOLID):
+            if is_word(data, s0, e0, _ENDSOLID):
                 ok, next_state = True, _OUTSIDE
             else:
-                ok = tokens == 5 and _is_word(data, s0, e0, _FACET_WORD) and _is_word(data, starts[1], ends[1], _NORMAL)
+                ok = tokens == 5 and is_word(data, s0, e0, _FACET_WORD) and is_word(data, starts[1], ends[1], _NORMAL)
                 next_state, numbers = _FACET_OPEN, 3
         elif state == _FACET_OPEN:
-            ok = tokens == 2 and _is_word(data, s0, e0, _OUTER) and _is_word(data, starts[1], ends[1], _LOOP)
+            ok = tokens == 2 and is_word(data, s0, e0, _OUTER) and is_word(data, starts[1], ends[1], _LOOP)
             next_state = _IN_LOOP
         elif state == _IN_LOOP:
-            ok = tokens == 4 and _is_word(data, s0, e0, _VERTEX)
+            ok = tokens == 4 and is_word(data, s0, e0, _VERTEX)
             next_state, numbers = (_LOOP_FULL if corners == 2 else _IN_LOOP), 3
         elif state == _LOOP_FULL:
-            ok = tokens == 1 and _is_word(data, s0, e0, _ENDLOOP)
+            ok = tokens == 1 and is_word(data, s0, e0, _ENDLOOP)
             next_state = _LOOP_CLOSED
         else:
-            ok = tokens == 1 and _is_word(data, s0, e0, _ENDFACET)
+            ok = tokens == 1 and is_word(data, s0, e0, _ENDFACET)
             next_state = _IN_SOLID
         if not ok:
             result[0], result[1], result[2], result[3], result[4] = _OUT_OF_PLACE, line, state, s0, last
@@ -191,7 +145,7 @@ def _scan_ascii(data: NDArray[np.uint8], out: NDArray[np.uint8]) -> NDArray[np.i
             return result
         first_number = tokens - numbers
         for t in range(first_number, tokens):
-            if not _is_number(data, starts[t], ends[t]):
+            if not is_number(data, starts[t], ends[t]):
                 result[0], result[1], result[2], result[3], result[4] = _NOT_NUMBER, line, state, starts[t], ends[t]
                 return result
         if state == _IN_LOOP:
