@@ -17,9 +17,10 @@ size = 2048
 
 Settings are the options of `bake run` and `bake maps` without their dashes: `faces`, `ratio`,
 `size`, `samples`, `padding`, `maps`, `max_front`, `max_back`, `flip_green`, `max_miss`,
-`unwrap`, `fit`, `allow_tears`, `keep_backfaces`. An unknown key or table, or a value of the wrong type or range,
-is refused as `FILE:LINE: ...`. An asset takes `[defaults]`, then the command line's options,
-then its own table; a `faces` in a later layer replaces an earlier `ratio`, and the other way.
+`unwrap`, `fit`, `allow_tears`, `keep_backfaces`, `ao_rays`, `ao_distance`. An unknown key or
+table, or a value of the wrong type or range, is refused as `FILE:LINE: ...`. An asset takes
+`[defaults]`, then the command line's options, then its own table; a `faces` in a later layer
+replaces an earlier `ratio`, and the other way.
 """
 
 import math
@@ -99,6 +100,8 @@ SETTINGS: dict[str, tuple[str, Callable[[Any], Any]]] = {
     "fit": ("fit", _boolean),
     "allow_tears": ("allow_tears", _boolean),
     "keep_backfaces": ("keep_backfaces", _boolean),
+    "ao_rays": ("ao_rays", _integer(1, 4096, " rays")),
+    "ao_distance": ("ao_distance", _real(lambda v: v > 0, "a distance > 0")),
 }
 _TOP = ("out", "include", "defaults", "asset")
 _ASSET = ("name", "dense", "low")

@@ -4,7 +4,7 @@ Kept apart from the numerical code (numba, Embree) so that the command line can 
 and `bake --help` answer, without loading it.
 """
 
-__all__ = ["MAP_KINDS", "MAP_NAMES", "TECHNIQUES", "UP_AXES"]
+__all__ = ["MAP_KINDS", "MAP_NAMES", "DEFAULT_MAPS", "TECHNIQUES", "UP_AXES"]
 
 # The map kinds, in the order they are baked and listed: name -> the module that defines it
 # (its `KIND`, a bake.maps.kind.MapKind). A new map is a new module and one line here.
@@ -12,8 +12,12 @@ MAP_KINDS = {
     "normal_ts": "bake.maps.normal_ts",
     "normal_os": "bake.maps.normal_os",
     "height": "bake.maps.height",
+    "ao": "bake.maps.ao",
 }
 MAP_NAMES = tuple(MAP_KINDS)
+# What a bake makes unless `maps` says otherwise. `ao` traces rays of its own (`ao_rays` per
+# sample, about as many again as the whole bake for each one): asked for by name.
+DEFAULT_MAPS = ("normal_ts", "normal_os", "height")
 
 # Relief techniques of the verification renderer (bake.render), plainest first.
 TECHNIQUES = ("vertex", "normal_os", "normal_ts", "bump", "parallax", "pom", "displace")

@@ -22,6 +22,7 @@ from bake.maps import (
     Deviation,
     Maps,
     bake_maps,
+    default_ao_distance,
     dilate,
     kind_of,
     low_poly_tangents,
@@ -193,6 +194,7 @@ def _bake_and_write(
             )
         front = deviation.max_distance if front is None else front
         back = deviation.max_distance if back is None else back
+    ao_distance = default_ao_distance(dense) if settings.ao_distance is None else settings.ao_distance
     start = time.perf_counter()
     with clock.stage("rays"):
         maps = bake_maps(
@@ -209,6 +211,8 @@ def _bake_and_write(
             progress=clock.progress,
             name=low_name,
             keep_backfaces=settings.keep_backfaces,
+            ao_rays=settings.ao_rays,
+            ao_distance=ao_distance,
         )
     ray_seconds = time.perf_counter() - start
     overlapping = samples.overlapping
@@ -246,6 +250,10 @@ def _bake_and_write(
             "rays_per_second": round(2 * maps.samples / max(ray_seconds, 1e-9)),
         },
         "height_range": summaries.get("height_range"),
+        # The `ao` map's rays: how many per sample and how far a surface still occludes.
+        "ao": {"rays": settings.ao_rays, "distance": ao_distance, "derived": settings.ao_distance is None}
+        if "ao" in settings.maps
+        else None,
         **{k: v for k, v in summaries.items() if k != "height_range"},
         "tangent_space": {
             **TANGENT_CONVENTION,

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bake.names import MAP_NAMES
+from bake.names import DEFAULT_MAPS, MAP_NAMES
 from bake.parallel import default_threads
 from bake.simplify import target_face_count
 from bake.texels import samples_per_side
@@ -24,7 +24,7 @@ class BakeSettings:
     ratio: float | None = None  # or a fraction of the dense face count
     size_px: int = 2048
     samples: int = 4  # per texel, a square number
-    maps: tuple[str, ...] = MAP_NAMES
+    maps: tuple[str, ...] = DEFAULT_MAPS
     padding_px: int = 8
     max_front: float | None = None  # None: derived from the measured deviation
     max_back: float | None = None
@@ -34,6 +34,8 @@ class BakeSettings:
     fit: bool = True  # run: fit the simplified vertices to the dense surface (bake.simplify)
     allow_tears: bool = False  # run: keep a low-poly with more bodies or boundary edges than the dense mesh
     keep_backfaces: bool = False  # keep hits on dense faces that face away from the low-poly (thin parts)
+    ao_rays: int = 16  # `ao` map: occlusion rays per sample
+    ao_distance: float | None = None  # `ao` map: reach in object units (None: a tenth of the dense diagonal)
     threads: int = field(default_factory=default_threads)
 
     def check(self) -> None:
@@ -49,6 +51,10 @@ class BakeSettings:
             raise ValueError(
                 f"`maps`: expected a comma-separated subset of {','.join(MAP_NAMES)}, found {','.join(self.maps)}"
             )
+        if not 1 <= self.ao_rays <= 4096:
+            raise ValueError(f"`ao_rays`: expected 1 to 4096, found {self.ao_rays}")
+        if self.ao_distance is not None and not (np.isfinite(self.ao_distance) and self.ao_distance > 0):
+            raise ValueError(f"`ao_distance`: expected a distance > 0, found {self.ao_distance}")
         for name, value in (("`max_front`", self.max_front), ("`max_back`", self.max_back)):
             if value is not None and not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}: expected a distance >= 0, found {value}")

@@ -192,6 +192,9 @@ def test_low_poly_far_from_the_dense_mesh_exits_3(torus_obj, tmp_path, capsys):
         ["--ratio", "1.5"],
         ["--max-front", "-1"],
         ["--padding", "x"],
+        ["--ao-rays", "0"],
+        ["--ao-distance", "-1"],
+        ["--maps", "ao,occlusion"],
     ],
 )
 def test_bad_arguments_exit_2(torus_obj, tmp_path, args):
@@ -199,6 +202,21 @@ def test_bad_arguments_exit_2(torus_obj, tmp_path, args):
         _run("run", torus_obj, "--out", tmp_path / "out", *args)
     assert stop.value.code == 2
     assert not (tmp_path / "out").exists()
+
+
+def test_ambient_occlusion_is_baked_when_asked_for(torus_obj, tmp_path):
+    out = tmp_path / "out"
+    assert (
+        _run("run", torus_obj, "--faces", "500", *_fast(out), "--maps", "height,ao", "--ao-rays", "8", "--quiet") == 0
+    )
+    m = json.loads((out / "manifest.json").read_text())
+    assert set(m["outputs"]) == {"low.obj", "height.exr", "height.png", "ao.png", "manifest.json"}
+    assert m["ao"]["rays"] == 8 and m["ao"]["derived"] and m["ao"]["distance"] > 0
+    ao = read_image(out / "ao.png")[..., 0]
+    assert 0.5 < ao.mean() <= 1.0 and ao.shape == (128, 128)
+    # Not baked unless asked for: its rays cost more than the rest of the bake.
+    assert _run("run", torus_obj, "--faces", "500", *_fast(out), "--quiet") == 0
+    assert not (out / "ao.png").exists() and json.loads((out / "manifest.json").read_text())["ao"] is None
 
 
 def test_rerun_replaces_the_folder_as_a_whole(torus_obj, tmp_path, capsys):

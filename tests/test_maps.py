@@ -253,3 +253,87 @@ def test_texels_that_meet_only_back_faces_are_counted():
     # rays met its underside, and those texels are counted.
     assert not maps.covered.any()
     assert 0.14 < maps.backface_only_texels / maps.in_atlas.sum() < 0.18
+
+
+def _torus_in_an_open_box():
+    """The bumpy torus (R 1, r 0.4, lying in z = 0) standing on the floor of an open box that
+    reaches above it: real occlusion beneath and beside the ring, open sky above."""
+    torus = with_smooth_normals(shapes.bumpy_torus(faces=60_000))
+    corners = np.array([[x, y, z] for z in (-0.45, 0.8) for y in (-1.6, 1.6) for x in (-1.6, 1.6)], np.float64)
+    # Floor and four walls (no lid), wound to face inward; 0..3 the bottom corners, 4..7 the top.
+    box = np.array(
+        [[0, 1, 3], [0, 3, 2], [0, 4, 5], [0, 5, 1], [1, 5, 7], [1, 7, 3], [3, 7, 6], [3, 6, 2], [2, 6, 4], [2, 4, 0]]
+    )
+    positions = np.concatenate([torus.positions, corners])
+    faces = np.concatenate([torus.faces, box + torus.vertex_count])
+    return with_smooth_normals(Mesh(positions, faces)), torus
+
+
+def _reference_ao(scene, points, normals, distance, rays, seed):
+    """Plain Monte Carlo AO, apart from bake.maps.ao: independent uniform cosine-weighted
+    directions (numpy's generator, not the Hammersley set), about the analytic normal."""
+    rng = np.random.default_rng(seed)
+    out = np.zeros(len(points))
+    for start in range(0, len(points), 256):
+        p, n = points[start : start + 256], normals[start : start + 256]
+        k = len(p)
+        u1, u2 = rng.random((k, rays)), rng.random((k, rays))
+        r, phi = np.sqrt(u1), 2 * np.pi * u2
+        local = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1 - u1)], axis=2)
+        helper = np.where(np.abs(n[:, 2:3]) < 0.9, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+        t = np.cross(helper, n)
+        t /= np.linalg.norm(t, axis=1, keepdims=True)
+        b = np.cross(n, t)
+        d = local[..., 0:1] * t[:, None] + local[..., 1:2] * b[:, None] + local[..., 2:3] * n[:, None]
+        o = (p + n * 1e-5 * 4.5)[:, None, :] - scene.centre
+        hit = scene.embree.run(
+            np.ascontiguousarray(np.broadcast_to(o, d.shape).reshape(-1, 3), np.float32),
+            np.ascontiguousarray(d.reshape(-1, 3), np.float32),
+            dists=np.full(k * rays, distance, np.float32),
+            query="OCCLUDED",
+        )
+        out[start : start + 256] = (np.asarray(hit).reshape(k, rays) == -1).mean(axis=1)
+    return out
+
+
+def test_ambient_occlusion_matches_a_monte_carlo_reference():
+    # The issue's bound: 256 rays against 4,096 per point, mean error <= 0.01, p95 <= 0.03
+    # (Blender 5.0.1 on the same kind of check: mean 0.0063, p95 0.0166).
+    dense, torus = _torus_in_an_open_box()
+    bumps = shapes.TorusBumps()
+    low = unwrap(simplify(torus, target_faces=2000).mesh, size_px=128, padding_px=2).mesh
+    samples = texel_samples(low, size_px=128, samples=1)
+    scene = build_scene(dense)
+    maps = bake_maps(
+        scene,
+        low,
+        samples,
+        max_front=0.05,
+        max_back=0.05,
+        maps=("ao",),
+        ao_rays=256,
+        ao_distance=1.0,
+        keep_hit_points=True,
+    )
+    covered = np.flatnonzero(maps.covered.reshape(-1))
+    pick = np.random.default_rng(1).choice(covered, size=min(1500, len(covered)), replace=False)
+    points = maps.hit_points.reshape(-1, 3)[pick]
+    reference = _reference_ao(scene, points, shapes.torus_truth(bumps, points), 1.0, 4096, seed=7)
+    baked = maps.ao.reshape(-1)[pick]
+    error = np.abs(baked - reference)
+    mean, p95 = float(error.mean()), float(np.percentile(error, 95))
+    print(f"AO against 4,096-ray Monte Carlo: mean |error| {mean:.4f}, p95 {p95:.4f}; AO {reference.min():.2f}..1")
+    assert reference.min() < 0.6  # the box does occlude
+    assert mean <= 0.01 and p95 <= 0.03
+
+
+def test_ambient_occlusion_is_deterministic_for_any_thread_count():
+    dense, torus = _torus_in_an_open_box()
+    low = unwrap(simplify(torus, target_faces=500).mesh, size_px=64, padding_px=2).mesh
+    samples = texel_samples(low, size_px=64, samples=4)
+    scene = build_scene(dense)
+    one, two = (
+        bake_maps(scene, low, samples, max_front=0.05, max_back=0.05, maps=("ao",), ao_rays=8, threads=t).ao
+        for t in (1, 2)
+    )
+    assert np.array_equal(one, two)

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from bake import __version__
 from bake.errors import BakeError, ConfigError
-from bake.names import MAP_NAMES, TECHNIQUES, UP_AXES
+from bake.names import DEFAULT_MAPS, MAP_NAMES, TECHNIQUES, UP_AXES
 
 if TYPE_CHECKING:
     from bake.settings import BakeSettings
@@ -52,6 +52,8 @@ _padding = _number(int, "pixels", lambda v: 0 <= v <= 256, "0 to 256 px")
 _distance = _number(float, "a distance", lambda v: math.isfinite(v) and v >= 0, "a finite distance >= 0")
 _fraction = _number(float, "a fraction", lambda v: 0.0 <= v <= 1.0, "a fraction in [0, 1]")
 _threads = _number(int, "a whole number", lambda v: v >= 1, "at least 1")
+_ao_rays = _number(int, "a whole number", lambda v: 1 <= v <= 4096, "1 to 4096")
+_reach = _number(float, "a distance", lambda v: math.isfinite(v) and v > 0, "a finite distance > 0")
 
 
 def _maps(text: str) -> tuple[str, ...]:
@@ -125,7 +127,16 @@ def _map_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="output folder (created; files in it are replaced)")
     parser.add_argument("--size", type=_size, default=2048, help="map side in pixels (default 2048)")
     parser.add_argument("--samples", type=_samples, default=4, help="samples per texel, a square number (default 4)")
-    parser.add_argument("--maps", type=_maps, default=MAP_NAMES, help=f"maps to bake (default {','.join(MAP_NAMES)})")
+    parser.add_argument(
+        "--maps",
+        type=_maps,
+        default=DEFAULT_MAPS,
+        help=f"maps to bake, of {','.join(MAP_NAMES)} (default {','.join(DEFAULT_MAPS)})",
+    )
+    parser.add_argument("--ao-rays", type=_ao_rays, default=16, help="ao: occlusion rays per sample (default 16)")
+    parser.add_argument(
+        "--ao-distance", type=_reach, default=None, help="ao: how far a surface occludes (default: diagonal / 10)"
+    )
     parser.add_argument("--padding", type=_padding, default=8, help="gutter and dilation in pixels (default 8)")
     parser.add_argument("--max-front", type=_distance, help="ray length outward from the low-poly (default: measured)")
     parser.add_argument("--max-back", type=_distance, help="ray length inward from the low-poly (default: measured)")
@@ -161,6 +172,8 @@ _BATCH_SETTINGS: list[tuple[tuple[str, ...], str, dict[str, Any]]] = [
     (("--flip-green",), "flip_green", dict(action="store_const", const=True, help="DirectX tangent-space maps")),
     (("--max-miss",), "max_miss_fraction", dict(type=_fraction, help="fail an asset past this fraction of misses")),
     (("--unwrap",), "unwrap", dict(action="store_const", const=True, help="new atlases for NAME_low meshes")),
+    (("--ao-rays",), "ao_rays", dict(type=_ao_rays, help="ao: occlusion rays per sample")),
+    (("--ao-distance",), "ao_distance", dict(type=_reach, help="ao: how far a surface occludes")),
     (
         ("--keep-backfaces",),
         "keep_backfaces",
@@ -323,6 +336,8 @@ def _settings(args: argparse.Namespace) -> "BakeSettings":
         flip_green=args.flip_green,
         max_miss_fraction=args.max_miss,
         keep_backfaces=args.keep_backfaces,
+        ao_rays=args.ao_rays,
+        ao_distance=args.ao_distance,
     )
     if args.threads is not None:
         fields["threads"] = args.threads
@@ -352,6 +367,8 @@ _FLAGS = {
     "max_deviation": "--max-deviation",
     "scheduler": "--scheduler",
     "out": "--out",
+    "ao_rays": "--ao-rays",
+    "ao_distance": "--ao-distance",
 }
 
 

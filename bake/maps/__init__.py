@@ -2,14 +2,24 @@
 
 - `kind.py`: what a kind declares (`MapKind`: channels, fill, how it accumulates a chunk of
   hits, how it is written and read back) and the `Chunk` of hits it is handed;
-- `normal_ts.py`, `normal_os.py`, `height.py`: the kinds, listed in `bake.names.MAP_KINDS`;
+- `normal_ts.py`, `normal_os.py`, `height.py`, `ao.py` (ambient occlusion, with rays of its
+  own): the kinds, listed in `bake.names.MAP_KINDS`;
 - `baking.py`: the driver (`bake_maps`, `measure_deviation`, `Maps`);
 - `padding.py`: growing every map outward from its charts (`dilate`).
 
 A new map is one module here with its `KIND`, one line in `bake.names.MAP_KINDS`, and its tests.
 """
 
-from bake.maps.baking import Deviation, Maps, bake_maps, kind_of, low_poly_tangents, measure_deviation, warm_up
+from bake.maps.baking import (
+    Deviation,
+    Maps,
+    bake_maps,
+    default_ao_distance,
+    kind_of,
+    low_poly_tangents,
+    measure_deviation,
+    warm_up,
+)
 from bake.maps.padding import dilate, padding_rings
 from bake.names import MAP_NAMES
 
@@ -24,4 +34,5 @@ __all__ = [
     "low_poly_tangents",
     "kind_of",
     "warm_up",
+    "default_ao_distance",
 ]

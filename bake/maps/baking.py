@@ -23,15 +23,24 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import MissError
-from bake.maps.kind import Chunk, MapKind
+from bake.maps.kind import Chunk, MapKind, SampleOptions
 from bake.mesh import Mesh, diagonal, with_smooth_normals
-from bake.names import MAP_KINDS, MAP_NAMES
+from bake.names import DEFAULT_MAPS, MAP_KINDS, MAP_NAMES
 from bake.parallel import default_threads, run_spans
 from bake.raycast import Scene
 from bake.tangents import CornerTangents, mikktspace
 from bake.texels import TexelSamples
 
-__all__ = ["Maps", "Deviation", "measure_deviation", "bake_maps", "low_poly_tangents", "kind_of", "warm_up"]
+__all__ = [
+    "Maps",
+    "Deviation",
+    "measure_deviation",
+    "bake_maps",
+    "low_poly_tangents",
+    "kind_of",
+    "warm_up",
+    "default_ao_distance",
+]
 
 # Samples per worker task: large enough to keep Embree busy, small enough that each task's
 # buffers come back from the allocator warm (1 << 18 took 3x the page faults, and 0.1 to 0.3 s
@@ -243,6 +252,15 @@ def _nearest(
     return missed
 
 
+# The `ao` map's reach, by default: this fraction of the dense mesh's bounding-box diagonal.
+AO_DISTANCE = 0.1
+
+
+def default_ao_distance(dense: Mesh) -> float:
+    """How far a surface still occludes for the `ao` map unless told: AO_DISTANCE of the diagonal."""
+    return AO_DISTANCE * diagonal(dense)
+
+
 # A ray that hits only back faces is continued past each at most this many times.
 BACKFACE_CONTINUATIONS = 16
 
@@ -436,7 +454,7 @@ def bake_maps(
     *,
     max_front: float,
     max_back: float,
-    maps: tuple[str, ...] = MAP_NAMES,
+    maps: tuple[str, ...] = DEFAULT_MAPS,
     tangents: CornerTangents | None = None,
     keep_hit_points: bool = False,
     max_miss_fraction: float = 1.0,
@@ -445,6 +463,8 @@ def bake_maps(
     progress: Progress | None = None,
     name: str = "low-poly",
     keep_backfaces: bool = False,
+    ao_rays: int = 16,
+    ao_distance: float | None = None,
 ) -> Maps:
     """Cast the rays of every sample and accumulate the requested maps per texel.
 
@@ -465,6 +485,9 @@ def bake_maps(
     keep_backfaces : bool
         Keep hits on dense faces that point against the low-poly normal (the far side of a thin
         part); by default they are skipped and the ray goes on, as in Substance and Marmoset.
+    ao_rays, ao_distance : int, float
+        For the `ao` map: occlusion rays per sample, and how far a surface still occludes
+        (default `default_ao_distance`).
     """
     kinds = [kind_of(name) for name in maps]
     low = with_smooth_normals(low)
@@ -476,6 +499,11 @@ def bake_maps(
     size = samples.size_px
     texels = size * size
     offset = START_OFFSET * diagonal(dense)
+    options = SampleOptions(
+        ao_rays=int(ao_rays),
+        ao_distance=default_ao_distance(dense) if ao_distance is None else float(ao_distance),
+        diagonal=diagonal(dense),
+    )
     count = len(samples.face)
 
     # Full-size results in float32; each chunk sums its own texels in float64. Texels with no
@@ -509,6 +537,9 @@ def bake_maps(
             dense=dense,
             low=low,
             tangents=tangents,
+            scene=scene,
+            options=options,
+            first_sample=a,
         )
         hits = np.zeros(local, np.int64)
         _count_hits(chunk.texel, traced.face, hits, hits_per_texel[base : base + local])

@@ -20,7 +20,16 @@ from numpy.typing import NDArray
 from bake.mesh import Mesh
 from bake.tangents import CornerTangents
 
-__all__ = ["Chunk", "Output", "MapKind", "EncodeOptions", "dense_normal_at"]
+__all__ = ["Chunk", "SampleOptions", "Output", "MapKind", "EncodeOptions", "dense_normal_at"]
+
+
+@dataclass(frozen=True, slots=True)
+class SampleOptions:
+    """What kinds that trace rays of their own are told (the same for every chunk of a bake)."""
+
+    ao_rays: int = 16  # occlusion rays per sample
+    ao_distance: float = 1.0  # object units: farther surfaces do not occlude
+    diagonal: float = 1.0  # of the dense mesh's bounding box, for offsets off its surface
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,6 +47,9 @@ class Chunk:
     dense: Mesh  # with smooth normals: `dense_normal_at` reads the normal at a hit
     low: Mesh  # with uvs and smooth normals
     tangents: CornerTangents | None  # the low-poly's MikkTSpace frames, for kinds that need them
+    scene: Any = None  # the dense mesh's bake.raycast.Scene, for kinds that trace rays (None: trace none)
+    options: SampleOptions = field(default_factory=SampleOptions)
+    first_sample: int = 0  # index of the chunk's first sample among the bake's: seeds per sample
 
 
 @numba.njit(nogil=True, cache=True)

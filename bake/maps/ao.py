@@ -1,0 +1,183 @@
+"""Ambient occlusion: at each sample's dense hit, the fraction of cosine-weighted directions about
+the dense normal that meet no dense surface within `ao_distance` (1 = open, 0 = closed in).
+
+The first kind that traces rays of its own. Per hit, `ao_rays` occlusion rays (Embree's
+rtcOccluded, which stops at the first hit) leave the dense surface, set off along the face's
+geometric normal by OFFSET of the diagonal; a direction below the face's plane (the smooth
+normal tilts past it) is mirrored above it. Directions are a Hammersley set, stratified and
+low-discrepancy, mapped to the cosine-weighted hemisphere and rotated per sample by a hash of
+the sample's index (Cranley-Patterson): deterministic for any chunking or thread count, and
+unbiased across samples. Stored as `ao.png`, 16-bit grey, linear, 1 beyond the charts.
+"""
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from bake.io import read_image
+from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, dense_normal_at
+
+ENCODING = "16-bit linear grey, 1 = open, 0 = occluded: unoccluded fraction of cosine-weighted directions"
+# Origins leave the dense surface by this fraction of its diagonal along the face normal.
+OFFSET = 1e-5
+# Hits traced per Embree call: BATCH * ao_rays rays (64 rays: 8 MB of origins and directions).
+BATCH = 4096
+
+
+@numba.njit(nogil=True, cache=True)
+def _radical_inverse(i: int) -> float:
+    """Van der Corput's base-2 radical inverse of i, in [0, 1)."""
+    result, scale = 0.0, 0.5
+    while i > 0:
+        if i & 1:
+            result += scale
+        i >>= 1
+        scale *= 0.5
+    return result
+
+
+@numba.njit(nogil=True, cache=True)
+def _hash01(seed: int, salt: int) -> float:
+    """A float in [0, 1) from (seed, salt) by splitmix64: the same sample, the same rotation."""
+    z = np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(salt) * np.uint64(0xD1B54A32D192ED03)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    z = z ^ (z >> np.uint64(31))
+    return float(z >> np.uint64(11)) / 9007199254740992.0  # 2**53
+
+
+@numba.njit(nogil=True, cache=True)
+def _occlusion_rays(
+    picked: NDArray[np.int64],
+    first_sample: int,
+    hit_face: NDArray[np.int64],
+    hit_uv: NDArray[np.float64],
+    positions: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    normals: NDArray[np.float64],
+    centre: NDArray[np.float64],
+    offset: float,
+    rays: int,
+    origin: NDArray[np.float32],
+    direction: NDArray[np.float32],
+) -> None:
+    """`rays` origins and directions per picked sample, Embree-centred float32."""
+    for j in range(picked.shape[0]):
+        i = picked[j]
+        g = hit_face[i]
+        u, v = hit_uv[i, 0], hit_uv[i, 1]
+        a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
+        e1 = positions[b] - positions[a]
+        e2 = positions[c] - positions[a]
+        gx = e1[1] * e2[2] - e1[2] * e2[1]
+        gy = e1[2] * e2[0] - e1[0] * e2[2]
+        gz = e1[0] * e2[1] - e1[1] * e2[0]
+        length = max(math.sqrt(gx * gx + gy * gy + gz * gz), 1e-300)
+        gx, gy, gz = gx / length, gy / length, gz / length
+        nx, ny, nz = dense_normal_at(g, u, v, faces, normals)
+        # An orthonormal frame about n (Duff et al. 2017, without the branch on the sign's zero).
+        sign = 1.0 if nz >= 0.0 else -1.0
+        k = -1.0 / (sign + nz)
+        m = nx * ny * k
+        tx, ty, tz = 1.0 + sign * nx * nx * k, sign * m, -sign * nx
+        bx, by, bz = m, sign + ny * ny * k, -ny
+        w = 1.0 - u - v
+        px = w * positions[a, 0] + u * positions[b, 0] + v * positions[c, 0] + gx * offset - centre[0]
+        py = w * positions[a, 1] + u * positions[b, 1] + v * positions[c, 1] + gy * offset - centre[1]
+        pz = w * positions[a, 2] + u * positions[b, 2] + v * positions[c, 2] + gz * offset - centre[2]
+        shift1 = _hash01(first_sample + i, 1)
+        shift2 = _hash01(first_sample + i, 2)
+        for r in range(rays):
+            s1 = (r + 0.5) / rays + shift1
+            s2 = _radical_inverse(r) + shift2
+            s1 -= math.floor(s1)
+            s2 -= math.floor(s2)
+            radius = math.sqrt(s1)
+            phi = 2.0 * math.pi * s2
+            x, y, z = radius * math.cos(phi), radius * math.sin(phi), math.sqrt(max(0.0, 1.0 - s1))
+            dx = x * tx + y * bx + z * nx
+            dy = x * ty + y * by + z * ny
+            dz = x * tz + y * bz + z * nz
+            below = dx * gx + dy * gy + dz * gz
+            if below < 0.0:  # under the face's plane: mirrored above it
+                dx -= 2.0 * below * gx
+                dy -= 2.0 * below * gy
+                dz -= 2.0 * below * gz
+            q = j * rays + r
+            origin[q, 0], origin[q, 1], origin[q, 2] = px, py, pz
+            direction[q, 0], direction[q, 1], direction[q, 2] = dx, dy, dz
+
+
+@numba.njit(nogil=True, cache=True)
+def _add_open(
+    picked: NDArray[np.int64],
+    texel: NDArray[np.int64],
+    occluded: NDArray[np.int32],
+    rays: int,
+    sums: NDArray[np.float64],
+) -> None:
+    for j in range(picked.shape[0]):
+        open_count = 0
+        for r in range(rays):
+            if occluded[j * rays + r] == -1:  # rtcOccluded's "nothing in the way"
+                open_count += 1
+        sums[texel[picked[j]], 0] += open_count / rays
+
+
+def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
+    dense = chunk.dense
+    assert dense.normals is not None
+    rays = chunk.options.ao_rays
+    hit = np.flatnonzero(chunk.hit_face >= 0)
+    centre = np.zeros(3) if chunk.scene is None else chunk.scene.centre
+    offset = OFFSET * chunk.options.diagonal
+    for start in range(0, max(len(hit), 1), BATCH):
+        picked = hit[start : start + BATCH]
+        origin = np.zeros((len(picked) * rays, 3), np.float32)
+        direction = np.zeros((len(picked) * rays, 3), np.float32)
+        _occlusion_rays(
+            picked,
+            chunk.first_sample,
+            chunk.hit_face,
+            chunk.hit_uv,
+            dense.positions,
+            dense.faces,
+            dense.normals,
+            centre,
+            offset,
+            rays,
+            origin,
+            direction,
+        )
+        if len(picked) and chunk.scene is not None:
+            limit = np.full(len(origin), chunk.options.ao_distance, np.float32)
+            occluded = np.asarray(
+                chunk.scene.embree.run(origin, direction, dists=limit, query="OCCLUDED"), dtype=np.int32
+            )
+        else:
+            occluded = np.full(len(origin), -1, np.int32)
+        _add_open(picked, chunk.texel, occluded, rays, sums)
+
+
+def _encode(image: NDArray[np.float32], covered: NDArray[np.bool_], options: EncodeOptions) -> list[Output]:
+    return [Output("ao.png", {"map": "ao", "encoding": ENCODING}, image, "png16")]
+
+
+def _decode(folder: Path, manifest: dict[str, Any]) -> NDArray[np.float32] | None:
+    path = folder / "ao.png"
+    return read_image(path)[:, :, 0].copy() if path.is_file() else None
+
+
+KIND = MapKind(
+    name="ao",
+    channels=1,
+    fill=(1.0,),
+    unit=False,
+    accumulate=_accumulate,
+    encode=_encode,
+    decode=_decode,
+)
