@@ -43,6 +43,7 @@ class Mesh:
     faces: NDArray[np.int64]  # (F, 3) counter-clockwise seen from outside
     uvs: NDArray[np.float64] | None = None  # (V, 2) v = 1 is the top image row
     normals: NDArray[np.float64] | None = None  # (V, 3) unit, smooth
+    colors: NDArray[np.float64] | None = None  # (V, 4) RGBA in linear light, [0, 1] (files' sRGB decoded)
 
     @property
     def face_count(self) -> int:
@@ -200,7 +201,15 @@ def validate(mesh: Mesh, name: str) -> Mesh:
             normals = None
         else:
             normals = normals / length[:, None]
-    return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals)
+    colors = mesh.colors
+    if colors is not None:
+        colors = np.asarray(colors, dtype=np.float64)
+        if colors.shape != (positions.shape[0], 4):
+            raise MeshError(f"{name}: vertex colours must be (V, 4) RGBA, found {colors.shape}")
+        if not np.isfinite(colors[np.unique(faces)]).all():
+            raise MeshError(f"{name}: some vertex colours are not finite")
+        colors = np.clip(colors, 0.0, 1.0)
+    return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals, colors=colors)
 
 
 def diagonal(mesh: Mesh) -> float:
@@ -250,6 +259,7 @@ def clean(mesh: Mesh) -> tuple[Mesh, Cleaning]:
         faces=remap[faces],
         uvs=None if mesh.uvs is None else mesh.uvs[used],
         normals=None if mesh.normals is None else mesh.normals[used],
+        colors=None if mesh.colors is None else mesh.colors[used],
     )
     return out, Cleaning(
         degenerate_faces=int(degenerate.sum()),

@@ -13,6 +13,7 @@ MAP_KINDS = {
     "normal_os": "bake.maps.normal_os",
     "height": "bake.maps.height",
     "ao": "bake.maps.ao",
+    "base_color": "bake.maps.base_color",
 }
 MAP_NAMES = tuple(MAP_KINDS)
 # What a bake makes unless `maps` says otherwise. `ao` traces rays of its own (`ao_rays` per

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from bake.errors import BakeError
-from bake.io import check_output, load_clean, staging, write_exr, write_obj, write_png16, write_text
+from bake.io import check_output, load_clean, staging, write_exr, write_obj, write_png8_colour, write_png16, write_text
 from bake.manifest import MANIFEST_SCHEMA, TANGENT_CONVENTION, input_record, manifest_text, settings_record, versions
 from bake.maps import (
     Deviation,
@@ -68,6 +68,12 @@ class _Clock:
             self.progress(name, 1, 1)
 
 
+def _check_feeds(dense_path: Path, dense: Mesh, maps: tuple[str, ...]) -> None:
+    """BakeError, before any stage, for a map the dense mesh has nothing to bake from."""
+    if "base_color" in maps and dense.colors is None:
+        raise BakeError(f"{dense_path}: `base_color` needs the dense mesh's colours, and it has no vertex colours")
+
+
 def _gutter_notes(unwrapped: Unwrapped, settings: BakeSettings) -> list[str]:
     if unwrapped.gutter_px >= settings.padding_px:
         return []
@@ -91,6 +97,7 @@ def run(
     with clock.stage("load"):
         dense, cleaning = load_clean(dense_path)
     check_fits(dense_path, dense.face_count, settings.size_px, settings.samples, simplify=True)
+    _check_feeds(dense_path, dense, settings.maps)
     # The input's record holds its checksum and topology (bodies, boundary edges): timed apart.
     with clock.stage("inputs"):
         inputs = {"dense": input_record(dense_path, dense, cleaning)}
@@ -137,6 +144,7 @@ def bake_onto(
     with clock.stage("load"):
         dense, dense_cleaning = load_clean(dense_path)
         check_fits(dense_path, dense.face_count, settings.size_px, settings.samples, simplify=False)
+        _check_feeds(dense_path, dense, settings.maps)
         low, low_cleaning = load_clean(low_path)
     with clock.stage("inputs"):
         inputs = {
@@ -289,6 +297,8 @@ LOW_GLB = {
 def _write_output(stage: Path, output: Output) -> None:
     if output.format == "exr":
         write_exr(stage / output.name, output.pixels, channels=output.channels)
+    elif output.format == "png8colour":
+        write_png8_colour(stage / output.name, output.pixels)
     else:
         write_png16(stage / output.name, output.pixels, scale=output.scale, offset=output.offset)
 

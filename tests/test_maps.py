@@ -1,9 +1,13 @@
 """Maps against analytic truth: the bumpy torus, the bumpy plane, a mesh baked onto itself."""
 
+import json
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import angle_deg
 
+from bake.io import write_obj
 from bake.maps import bake_maps, dilate, low_poly_tangents, measure_deviation, padding_rings
 from bake.mesh import Mesh, with_smooth_normals
 from bake.raycast import build_scene
@@ -337,3 +341,60 @@ def test_ambient_occlusion_is_deterministic_for_any_thread_count():
         for t in (1, 2)
     )
     assert np.array_equal(one, two)
+
+
+def _coloured_torus(faces: int = 100_000) -> Mesh:
+    """The bumpy torus with smooth per-vertex colours (linear light), a few cycles round it."""
+    torus = with_smooth_normals(shapes.bumpy_torus(faces=faces))
+    p = torus.positions
+    rgb = 0.5 + 0.45 * np.sin(np.stack([3 * p[:, 0], 2 * p[:, 1] + 1, 4 * p[:, 2] + 2], axis=1))
+    return replace(torus, colors=np.concatenate([rgb, np.ones((len(p), 1))], axis=1))
+
+
+def test_base_color_is_the_colour_interpolated_at_the_hit():
+    # The issue's bound: p99 <= 1 level (8-bit sRGB) against the dense mesh's vertex colours
+    # interpolated at the true hit (Blender 5.0.1 on such a check: 0.52 levels).
+    from bake.io import to_srgb
+    from bake.nearest import closest_points
+
+    dense = _coloured_torus()
+    low = unwrap(simplify(dense, target_faces=2000).mesh, size_px=256, padding_px=2).mesh
+    samples = texel_samples(low, size_px=256, samples=1)
+    maps = bake_maps(
+        build_scene(dense), low, samples, max_front=0.05, max_back=0.05, maps=("base_color",), keep_hit_points=True
+    )
+    covered = maps.covered.reshape(-1)
+    points = maps.hit_points.reshape(-1, 3)[covered]
+    # The true hit's colour, found apart from the bake's rays: the nearest surface point.
+    near = closest_points(points, dense)
+    truth = (dense.colors[dense.faces[near.face]] * near.barycentric[:, :, None]).sum(axis=1)
+    written = np.rint(to_srgb(maps.base_color.reshape(-1, 4)[covered, :3]) * 255)  # the PNG's levels
+    error = np.abs(written - to_srgb(truth[:, :3]) * 255)
+    p99 = float(np.percentile(error, 99))
+    print(f"base colour against the colours at the hit: p99 {p99:.2f} levels, max {error.max():.2f}")
+    assert p99 <= 1.0
+
+
+def test_base_color_needs_colours_and_is_written_as_srgb(tmp_path, capsys):
+    import trimesh
+
+    from bake.cli.main import main
+    from bake.io import read_image, to_srgb
+
+    dense = _coloured_torus(faces=20_000)
+    rgba8 = np.rint(np.concatenate([to_srgb(dense.colors[:, :3]), dense.colors[:, 3:]], axis=1) * 255)
+    path = tmp_path / "coloured.ply"
+    trimesh.Trimesh(dense.positions, dense.faces, vertex_colors=rgba8.astype(np.uint8), process=False).export(path)
+    out = tmp_path / "out"
+    args = ["--faces", "800", "--size", "64", "--samples", "1", "--padding", "2", "--quiet"]
+    assert main(["run", str(path), "--out", str(out), "--maps", "base_color", *args]) == 0
+    png = read_image(out / "base_color.png")
+    assert png.shape == (64, 64, 3)  # opaque colours: RGB
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["outputs"]["base_color.png"]["channels"] == "RGB"
+    plain = tmp_path / "plain.obj"
+    write_obj(plain, shapes.bumpy_torus(faces=2000))
+    assert main(["run", str(plain), "--out", str(tmp_path / "o2"), "--maps", "base_color", *args]) == 3
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"bake: error: {plain}: `base_color` needs the dense mesh's colours")
+    assert not (tmp_path / "o2").exists()

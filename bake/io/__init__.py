@@ -13,9 +13,11 @@ from bake.io.files import atomic_path, sha256, umask, write_text
 from bake.io.folder import check_file_output, check_output, staging
 from bake.io.images import (
     FIXED_DATETIME,
+    from_srgb,
     read_image,
     to_srgb,
     write_exr,
+    write_png8_colour,
     write_png8_display,
     write_png8_srgb,
     write_png16,
@@ -32,9 +34,11 @@ __all__ = [
     "write_png16",
     "write_png8_srgb",
     "write_png8_display",
+    "write_png8_colour",
     "write_exr",
     "read_image",
     "to_srgb",
+    "from_srgb",
     "write_text",
     "check_output",
     "check_file_output",

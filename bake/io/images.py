@@ -21,9 +21,11 @@ __all__ = [
     "write_png16",
     "write_png8_srgb",
     "write_png8_display",
+    "write_png8_colour",
     "write_exr",
     "read_image",
     "to_srgb",
+    "from_srgb",
     "FIXED_DATETIME",
 ]
 
@@ -135,9 +137,25 @@ def to_srgb(rgb: NDArray[np.floating]) -> NDArray[np.float64]:
     return np.asarray(np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1 / 2.4) - 0.055))
 
 
+def from_srgb(encoded: NDArray[np.floating]) -> NDArray[np.float64]:
+    """sRGB-encoded values in [0, 1] (clipped) to linear light (IEC 61966-2-1), `to_srgb`'s inverse."""
+    value = np.clip(np.asarray(encoded, dtype=np.float64), 0.0, 1.0)
+    return np.asarray(np.where(value <= 0.04045, value / 12.92, ((value + 0.055) / 1.055) ** 2.4))
+
+
 def write_png8_srgb(path: str | os.PathLike[str], rgb: NDArray[np.floating]) -> None:
     """8-bit sRGB PNG of a linear (H, W, 3) image in [0, 1], for looking at renders."""
     write_png8_display(path, to_srgb(rgb))
+
+
+def write_png8_colour(path: str | os.PathLike[str], rgba: NDArray[np.floating]) -> None:
+    """8-bit PNG of a linear (H, W, 3 or 4) colour image in [0, 1]: colour sRGB-encoded, alpha
+    (if any) linear, as PNG and glTF's baseColorTexture define them."""
+    image = np.asarray(rgba, dtype=np.float64)
+    encoded = to_srgb(image[..., :3])
+    if image.shape[-1] == 4:
+        encoded = np.concatenate([encoded, np.clip(image[..., 3:4], 0.0, 1.0)], axis=-1)
+    write_png8_display(path, encoded)
 
 
 def write_png8_display(path: str | os.PathLike[str], display: NDArray[np.floating]) -> None:

@@ -77,8 +77,9 @@ def _read_obj(path: Path) -> tuple[Mesh, list[str]]:
     data = _read_bytes(path)
     plain = read_plain_obj(data)
     notes: list[str] = []
+    colors = None
     if plain is None:
-        positions, faces, uvs, normals, notes = read_obj_lines(data, str(path))
+        positions, faces, uvs, normals, colors, notes = read_obj_lines(data, str(path))
     else:
         positions, faces, uvs, normals = plain
     objects: dict[bytes, list[str]] = {b"o": [], b"g": [], b"mtllib": []}
@@ -96,7 +97,7 @@ def _read_obj(path: Path) -> tuple[Mesh, list[str]]:
             notes.append(f"{path}: mtllib {library!r} lies outside the file's folder: not read")
         elif not target.is_file():
             notes.append(f"{path}: mtllib {library!r} not found: materials ignored")
-    return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals), notes
+    return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals, colors=colors), notes
 
 
 def _read_gltf(path: Path) -> tuple[Mesh, list[str]]:

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import MeshError
+from bake.io.images import from_srgb
 
 __all__ = ["read_plain_obj", "read_obj_lines", "corner_key"]
 
@@ -289,12 +290,22 @@ def _index(token: str, where: str, kind: str) -> int:
 
 def read_obj_lines(
     data: bytes, name: str
-) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64] | None, NDArray[np.float64] | None, list[str]]:
-    """Any OBJ the fast reader hands back, line by line: (positions, faces, uvs, normals, notes).
+) -> tuple[
+    NDArray[np.float64],
+    NDArray[np.int64],
+    NDArray[np.float64] | None,
+    NDArray[np.float64] | None,
+    NDArray[np.float64] | None,
+    list[str],
+]:
+    """Any OBJ the fast reader hands back, line by line: (positions, faces, uvs, normals,
+    colours, notes).
 
-    Polygons are fan-triangulated ([0, 1, 2], [0, 2, 3], ...), as trimesh does; `l` and `p`
-    elements, extra `v` values (colours, w) and corners without the UVs or normals that other
-    corners have are ignored and said in `notes`. Anything else wrong is a MeshError naming
+    Polygons are fan-triangulated ([0, 1, 2], [0, 2, 3], ...), as trimesh does. Vertex colours
+    (`v x y z r g b`, sRGB in [0, 1] as Blender, MeshLab and ZBrush write them) are read when
+    every vertex has them, as linear RGBA. `l` and `p` elements, other extra `v` values (w, or
+    colours on some vertices only) and corners without the UVs or normals that other corners
+    have are ignored and said in `notes`. Anything else wrong is a MeshError naming
     `name`, the line and what is wrong there, in the file's terms (OBJ counts from 1).
     About 1 s per million lines, against 0.1 s for the fast reader: only the files it cannot
     read come here.
@@ -310,6 +321,7 @@ def read_obj_lines(
     corner_line: list[int] = []
     ignored = {"l": 0, "p": 0}
     extra_values = 0
+    rgb: list[tuple[float, float, float]] = []
     for number, raw in enumerate(text.splitlines(), start=1):
         line = raw.split("#", 1)[0].split()
         if not line:
@@ -321,6 +333,8 @@ def read_obj_lines(
                 raise MeshError(f"{where}: a vertex needs 3 coordinates, this one has {len(line) - 1}")
             extra_values += len(line) > 4
             v.append((_number(line[1], where), _number(line[2], where), _number(line[3], where)))
+            if len(line) == 7:
+                rgb.append((_number(line[4], where), _number(line[5], where), _number(line[6], where)))
         elif key == "vt":
             if len(line) < 2:
                 raise MeshError(f"{where}: a texture coordinate needs a value")
@@ -378,12 +392,15 @@ def read_obj_lines(
                 else f"{name}:{lines[i]}: a face refers to {kind} {raw_index[i]}, the file has none"
             )
         resolved.append(out.astype(np.int64))
-    if extra_values:
+    coloured = len(rgb) == len(v) > 0
+    if extra_values and not coloured:
         notes.append(f"{name}: {extra_values} vertices have more than 3 values (colours or w): only x y z are read")
     for key, count in ignored.items():
         if count:
             notes.append(f"{name}: {count} `{key}` elements (lines or points) are not surfaces: ignored")
     positions = np.array(v, np.float64).reshape(-1, 3)
+    if coloured:  # split with the positions, as one array
+        positions = np.concatenate([positions, np.array(rgb, np.float64)], axis=1)
     uv_array = np.array(vt, np.float64).reshape(-1, 2)
     normal_array = np.array(vn, np.float64).reshape(-1, 3)
     vertex_of, uv_of, normal_of = resolved
@@ -399,4 +416,10 @@ def read_obj_lines(
         uv_of is not None,
         normal_of is not None,
     )
-    return positions, faces, uvs, normals, notes
+    colors = None
+    if coloured:
+        with np.errstate(invalid="ignore"):
+            linear = from_srgb(positions[:, 3:])
+        colors = np.concatenate([linear, np.ones((len(positions), 1))], axis=1)
+        positions = np.ascontiguousarray(positions[:, :3])
+    return positions, faces, uvs, normals, colors, notes

@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 
 from bake.errors import MeshError
 from bake.io.files import one_line
+from bake.io.images import from_srgb
 from bake.mesh import Mesh
 
 __all__ = ["read_ply"]
@@ -73,6 +74,9 @@ _FORMATS = ("ascii", "binary_little_endian", "binary_big_endian")
 _UV_NAMES = (("texture_u", "texture_v"), ("u", "v"), ("s", "t"), ("texture_s", "texture_t"))
 # trimesh takes vertex_index when a face element has both.
 _INDEX_NAMES = ("vertex_index", "vertex_indices")
+# Vertex colours, sRGB-encoded as MeshLab and scanners write them (integers scaled by their
+# type's largest value, floats as they are); alpha is linear.
+_COLOUR_NAMES = (("red", "green", "blue", "alpha"), ("red", "green", "blue"))
 
 # Kinds of ascii tokens, as _classify sorts them.
 _INT, _BIG_INT, _FLOAT, _NOT_A_NUMBER = 0, 1, 2, 3
@@ -158,7 +162,23 @@ def read_ply(path: Path) -> Mesh:
 def _to_mesh(header: _Header, body: _Data) -> Mesh:
     vectors = body.vectors
     uvs = next((vectors[u] for u, _ in _UV_NAMES if u in vectors), None)
-    return Mesh(positions=vectors["x"], faces=_fan(body.corners, body.counts), uvs=uvs, normals=vectors.get("nx"))
+    colors = None
+    if "red" in vectors:
+        kind = np.dtype(next(p for p in header.vertex.properties if p.name == "red").dtype)
+        values = vectors["red"]
+        if kind.kind in "iu":
+            values = values / float(np.iinfo(kind).max)
+        with np.errstate(invalid="ignore"):
+            rgb = from_srgb(values[:, :3])
+        alpha = np.clip(values[:, 3:4], 0.0, 1.0) if values.shape[1] == 4 else np.ones((len(values), 1))
+        colors = np.concatenate([rgb, alpha], axis=1)
+    return Mesh(
+        positions=vectors["x"],
+        faces=_fan(body.corners, body.counts),
+        uvs=uvs,
+        normals=vectors.get("nx"),
+        colors=colors,
+    )
 
 
 def _fan(corners: NDArray[np.int64], counts: NDArray[np.int64] | None) -> NDArray[np.int64]:
@@ -357,8 +377,12 @@ def _groups(header: _Header) -> list[list[_Property]]:
     """The vertex properties bake keeps, in groups read together: x y z, and nx ny nz and each uv
     pair where the file has the whole group as single values."""
     by_name = {p.name: p for p in header.vertex.properties if p.count_dtype is None}
-    runs = [("x", "y", "z"), ("nx", "ny", "nz"), *_UV_NAMES]
-    return [[by_name[n] for n in run] for run in runs if all(n in by_name for n in run)]
+    runs = [("x", "y", "z"), ("nx", "ny", "nz"), *_UV_NAMES, *_COLOUR_NAMES]
+    groups: dict[str, list[_Property]] = {}
+    for run in runs:  # the first run that matches a name wins it (RGBA before RGB)
+        if run[0] not in groups and all(n in by_name for n in run):
+            groups[run[0]] = [by_name[n] for n in run]
+    return list(groups.values())
 
 
 @dataclass(frozen=True, slots=True)

@@ -590,7 +590,9 @@ def bake_maps(
         size_px=size,
         covered=covered.reshape(size, size),
         in_atlas=in_atlas.reshape(size, size),
-        images={k.name: images[k.name].reshape((size, size, 3) if k.channels == 3 else (size, size)) for k in kinds},
+        images={
+            k.name: images[k.name].reshape((size, size) if k.channels == 1 else (size, size, k.channels)) for k in kinds
+        },
         hit_points=points.reshape(size, size, 3) if keep_hit_points else None,
         samples=count,
         missed_samples=missed,

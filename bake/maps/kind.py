@@ -80,7 +80,7 @@ class Output:
     name: str  # file name in the bake folder
     record: dict[str, Any]  # the manifest's `outputs` entry
     pixels: NDArray[np.float32]
-    format: str  # "png16" (scale and offset into [0, 1]) or "exr" (`channels`)
+    format: str  # "png16" (scale and offset into [0, 1]), "exr" (`channels`) or "png8colour" (sRGB, alpha linear)
     scale: float = 1.0
     offset: float = 0.0
     channels: tuple[str, ...] = ()
