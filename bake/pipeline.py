@@ -335,7 +335,17 @@ def _pad_and_write(
         if settings.flip_green:
             png = stage / ".normal_ts_gl.png"
             write_png16(png, maps.normal_ts, scale=0.5, offset=0.5)
-        write_glb(stage / "low.glb", low, tangents, png.read_bytes())
+        colour = stage / "base_color.png"
+        ao = stage / "ao.png"
+        write_glb(
+            stage / "low.glb",
+            low,
+            tangents,
+            png.read_bytes(),
+            base_color_png=colour.read_bytes() if colour.is_file() else None,
+            base_color_alpha=any(o.name == "base_color.png" and o.record["channels"] == "RGBA" for o in written),
+            occlusion_png=ao.read_bytes() if ao.is_file() else None,
+        )
         if settings.flip_green:
             png.unlink()
         files["low.glb"] = LOW_GLB

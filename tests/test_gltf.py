@@ -8,12 +8,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
 from conftest import shared_mesh
 
 from bake.cli.main import main
 from bake.io import load_mesh
 from bake.maps import low_poly_tangents
 from bake.tangents import mikktspace
+from fixtures import shapes
 
 VALIDATOR = Path(__file__).resolve().parents[1] / ".cache" / "node" / "node_modules" / "gltf-validator"
 
@@ -143,13 +145,24 @@ def test_every_glb_passes_the_khronos_validator(baked, torus_obj, tmp_path):
         ".then(r => console.log(JSON.stringify(r.issues)))"
         ".catch(e => { console.error(String(e)); process.exit(2); });"
     )
-    for glb in (baked / "low.glb", dx / "low.glb"):
+    # With every map the GLB can carry: base colour, occlusion and the normal map.
+    coloured = tmp_path / "coloured.ply"
+    torus = shapes.bumpy_torus(faces=6000)
+    rgb = (127 + 120 * np.sin(torus.positions * 3)).astype(np.uint8)
+    trimesh.Trimesh(torus.positions, torus.faces, vertex_colors=rgb, process=False).export(coloured)
+    full = tmp_path / "full"
+    args = ["--faces", "600", "--size", "128", "--samples", "1", "--ao-rays", "4", "--quiet"]
+    assert main(["run", str(coloured), "--out", str(full), "--maps", "normal_ts,base_color,ao", *args]) == 0
+    material = read_glb(full / "low.glb")[0]["materials"][0]
+    assert set(material) >= {"normalTexture", "occlusionTexture"}
+    assert "baseColorTexture" in material["pbrMetallicRoughness"]
+    for glb in (baked / "low.glb", dx / "low.glb", full / "low.glb"):
         done = subprocess.run(
             [node, "-e", script, str(VALIDATOR), str(glb)], capture_output=True, text=True, timeout=120
         )
         assert done.returncode == 0, done.stderr
         issues = json.loads(done.stdout)
-        assert issues["numErrors"] == 0, issues["messages"][:5]
+        assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"][:5]
         print(
             f"{glb.parent.name}/low.glb: {issues['numErrors']} errors, {issues['numWarnings']} warnings, "
             f"{issues['numInfos']} infos"

@@ -61,9 +61,19 @@ def glb_vertices(
 
 
 def write_glb(
-    path: str | os.PathLike[str], mesh: Mesh, tangents: CornerTangents, normal_png: bytes, *, name: str = "low"
+    path: str | os.PathLike[str],
+    mesh: Mesh,
+    tangents: CornerTangents,
+    normal_png: bytes,
+    *,
+    name: str = "low",
+    base_color_png: bytes | None = None,
+    base_color_alpha: bool = False,
+    occlusion_png: bytes | None = None,
 ) -> None:
-    """Write the low-poly and its normal map as one binary glTF 2.0 file, atomically."""
+    """Write the low-poly and its maps as one binary glTF 2.0 file, atomically: the normal map,
+    and where given the base colour (sRGB; alpha blended when `base_color_alpha`) and the
+    occlusion map (glTF reads its R channel, which a grey PNG's value fills)."""
     assert mesh.uvs is not None and mesh.normals is not None
     source, faces, tangent = glb_vertices(mesh, tangents)
     positions = mesh.positions[source].astype(np.float32)
@@ -114,7 +124,29 @@ def write_glb(
         }
     )
     index_accessor = len(accessors) - 1
-    image_view = add(normal_png)
+    images = [{"bufferView": add(normal_png), "mimeType": "image/png", "name": "normal_ts"}]
+    material: dict[str, object] = {
+        "name": f"{name}_baked",
+        "pbrMetallicRoughness": {
+            "baseColorFactor": [0.8, 0.8, 0.8, 1.0],
+            "metallicFactor": 0.0,
+            "roughnessFactor": 0.6,
+        },
+        "normalTexture": {"index": 0, "texCoord": 0},
+    }
+    if base_color_png is not None:
+        images.append({"bufferView": add(base_color_png), "mimeType": "image/png", "name": "base_color"})
+        material["pbrMetallicRoughness"] = {
+            "baseColorFactor": [1.0, 1.0, 1.0, 1.0],
+            "baseColorTexture": {"index": len(images) - 1, "texCoord": 0},
+            "metallicFactor": 0.0,
+            "roughnessFactor": 0.6,
+        }
+        if base_color_alpha:
+            material["alphaMode"] = "BLEND"
+    if occlusion_png is not None:
+        images.append({"bufferView": add(occlusion_png), "mimeType": "image/png", "name": "ao"})
+        material["occlusionTexture"] = {"index": len(images) - 1, "texCoord": 0}
     document = {
         "asset": {"version": "2.0", "generator": "bake"},
         "scene": 0,
@@ -123,21 +155,11 @@ def write_glb(
         "meshes": [
             {"name": name, "primitives": [{"attributes": attributes, "indices": index_accessor, "material": 0}]}
         ],
-        "materials": [
-            {
-                "name": f"{name}_baked",
-                "pbrMetallicRoughness": {
-                    "baseColorFactor": [0.8, 0.8, 0.8, 1.0],
-                    "metallicFactor": 0.0,
-                    "roughnessFactor": 0.6,
-                },
-                "normalTexture": {"index": 0, "texCoord": 0},
-            }
-        ],
-        "textures": [{"source": 0, "sampler": 0}],
+        "materials": [material],
+        "textures": [{"source": i, "sampler": 0} for i in range(len(images))],
         # Linear filtering with mip-maps; the baked padding keeps them from reading empty texels.
         "samplers": [{"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071}],
-        "images": [{"bufferView": image_view, "mimeType": "image/png", "name": "normal_ts"}],
+        "images": images,
         "accessors": accessors,
         "bufferViews": views,
         "buffers": [{"byteLength": sum(len(b) for b in blobs)}],
