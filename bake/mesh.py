@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import MeshError, UVError
+from bake.material import Material
 
 __all__ = [
     "Mesh",
@@ -44,6 +45,8 @@ class Mesh:
     uvs: NDArray[np.float64] | None = None  # (V, 2) v = 1 is the top image row
     normals: NDArray[np.float64] | None = None  # (V, 3) unit, smooth
     colors: NDArray[np.float64] | None = None  # (V, 4) RGBA in linear light, [0, 1] (files' sRGB decoded)
+    face_material: NDArray[np.int64] | None = None  # (F,) index into `materials`, -1 for none
+    materials: tuple[Material, ...] = ()
 
     @property
     def face_count(self) -> int:
@@ -209,7 +212,22 @@ def validate(mesh: Mesh, name: str) -> Mesh:
         if not np.isfinite(colors[np.unique(faces)]).all():
             raise MeshError(f"{name}: some vertex colours are not finite")
         colors = np.clip(colors, 0.0, 1.0)
-    return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals, colors=colors)
+    face_material = mesh.face_material
+    if face_material is not None:
+        face_material = np.asarray(face_material, dtype=np.int64)
+        if face_material.shape != (faces.shape[0],) or (
+            face_material.size and (face_material.min() < -1 or face_material.max() >= len(mesh.materials))
+        ):
+            raise MeshError(f"{name}: face materials do not match the faces and the {len(mesh.materials)} materials")
+    return Mesh(
+        positions=positions,
+        faces=faces,
+        uvs=uvs,
+        normals=normals,
+        colors=colors,
+        face_material=face_material,
+        materials=mesh.materials,
+    )
 
 
 def diagonal(mesh: Mesh) -> float:
@@ -260,6 +278,8 @@ def clean(mesh: Mesh) -> tuple[Mesh, Cleaning]:
         uvs=None if mesh.uvs is None else mesh.uvs[used],
         normals=None if mesh.normals is None else mesh.normals[used],
         colors=None if mesh.colors is None else mesh.colors[used],
+        face_material=None if mesh.face_material is None else mesh.face_material[keep],
+        materials=mesh.materials,
     )
     return out, Cleaning(
         degenerate_faces=int(degenerate.sum()),

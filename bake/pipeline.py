@@ -70,8 +70,13 @@ class _Clock:
 
 def _check_feeds(dense_path: Path, dense: Mesh, maps: tuple[str, ...]) -> None:
     """BakeError, before any stage, for a map the dense mesh has nothing to bake from."""
-    if "base_color" in maps and dense.colors is None:
-        raise BakeError(f"{dense_path}: `base_color` needs the dense mesh's colours, and it has no vertex colours")
+    if "base_color" in maps and dense.colors is None and not dense.materials:
+        raise BakeError(
+            f"{dense_path}: `base_color` needs the dense mesh's colours, and it has no vertex colours or materials"
+        )
+    textured = any(m.base_color_texture is not None for m in dense.materials)
+    if "base_color" in maps and textured and dense.uvs is None:
+        raise BakeError(f"{dense_path}: its materials have colour textures, but the mesh has no texture coordinates")
 
 
 def _gutter_notes(unwrapped: Unwrapped, settings: BakeSettings) -> list[str]:

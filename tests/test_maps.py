@@ -398,3 +398,85 @@ def test_base_color_needs_colours_and_is_written_as_srgb(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"bake: error: {plain}: `base_color` needs the dense mesh's colours")
     assert not (tmp_path / "o2").exists()
+
+
+def _procedural(u, v):
+    """A smooth colour pattern over the UV square, linear light (periodic, so it wraps)."""
+    return np.stack(
+        [
+            0.45 + 0.35 * np.sin(2 * np.pi * 3 * u),
+            0.45 + 0.35 * np.cos(2 * np.pi * 2 * v),
+            0.45 + 0.35 * np.sin(2 * np.pi * (u + v)),
+        ],
+        axis=-1,
+    )
+
+
+def _textured_torus(folder, faces: int = 60_000, texture_px: int = 1024):
+    """The bumpy torus with analytic UVs (theta, phi over 2 pi, split at both seams), written as
+    OBJ + MTL + an sRGB PNG of `_procedural`."""
+    from bake.io import write_png8_srgb
+
+    torus = shapes.bumpy_torus(faces=faces)
+    theta, phi = shapes.TorusBumps().params(torus.positions)
+    corner_uv = np.stack([theta, phi], axis=1)[torus.faces] / (2 * np.pi) % 1.0  # (F, 3, 2)
+    for axis in range(2):  # a face across a seam: its small coordinates go past 1
+        span = corner_uv[:, :, axis].max(axis=1) - corner_uv[:, :, axis].min(axis=1)
+        across = span > 0.5
+        corner_uv[across, :, axis] += corner_uv[across, :, axis] < 0.5
+    soup = Mesh(
+        torus.positions[torus.faces].reshape(-1, 3),
+        np.arange(3 * torus.face_count).reshape(-1, 3),
+        uvs=corner_uv.reshape(-1, 2),
+    )
+    write_obj(folder / "textured.obj", soup, header="textured torus")
+    texels = (np.arange(texture_px) + 0.5) / texture_px
+    u, v = np.meshgrid(texels, 1.0 - texels)  # row 0 is v = 1
+    write_png8_srgb(folder / "colour.png", _procedural(u, v))
+    (folder / "textured.mtl").write_text("newmtl skin\nKd 1 1 1\nmap_Kd colour.png\n")
+    text = (folder / "textured.obj").read_text()
+    (folder / "textured.obj").write_text("mtllib textured.mtl\nusemtl skin\n" + text)
+    return folder / "textured.obj"
+
+
+def test_base_color_from_a_texture_is_the_texture_at_the_hit(tmp_path):
+    # The issue's bound: p99 <= 2 levels against the texture sampled at the true hit (an OBJ +
+    # MTL with analytic UVs and a procedural texture).
+    from bake.io import load_clean, to_srgb
+    from bake.nearest import closest_points
+
+    dense, _ = load_clean(_textured_torus(tmp_path))
+    assert dense.materials and dense.materials[0].base_color_texture == (tmp_path / "colour.png").resolve()
+    dense = with_smooth_normals(dense)
+    low = unwrap(simplify(dense, target_faces=2000).mesh, size_px=256, padding_px=2).mesh
+    samples = texel_samples(low, size_px=256, samples=1)
+    maps = bake_maps(
+        build_scene(dense), low, samples, max_front=0.05, max_back=0.05, maps=("base_color",), keep_hit_points=True
+    )
+    covered = maps.covered.reshape(-1)
+    points = maps.hit_points.reshape(-1, 3)[covered]
+    near = closest_points(points, dense)
+    uv = (dense.uvs[dense.faces[near.face]] * near.barycentric[:, :, None]).sum(axis=1)
+    truth = to_srgb(_procedural(uv[:, 0], uv[:, 1])) * 255
+    written = np.rint(to_srgb(maps.base_color.reshape(-1, 4)[covered, :3]) * 255)
+    error = np.abs(written - truth)
+    p99 = float(np.percentile(error, 99))
+    print(f"base colour from a texture against the texture at the hit: p99 {p99:.2f} levels, max {error.max():.2f}")
+    assert p99 <= 2.0
+
+
+def test_a_texture_baked_smaller_is_filtered_not_aliased(tmp_path):
+    # A fine checkerboard (a 4 px check in a 1024 px texture) baked into a 64 px map: point
+    # sampling would give black or white texels; the footprint's mip level gives their mean.
+    from bake.io import load_clean, write_png8_srgb
+
+    path = _textured_torus(tmp_path, faces=20_000)
+    check = ((np.arange(1024)[:, None] // 4 + np.arange(1024)[None, :] // 4) % 2).astype(np.float64)
+    write_png8_srgb(tmp_path / "colour.png", np.repeat(check[:, :, None], 3, axis=2))
+    dense = with_smooth_normals(load_clean(path)[0])
+    low = unwrap(simplify(dense, target_faces=500).mesh, size_px=64, padding_px=2).mesh
+    maps = bake_maps(
+        build_scene(dense), low, texel_samples(low, size_px=64), max_front=0.05, max_back=0.05, maps=("base_color",)
+    )
+    grey = maps.base_color[maps.covered][:, 0]
+    assert abs(float(np.median(grey)) - 0.5) < 0.05 and np.percentile(np.abs(grey - 0.5), 95) < 0.15

@@ -121,3 +121,77 @@ def test_few_tangent_space_texels_point_into_the_low_poly(name, tmp_path):
     inward = float(np.mean(maps.normal_ts[..., 2][maps.covered] < 0))
     print(f"{name}: {100 * inward:.3f}% of covered texels have z < 0")
     assert inward < 0.001
+
+
+def test_spot_bakes_its_texture_into_base_color(tmp_path):
+    # spot.obj ships without an MTL: the test gives it one, in a folder of its own.
+    import shutil
+
+    from bake.io import load_clean, read_image, to_srgb
+    from bake.maps import bake_maps
+    from bake.mesh import with_smooth_normals
+    from bake.nearest import closest_points
+    from bake.raycast import build_scene
+    from bake.texels import texel_samples
+    from bake.unwrap import unwrap
+
+    source = shared_mesh("spot.obj")
+    shutil.copy(source, tmp_path / "spot.obj")
+    shutil.copy(source.parent / "spot_texture.png", tmp_path / "spot_texture.png")
+    (tmp_path / "spot.mtl").write_text("newmtl spot\nmap_Kd spot_texture.png\n")
+    text = (tmp_path / "spot.obj").read_text()
+    (tmp_path / "spot.obj").write_text("mtllib spot.mtl\nusemtl spot\n" + text)
+    assert (
+        main(
+            [
+                "run",
+                str(tmp_path / "spot.obj"),
+                "--out",
+                str(tmp_path / "out"),
+                "--maps",
+                "base_color",
+                "--faces",
+                "1000",
+                "--size",
+                "256",
+                "--samples",
+                "1",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    assert (tmp_path / "out" / "base_color.png").is_file()
+    # Against the texture at the nearest dense point to each hit, bilinear at full resolution
+    # (apart from the bake's sampler); the mip level of a 1024 px texture baked at 512 px blurs it.
+    dense = with_smooth_normals(load_clean(tmp_path / "spot.obj")[0])
+    low = unwrap(simplify(dense, target_faces=1000).mesh, size_px=512, padding_px=2).mesh
+    maps = bake_maps(
+        build_scene(dense),
+        low,
+        texel_samples(low, size_px=512),
+        max_front=0.05,
+        max_back=0.05,
+        maps=("base_color",),
+        keep_hit_points=True,
+    )
+    covered = maps.covered.reshape(-1)
+    near = closest_points(maps.hit_points.reshape(-1, 3)[covered], dense)
+    uv = (dense.uvs[dense.faces[near.face]] * near.barycentric[:, :, None]).sum(axis=1)
+    texture = read_image(tmp_path / "spot_texture.png")[..., :3].astype(np.float64)  # sRGB values
+    h, w = texture.shape[:2]
+    x, y = (uv[:, 0] % 1) * w - 0.5, (1 - uv[:, 1] % 1) * h - 0.5
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    at = lambda yy, xx: texture[yy % h, xx % w]  # noqa: E731
+    truth = (
+        at(y0, x0) * (1 - fx) * (1 - fy)
+        + at(y0, x0 + 1) * fx * (1 - fy)
+        + at(y0 + 1, x0) * (1 - fx) * fy
+        + at(y0 + 1, x0 + 1) * fx * fy
+    ) * 255
+    baked = np.rint(to_srgb(maps.base_color.reshape(-1, 4)[covered, :3]) * 255)
+    error = np.abs(baked - truth).max(axis=1)
+    median, p95 = float(np.median(error)), float(np.percentile(error, 95))
+    print(f"spot base colour against its texture at the hit: median {median:.2f}, p95 {p95:.2f} levels")
+    assert median <= 1.0 and p95 <= 4.0  # measured: 0 and 2.66

@@ -21,6 +21,7 @@ from bake.io.files import one_line, write_lines
 from bake.io.off import read_off
 from bake.io.ply import read_ply
 from bake.io.stl import read_stl
+from bake.material import Material
 from bake.mesh import Cleaning, Mesh, clean, validate
 
 __all__ = ["READERS", "MESH_SUFFIXES", "load_mesh", "read_mesh", "load_clean", "write_obj"]
@@ -71,33 +72,58 @@ _OBJ_NAMES = re.compile(rb"^[ \t]*(o|g|mtllib)[ \t]+([^\r\n#]*)", re.MULTILINE)
 
 
 def _read_obj(path: Path) -> tuple[Mesh, list[str]]:
-    """Plain OBJ files by the fast reader, any other by the line reader (obj.py)."""
+    """Plain OBJ files by the fast reader; any other, or one with a material library, by the line
+    reader (obj.py), which keeps each face's `usemtl`. Libraries are read (bake.appearance:
+    Kd, d, map_Kd) when they lie inside the file's folder; one outside it is never opened."""
+    from bake.io.mtl import read_mtl
     from bake.io.obj import read_obj_lines, read_plain_obj
 
     data = _read_bytes(path)
-    plain = read_plain_obj(data)
-    notes: list[str] = []
-    colors = None
-    if plain is None:
-        positions, faces, uvs, normals, colors, notes = read_obj_lines(data, str(path))
-    else:
-        positions, faces, uvs, normals = plain
     objects: dict[bytes, list[str]] = {b"o": [], b"g": [], b"mtllib": []}
     for key, value in _OBJ_NAMES.findall(data):
         objects[key].append(value.decode("utf-8", errors="replace").strip() or "(unnamed)")
+    notes: list[str] = []
+    library: dict[str, Material] = {}
+    for name in objects[b"mtllib"]:
+        target = (path.parent / name).resolve()
+        if not target.is_relative_to(path.parent.resolve()):
+            notes.append(f"{path}: mtllib {name!r} lies outside the file's folder: not read")
+        elif not target.is_file():
+            notes.append(f"{path}: mtllib {name!r} not found: materials ignored")
+        else:
+            found, more = read_mtl(target, path.parent, f"{path}: mtllib {name!r}")
+            library.update(found)
+            notes.extend(more)
+    plain = None if library else read_plain_obj(data)
+    colors = face_material = None
+    materials: tuple[Material, ...] = ()
+    if plain is None:
+        lines = read_obj_lines(data, str(path))
+        positions, faces, uvs, normals, colors = lines.positions, lines.faces, lines.uvs, lines.normals, lines.colors
+        notes.extend(lines.notes)
+        if library and lines.material_names:
+            missing = [n for n in lines.material_names if n not in library]
+            if missing:
+                notes.append(f"{path}: usemtl {', '.join(missing[:4])} not in the material library: plain white")
+            materials = tuple(library.get(n, Material(n)) for n in lines.material_names)
+            face_material = lines.face_material
+    else:
+        positions, faces, uvs, normals = plain
     for key, what in ((b"o", "objects"), (b"g", "groups")):
         names = list(dict.fromkeys(objects[key]))
         if len(names) > 1:
             shown = ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")
             notes.append(f"{path}: {len(names)} {what} ({shown}) are merged into one mesh")
-    for library in objects[b"mtllib"]:
-        # Materials are not read yet; a missing library is said, and one outside the folder never opened.
-        target = (path.parent / library).resolve()
-        if not target.is_relative_to(path.parent.resolve()):
-            notes.append(f"{path}: mtllib {library!r} lies outside the file's folder: not read")
-        elif not target.is_file():
-            notes.append(f"{path}: mtllib {library!r} not found: materials ignored")
-    return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals, colors=colors), notes
+    mesh = Mesh(
+        positions=positions,
+        faces=faces,
+        uvs=uvs,
+        normals=normals,
+        colors=colors,
+        face_material=face_material,
+        materials=materials,
+    )
+    return mesh, notes
 
 
 def _read_gltf(path: Path) -> tuple[Mesh, list[str]]:

@@ -12,6 +12,7 @@ those files line by line, and names the line of anything wrong in them.
 """
 
 import warnings
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -20,7 +21,7 @@ from numpy.typing import NDArray
 from bake.errors import MeshError
 from bake.io.images import from_srgb
 
-__all__ = ["read_plain_obj", "read_obj_lines", "corner_key"]
+__all__ = ["read_plain_obj", "read_obj_lines", "ObjLines", "corner_key"]
 
 _SPACE, _TAB, _CR, _LF, _HASH = 32, 9, 13, 10, 35
 
@@ -288,18 +289,22 @@ def _index(token: str, where: str, kind: str) -> int:
     return value
 
 
-def read_obj_lines(
-    data: bytes, name: str
-) -> tuple[
-    NDArray[np.float64],
-    NDArray[np.int64],
-    NDArray[np.float64] | None,
-    NDArray[np.float64] | None,
-    NDArray[np.float64] | None,
-    list[str],
-]:
-    """Any OBJ the fast reader hands back, line by line: (positions, faces, uvs, normals,
-    colours, notes).
+@dataclass(frozen=True, slots=True)
+class ObjLines:
+    """What `read_obj_lines` reads: the mesh's arrays, each face's `usemtl` and notes."""
+
+    positions: NDArray[np.float64]
+    faces: NDArray[np.int64]
+    uvs: NDArray[np.float64] | None
+    normals: NDArray[np.float64] | None
+    colors: NDArray[np.float64] | None  # (V, 4) linear RGBA
+    face_material: NDArray[np.int64]  # (F,) index into `material_names`, -1 before any usemtl
+    material_names: list[str]  # in order of first use
+    notes: list[str]
+
+
+def read_obj_lines(data: bytes, name: str) -> ObjLines:
+    """Any OBJ the fast reader hands back (or one with materials), line by line.
 
     Polygons are fan-triangulated ([0, 1, 2], [0, 2, 3], ...), as trimesh does. Vertex colours
     (`v x y z r g b`, sRGB in [0, 1] as Blender, MeshLab and ZBrush write them) are read when
@@ -322,6 +327,9 @@ def read_obj_lines(
     ignored = {"l": 0, "p": 0}
     extra_values = 0
     rgb: list[tuple[float, float, float]] = []
+    material_names: dict[str, int] = {}
+    current = -1
+    face_material: list[int] = []
     for number, raw in enumerate(text.splitlines(), start=1):
         line = raw.split("#", 1)[0].split()
         if not line:
@@ -355,9 +363,12 @@ def read_obj_lines(
                 ti = _index(parts[1], where, "texture coordinate") if len(parts) > 1 and parts[1] else 0
                 ni = _index(parts[2], where, "normal") if len(parts) > 2 and parts[2] else 0
                 face.append((vi, ti, ni))
+            face_material.extend([current] * (len(face) - 2))
             for k in range(1, len(face) - 1):
                 corners.extend((face[0], face[k], face[k + 1]))
                 corner_line.extend((number, number, number))
+        elif key == "usemtl":
+            current = material_names.setdefault(" ".join(line[1:]), len(material_names))
         elif key in ignored:
             ignored[key] += 1
     if not corners:
@@ -422,4 +433,6 @@ def read_obj_lines(
             linear = from_srgb(positions[:, 3:])
         colors = np.concatenate([linear, np.ones((len(positions), 1))], axis=1)
         positions = np.ascontiguousarray(positions[:, :3])
-    return positions, faces, uvs, normals, colors, notes
+    return ObjLines(
+        positions, faces, uvs, normals, colors, np.array(face_material, np.int64), list(material_names), notes
+    )

@@ -22,6 +22,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake.appearance import load_textures
 from bake.errors import MissError
 from bake.maps.kind import Chunk, MapKind, SampleOptions
 from bake.mesh import Mesh, diagonal, with_smooth_normals
@@ -503,6 +504,9 @@ def bake_maps(
         ao_rays=int(ao_rays),
         ao_distance=default_ao_distance(dense) if ao_distance is None else float(ao_distance),
         diagonal=diagonal(dense),
+        size_px=samples.size_px,
+        per_side=samples.per_side,
+        textures=load_textures(dense.materials) if "base_color" in maps and dense.materials else None,
     )
     count = len(samples.face)
 

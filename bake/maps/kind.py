@@ -30,6 +30,9 @@ class SampleOptions:
     ao_rays: int = 16  # occlusion rays per sample
     ao_distance: float = 1.0  # object units: farther surfaces do not occlude
     diagonal: float = 1.0  # of the dense mesh's bounding box, for offsets off its surface
+    size_px: int = 1  # the maps' side, and samples per texel side: a sample's footprint
+    per_side: int = 1
+    textures: Any = None  # bake.appearance.Textures of the dense mesh's materials, when a kind needs them
 
 
 @dataclass(frozen=True, slots=True)

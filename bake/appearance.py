@@ -1,0 +1,143 @@
+"""What a dense mesh looks like, beyond its shape: its materials and their textures.
+
+A Mesh may carry `face_material` (F,), an index into its `materials`; each Material has a
+base colour factor (linear RGBA) and optionally a base colour texture. Textures are decoded to
+linear light once (sRGB for colour, as the formats define) and kept as a mip pyramid (2 x 2 box
+filter in linear light), packed for the numba sampler into one flat buffer: `Textures`.
+
+Sampling is trilinear: the level comes from the sample's footprint on the dense surface,
+measured in the texture's texels, so a 4k source baked into a 1k map is averaged, not aliased.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from bake.errors import MeshError
+from bake.material import Material
+
+__all__ = ["Material", "Textures", "load_textures", "sample_trilinear", "srgb_to_linear"]
+
+
+@dataclass(frozen=True, slots=True)
+class Textures:
+    """Every material's base colour texture as mip levels in one buffer (numba takes no lists)."""
+
+    texels: NDArray[np.float32]  # (N, 4) linear RGBA of every level of every texture, rows in order
+    levels: NDArray[np.int64]  # (T, L, 3) per texture and level: offset into `texels`, width, height
+    level_count: NDArray[np.int64]  # (T,) levels of each texture
+    of_material: NDArray[np.int64]  # (M,) texture of each material, -1 for none
+    factor: NDArray[np.float64]  # (M, 4) each material's linear RGBA factor
+
+
+def srgb_to_linear(values: NDArray[np.float32]) -> NDArray[np.float32]:
+    v = np.clip(values, 0.0, 1.0)
+    return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def _pyramid(image: NDArray[np.float32]) -> list[NDArray[np.float32]]:
+    """Mip levels down to 1 x 1, each a 2 x 2 box filter of the one before (odd sides clamp)."""
+    levels = [image]
+    while max(levels[-1].shape[:2]) > 1:
+        top = levels[-1]
+        h, w = top.shape[:2]
+        ys = np.minimum(np.arange(max(h // 2, 1))[:, None] * 2 + np.array([0, 1]), h - 1)
+        xs = np.minimum(np.arange(max(w // 2, 1))[:, None] * 2 + np.array([0, 1]), w - 1)
+        block = top[ys[:, :, None, None], xs[None, None, :, :]]  # (h2, 2, w2, 2, 4)
+        levels.append(block.mean(axis=(1, 3)).astype(np.float32))
+    return levels
+
+
+def load_textures(materials: tuple[Material, ...]) -> Textures:
+    """Each distinct base colour texture read once (OpenImageIO), decoded from sRGB, mip-mapped."""
+    from bake.io.images import read_image
+
+    paths = sorted({m.base_color_texture for m in materials if m.base_color_texture is not None})
+    rows: list[NDArray[np.float32]] = []
+    tables: list[list[tuple[int, int, int]]] = []
+    offset = 0
+    for path in paths:
+        try:
+            pixels = read_image(path)
+        except Exception as exc:  # OpenImageIO raises its own types
+            raise MeshError(f"{path}: cannot read the texture: {' '.join(str(exc).split())[:200]}") from None
+        channels = pixels.shape[2]
+        rgba = np.ones(pixels.shape[:2] + (4,), np.float32)
+        grey = channels in (1, 2)
+        rgba[..., :3] = srgb_to_linear(pixels[..., :1] if grey else pixels[..., :3])
+        if channels in (2, 4):
+            rgba[..., 3] = pixels[..., channels - 1]
+        table = []
+        for level in _pyramid(rgba):
+            h, w = level.shape[:2]
+            table.append((offset, w, h))
+            rows.append(level.reshape(-1, 4))
+            offset += w * h
+        tables.append(table)
+    depth = max((len(t) for t in tables), default=1)
+    levels = np.zeros((max(len(tables), 1), depth, 3), np.int64)
+    for i, table in enumerate(tables):
+        levels[i, : len(table)] = table
+    index = {p: i for i, p in enumerate(paths)}
+    return Textures(
+        texels=np.concatenate(rows) if rows else np.zeros((1, 4), np.float32),
+        levels=levels,
+        level_count=np.array([len(t) for t in tables] or [0], np.int64),
+        of_material=np.array(
+            [index[m.base_color_texture] if m.base_color_texture is not None else -1 for m in materials] or [-1],
+            np.int64,
+        ),
+        factor=np.array([m.base_color for m in materials] or [(1.0, 1.0, 1.0, 1.0)], np.float64),
+    )
+
+
+@numba.njit(nogil=True, cache=True)
+def _bilinear(
+    texels: NDArray[np.float32], offset: int, w: int, h: int, u: float, v: float, out: NDArray[np.float64]
+) -> None:
+    """Bilinear RGBA at (u, v), repeating, v = 1 the top row (OBJ's and bake's convention)."""
+    x = (u - math.floor(u)) * w - 0.5
+    y = ((1.0 - v) - math.floor(1.0 - v)) * h - 0.5
+    x0, y0 = math.floor(x), math.floor(y)
+    fx, fy = x - x0, y - y0
+    for k in range(4):
+        out[k] = 0.0
+    for dy in range(2):
+        for dx in range(2):
+            weight = (fx if dx else 1.0 - fx) * (fy if dy else 1.0 - fy)
+            xi = int(x0 + dx) % w
+            yi = int(y0 + dy) % h
+            row = offset + yi * w + xi
+            for k in range(4):
+                out[k] += weight * texels[row, k]
+
+
+@numba.njit(nogil=True, cache=True)
+def sample_trilinear(
+    texels: NDArray[np.float32],
+    levels: NDArray[np.int64],
+    level_count: int,
+    texture: int,
+    u: float,
+    v: float,
+    footprint: float,
+    out: NDArray[np.float64],
+    scratch: NDArray[np.float64],
+) -> None:
+    """Trilinear RGBA of `texture` at (u, v) for a footprint of `footprint` UV units (its side):
+    the two mip levels around log2(footprint x width), blended."""
+    width = levels[texture, 0, 1]
+    lod = math.log2(max(footprint * width, 1.0))
+    lod = min(lod, level_count - 1.0)
+    low = int(math.floor(lod))
+    t = lod - low
+    _bilinear(texels, levels[texture, low, 0], levels[texture, low, 1], levels[texture, low, 2], u, v, out)
+    if t > 0.0 and low + 1 < level_count:
+        _bilinear(
+            texels, levels[texture, low + 1, 0], levels[texture, low + 1, 1], levels[texture, low + 1, 2], u, v, scratch
+        )
+        for k in range(4):
+            out[k] = (1.0 - t) * out[k] + t * scratch[k]
