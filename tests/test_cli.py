@@ -398,3 +398,21 @@ def test_the_memory_estimate_covers_what_a_bake_takes():
     ]:
         estimate = bake_bytes(faces, size, samples, simplify=simplify)
         assert measured <= estimate * 1.05 and estimate < 1.6 * measured, (faces, size, samples, estimate)
+
+
+@pytest.mark.parametrize("case", ["missing", "outside", "unreadable", "options"])
+def test_a_bad_texture_is_refused_in_one_line_with_nothing_written(tmp_path, capsys, case):
+    folder = tmp_path / "asset"
+    folder.mkdir()
+    torus = shapes.bumpy_torus(faces=2000)
+    write_obj(folder / "m.obj", Mesh(torus.positions, torus.faces, uvs=torus.positions[:, :2] * 0.3 % 1))
+    (folder / "m.obj").write_text("mtllib m.mtl\nusemtl a\n" + (folder / "m.obj").read_text())
+    texture = {"missing": "gone.png", "outside": "../secret.png", "unreadable": "bad.png", "options": "-s 2 2 bad.png"}
+    (folder / "m.mtl").write_text(f"newmtl a\nmap_Kd {texture[case]}\n")
+    (folder / "bad.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really")
+    (tmp_path / "secret.png").write_bytes(b"x")
+    out = tmp_path / "out"
+    assert _run("run", folder / "m.obj", *_fast(out), "--maps", "base_color") == 3
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("bake: error:")]
+    assert len(err) == 1 and ("m.mtl:2:" in err[0] or "bad.png" in err[0]), err
+    assert not out.exists() and not list(tmp_path.glob(".out*"))
