@@ -254,17 +254,21 @@ def _blinn_phong(
     n_dot_h: list[NDArray[np.float64]],
     lights: list[Light],
     shadow: list[NDArray[np.float64]] | None = None,
+    albedo: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
-    """(P,) grey level from the cosines of each light (lists in light order)."""
-    value = np.full(n_dot_l[0].shape, AMBIENT * ALBEDO)
+    """(P,) grey level from the cosines of each light (lists in light order), with the grey
+    ALBEDO; or (P, 3) linear colour with a (P, 3) `albedo` (the surface's base colour)."""
+    # Grey: (P,) levels; colour: (3, P) while the lights add up, then (P, 3).
+    diffuse: float | NDArray[np.float64] = ALBEDO if albedo is None else np.asarray(albedo).T
+    value = np.zeros(n_dot_l[0].shape) + AMBIENT * diffuse
     for i, light in enumerate(lights):
         lit = np.maximum(n_dot_l[i], 0.0)
         spec = np.where(lit > 0, np.maximum(n_dot_h[i], 0.0) ** SHININESS, 0.0)
-        term = light.intensity * (ALBEDO * lit + SPECULAR * spec)
+        term = light.intensity * (diffuse * lit + SPECULAR * spec)
         if shadow is not None:
             term = term * shadow[i]
-        value += term
-    return value
+        value = value + term
+    return value if albedo is None else np.ascontiguousarray(value.T)
 
 
 def _shade_world(
@@ -272,13 +276,14 @@ def _shade_world(
     surface: "_Surface",
     lights: list[Light],
     shadow: list[NDArray[np.float64]] | None = None,
+    albedo: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """Blinn-Phong with world-space normals; back faces are lit as their front side."""
     n = np.where(surface.back[:, None], -1.0, 1.0) * _unit(normal)
     view = surface.view
     nl = [n @ light.direction for light in lights]
     nh = [_dot(n, _unit(view + light.direction)) for light in lights]
-    return _blinn_phong(nl, nh, lights, shadow)
+    return _blinn_phong(nl, nh, lights, shadow, albedo)
 
 
 def _shadow_rays(scene: Scene, surface: _Surface, lights: list[Light], diag: float) -> list[NDArray[np.float64]]:
@@ -294,16 +299,20 @@ def _shadow_rays(scene: Scene, surface: _Surface, lights: list[Light], diag: flo
 
 
 def _resolve(values: NDArray[np.float64], surface: _Surface, total: int, camera: Camera, per_side: int) -> Render:
-    """Average the samples of each pixel; pixels whose samples missed are black."""
+    """Average the samples of each pixel (grey (P,) or colour (P, 3)); pixels whose samples
+    missed are black."""
     s, kk = camera.size_px, per_side * per_side
-    grey = np.zeros(total)
-    grey[surface.index] = np.clip(values, 0.0, 1.0)
     hit = np.zeros(total)
     hit[surface.index] = 1.0
-    grey = grey.reshape(s, s, kk).mean(axis=2)
     mask = hit.reshape(s, s, kk).max(axis=2) > 0
-    rgb = np.repeat(grey[:, :, None], 3, axis=2).astype(np.float32)
-    return Render(rgb=rgb, mask=mask)
+    if values.ndim == 1:
+        grey = np.zeros(total)
+        grey[surface.index] = np.clip(values, 0.0, 1.0)
+        grey = grey.reshape(s, s, kk).mean(axis=2)
+        return Render(rgb=np.repeat(grey[:, :, None], 3, axis=2).astype(np.float32), mask=mask)
+    colour = np.zeros((total, 3))
+    colour[surface.index] = np.clip(values, 0.0, 1.0)
+    return Render(rgb=colour.reshape(s, s, kk, 3).mean(axis=2).astype(np.float32), mask=mask)
 
 
 def render(
@@ -315,13 +324,40 @@ def render(
     shadows: bool = False,
     scene: Scene | None = None,
 ) -> Render:
-    """`vertex`: the mesh with its interpolated (smooth) vertex normals."""
+    """`vertex`: the mesh with its interpolated (smooth) vertex normals, in its own colours
+    (vertex colours, material factors and textures) where it has any, else grey."""
     mesh = with_smooth_normals(mesh)
     scene = build_scene(mesh) if scene is None else scene
     k = _per_side(samples)
     surface, total = _gbuffer(scene, mesh, camera, k)
     shadow = _shadow_rays(scene, surface, lights, diagonal(mesh)) if shadows else None
-    return _resolve(_shade_world(surface.normal, surface, lights, shadow), surface, total, camera, k)
+    albedo = surface_colour(mesh, surface.face, surface.weights)
+    return _resolve(_shade_world(surface.normal, surface, lights, shadow, albedo), surface, total, camera, k)
+
+
+def surface_colour(
+    mesh: Mesh, face: NDArray[np.int64], weights: NDArray[np.float64], textures: Any = None
+) -> NDArray[np.float64] | None:
+    """(P, 3) linear base colour of `mesh` at points given by face and (P, 3) weights: material
+    factor x texture (bilinear at full resolution) x vertex colour, of those it has; None for
+    a mesh with none of them."""
+    if mesh.colors is None and not mesh.materials:
+        return None
+    colour = np.ones((len(face), 4))
+    if mesh.colors is not None:
+        colour *= (mesh.colors[mesh.faces[face]] * weights[:, :, None]).sum(axis=1)
+    if mesh.materials and mesh.face_material is not None:
+        from bake.appearance import load_textures, sample_many
+
+        textures = load_textures(mesh.materials) if textures is None else textures
+        material = mesh.face_material[face]
+        has = material >= 0
+        colour[has] *= textures.factor[material[has]]
+        if mesh.uvs is not None:
+            uv = (mesh.uvs[mesh.faces[face]] * weights[:, :, None]).sum(axis=1)
+            texture = np.where(has, textures.of_material[np.maximum(material, 0)], -1)
+            sample_many(textures.texels, textures.levels, textures.level_count, texture, uv, 0.0, colour)
+    return colour[:, :3]
 
 
 def _per_side(samples: int) -> int:
@@ -380,7 +416,12 @@ def _need(maps: ReliefMaps, name: str) -> NDArray[np.float32]:
 
 
 def _normal_ts(
-    maps: ReliefMaps, fr: _Frame, surface: _Surface, lights: list[Light], shadow: list[NDArray[np.float64]] | None
+    maps: ReliefMaps,
+    fr: _Frame,
+    surface: _Surface,
+    lights: list[Light],
+    shadow: list[NDArray[np.float64]] | None,
+    albedo: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     n_ts = sample_bilinear(_need(maps, "normal_ts"), fr.uv)
     # M = [T B N]; the bake stored normalize(M^-1 n), so n is along M n_ts. Dot products with
@@ -398,7 +439,7 @@ def _normal_ts(
         h_ts = to_tangent(_unit(surface.view + light.direction))
         nl.append(_dot(n_ts, l_ts) / length)
         nh.append(_dot(n_ts, h_ts) / length)
-    return _blinn_phong(nl, nh, lights, shadow)
+    return _blinn_phong(nl, nh, lights, shadow, albedo)
 
 
 def _bump_normal(maps: ReliefMaps, fr: _Frame, uv: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -497,29 +538,44 @@ def render_relief(
         uv = (low.uvs[low.faces[source_face[surface.face]]] * w[:, :, None]).sum(axis=1)
         normal = sample_bilinear(_need(maps, "normal_os"), uv)
         shadow = _shadow_rays(scene, surface, lights, diagonal(mesh)) if shadows else None
-        return _resolve(_shade_world(normal, surface, lights, shadow), surface, total, camera, k)
+        albedo = _baked_colour(maps, uv)
+        return _resolve(_shade_world(normal, surface, lights, shadow, albedo), surface, total, camera, k)
     scene = build_scene(low)
     surface, total = _gbuffer(scene, low, camera, k)
     shadow = _shadow_rays(scene, surface, lights, diagonal(low)) if shadows else None
     if technique == "vertex":
-        values = _shade_world(surface.normal, surface, lights, shadow)
+        # With a baked colour: the colour at each vertex only, interpolated, as a level of detail
+        # without baking would carry it.
+        albedo = None
+        if maps.base_color is not None and low.uvs is not None:
+            at_vertices = sample_bilinear(maps.base_color, low.uvs)[:, :3]
+            albedo = (at_vertices[low.faces[surface.face]] * surface.weights[:, :, None]).sum(axis=1)
+        values = _shade_world(surface.normal, surface, lights, shadow, albedo)
         return _resolve(values, surface, total, camera, k)
     fr = _texture_frame(low, maps.tangents, surface)
     if technique == "normal_os":
-        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), fr.uv), surface, lights, shadow)
+        albedo = _baked_colour(maps, fr.uv)
+        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), fr.uv), surface, lights, shadow, albedo)
     elif technique == "normal_ts":
-        values = _normal_ts(maps, fr, surface, lights, shadow)
+        values = _normal_ts(maps, fr, surface, lights, shadow, _baked_colour(maps, fr.uv))
     elif technique == "bump":
-        values = _shade_world(_bump_normal(maps, fr, fr.uv), surface, lights, shadow)
+        values = _shade_world(_bump_normal(maps, fr, fr.uv), surface, lights, shadow, _baked_colour(maps, fr.uv))
     elif technique == "parallax":
         uv = _parallax_uv(maps, fr, surface)
-        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), uv), surface, lights, shadow)
+        albedo = _baked_colour(maps, uv)
+        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), uv), surface, lights, shadow, albedo)
     else:
         uv, self_shadow = _pom(maps, fr, surface, lights)
         if shadow is not None:
             self_shadow = [a * b for a, b in zip(self_shadow, shadow, strict=True)]
-        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), uv), surface, lights, self_shadow)
+        albedo = _baked_colour(maps, uv)
+        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), uv), surface, lights, self_shadow, albedo)
     return _resolve(values, surface, total, camera, k)
+
+
+def _baked_colour(maps: ReliefMaps, uv: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """(P, 3) the bake's base colour at `uv` (linear), or None where it has none (grey)."""
+    return None if maps.base_color is None else sample_bilinear(maps.base_color, uv)[:, :3]
 
 
 # Tessellation aims at this many pixels per edge, and stops at this many faces.

@@ -198,3 +198,33 @@ def test_views_circle_the_up_axis_and_y_is_up_by_default():
     default = frame(lo, hi, azimuth_deg=0.0, elevation_deg=0.0, size_px=64)
     assert np.allclose(default.forward, [0.0, 0.0, -1.0]) and np.allclose(default.up, [0.0, 1.0, 0.0])
     assert np.allclose(default.right, [1.0, 0.0, 0.0])  # the front view: +X to the right
+
+
+def test_the_renderer_shades_with_the_mesh_colours_and_the_baked_colour(tmp_path):
+    # Grey before: the dense asset and its low-poly are now compared in colour.
+    from dataclasses import replace
+
+    from bake.pipeline import run
+    from bake.settings import BakeSettings
+
+    torus = with_smooth_normals(shapes.bumpy_torus(faces=20_000))
+    red = np.tile([0.8, 0.05, 0.05, 1.0], (torus.vertex_count, 1))
+    dense = replace(torus, colors=red)
+    import trimesh
+
+    path = tmp_path / "red.ply"
+    trimesh.Trimesh(dense.positions, dense.faces, vertex_colors=[230, 60, 60, 255], process=False).export(path)
+    out = tmp_path / "bake"
+    run(
+        path,
+        out,
+        BakeSettings(faces=800, size_px=128, samples=1, maps=("normal_ts", "normal_os", "height", "base_color")),
+    )
+    maps = load_relief_maps(out)
+    camera = frame(*maps.bounds, azimuth_deg=30.0, elevation_deg=40.0, size_px=96, up="z")
+    lights = [light_from(70.0, 50.0, up="z")]
+    for image in (render(dense, camera, lights), render_relief(maps, "normal_ts", camera, lights)):
+        lit = image.rgb[image.mask]
+        assert (lit[:, 0] > 2 * lit[:, 1]).mean() > 0.9  # red, not grey
+    grey = render(torus, camera, lights).rgb[render(torus, camera, lights).mask]
+    assert np.allclose(grey[:, 0], grey[:, 1])  # a mesh without colours stays grey
