@@ -18,8 +18,8 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.io import read_image
 from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, dense_normal_at
+from bake.maps.unit import read_scalar
 
 ENCODING = "16-bit linear grey, 1 = open, 0 = occluded: unoccluded fraction of cosine-weighted directions"
 # Origins leave the dense surface by this fraction of its diagonal along the face normal.
@@ -168,8 +168,7 @@ def _encode(image: NDArray[np.float32], covered: NDArray[np.bool_], options: Enc
 
 
 def _decode(folder: Path, manifest: dict[str, Any]) -> NDArray[np.float32] | None:
-    path = folder / "ao.png"
-    return read_image(path)[:, :, 0].copy() if path.is_file() else None
+    return read_scalar(folder / "ao.png")
 
 
 KIND = MapKind(

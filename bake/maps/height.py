@@ -12,8 +12,8 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.io import read_image
 from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output
+from bake.maps.unit import read_scalar
 
 EXR_ENCODING = "32-bit float, object units, signed distance along the low-poly normal, positive outward"
 PNG_ENCODING = "16-bit linear, value = (height - range[0]) / (range[1] - range[0])"
@@ -64,8 +64,7 @@ def _encode(image: NDArray[np.float32], covered: NDArray[np.bool_], options: Enc
 
 
 def _decode(folder: Path, manifest: dict[str, Any]) -> NDArray[np.float32] | None:
-    path = folder / "height.exr"
-    return read_image(path)[:, :, 0].copy() if path.is_file() else None
+    return read_scalar(folder / "height.exr")
 
 
 KIND = MapKind(

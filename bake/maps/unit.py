@@ -1,4 +1,5 @@
-"""Reading unit-vector maps back: 16-bit PNG, rgb = n * 0.5 + 0.5, renormalised."""
+"""Reading maps back: unit vectors (16-bit PNG, rgb = n * 0.5 + 0.5, renormalised) and scalars
+(the first channel of an EXR or PNG)."""
 
 from pathlib import Path
 
@@ -7,7 +8,12 @@ from numpy.typing import NDArray
 
 from bake.io import read_image
 
-__all__ = ["read_unit_png"]
+__all__ = ["read_unit_png", "read_scalar"]
+
+
+def read_scalar(path: Path) -> NDArray[np.float32] | None:
+    """(S, S) the first channel of the image at `path` as stored; None if no file."""
+    return read_image(path)[:, :, 0].copy() if path.is_file() else None
 
 
 def read_unit_png(path: Path, *, flip_green: bool = False) -> NDArray[np.float32] | None:
