@@ -11,6 +11,7 @@ measured in the texture's texels, so a 4k source baked into a 1k map is averaged
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -56,14 +57,21 @@ def load_textures(materials: tuple[Material, ...]) -> Textures:
     from bake.io.images import read_image
 
     paths = sorted({m.base_color_texture for m in materials if m.base_color_texture is not None})
+    embedded = list(
+        {id(m.base_color_pixels): m.base_color_pixels for m in materials if m.base_color_pixels is not None}.values()
+    )
     rows: list[NDArray[np.float32]] = []
     tables: list[list[tuple[int, int, int]]] = []
     offset = 0
-    for path in paths:
-        try:
-            pixels = read_image(path)
-        except Exception as exc:  # OpenImageIO raises its own types
-            raise MeshError(f"{path}: cannot read the texture: {' '.join(str(exc).split())[:200]}") from None
+    for source in [*paths, *embedded]:
+        if isinstance(source, Path):
+            try:
+                pixels = read_image(source)
+            except Exception as exc:  # OpenImageIO raises its own types
+                raise MeshError(f"{source}: cannot read the texture: {' '.join(str(exc).split())[:200]}") from None
+        else:
+            pixels = np.asarray(source, np.float32)
+            pixels = pixels[:, :, None] if pixels.ndim == 2 else pixels
         channels = pixels.shape[2]
         rgba = np.ones(pixels.shape[:2] + (4,), np.float32)
         grey = channels in (1, 2)
@@ -81,17 +89,23 @@ def load_textures(materials: tuple[Material, ...]) -> Textures:
     levels = np.zeros((max(len(tables), 1), depth, 3), np.int64)
     for i, table in enumerate(tables):
         levels[i, : len(table)] = table
-    index = {p: i for i, p in enumerate(paths)}
+    index: dict[object, int] = {p: i for i, p in enumerate(paths)}
+    index.update({id(pixels): len(paths) + i for i, pixels in enumerate(embedded)})
     return Textures(
         texels=np.concatenate(rows) if rows else np.zeros((1, 4), np.float32),
         levels=levels,
         level_count=np.array([len(t) for t in tables] or [0], np.int64),
-        of_material=np.array(
-            [index[m.base_color_texture] if m.base_color_texture is not None else -1 for m in materials] or [-1],
-            np.int64,
-        ),
+        of_material=np.array([_texture_of(m, index) for m in materials] or [-1], np.int64),
         factor=np.array([m.base_color for m in materials] or [(1.0, 1.0, 1.0, 1.0)], np.float64),
     )
+
+
+def _texture_of(material: Material, index: dict[object, int]) -> int:
+    if material.base_color_texture is not None:
+        return index[material.base_color_texture]
+    if material.base_color_pixels is not None:
+        return index[id(material.base_color_pixels)]
+    return -1
 
 
 @numba.njit(nogil=True, cache=True)

@@ -163,9 +163,10 @@ def render_fidelity() -> None:
 
 
 def appearance_figures() -> None:
-    """spot with its texture at 2 % of its faces: mean FLIP (3 views, 384 px) of the low-poly with
-    its baked normal and colour maps, and with colours at its vertices only, against the dense
-    asset in its own texture (the appearance issue asks for at least 3x)."""
+    """spot with its texture and the two NormalTangent scenes at 2 % of their faces: mean FLIP
+    (3 views, 384 px) of the low-poly with its baked normal and colour maps, and with colours at
+    its vertices only, against the dense asset in its own texture (the appearance issue asks
+    for at least 3x)."""
     import shutil
 
     from bake.io import load_mesh
@@ -175,27 +176,32 @@ def appearance_figures() -> None:
     from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief, views_around
     from bake.settings import BakeSettings
 
-    folder = OUT / "spot-textured"
+    folder = OUT / "appearance"
     folder.mkdir(parents=True, exist_ok=True)
     shutil.copy(SHARED / "spot_texture.png", folder / "spot_texture.png")
     (folder / "spot.mtl").write_text("newmtl spot\nmap_Kd spot_texture.png\n")
     (folder / "spot.obj").write_text("mtllib spot.mtl\nusemtl spot\n" + (SHARED / "spot.obj").read_text())
-    maps_to = ("normal_ts", "normal_os", "height", "base_color")
-    run(folder / "spot.obj", folder / "bake", BakeSettings(ratio=0.02, size_px=1024, samples=4, maps=maps_to))
-    maps = load_relief_maps(folder / "bake")
-    dense = with_smooth_normals(load_mesh(folder / "spot.obj"))
-    lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
-    baked, vertex = [], []
-    for az, el in views_around(3):
-        camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=384)
-        lights = [light_from(*light_for_view(az, el))]
-        ref = render(dense, camera, lights)
-        for technique, into in (("normal_ts", baked), ("vertex", vertex)):
-            r = render_relief(maps, technique, camera, lights)
-            into.append(image_error(ref.rgb, r.rgb, ref.mask | r.mask).flip_mean)
-    b, v = float(np.mean(baked)), float(np.mean(vertex))
-    print(f"\nspot with its texture, {maps.low.face_count} faces (2 %), 1024 px, mean FLIP over 3 views:")
-    print(f"  baked normal and colour maps {b:.4f}, colours at the vertices only {v:.4f}: {v / b:.2f}x closer")
+    print("\nappearance, 2 % of the faces, 1024 px, 4 samples, mean FLIP over 3 views against the textured dense mesh")
+    for path in (folder / "spot.obj", SHARED / "NormalTangentTest.glb", SHARED / "NormalTangentMirrorTest.glb"):
+        maps_to = ("normal_ts", "normal_os", "height", "base_color")
+        settings = BakeSettings(ratio=0.02, size_px=1024, samples=4, maps=maps_to, allow_tears=True)
+        run(path, folder / path.stem, settings)
+        maps = load_relief_maps(folder / path.stem)
+        dense = with_smooth_normals(load_mesh(path))
+        lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
+        baked, vertex = [], []
+        for az, el in views_around(3):
+            camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=384)
+            lights = [light_from(*light_for_view(az, el))]
+            ref = render(dense, camera, lights)
+            for technique, into in (("normal_ts", baked), ("vertex", vertex)):
+                r = render_relief(maps, technique, camera, lights)
+                into.append(image_error(ref.rgb, r.rgb, ref.mask | r.mask).flip_mean)
+        b, v = float(np.mean(baked)), float(np.mean(vertex))
+        print(
+            f"  {path.name:28s} {maps.low.face_count:5,} faces: baked maps {b:.4f}, colours at the vertices "
+            f"{v:.4f}: {v / b:.2f}x closer"
+        )
 
 
 def compare_figures() -> None:

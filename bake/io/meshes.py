@@ -187,7 +187,31 @@ def _from_trimesh(tm: object, transform: NDArray[np.float64]) -> Mesh:
         positions = positions @ transform[:3, :3].T + transform[:3, 3]
         if normals is not None:
             normals = normals @ np.linalg.inv(transform[:3, :3])
-    return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals)
+    material = _pbr_material(getattr(tm.visual, "material", None))
+    if material is None:
+        return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals)
+    return Mesh(
+        positions=positions,
+        faces=faces,
+        uvs=uvs,
+        normals=normals,
+        face_material=np.zeros(len(faces), np.int64),
+        materials=(material,),
+    )
+
+
+def _pbr_material(found: object) -> Material | None:
+    """A glTF metallic-roughness material's base colour, as trimesh read it: the factor (linear,
+    which trimesh keeps as 8-bit) and the texture (sRGB pixels)."""
+    import trimesh
+
+    if not isinstance(found, trimesh.visual.material.PBRMaterial):
+        return None
+    factor = found.baseColorFactor
+    rgba = (1.0, 1.0, 1.0, 1.0) if factor is None else tuple(float(x) for x in np.asarray(factor, np.float64) / 255.0)
+    texture = found.baseColorTexture
+    pixels = None if texture is None else np.asarray(texture, dtype=np.float32) / 255.0
+    return Material(name=str(found.name or "material"), base_color=rgba, base_color_pixels=pixels)  # type: ignore[arg-type]
 
 
 def _concatenate(parts: list[Mesh]) -> Mesh:
@@ -199,11 +223,26 @@ def _concatenate(parts: list[Mesh]) -> Mesh:
         uvs = np.concatenate([p.uvs for p in parts if p.uvs is not None])
     if all(p.normals is not None for p in parts):
         normals = np.concatenate([p.normals for p in parts if p.normals is not None])
+    materials: tuple[Material, ...] = ()
+    face_material = None
+    if any(p.materials for p in parts):
+        firsts = np.cumsum([0] + [len(p.materials) for p in parts])
+        face_material = np.concatenate(
+            [
+                np.full(p.face_count, -1, np.int64)
+                if p.face_material is None
+                else np.where(p.face_material >= 0, p.face_material + first, -1)
+                for p, first in zip(parts, firsts, strict=False)
+            ]
+        )
+        materials = tuple(m for p in parts for m in p.materials)
     return Mesh(
         positions=np.concatenate([p.positions for p in parts]),
         faces=np.concatenate([p.faces + o for p, o in zip(parts, offsets, strict=False)]),
         uvs=uvs,
         normals=normals,
+        face_material=face_material,
+        materials=materials,
     )
 
 
