@@ -16,3 +16,5 @@ class Material:
     # Or the texture's pixels as a file embedded them (a GLB's images): (H, W, C) sRGB-encoded in
     # [0, 1], alpha linear. Compared by identity, not by value.
     base_color_pixels: Any = field(default=None, compare=False)
+    # Why bake cannot read this material's colour faithfully (a `base_color` bake is refused).
+    unread: str | None = None

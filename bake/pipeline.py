@@ -74,6 +74,9 @@ def _check_feeds(dense_path: Path, dense: Mesh, maps: tuple[str, ...]) -> None:
         raise BakeError(
             f"{dense_path}: `base_color` needs the dense mesh's colours, and it has no vertex colours or materials"
         )
+    unread = next((m.unread for m in dense.materials if m.unread), None)
+    if "base_color" in maps and unread:
+        raise BakeError(f"{dense_path}: `base_color`: {unread}")
     textured = any(m.base_color_texture is not None for m in dense.materials)
     if "base_color" in maps and textured and dense.uvs is None:
         raise BakeError(f"{dense_path}: its materials have colour textures, but the mesh has no texture coordinates")

@@ -416,3 +416,50 @@ def test_a_bad_texture_is_refused_in_one_line_with_nothing_written(tmp_path, cap
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("bake: error:")]
     assert len(err) == 1 and ("m.mtl:2:" in err[0] or "bad.png" in err[0]), err
     assert not out.exists() and not list(tmp_path.glob(".out*"))
+
+
+@pytest.mark.parametrize("change", ["texcoord", "transform", "color_0"])
+def test_glb_colour_that_cannot_be_read_refuses_a_base_color_bake(tmp_path, capsys, change):
+    # Never silently wrong: a texture on another UV set or moved by KHR_texture_transform, or
+    # COLOR_0 vertex colours, refuse `base_color` (other maps still bake).
+    import struct
+
+    import trimesh
+    from PIL import Image
+
+    torus = shapes.bumpy_torus(faces=3000)
+    uv = torus.positions[:, :2] * 0.3 % 1
+    material = trimesh.visual.material.PBRMaterial(baseColorTexture=Image.new("RGB", (8, 8), (200, 40, 40)))
+    tm = trimesh.Trimesh(torus.positions, torus.faces, process=False)
+    tm.visual = trimesh.visual.TextureVisuals(uv=uv, material=material)
+    data = tm.export(file_type="glb")
+    length = struct.unpack_from("<I", data, 12)[0]
+    document = json.loads(data[20 : 20 + length])
+    texture = document["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]
+    if change == "texcoord":
+        texture["texCoord"] = 1
+        document["meshes"][0]["primitives"][0]["attributes"]["TEXCOORD_1"] = document["meshes"][0]["primitives"][0][
+            "attributes"
+        ]["TEXCOORD_0"]
+    elif change == "transform":
+        texture["extensions"] = {"KHR_texture_transform": {"scale": [2, 2]}}
+        document["extensionsUsed"] = ["KHR_texture_transform"]
+    else:
+        document["meshes"][0]["primitives"][0]["attributes"]["COLOR_0"] = document["meshes"][0]["primitives"][0][
+            "attributes"
+        ]["POSITION"]
+    text = json.dumps(document).encode()
+    text += b" " * (-len(text) % 4)
+    rest = data[20 + length :]
+    path = tmp_path / "m.glb"
+    path.write_bytes(
+        struct.pack("<III", 0x46546C67, 2, 20 + len(text) + len(rest))
+        + struct.pack("<II", len(text), 0x4E4F534A)
+        + text
+        + rest
+    )
+    args = ["--faces", "300", "--size", "64", "--samples", "1", "--padding", "2", "--quiet", "--up", "z"]
+    assert _run("run", path, "--out", tmp_path / "out", "--maps", "base_color", *args) == 3
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"bake: error: {path}: `base_color`: ") and "\n" not in err, err
+    assert _run("run", path, "--out", tmp_path / "out", "--maps", "normal_ts", *args) == 0

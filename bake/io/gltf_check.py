@@ -40,7 +40,7 @@ import numpy as np
 from bake.errors import MeshError
 from bake.io.files import one_line
 
-__all__ = ["check_gltf"]
+__all__ = ["check_gltf", "unread_colour"]
 
 GLB_MAGIC = b"glTF"
 CHUNK_JSON, CHUNK_BIN = 0x4E4F534A, 0x004E4942
@@ -103,6 +103,26 @@ def check_gltf(path: Path) -> None:
         _check(path)
     except _Invalid as exc:
         raise MeshError(f"{path}: {exc}") from None
+
+
+def unread_colour(path: Path) -> str | None:
+    """What of a checked glTF's colour bake cannot read yet (so a `base_color` bake is refused,
+    never silently wrong), or None: a baseColorTexture on another UV set than the first or
+    moved by KHR_texture_transform, or COLOR_0 vertex colours."""
+    data = Path(path).read_bytes()
+    tree = _parse_json(_glb_chunks(data)[0] if path.suffix.lower() == ".glb" else data, "the file")
+    for i, material in enumerate(tree.get("materials", [])):
+        texture = (material.get("pbrMetallicRoughness") or {}).get("baseColorTexture")
+        if isinstance(texture, dict):
+            if texture.get("texCoord", 0) != 0:
+                return f"materials[{i}].baseColorTexture uses TEXCOORD_{texture['texCoord']}; only TEXCOORD_0 is read"
+            if "KHR_texture_transform" in (texture.get("extensions") or {}):
+                return f"materials[{i}].baseColorTexture uses KHR_texture_transform, which is not supported"
+    for m, mesh in enumerate(tree.get("meshes", [])):
+        for p, primitive in enumerate(mesh.get("primitives", [])):
+            if "COLOR_0" in (primitive.get("attributes") or {}):
+                return f"meshes[{m}].primitives[{p}] has COLOR_0 vertex colours, which are not read yet"
+    return None
 
 
 class _Invalid(Exception):

@@ -129,10 +129,18 @@ def _read_obj(path: Path) -> tuple[Mesh, list[str]]:
 def _read_gltf(path: Path) -> tuple[Mesh, list[str]]:
     """glTF and GLB: the structure checked first (gltf_check: every index, length and URI, in
     glTF's own terms), then read by trimesh."""
-    from bake.io.gltf_check import check_gltf
+    from bake.io.gltf_check import check_gltf, unread_colour
 
     check_gltf(path)
-    return _read_trimesh(path)
+    mesh, notes = _read_trimesh(path)
+    reason = unread_colour(path)
+    if reason is not None:
+        mesh = replace(
+            mesh, materials=tuple(replace(m, unread=reason) for m in mesh.materials) or (Material("", unread=reason),)
+        )
+        if mesh.face_material is None:
+            mesh = replace(mesh, face_material=np.full(mesh.face_count, -1, np.int64))
+    return mesh, notes
 
 
 def _read_trimesh(path: Path) -> tuple[Mesh, list[str]]:
