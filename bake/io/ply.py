@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 from bake.errors import MeshError
 from bake.io.files import one_line
 from bake.io.images import from_srgb
+from bake.io.tokens import INF, INFINITY, NAN, is_word
 from bake.mesh import Mesh
 
 __all__ = ["read_ply"]
@@ -82,7 +83,6 @@ _COLOUR_NAMES = (("red", "green", "blue", "alpha"), ("red", "green", "blue"))
 _INT, _BIG_INT, _FLOAT, _NOT_A_NUMBER = 0, 1, 2, 3
 _INT64_MIN = -(2**63)
 # Lower-case letters of the words Python's float() reads (any case): nan, inf, infinity.
-_NAN, _INF, _INFINITY = tuple(b"nan"), tuple(b"inf"), tuple(b"infinity")
 
 
 @dataclass(frozen=True, slots=True)
@@ -717,16 +717,6 @@ def _scan_text(
 
 
 @numba.njit(cache=True)
-def _is_word(body: NDArray[np.uint8], s: int, e: int, word: tuple[int, ...]) -> bool:
-    if e - s != len(word):
-        return False
-    for k in range(e - s):
-        if body[s + k] | 32 != word[k]:
-            return False
-    return True
-
-
-@numba.njit(cache=True)
 def _classify(body: NDArray[np.uint8], s: int, e: int) -> tuple[int, int]:
     """(kind, value) of the token body[s:e]: an integer [+-]digits (exact, or _BIG_INT past int64),
     a float as Python's float() reads it (no underscores), or not a number."""
@@ -737,7 +727,7 @@ def _classify(body: NDArray[np.uint8], s: int, e: int) -> tuple[int, int]:
         i += 1
     if i == e:
         return _NOT_A_NUMBER, 0
-    if _is_word(body, i, e, _NAN) or _is_word(body, i, e, _INF) or _is_word(body, i, e, _INFINITY):
+    if is_word(body, i, e, NAN) or is_word(body, i, e, INF) or is_word(body, i, e, INFINITY):
         return _FLOAT, 0
     # Accumulate negatively: -2**63 fits in int64, 2**63 does not.
     value = 0

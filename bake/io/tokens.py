@@ -8,12 +8,12 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["is_word", "is_number"]
+__all__ = ["is_word", "is_number", "NAN", "INF", "INFINITY"]
 
 _PLUS, _MINUS, _DOT = 43, 45, 46
-_NAN = np.frombuffer(b"nan", np.uint8)
-_INF = np.frombuffer(b"inf", np.uint8)
-_INFINITY = np.frombuffer(b"infinity", np.uint8)
+NAN = np.frombuffer(b"nan", np.uint8)
+INF = np.frombuffer(b"inf", np.uint8)
+INFINITY = np.frombuffer(b"infinity", np.uint8)
 
 
 @numba.njit(cache=True)
@@ -34,7 +34,7 @@ def is_number(data: NDArray[np.uint8], s: int, e: int) -> bool:
     p = s
     if p < e and (data[p] == _PLUS or data[p] == _MINUS):
         p += 1
-    if is_word(data, p, e, _NAN) or is_word(data, p, e, _INF) or is_word(data, p, e, _INFINITY):
+    if is_word(data, p, e, NAN) or is_word(data, p, e, INF) or is_word(data, p, e, INFINITY):
         return True
     digits = 0
     while p < e and 48 <= data[p] <= 57:
