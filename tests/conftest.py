@@ -52,3 +52,53 @@ def split_into_sectors(mesh: Mesh, sectors: int) -> Mesh:
     keys = mesh.faces * sectors + sector[:, None]
     unique, inverse = np.unique(keys.ravel(), return_inverse=True)
     return Mesh(positions=mesh.positions[unique // sectors], faces=inverse.reshape(-1, 3))
+
+
+def base_color_at_hits(dense: Mesh, *, faces: int, size_px: int):
+    """Bake `base_color` of `dense` (smooth normals) onto its `faces`-face simplification at
+    `size_px`, one sample per texel; returns (the covered texels' 8-bit sRGB levels as written,
+    the nearest dense point to each of their hits: `bake.nearest.Closest`), so a test can
+    compare the bake with the truth at the hit, found apart from the bake's rays."""
+    from bake.io import to_srgb
+    from bake.maps import bake_maps
+    from bake.nearest import closest_points
+    from bake.raycast import build_scene
+    from bake.simplify import simplify
+    from bake.texels import texel_samples
+    from bake.unwrap import unwrap
+
+    low = unwrap(simplify(dense, target_faces=faces).mesh, size_px=size_px, padding_px=2).mesh
+    samples = texel_samples(low, size_px=size_px, samples=1)
+    maps = bake_maps(
+        build_scene(dense), low, samples, max_front=0.05, max_back=0.05, maps=("base_color",), keep_hit_points=True
+    )
+    covered = maps.covered.reshape(-1)
+    near = closest_points(maps.hit_points.reshape(-1, 3)[covered], dense)
+    written = np.rint(to_srgb(maps.base_color.reshape(-1, 4)[covered, :3]) * 255)
+    return written, near
+
+
+def uv_at(mesh: Mesh, near) -> NDArray[np.float64]:
+    """(P, 2) `mesh`'s uvs interpolated at closest points (`bake.nearest.Closest`)."""
+    assert mesh.uvs is not None
+    return (mesh.uvs[mesh.faces[near.face]] * near.barycentric[:, :, None]).sum(axis=1)
+
+
+def bilinear(texture: NDArray[np.floating], uv: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(P, C) bilinear lookups of an (H, W, C) texture at (P, 2) uvs, repeating, v = 1 the top
+    row: written here, apart from bake.appearance's sampler."""
+    texture = np.asarray(texture, np.float64)
+    h, w = texture.shape[:2]
+    x, y = (uv[:, 0] % 1) * w - 0.5, (1 - uv[:, 1] % 1) * h - 0.5
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+
+    def at(yy: NDArray[np.int64], xx: NDArray[np.int64]) -> NDArray[np.float64]:
+        return texture[yy % h, xx % w]
+
+    return (
+        at(y0, x0) * (1 - fx) * (1 - fy)
+        + at(y0, x0 + 1) * fx * (1 - fy)
+        + at(y0 + 1, x0) * (1 - fx) * fy
+        + at(y0 + 1, x0 + 1) * fx * fy
+    )

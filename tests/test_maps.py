@@ -5,7 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import angle_deg
+from conftest import angle_deg, base_color_at_hits, uv_at
 
 from bake.io import write_obj
 from bake.maps import bake_maps, dilate, low_poly_tangents, measure_deviation, padding_rings
@@ -355,20 +355,11 @@ def test_base_color_is_the_colour_interpolated_at_the_hit():
     # The bound: p99 <= 1 level (8-bit sRGB) against the dense mesh's vertex colours
     # interpolated at the true hit (Blender 5.0.1 on such a check: 0.52 levels).
     from bake.io import to_srgb
-    from bake.nearest import closest_points
 
     dense = _coloured_torus()
-    low = unwrap(simplify(dense, target_faces=2000).mesh, size_px=256, padding_px=2).mesh
-    samples = texel_samples(low, size_px=256, samples=1)
-    maps = bake_maps(
-        build_scene(dense), low, samples, max_front=0.05, max_back=0.05, maps=("base_color",), keep_hit_points=True
-    )
-    covered = maps.covered.reshape(-1)
-    points = maps.hit_points.reshape(-1, 3)[covered]
+    written, near = base_color_at_hits(dense, faces=2000, size_px=256)
     # The true hit's colour, found apart from the bake's rays: the nearest surface point.
-    near = closest_points(points, dense)
     truth = (dense.colors[dense.faces[near.face]] * near.barycentric[:, :, None]).sum(axis=1)
-    written = np.rint(to_srgb(maps.base_color.reshape(-1, 4)[covered, :3]) * 255)  # the PNG's levels
     error = np.abs(written - to_srgb(truth[:, :3]) * 255)
     p99 = float(np.percentile(error, 99))
     print(f"base colour against the colours at the hit: p99 {p99:.2f} levels, max {error.max():.2f}")
@@ -443,22 +434,13 @@ def test_base_color_from_a_texture_is_the_texture_at_the_hit(tmp_path):
     # The bound: p99 <= 2 levels against the texture sampled at the true hit (an OBJ +
     # MTL with analytic UVs and a procedural texture).
     from bake.io import load_clean, to_srgb
-    from bake.nearest import closest_points
 
     dense, _ = load_clean(_textured_torus(tmp_path))
     assert dense.materials and dense.materials[0].base_color_texture == (tmp_path / "colour.png").resolve()
     dense = with_smooth_normals(dense)
-    low = unwrap(simplify(dense, target_faces=2000).mesh, size_px=256, padding_px=2).mesh
-    samples = texel_samples(low, size_px=256, samples=1)
-    maps = bake_maps(
-        build_scene(dense), low, samples, max_front=0.05, max_back=0.05, maps=("base_color",), keep_hit_points=True
-    )
-    covered = maps.covered.reshape(-1)
-    points = maps.hit_points.reshape(-1, 3)[covered]
-    near = closest_points(points, dense)
-    uv = (dense.uvs[dense.faces[near.face]] * near.barycentric[:, :, None]).sum(axis=1)
+    written, near = base_color_at_hits(dense, faces=2000, size_px=256)
+    uv = uv_at(dense, near)
     truth = to_srgb(_procedural(uv[:, 0], uv[:, 1])) * 255
-    written = np.rint(to_srgb(maps.base_color.reshape(-1, 4)[covered, :3]) * 255)
     error = np.abs(written - truth)
     p99 = float(np.percentile(error, 99))
     print(f"base colour from a texture against the texture at the hit: p99 {p99:.2f} levels, max {error.max():.2f}")

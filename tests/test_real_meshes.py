@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import angle_deg, shared_mesh
+from conftest import angle_deg, base_color_at_hits, bilinear, shared_mesh, uv_at
 
 from bake.cli.main import main
 from bake.io import from_srgb, load_mesh, read_image
@@ -127,13 +127,8 @@ def test_spot_bakes_its_texture_into_base_color(tmp_path):
     # spot.obj ships without an MTL: the test gives it one, in a folder of its own.
     import shutil
 
-    from bake.io import load_clean, read_image, to_srgb
-    from bake.maps import bake_maps
+    from bake.io import load_clean, read_image
     from bake.mesh import with_smooth_normals
-    from bake.nearest import closest_points
-    from bake.raycast import build_scene
-    from bake.texels import texel_samples
-    from bake.unwrap import unwrap
 
     source = shared_mesh("spot.obj")
     shutil.copy(source, tmp_path / "spot.obj")
@@ -165,32 +160,9 @@ def test_spot_bakes_its_texture_into_base_color(tmp_path):
     # Against the texture at the nearest dense point to each hit, bilinear at full resolution
     # (apart from the bake's sampler); the mip level of a 1024 px texture baked at 512 px blurs it.
     dense = with_smooth_normals(load_clean(tmp_path / "spot.obj")[0])
-    low = unwrap(simplify(dense, target_faces=1000).mesh, size_px=512, padding_px=2).mesh
-    maps = bake_maps(
-        build_scene(dense),
-        low,
-        texel_samples(low, size_px=512),
-        max_front=0.05,
-        max_back=0.05,
-        maps=("base_color",),
-        keep_hit_points=True,
-    )
-    covered = maps.covered.reshape(-1)
-    near = closest_points(maps.hit_points.reshape(-1, 3)[covered], dense)
-    uv = (dense.uvs[dense.faces[near.face]] * near.barycentric[:, :, None]).sum(axis=1)
-    texture = read_image(tmp_path / "spot_texture.png")[..., :3].astype(np.float64)  # sRGB values
-    h, w = texture.shape[:2]
-    x, y = (uv[:, 0] % 1) * w - 0.5, (1 - uv[:, 1] % 1) * h - 0.5
-    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    at = lambda yy, xx: texture[yy % h, xx % w]  # noqa: E731
-    truth = (
-        at(y0, x0) * (1 - fx) * (1 - fy)
-        + at(y0, x0 + 1) * fx * (1 - fy)
-        + at(y0 + 1, x0) * (1 - fx) * fy
-        + at(y0 + 1, x0 + 1) * fx * fy
-    ) * 255
-    baked = np.rint(to_srgb(maps.base_color.reshape(-1, 4)[covered, :3]) * 255)
+    baked, near = base_color_at_hits(dense, faces=1000, size_px=512)
+    texture = read_image(tmp_path / "spot_texture.png")[..., :3]  # sRGB values
+    truth = bilinear(texture, uv_at(dense, near)) * 255
     error = np.abs(baked - truth).max(axis=1)
     median, p95 = float(np.median(error)), float(np.percentile(error, 95))
     print(f"spot base colour against its texture at the hit: median {median:.2f}, p95 {p95:.2f} levels")
@@ -202,43 +174,14 @@ def test_glb_base_colour_textures_are_baked(name, tmp_path):
     # The glTF's baseColorTexture (sRGB) times its factor, at each hit, against the texture at
     # the nearest dense point, bilinear at full resolution.
     from bake.io import load_clean, to_srgb
-    from bake.maps import bake_maps
     from bake.mesh import with_smooth_normals
-    from bake.nearest import closest_points
-    from bake.raycast import build_scene
-    from bake.texels import texel_samples
-    from bake.unwrap import unwrap
 
     dense = with_smooth_normals(load_clean(shared_mesh(name))[0])
     assert dense.materials and dense.materials[0].base_color_pixels is not None
-    low = unwrap(simplify(dense, target_faces=2000).mesh, size_px=512, padding_px=2).mesh
-    maps = bake_maps(
-        build_scene(dense),
-        low,
-        texel_samples(low, size_px=512),
-        max_front=0.05,
-        max_back=0.05,
-        maps=("base_color",),
-        keep_hit_points=True,
-    )
-    covered = maps.covered.reshape(-1)
-    near = closest_points(maps.hit_points.reshape(-1, 3)[covered], dense)
-    uv = (dense.uvs[dense.faces[near.face]] * near.barycentric[:, :, None]).sum(axis=1)
+    baked, near = base_color_at_hits(dense, faces=2000, size_px=512)
     material = dense.materials[0]
-    texture = np.asarray(material.base_color_pixels, np.float64)[..., :3]
-    h, w = texture.shape[:2]
-    x, y = (uv[:, 0] % 1) * w - 0.5, (1 - uv[:, 1] % 1) * h - 0.5
-    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    at = lambda yy, xx: texture[yy % h, xx % w]  # noqa: E731
-    truth = (
-        at(y0, x0) * (1 - fx) * (1 - fy)
-        + at(y0, x0 + 1) * fx * (1 - fy)
-        + at(y0 + 1, x0) * (1 - fx) * fy
-        + at(y0 + 1, x0 + 1) * fx * fy
-    )
+    truth = bilinear(material.base_color_pixels[..., :3], uv_at(dense, near))
     truth = to_srgb(from_srgb(truth) * np.asarray(material.base_color[:3])) * 255
-    baked = np.rint(to_srgb(maps.base_color.reshape(-1, 4)[covered, :3]) * 255)
     error = np.abs(baked - truth).max(axis=1)
     median, p95 = float(np.median(error)), float(np.percentile(error, 95))
     print(f"{name} base colour against its texture at the hit: median {median:.2f}, p95 {p95:.2f} levels")
