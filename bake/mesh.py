@@ -182,12 +182,16 @@ def validate(mesh: Mesh, name: str) -> Mesh:
         raise MeshError(
             f"{name}: face {f} uses vertex {int(faces[f, c])}, but the mesh has {positions.shape[0]} vertices"
         )
+    # The vertices faces use, for the per-vertex checks below (one sort, not one per attribute).
+    referenced = (
+        np.unique(faces) if mesh.uvs is not None or mesh.normals is not None or mesh.colors is not None else None
+    )
     uvs = mesh.uvs
     if uvs is not None:
         uvs = np.asarray(uvs, dtype=np.float64)
         if uvs.shape != (positions.shape[0], 2):
             raise UVError(f"{name}: uvs must be (V, 2) = {(positions.shape[0], 2)}, found {uvs.shape}")
-        used = uvs[np.unique(faces)]
+        used = uvs[referenced]
         if not np.isfinite(used).all():
             raise UVError(f"{name}: some texture coordinates are not finite")
         if used.size and np.abs(used).max() > MAX_COORDINATE:
@@ -199,7 +203,7 @@ def validate(mesh: Mesh, name: str) -> Mesh:
     if normals is not None:
         normals = np.asarray(normals, dtype=np.float64)
         length = np.linalg.norm(normals, axis=1) if normals.shape == positions.shape else None
-        if length is None or not np.isfinite(length).all() or (length[np.unique(faces)] < 1e-12).any():
+        if length is None or not np.isfinite(length).all() or (length[referenced] < 1e-12).any():
             # Unusable file normals are recomputed rather than trusted.
             normals = None
         else:
@@ -209,7 +213,7 @@ def validate(mesh: Mesh, name: str) -> Mesh:
         colors = np.asarray(colors, dtype=np.float64)
         if colors.shape != (positions.shape[0], 4):
             raise MeshError(f"{name}: vertex colours must be (V, 4) RGBA, found {colors.shape}")
-        if not np.isfinite(colors[np.unique(faces)]).all():
+        if not np.isfinite(colors[referenced]).all():
             raise MeshError(f"{name}: some vertex colours are not finite")
         colors = np.clip(colors, 0.0, 1.0)
     face_material = mesh.face_material
