@@ -14,7 +14,7 @@ kind's fill and `covered` is False there; `dilate` (padding.py) then grows every
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import import_module
 from typing import Any
 
@@ -508,6 +508,7 @@ def bake_maps(
         per_side=samples.per_side,
         textures=load_textures(dense.materials) if "base_color" in maps and dense.materials else None,
     )
+    prepared = {k.name: k.prepare(dense, options) for k in kinds if k.prepare is not None}
     count = len(samples.face)
 
     # Full-size results in float32; each chunk sums its own texels in float64. Texels with no
@@ -544,6 +545,7 @@ def bake_maps(
             scene=scene,
             options=options,
             first_sample=a,
+            prepared=prepared,
         )
         hits = np.zeros(local, np.int64)
         _count_hits(chunk.texel, traced.face, hits, hits_per_texel[base : base + local])
@@ -654,6 +656,8 @@ def warm_up() -> None:
     _count_hits(samples.texel, face, hits, np.zeros(64, np.int32))
     for name in MAP_NAMES:
         kind = kind_of(name)
+        if kind.prepare is not None:
+            chunk = replace(chunk, prepared={name: kind.prepare(mesh, chunk.options)})
         sums = np.zeros((64, kind.channels))
         kind.accumulate(chunk, sums)
         _means(0, hits, sums, kind.unit, np.asarray(kind.fill, np.float64), np.zeros((64, kind.channels), np.float32))

@@ -53,6 +53,8 @@ class Chunk:
     scene: Any = None  # the dense mesh's bake.raycast.Scene, for kinds that trace rays (None: trace none)
     options: SampleOptions = field(default_factory=SampleOptions)
     first_sample: int = 0  # index of the chunk's first sample among the bake's: seeds per sample
+    # What each kind's `prepare` made once for the whole bake, by kind name (absent: none).
+    prepared: dict[str, Any] = field(default_factory=dict)
 
 
 @numba.njit(nogil=True, cache=True)
@@ -106,3 +108,7 @@ class MapKind:
     summary: Callable[[NDArray[np.float32], NDArray[np.bool_]], dict[str, Any]] = field(
         default=lambda image, covered: {}
     )
+    # Work done once per bake, before any ray, from the dense mesh (with smooth normals) and the
+    # options (per-vertex curvature of the dense mesh, say); `accumulate` finds the result in
+    # `chunk.prepared[name]`. None: nothing to prepare.
+    prepare: Callable[[Mesh, SampleOptions], Any] | None = None
