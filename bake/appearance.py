@@ -1,9 +1,9 @@
 """What a dense mesh looks like, beyond its shape: its materials and their textures.
 
-A Mesh may carry `face_material` (F,), an index into its `materials`; each Material has a
-base colour factor (linear RGBA) and optionally a base colour texture. Textures are decoded to
-linear light once (sRGB for colour, as the formats define) and kept as a mip pyramid (2 x 2 box
-filter in linear light), packed for the numba sampler into one flat buffer: `Textures`.
+A Mesh may carry `face_material` (F,), an index into its `materials`; each Material has factors
+and textures by slot (bake.material). A slot's textures are decoded once (colour from sRGB to
+linear light, data as it is, as the formats define) and kept as a mip pyramid (2 x 2 box filter),
+packed for the numba sampler into one flat buffer with each material's factor: `Textures`.
 
 Sampling is trilinear: the level comes from the sample's footprint on the dense surface,
 measured in the texture's texels, so a 4k source baked into a 1k map is averaged, not aliased.
@@ -18,14 +18,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import MeshError
-from bake.material import Material
+from bake.material import SRGB_SLOTS, Material
 
 __all__ = ["Material", "Textures", "load_textures", "sample_trilinear", "srgb_to_linear"]
 
 
 @dataclass(frozen=True, slots=True)
 class Textures:
-    """Every material's base colour texture as mip levels in one buffer (numba takes no lists)."""
+    """Every material's texture of one slot as mip levels in one buffer (numba takes no lists)."""
 
     texels: NDArray[np.float32]  # (N, 4) linear RGBA of every level of every texture, rows in order
     levels: NDArray[np.int64]  # (T, L, 3) per texture and level: offset into `texels`, width, height
@@ -52,14 +52,28 @@ def _pyramid(image: NDArray[np.float32]) -> list[NDArray[np.float32]]:
     return levels
 
 
-def load_textures(materials: tuple[Material, ...]) -> Textures:
-    """Each distinct base colour texture read once (OpenImageIO), decoded from sRGB, mip-mapped."""
+def _factor(material: Material, slot: str) -> tuple[float, float, float, float]:
+    """What a slot's texels are multiplied by (glTF's factors; 1 where the slot has none)."""
+    if slot == "base_color":
+        return material.base_color
+    if slot == "metallic_roughness":
+        metallic = 1.0 if material.metallic is None else material.metallic
+        roughness = 1.0 if material.roughness is None else material.roughness
+        return (1.0, roughness, metallic, 1.0)
+    if slot == "emissive":
+        return (*material.emissive, 1.0)
+    return (1.0, 1.0, 1.0, 1.0)
+
+
+def load_textures(materials: tuple[Material, ...], slot: str = "base_color") -> Textures:
+    """Each distinct texture of `slot` (bake.material.TEXTURE_SLOTS) read once (OpenImageIO),
+    decoded from sRGB where the slot holds colour, mip-mapped; with each material's factor."""
     from bake.io.images import read_image
 
-    paths = sorted({m.base_color_texture for m in materials if m.base_color_texture is not None})
-    embedded = list(
-        {id(m.base_color_pixels): m.base_color_pixels for m in materials if m.base_color_pixels is not None}.values()
-    )
+    sources = [m.textures.get(slot) for m in materials]
+    paths = sorted({s for s in sources if isinstance(s, Path)})
+    embedded = list({id(s): s for s in sources if s is not None and not isinstance(s, Path)}.values())
+    decode = srgb_to_linear if slot in SRGB_SLOTS else (lambda v: np.clip(v, 0.0, 1.0).astype(np.float32))
     rows: list[NDArray[np.float32]] = []
     tables: list[list[tuple[int, int, int]]] = []
     offset = 0
@@ -75,7 +89,7 @@ def load_textures(materials: tuple[Material, ...]) -> Textures:
         channels = pixels.shape[2]
         rgba = np.ones(pixels.shape[:2] + (4,), np.float32)
         grey = channels in (1, 2)
-        rgba[..., :3] = srgb_to_linear(pixels[..., :1] if grey else pixels[..., :3])
+        rgba[..., :3] = decode(pixels[..., :1] if grey else pixels[..., :3])
         if channels in (2, 4):
             rgba[..., 3] = pixels[..., channels - 1]
         table = []
@@ -91,21 +105,14 @@ def load_textures(materials: tuple[Material, ...]) -> Textures:
         levels[i, : len(table)] = table
     index: dict[object, int] = {p: i for i, p in enumerate(paths)}
     index.update({id(pixels): len(paths) + i for i, pixels in enumerate(embedded)})
+    of_material = [-1 if s is None else index[s if isinstance(s, Path) else id(s)] for s in sources]
     return Textures(
         texels=np.concatenate(rows) if rows else np.zeros((1, 4), np.float32),
         levels=levels,
         level_count=np.array([len(t) for t in tables] or [0], np.int64),
-        of_material=np.array([_texture_of(m, index) for m in materials] or [-1], np.int64),
-        factor=np.array([m.base_color for m in materials] or [(1.0, 1.0, 1.0, 1.0)], np.float64),
+        of_material=np.array(of_material or [-1], np.int64),
+        factor=np.array([_factor(m, slot) for m in materials] or [(1.0, 1.0, 1.0, 1.0)], np.float64),
     )
-
-
-def _texture_of(material: Material, index: dict[object, int]) -> int:
-    if material.base_color_texture is not None:
-        return index[material.base_color_texture]
-    if material.base_color_pixels is not None:
-        return index[id(material.base_color_pixels)]
-    return -1
 
 
 @numba.njit(nogil=True, cache=True)

@@ -14,6 +14,10 @@ MAP_KINDS = {
     "height": "bake.maps.height",
     "ao": "bake.maps.ao",
     "base_color": "bake.maps.base_color",
+    "metallic_roughness": "bake.maps.metallic_roughness",
+    "occlusion": "bake.maps.occlusion",
+    "emissive": "bake.maps.emissive",
+    "curvature": "bake.maps.curvature",
 }
 MAP_NAMES = tuple(MAP_KINDS)
 # What a bake makes unless `maps` says otherwise. `ao` traces rays of its own (`ao_rays` per

@@ -16,7 +16,17 @@ from pathlib import Path
 from typing import Any
 
 from bake.errors import BakeError
-from bake.io import check_output, load_clean, staging, write_exr, write_obj, write_png8_colour, write_png16, write_text
+from bake.io import (
+    check_output,
+    load_clean,
+    staging,
+    write_exr,
+    write_obj,
+    write_png8_colour,
+    write_png8_linear,
+    write_png16,
+    write_text,
+)
 from bake.manifest import MANIFEST_SCHEMA, TANGENT_CONVENTION, input_record, manifest_text, settings_record, versions
 from bake.maps import (
     Deviation,
@@ -30,6 +40,7 @@ from bake.maps import (
     padding_rings,
 )
 from bake.maps.kind import EncodeOptions, Output
+from bake.material import feeds
 from bake.memory import check_fits
 from bake.mesh import Mesh, Topology, with_smooth_normals
 from bake.raycast import build_scene
@@ -68,18 +79,41 @@ class _Clock:
             self.progress(name, 1, 1)
 
 
+# What a map's texture slot needs of the dense mesh, as its refusal says it.
+NEEDS = {
+    "base_color": "colours (vertex colours or materials)",
+    "metallic_roughness": "metallic-roughness materials (glTF's PBR)",
+    "occlusion": "occlusion textures",
+    "emissive": "an emissive colour or texture",
+}
+
+
+def fed(dense: Mesh, name: str) -> bool:
+    """Whether the dense mesh has what map `name` bakes from (its colour, its materials' textures)."""
+    kind = kind_of(name)
+    if kind.optional_slots:
+        return True
+    return all(
+        feeds(dense.materials, slot) or (slot == "base_color" and dense.colors is not None) for slot in kind.slots
+    )
+
+
 def _check_feeds(dense_path: Path, dense: Mesh, maps: tuple[str, ...]) -> None:
-    """BakeError, before any stage, for a map the dense mesh has nothing to bake from."""
-    if "base_color" in maps and dense.colors is None and not dense.materials:
-        raise BakeError(
-            f"{dense_path}: `base_color` needs the dense mesh's colours, and it has no vertex colours or materials"
-        )
-    unread = next((m.unread for m in dense.materials if m.unread), None)
-    if "base_color" in maps and unread:
-        raise BakeError(f"{dense_path}: `base_color`: {unread}")
-    textured = any(m.base_color_texture is not None for m in dense.materials)
-    if "base_color" in maps and textured and dense.uvs is None:
-        raise BakeError(f"{dense_path}: its materials have colour textures, but the mesh has no texture coordinates")
+    """BakeError, before any stage, for a map the dense mesh has nothing to bake from, or whose
+    source bake cannot read faithfully."""
+    for name in maps:
+        kind = kind_of(name)
+        if not fed(dense, name):
+            missing = next(s for s in kind.slots if not feeds(dense.materials, s))
+            raise BakeError(f"{dense_path}: `{name}` needs the dense mesh's {NEEDS[missing]}, and it has none")
+        for slot in kind.slots:
+            unread = next((m.unread[slot] for m in dense.materials if slot in m.unread), None)
+            if unread:
+                raise BakeError(f"{dense_path}: `{name}`: {unread}")
+            if dense.uvs is None and any(slot in m.textures for m in dense.materials):
+                raise BakeError(
+                    f"{dense_path}: its materials have {slot} textures, but the mesh has no texture coordinates"
+                )
 
 
 def _gutter_notes(unwrapped: Unwrapped, settings: BakeSettings) -> list[str]:
@@ -307,6 +341,8 @@ def _write_output(stage: Path, output: Output) -> None:
         write_exr(stage / output.name, output.pixels, channels=output.channels)
     elif output.format == "png8colour":
         write_png8_colour(stage / output.name, output.pixels)
+    elif output.format == "png8":
+        write_png8_linear(stage / output.name, output.pixels)
     else:
         write_png16(stage / output.name, output.pixels, scale=output.scale, offset=output.offset)
 

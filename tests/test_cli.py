@@ -194,7 +194,7 @@ def test_low_poly_far_from_the_dense_mesh_exits_3(torus_obj, tmp_path, capsys):
         ["--padding", "x"],
         ["--ao-rays", "0"],
         ["--ao-distance", "-1"],
-        ["--maps", "ao,occlusion"],
+        ["--maps", "ao,cavity"],
     ],
 )
 def test_bad_arguments_exit_2(torus_obj, tmp_path, args):

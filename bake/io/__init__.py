@@ -19,6 +19,7 @@ from bake.io.images import (
     write_exr,
     write_png8_colour,
     write_png8_display,
+    write_png8_linear,
     write_png8_srgb,
     write_png16,
 )
@@ -34,6 +35,7 @@ __all__ = [
     "write_png16",
     "write_png8_srgb",
     "write_png8_display",
+    "write_png8_linear",
     "write_png8_colour",
     "write_exr",
     "read_image",

@@ -40,7 +40,7 @@ import numpy as np
 from bake.errors import MeshError
 from bake.io.files import one_line
 
-__all__ = ["check_gltf", "unread_colour"]
+__all__ = ["check_gltf", "material_extras"]
 
 GLB_MAGIC = b"glTF"
 CHUNK_JSON, CHUNK_BIN = 0x4E4F534A, 0x004E4942
@@ -105,24 +105,59 @@ def check_gltf(path: Path) -> None:
         raise MeshError(f"{path}: {exc}") from None
 
 
-def unread_colour(path: Path) -> str | None:
-    """What of a checked glTF's colour bake cannot read yet (so a `base_color` bake is refused,
-    never silently wrong), or None: a baseColorTexture on another UV set than the first or
-    moved by KHR_texture_transform, or COLOR_0 vertex colours."""
+# glTF's texture references by bake's slot (bake.material.TEXTURE_SLOTS): (in pbrMetallicRoughness, key).
+_TEXTURE_KEYS = {
+    "base_color": (True, "baseColorTexture"),
+    "metallic_roughness": (True, "metallicRoughnessTexture"),
+    "occlusion": (False, "occlusionTexture"),
+    "emissive": (False, "emissiveTexture"),
+    "normal": (False, "normalTexture"),
+}
+
+
+def material_extras(path: Path) -> tuple[dict[str, dict[str, float]], dict[str, str]]:
+    """What a checked glTF's materials say that trimesh does not keep, and what bake cannot read.
+
+    Returns (by material name, `normal_scale` and `occlusion_strength` where the file sets them;
+    by texture slot, why a bake of it is refused, never silently wrong: a texture on another UV
+    set than the first, KHR_texture_transform, COLOR_0 vertex colours for `base_color`, or two
+    materials of one name that differ in scale or strength)."""
     data = Path(path).read_bytes()
     tree = _parse_json(_glb_chunks(data)[0] if path.suffix.lower() == ".glb" else data, "the file")
+    extras: dict[str, dict[str, float]] = {}
+    unread: dict[str, str] = {}
     for i, material in enumerate(tree.get("materials", [])):
-        texture = (material.get("pbrMetallicRoughness") or {}).get("baseColorTexture")
-        if isinstance(texture, dict):
+        for slot, (pbr, key) in _TEXTURE_KEYS.items():
+            texture = ((material.get("pbrMetallicRoughness") or {}) if pbr else material).get(key)
+            if not isinstance(texture, dict):
+                continue
             if texture.get("texCoord", 0) != 0:
-                return f"materials[{i}].baseColorTexture uses TEXCOORD_{texture['texCoord']}; only TEXCOORD_0 is read"
+                unread.setdefault(
+                    slot, f"materials[{i}].{key} uses TEXCOORD_{texture['texCoord']}; only TEXCOORD_0 is read"
+                )
             if "KHR_texture_transform" in (texture.get("extensions") or {}):
-                return f"materials[{i}].baseColorTexture uses KHR_texture_transform, which is not supported"
+                unread.setdefault(slot, f"materials[{i}].{key} uses KHR_texture_transform, which is not supported")
+        own = {}
+        normal, occlusion = material.get("normalTexture"), material.get("occlusionTexture")
+        if isinstance(normal, dict) and "scale" in normal:
+            own["normal_scale"] = float(normal["scale"])
+        if isinstance(occlusion, dict) and "strength" in occlusion:
+            own["occlusion_strength"] = float(occlusion["strength"])
+        name = str(material.get("name") or "material")  # trimesh's name for an unnamed one
+        if name in extras and extras[name] != own:
+            for slot, field in (("normal", "normal_scale"), ("occlusion", "occlusion_strength")):
+                if extras[name].get(field) != own.get(field):
+                    unread.setdefault(
+                        slot, f"materials[{i}] shares the name {name!r} with another of a different {field}"
+                    )
+        extras[name] = own
     for m, mesh in enumerate(tree.get("meshes", [])):
         for p, primitive in enumerate(mesh.get("primitives", [])):
             if "COLOR_0" in (primitive.get("attributes") or {}):
-                return f"meshes[{m}].primitives[{p}] has COLOR_0 vertex colours, which are not read yet"
-    return None
+                unread.setdefault(
+                    "base_color", f"meshes[{m}].primitives[{p}] has COLOR_0 vertex colours, which are not read yet"
+                )
+    return extras, unread
 
 
 class _Invalid(Exception):

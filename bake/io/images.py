@@ -166,6 +166,15 @@ def write_png8_display(path: str | os.PathLike[str], display: NDArray[np.floatin
     _write_image(Path(path), pixels, oiio.UINT8, {"png:compressionLevel": 6, "oiio:ColorSpace": "sRGB"})
 
 
+def write_png8_linear(path: str | os.PathLike[str], pixels: NDArray[np.floating]) -> None:
+    """8-bit PNG of data in [0, 1] as it is (clipped), tagged linear: glTF's metallic-roughness
+    and occlusion textures."""
+    import OpenImageIO as oiio
+
+    encoded = np.rint(np.clip(np.asarray(pixels, dtype=np.float64), 0.0, 1.0) * 255.0).astype(np.uint8)
+    _write_image(Path(path), encoded, oiio.UINT8, {"png:compressionLevel": 6, "oiio:ColorSpace": "linear"})
+
+
 def write_exr(path: str | os.PathLike[str], pixels: NDArray[np.floating], *, channels: tuple[str, ...]) -> None:
     """32-bit float EXR, zip-compressed, with a fixed DateTime so bakes are byte-identical."""
     import OpenImageIO as oiio

@@ -128,18 +128,28 @@ def _read_obj(path: Path) -> tuple[Mesh, list[str]]:
 
 def _read_gltf(path: Path) -> tuple[Mesh, list[str]]:
     """glTF and GLB: the structure checked first (gltf_check: every index, length and URI, in
-    glTF's own terms), then read by trimesh."""
-    from bake.io.gltf_check import check_gltf, unread_colour
+    glTF's own terms), then read by trimesh; what trimesh does not keep of the materials (the
+    normal map's scale, the occlusion's strength) and what bake cannot read (another UV set,
+    KHR_texture_transform, COLOR_0) from the file's own JSON."""
+    from bake.io.gltf_check import check_gltf, material_extras
 
     check_gltf(path)
     mesh, notes = _read_trimesh(path)
-    reason = unread_colour(path)
-    if reason is not None:
-        mesh = replace(
-            mesh, materials=tuple(replace(m, unread=reason) for m in mesh.materials) or (Material("", unread=reason),)
+    extras, unread = material_extras(path)
+    materials = tuple(
+        replace(
+            m,
+            unread=unread,
+            normal_scale=extras.get(m.name, {}).get("normal_scale", 1.0),
+            occlusion_strength=extras.get(m.name, {}).get("occlusion_strength", 1.0),
         )
-        if mesh.face_material is None:
-            mesh = replace(mesh, face_material=np.full(mesh.face_count, -1, np.int64))
+        for m in mesh.materials
+    ) or ((Material("", unread=unread),) if unread else ())
+    if materials:
+        face_material = mesh.face_material
+        if face_material is None:
+            face_material = np.full(mesh.face_count, -1, np.int64)
+        mesh = replace(mesh, materials=materials, face_material=face_material)
     return mesh, notes
 
 
@@ -209,17 +219,36 @@ def _from_trimesh(tm: object, transform: NDArray[np.float64]) -> Mesh:
 
 
 def _pbr_material(found: object) -> Material | None:
-    """A glTF metallic-roughness material's base colour, as trimesh read it: the factor (linear,
-    which trimesh keeps as 8-bit) and the texture (sRGB pixels)."""
+    """A glTF metallic-roughness material as trimesh read it: its factors (linear; trimesh keeps
+    the base colour's as 8-bit) and its textures (encoded pixels, in [0, 1])."""
     import trimesh
 
     if not isinstance(found, trimesh.visual.material.PBRMaterial):
         return None
     factor = found.baseColorFactor
     rgba = (1.0, 1.0, 1.0, 1.0) if factor is None else tuple(float(x) for x in np.asarray(factor, np.float64) / 255.0)
-    texture = found.baseColorTexture
-    pixels = None if texture is None else np.asarray(texture, dtype=np.float32) / 255.0
-    return Material(name=str(found.name or "material"), base_color=rgba, base_color_pixels=pixels)  # type: ignore[arg-type]
+    emissive = found.emissiveFactor
+    textures = {}
+    for slot, texture in (
+        ("base_color", found.baseColorTexture),
+        ("metallic_roughness", found.metallicRoughnessTexture),
+        ("occlusion", found.occlusionTexture),
+        ("emissive", found.emissiveTexture),
+        ("normal", found.normalTexture),
+    ):
+        if texture is not None:
+            textures[slot] = np.asarray(texture, dtype=np.float32) / 255.0
+    mode = str(found.alphaMode or "OPAQUE").upper()
+    return Material(
+        name=str(found.name or "material"),
+        base_color=rgba,  # type: ignore[arg-type]
+        metallic=1.0 if found.metallicFactor is None else float(found.metallicFactor),
+        roughness=1.0 if found.roughnessFactor is None else float(found.roughnessFactor),
+        emissive=(0.0, 0.0, 0.0) if emissive is None else tuple(float(x) for x in np.asarray(emissive)[:3]),  # type: ignore[arg-type]
+        textures=textures,
+        alpha_mode=mode,
+        alpha_cutoff=0.5 if found.alphaCutoff is None else float(found.alphaCutoff),
+    )
 
 
 def _concatenate(parts: list[Mesh]) -> Mesh:

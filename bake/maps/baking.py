@@ -25,6 +25,8 @@ from numpy.typing import NDArray
 from bake.appearance import load_textures
 from bake.errors import MissError
 from bake.maps.kind import Chunk, MapKind, SampleOptions
+from bake.maps.surface import dense_frames, shading_normals
+from bake.material import TEXTURE_SLOTS
 from bake.mesh import Mesh, diagonal, with_smooth_normals
 from bake.names import DEFAULT_MAPS, MAP_KINDS, MAP_NAMES
 from bake.parallel import default_threads, run_spans
@@ -98,6 +100,11 @@ class Maps:
     @property
     def miss_fraction(self) -> float:
         return self.missed_samples / self.samples if self.samples else 0.0
+
+
+def _slots(kinds: list[MapKind]) -> list[str]:
+    """The texture slots of the dense mesh's materials that the kinds read."""
+    return [slot for slot in TEXTURE_SLOTS if any(slot in k.slots for k in kinds)]
 
 
 def kind_of(name: str) -> MapKind:
@@ -506,9 +513,13 @@ def bake_maps(
         diagonal=diagonal(dense),
         size_px=samples.size_px,
         per_side=samples.per_side,
-        textures=load_textures(dense.materials) if "base_color" in maps and dense.materials else None,
+        textures={slot: load_textures(dense.materials, slot) for slot in _slots(kinds)} if dense.materials else None,
     )
     prepared = {k.name: k.prepare(dense, options) for k in kinds if k.prepare is not None}
+    # The dense mesh's own normal maps, for the kinds that read them: its MikkTSpace frames, once.
+    frames = None
+    if options.textures and "normal" in options.textures and any("normal" in m.textures for m in dense.materials):
+        frames = dense_frames(dense)
     count = len(samples.face)
 
     # Full-size results in float32; each chunk sums its own texels in float64. Texels with no
@@ -547,6 +558,8 @@ def bake_maps(
             first_sample=a,
             prepared=prepared,
         )
+        if frames is not None:
+            chunk = replace(chunk, shading_normal=shading_normals(chunk, frames))
         hits = np.zeros(local, np.int64)
         _count_hits(chunk.texel, traced.face, hits, hits_per_texel[base : base + local])
         for kind in kinds:

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from bake.mesh import Mesh
 from bake.tangents import CornerTangents
 
-__all__ = ["Chunk", "SampleOptions", "Output", "MapKind", "EncodeOptions", "dense_normal_at"]
+__all__ = ["Chunk", "SampleOptions", "Output", "MapKind", "EncodeOptions", "dense_normal_at", "shading_of"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,7 +32,7 @@ class SampleOptions:
     diagonal: float = 1.0  # of the dense mesh's bounding box, for offsets off its surface
     size_px: int = 1  # the maps' side, and samples per texel side: a sample's footprint
     per_side: int = 1
-    textures: Any = None  # bake.appearance.Textures of the dense mesh's materials, when a kind needs them
+    textures: Any = None  # slot -> bake.appearance.Textures of the dense mesh's materials, those the kinds read
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,6 +53,9 @@ class Chunk:
     scene: Any = None  # the dense mesh's bake.raycast.Scene, for kinds that trace rays (None: trace none)
     options: SampleOptions = field(default_factory=SampleOptions)
     first_sample: int = 0  # index of the chunk's first sample among the bake's: seeds per sample
+    # (R, 3) the dense surface's shading normal at each hit, where its materials have normal
+    # maps (bake.maps.surface.shading_normals); None: the smooth normal, `dense_normal_at`.
+    shading_normal: NDArray[np.float64] | None = None
     # What each kind's `prepare` made once for the whole bake, by kind name (absent: none).
     prepared: dict[str, Any] = field(default_factory=dict)
 
@@ -73,6 +76,13 @@ def dense_normal_at(
     return dx / length, dy / length, dz / length
 
 
+def shading_of(chunk: Chunk) -> tuple[NDArray[np.float64], bool]:
+    """The chunk's shading normals for a kernel, and whether it has them (a stand-in if not)."""
+    if chunk.shading_normal is None:
+        return np.zeros((1, 3)), False
+    return chunk.shading_normal, True
+
+
 @dataclass(frozen=True, slots=True)
 class EncodeOptions:
     flip_green: bool = False  # DirectX tangent-space maps
@@ -85,7 +95,9 @@ class Output:
     name: str  # file name in the bake folder
     record: dict[str, Any]  # the manifest's `outputs` entry
     pixels: NDArray[np.float32]
-    format: str  # "png16" (scale and offset into [0, 1]), "exr" (`channels`) or "png8colour" (sRGB, alpha linear)
+    # "png16" (scale and offset into [0, 1]), "exr" (`channels`), "png8colour" (sRGB, alpha
+    # linear) or "png8" (linear)
+    format: str
     scale: float = 1.0
     offset: float = 0.0
     channels: tuple[str, ...] = ()
@@ -104,6 +116,12 @@ class MapKind:
     # The image from a bake folder and its manifest, as baked (None when the folder lacks it).
     decode: Callable[[Path, dict[str, Any]], NDArray[np.float32] | None]
     needs_tangents: bool = False
+    # The dense materials' texture slots it reads (bake.material.TEXTURE_SLOTS): the driver loads
+    # them into `SampleOptions.textures`.
+    slots: tuple[str, ...] = ()
+    # The slots are read where the dense mesh has them, and the map bakes without them too (the
+    # dense mesh's own normal map, in the normal maps).
+    optional_slots: bool = False
     # Top-level manifest entries the kind adds (the height map's range), from the unpadded image.
     summary: Callable[[NDArray[np.float32], NDArray[np.bool_]], dict[str, Any]] = field(
         default=lambda image, covered: {}

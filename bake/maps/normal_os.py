@@ -10,7 +10,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, dense_normal_at
+from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, dense_normal_at, shading_of
 from bake.maps.unit import read_unit_png
 
 ENCODING = "rgb = n_object * 0.5 + 0.5, 16-bit linear"
@@ -23,6 +23,8 @@ def _add(
     hit_uv: NDArray[np.float64],
     dense_faces: NDArray[np.int64],
     dense_normals: NDArray[np.float64],
+    shading: NDArray[np.float64],
+    has_shading: bool,
     sums: NDArray[np.float64],
 ) -> None:
     for i in range(texel.shape[0]):
@@ -30,7 +32,10 @@ def _add(
         if g < 0:
             continue
         t = texel[i]
-        dx, dy, dz = dense_normal_at(g, hit_uv[i, 0], hit_uv[i, 1], dense_faces, dense_normals)
+        if has_shading:
+            dx, dy, dz = shading[i, 0], shading[i, 1], shading[i, 2]
+        else:
+            dx, dy, dz = dense_normal_at(g, hit_uv[i, 0], hit_uv[i, 1], dense_faces, dense_normals)
         sums[t, 0] += dx
         sums[t, 1] += dy
         sums[t, 2] += dz
@@ -38,7 +43,7 @@ def _add(
 
 def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
     assert chunk.dense.normals is not None
-    _add(chunk.texel, chunk.hit_face, chunk.hit_uv, chunk.dense.faces, chunk.dense.normals, sums)
+    _add(chunk.texel, chunk.hit_face, chunk.hit_uv, chunk.dense.faces, chunk.dense.normals, *shading_of(chunk), sums)
 
 
 def _encode(image: NDArray[np.float32], covered: NDArray[np.bool_], options: EncodeOptions) -> list[Output]:
@@ -58,4 +63,6 @@ KIND = MapKind(
     accumulate=_accumulate,
     encode=_encode,
     decode=_decode,
+    slots=("normal",),
+    optional_slots=True,
 )

@@ -15,7 +15,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, dense_normal_at
+from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, dense_normal_at, shading_of
 from bake.maps.unit import read_unit_png
 from bake.tangents import frame_at
 
@@ -31,6 +31,8 @@ def _add(
     hit_uv: NDArray[np.float64],
     dense_faces: NDArray[np.int64],
     dense_normals: NDArray[np.float64],
+    shading: NDArray[np.float64],
+    has_shading: bool,
     low_faces: NDArray[np.int64],
     low_normals: NDArray[np.float64],
     corner_tangent: NDArray[np.float64],
@@ -42,7 +44,10 @@ def _add(
         if g < 0:
             continue
         t = texel[i]
-        dx, dy, dz = dense_normal_at(g, hit_uv[i, 0], hit_uv[i, 1], dense_faces, dense_normals)
+        if has_shading:
+            dx, dy, dz = shading[i, 0], shading[i, 1], shading[i, 2]
+        else:
+            dx, dy, dz = dense_normal_at(g, hit_uv[i, 0], hit_uv[i, 1], dense_faces, dense_normals)
         f = low_face[i]
         nx = ny = nz = 0.0
         for corner in range(3):
@@ -79,6 +84,7 @@ def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
         chunk.hit_uv,
         chunk.dense.faces,
         chunk.dense.normals,
+        *shading_of(chunk),
         chunk.low.faces,
         chunk.low.normals,
         chunk.tangents.tangent,
@@ -106,5 +112,7 @@ KIND = MapKind(
     accumulate=_accumulate,
     encode=_encode,
     decode=_decode,
+    slots=("normal",),
+    optional_slots=True,
     needs_tangents=True,
 )

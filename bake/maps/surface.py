@@ -1,0 +1,203 @@
+"""What the dense mesh's materials give at each hit of a chunk: one texture slot's factor times its
+texture (trilinear, the level from the sample's footprint on the dense surface), for the kinds
+that bake appearance (base_color, metallic_roughness, occlusion, emissive, and the dense mesh's
+own normal map in normal_ts and normal_os).
+
+The footprint: a sample covers 1 / (size_px * per_side) of the low-poly's UV square, so
+sqrt(world area / UV area) of its low face times that in object units; on the dense face that
+is sqrt(UV area / world area) of it in dense UV units.
+"""
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from bake.appearance import Textures, sample_trilinear
+from bake.maps.kind import Chunk
+from bake.mesh import Mesh
+from bake.tangents import CornerTangents, frame_at, mikktspace
+
+__all__ = ["slot_at_hits", "add_rows", "shading_normals", "dense_frames"]
+
+
+@numba.njit(nogil=True, cache=True)
+def _scale(positions: NDArray[np.float64], uvs: NDArray[np.float64], f: NDArray[np.int64]) -> float:
+    """sqrt(UV area / world area) of a triangle: UV units per object unit."""
+    a, b, c = f[0], f[1], f[2]
+    e1 = positions[b] - positions[a]
+    e2 = positions[c] - positions[a]
+    cx = e1[1] * e2[2] - e1[2] * e2[1]
+    cy = e1[2] * e2[0] - e1[0] * e2[2]
+    cz = e1[0] * e2[1] - e1[1] * e2[0]
+    world = math.sqrt(cx * cx + cy * cy + cz * cz)
+    t1 = uvs[b] - uvs[a]
+    t2 = uvs[c] - uvs[a]
+    uv = abs(t1[0] * t2[1] - t1[1] * t2[0])
+    return math.sqrt(uv / world) if world > 0.0 else 0.0
+
+
+@numba.njit(nogil=True, cache=True)
+def _at_hits(
+    low_face: NDArray[np.int64],
+    hit_face: NDArray[np.int64],
+    hit_uv: NDArray[np.float64],
+    low_positions: NDArray[np.float64],
+    low_uvs: NDArray[np.float64],
+    low_faces: NDArray[np.int64],
+    positions: NDArray[np.float64],
+    uvs: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    face_material: NDArray[np.int64],
+    texels: NDArray[np.float32],
+    levels: NDArray[np.int64],
+    level_count: NDArray[np.int64],
+    of_material: NDArray[np.int64],
+    factor: NDArray[np.float64],
+    sample_uv_side: float,
+    out: NDArray[np.float64],
+    textured: NDArray[np.bool_],
+) -> None:
+    scratch = np.zeros(4)
+    spare = np.zeros(4)
+    for i in range(hit_face.shape[0]):
+        g = hit_face[i]
+        if g < 0:
+            continue
+        m = face_material[g]
+        for k in range(4):
+            out[i, k] = factor[m, k] if m >= 0 else 1.0
+        t = of_material[m] if m >= 0 else -1
+        if t < 0:
+            continue
+        textured[i] = True
+        u, v = hit_uv[i, 0], hit_uv[i, 1]
+        a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
+        w = 1.0 - u - v
+        su = w * uvs[a, 0] + u * uvs[b, 0] + v * uvs[c, 0]
+        sv = w * uvs[a, 1] + u * uvs[b, 1] + v * uvs[c, 1]
+        low_scale = _scale(low_positions, low_uvs, low_faces[low_face[i]])
+        world = sample_uv_side / low_scale if low_scale > 0.0 else 0.0
+        footprint = world * _scale(positions, uvs, faces[g])
+        sample_trilinear(texels, levels, level_count[t], t, su, sv, footprint, scratch, spare)
+        for k in range(4):
+            out[i, k] *= scratch[k]
+
+
+def slot_at_hits(chunk: Chunk, slot: str) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """(R, 4) factor x texture of `slot` at each hit (1 for a face without a material, untouched
+    zeros where a sample hit nothing), and (R,) which hits read a texture."""
+    dense, low = chunk.dense, chunk.low
+    r = len(chunk.hit_face)
+    out = np.zeros((r, 4))
+    textured = np.zeros(r, np.bool_)
+    textures: Textures | None = (chunk.options.textures or {}).get(slot)
+    if dense.face_material is None or textures is None:
+        out[chunk.hit_face >= 0] = 1.0
+        return out, textured
+    assert low.uvs is not None
+    uvs = dense.uvs if dense.uvs is not None else np.zeros((dense.vertex_count, 2))
+    _at_hits(
+        chunk.low_face,
+        chunk.hit_face,
+        chunk.hit_uv,
+        low.positions,
+        low.uvs,
+        low.faces,
+        dense.positions,
+        uvs,
+        dense.faces,
+        dense.face_material,
+        textures.texels,
+        textures.levels,
+        textures.level_count,
+        textures.of_material,
+        textures.factor,
+        1.0 / (chunk.options.size_px * chunk.options.per_side),
+        out,
+        textured,
+    )
+    return out, textured
+
+
+@numba.njit(nogil=True, cache=True)
+def add_rows(
+    texel: NDArray[np.int64], hit_face: NDArray[np.int64], values: NDArray[np.float64], sums: NDArray[np.float64]
+) -> None:
+    """Add each hit's row of `values` to its texel's sums, in sample order."""
+    for i in range(texel.shape[0]):
+        if hit_face[i] < 0:
+            continue
+        for k in range(sums.shape[1]):
+            sums[texel[i], k] += values[i, k]
+
+
+@numba.njit(nogil=True, cache=True)
+def _perturb(
+    hit_face: NDArray[np.int64],
+    hit_uv: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    normals: NDArray[np.float64],
+    corner_tangent: NDArray[np.float64],
+    corner_sign: NDArray[np.float64],
+    texel: NDArray[np.float64],
+    textured: NDArray[np.bool_],
+    scale: NDArray[np.float64],
+    out: NDArray[np.float64],
+) -> None:
+    bary = np.zeros(3)
+    for i in range(hit_face.shape[0]):
+        g = hit_face[i]
+        if g < 0:
+            continue
+        u, v = hit_uv[i, 0], hit_uv[i, 1]
+        a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
+        bary[0], bary[1], bary[2] = 1.0 - u - v, u, v
+        nx = bary[0] * normals[a, 0] + u * normals[b, 0] + v * normals[c, 0]
+        ny = bary[0] * normals[a, 1] + u * normals[b, 1] + v * normals[c, 1]
+        nz = bary[0] * normals[a, 2] + u * normals[b, 2] + v * normals[c, 2]
+        if textured[i]:
+            x = (2.0 * texel[i, 0] - 1.0) * scale[i]
+            y = (2.0 * texel[i, 1] - 1.0) * scale[i]
+            z = 2.0 * texel[i, 2] - 1.0
+            tx, ty, tz, bx, by, bz = frame_at(corner_tangent, corner_sign, g, bary, nx, ny, nz)
+            nx, ny, nz = x * tx + y * bx + z * nx, x * ty + y * by + z * ny, x * tz + y * bz + z * nz
+        length = max(math.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
+        out[i, 0], out[i, 1], out[i, 2] = nx / length, ny / length, nz / length
+
+
+def shading_normals(chunk: Chunk, frames: CornerTangents) -> NDArray[np.float64]:
+    """(R, 3) the dense surface's unit shading normal at each hit: its interpolated smooth normal,
+    perturbed by its material's normal map where it has one, in the dense mesh's MikkTSpace
+    frame `frames` (glTF's rule: n = normalize(x T + y B + z N), x and y times the map's scale,
+    T and B = sign N x T interpolated per point as MikkTSpace and Blender do). Zero rows where a
+    sample hit nothing."""
+    dense = chunk.dense
+    assert dense.normals is not None and dense.face_material is not None
+    texel, textured = slot_at_hits(chunk, "normal")
+    scale = np.ones(len(texel))
+    if textured.any():
+        scales = np.array([m.normal_scale for m in dense.materials], np.float64)
+        scale[textured] = scales[dense.face_material[chunk.hit_face[textured]]]
+    out = np.zeros((len(texel), 3))
+    _perturb(
+        chunk.hit_face,
+        chunk.hit_uv,
+        dense.faces,
+        dense.normals,
+        frames.tangent,
+        frames.sign,
+        texel,
+        textured,
+        scale,
+        out,
+    )
+    return out
+
+
+def dense_frames(dense: Mesh) -> CornerTangents:
+    """MikkTSpace corner frames of the dense mesh (smooth normals and uvs), for its normal maps."""
+    assert dense.normals is not None and dense.uvs is not None
+    f = dense.faces
+    return mikktspace(dense.positions[f], dense.normals[f], dense.uvs[f])
