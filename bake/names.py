@@ -18,6 +18,10 @@ MAP_KINDS = {
     "occlusion": "bake.maps.occlusion",
     "emissive": "bake.maps.emissive",
     "curvature": "bake.maps.curvature",
+    "thickness": "bake.maps.thickness",
+    "bent_normal": "bake.maps.bent_normal",
+    "position": "bake.maps.position",
+    "material_id": "bake.maps.material_id",
 }
 MAP_NAMES = tuple(MAP_KINDS)
 # What a bake makes unless `maps` says otherwise. `ao` traces rays of its own (`ao_rays` per

@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from bake.asset import MTL_NAME, alpha_mode, glb_textures, has_mtl, write_mtl, write_orm
 from bake.errors import BakeError
 from bake.io import (
     check_output,
@@ -40,7 +41,7 @@ from bake.maps import (
     padding_rings,
 )
 from bake.maps.kind import EncodeOptions, Output
-from bake.material import feeds
+from bake.material import Material, feeds
 from bake.memory import check_fits
 from bake.mesh import Mesh, Topology, with_smooth_normals
 from bake.raycast import build_scene
@@ -84,7 +85,7 @@ NEEDS = {
     "base_color": "colours (vertex colours or materials)",
     "metallic_roughness": "metallic-roughness materials (glTF's PBR)",
     "occlusion": "occlusion textures",
-    "emissive": "an emissive colour or texture",
+    "emissive": "emissive colour or texture",
 }
 
 
@@ -316,7 +317,7 @@ def _bake_and_write(
     }
     with staging(out) as stage:
         with clock.stage("write"):
-            manifest["outputs"] = _pad_and_write(stage, maps, low, tangents, settings)
+            manifest["outputs"] = _pad_and_write(stage, maps, low, tangents, settings, dense.materials)
         manifest["seconds"] = dict(clock.seconds)
         write_text(stage / "manifest.json", manifest_text(manifest))
     return BakeResult(out=out, manifest=manifest, maps=maps, low=low)
@@ -332,7 +333,8 @@ def _outside_unit_square(low: Mesh) -> int:
 LOW_OBJ = {"content": "low-poly positions, uvs and the smooth normals the maps were baked with"}
 LOW_GLB = {
     "content": "the low-poly as glTF 2.0: POSITION, NORMAL, TEXCOORD_0 (u, 1 - v), TANGENT (the bake's "
-    "MikkTSpace tangents, w = bitangent sign), the normal map embedded as its normalTexture"
+    "MikkTSpace tangents, w = bitangent sign), one PBR material embedding the baked maps (normalTexture, "
+    "and where baked baseColorTexture, metallicRoughnessTexture, occlusionTexture, emissiveTexture)"
 }
 
 
@@ -348,13 +350,19 @@ def _write_output(stage: Path, output: Output) -> None:
 
 
 def _pad_and_write(
-    stage: Path, maps: Maps, low: Mesh, tangents: CornerTangents | None, settings: BakeSettings
+    stage: Path,
+    maps: Maps,
+    low: Mesh,
+    tangents: CornerTangents | None,
+    settings: BakeSettings,
+    materials: tuple[Material, ...],
 ) -> dict[str, Any]:
-    """Grow each map outward by the padding and write its files, maps in parallel; returns the
-    manifest's `outputs`, in the order low.obj, low.glb, each kind's files, manifest.json."""
+    """Grow each map outward by the padding and write its files, maps in parallel, then the
+    finished asset around them (bake.asset); returns the manifest's `outputs`, in the order
+    low.obj, low.mtl, low.glb, each kind's files, orm.png, manifest.json."""
     pad = settings.padding_px
     rings = padding_rings(maps.covered, pad)
-    options = EncodeOptions(flip_green=settings.flip_green)
+    options = EncodeOptions(flip_green=settings.flip_green, materials=materials)
 
     def pad_and_encode(name: str) -> list[Output]:
         kind = kind_of(name)
@@ -364,12 +372,18 @@ def _pad_and_write(
             _write_output(stage, output)
         return written
 
+    baked = tuple(maps.images)
+    library = (MTL_NAME, "baked") if has_mtl(baked) else None
     with ThreadPoolExecutor(max(1, settings.threads)) as pool:
         jobs = [pool.submit(pad_and_encode, name) for name in maps.images]
-        obj = pool.submit(write_obj, stage / "low.obj", low, header="bake low-poly: v, vt, vn in baked face order")
+        header = "bake low-poly: v, vt, vn in baked face order"
+        obj = pool.submit(write_obj, stage / "low.obj", low, header=header, material=library)
         written = [output for job in jobs for output in job.result()]
         obj.result()
     files: dict[str, Any] = {"low.obj": LOW_OBJ}
+    if library is not None:
+        files[MTL_NAME] = write_mtl(stage, baked)
+    orm = write_orm(stage, maps.images)  # the images are padded now
     if maps.normal_ts is not None and tangents is not None:
         # The glTF embeds the normal map as written, so it follows the PNG; glTF's normal maps
         # are +Y, so with flip_green it embeds the map as baked instead of the DirectX file.
@@ -379,20 +393,14 @@ def _pad_and_write(
         if settings.flip_green:
             png = stage / ".normal_ts_gl.png"
             write_png16(png, maps.normal_ts, scale=0.5, offset=0.5)
-        colour = stage / "base_color.png"
-        ao = stage / "ao.png"
-        write_glb(
-            stage / "low.glb",
-            low,
-            tangents,
-            png.read_bytes(),
-            base_color_png=colour.read_bytes() if colour.is_file() else None,
-            base_color_alpha=any(o.name == "base_color.png" and o.record["channels"] == "RGBA" for o in written),
-            occlusion_png=ao.read_bytes() if ao.is_file() else None,
-        )
+        has_alpha = any(o.name == "base_color.png" and o.record["channels"] == "RGBA" for o in written)
+        mode, cutoff = alpha_mode(materials, has_alpha)
+        write_glb(stage / "low.glb", low, tangents, glb_textures(stage, png), alpha_mode=mode, alpha_cutoff=cutoff)
         if settings.flip_green:
             png.unlink()
         files["low.glb"] = LOW_GLB
     files.update({output.name: output.record for output in written})
+    if orm is not None:
+        files["orm.png"] = orm
     files["manifest.json"] = {"content": "this file"}
     return files

@@ -332,7 +332,41 @@ def render(
     surface, total = _gbuffer(scene, mesh, camera, k)
     shadow = _shadow_rays(scene, surface, lights, diagonal(mesh)) if shadows else None
     albedo = surface_colour(mesh, surface.face, surface.weights)
-    return _resolve(_shade_world(surface.normal, surface, lights, shadow, albedo), surface, total, camera, k)
+    normal = _normal_mapped(mesh, surface)
+    return _resolve(_shade_world(normal, surface, lights, shadow, albedo), surface, total, camera, k)
+
+
+def _normal_mapped(mesh: Mesh, surface: _Surface) -> NDArray[np.float64]:
+    """The surface's shading normals: its own normal maps applied where its materials have them
+    (in its MikkTSpace frames, as the bake reads them), else the interpolated vertex normals."""
+    if mesh.uvs is None or mesh.face_material is None or not any("normal" in m.textures for m in mesh.materials):
+        return surface.normal
+    from bake.appearance import load_textures, sample_many
+    from bake.maps.surface import dense_frames, perturb
+
+    textures = load_textures(mesh.materials, "normal")
+    material = mesh.face_material[surface.face]
+    texture = np.where(material >= 0, textures.of_material[np.maximum(material, 0)], -1)
+    uv = (mesh.uvs[mesh.faces[surface.face]] * surface.weights[:, :, None]).sum(axis=1)
+    texel = np.ones((len(uv), 4))
+    sample_many(textures.texels, textures.levels, textures.level_count, texture, uv, 0.0, texel)
+    scale = np.array([m.normal_scale for m in mesh.materials] + [1.0])[material]
+    frames = dense_frames(mesh)
+    assert mesh.normals is not None
+    out = np.zeros((len(uv), 3))
+    perturb(
+        surface.face,
+        np.ascontiguousarray(surface.weights[:, 1:]),
+        mesh.faces,
+        mesh.normals,
+        frames.tangent,
+        frames.sign,
+        texel,
+        texture >= 0,
+        scale,
+        out,
+    )
+    return out
 
 
 def surface_colour(
@@ -640,7 +674,8 @@ def load_relief_maps(folder: str | Path) -> ReliefMaps:
     if not manifest_path.is_file():
         raise BakeError(f"{folder}: no manifest.json (not a bake output folder)")
     manifest = json.loads(manifest_path.read_text())
-    low = with_smooth_normals(load_mesh(folder / "low.obj"))
+    # Drawn in its baked maps: low.mtl's materials, which name them, are not read again.
+    low = with_smooth_normals(replace(load_mesh(folder / "low.obj"), face_material=None, materials=()))
     if low.uvs is None:
         raise BakeError(f"{folder / 'low.obj'}: no texture coordinates")
 

@@ -102,3 +102,42 @@ def bilinear(texture: NDArray[np.floating], uv: NDArray[np.float64]) -> NDArray[
         + at(y0 + 1, x0) * (1 - fx) * fy
         + at(y0 + 1, x0 + 1) * fx * fy
     )
+
+
+def procedural(u, v):
+    """A smooth colour pattern over the UV square, linear light (periodic, so it wraps)."""
+    return np.stack(
+        [
+            0.45 + 0.35 * np.sin(2 * np.pi * 3 * u),
+            0.45 + 0.35 * np.cos(2 * np.pi * 2 * v),
+            0.45 + 0.35 * np.sin(2 * np.pi * (u + v)),
+        ],
+        axis=-1,
+    )
+
+
+def textured_torus(folder, faces: int = 60_000, texture_px: int = 1024):
+    """The bumpy torus with analytic UVs (theta, phi over 2 pi, split at both seams), written as
+    OBJ + MTL + an sRGB PNG of `_procedural`."""
+    from bake.io import write_png8_srgb
+
+    torus = shapes.bumpy_torus(faces=faces)
+    theta, phi = shapes.TorusBumps().params(torus.positions)
+    corner_uv = np.stack([theta, phi], axis=1)[torus.faces] / (2 * np.pi) % 1.0  # (F, 3, 2)
+    for axis in range(2):  # a face across a seam: its small coordinates go past 1
+        span = corner_uv[:, :, axis].max(axis=1) - corner_uv[:, :, axis].min(axis=1)
+        across = span > 0.5
+        corner_uv[across, :, axis] += corner_uv[across, :, axis] < 0.5
+    soup = Mesh(
+        torus.positions[torus.faces].reshape(-1, 3),
+        np.arange(3 * torus.face_count).reshape(-1, 3),
+        uvs=corner_uv.reshape(-1, 2),
+    )
+    write_obj(folder / "textured.obj", soup, header="textured torus")
+    texels = (np.arange(texture_px) + 0.5) / texture_px
+    u, v = np.meshgrid(texels, 1.0 - texels)  # row 0 is v = 1
+    write_png8_srgb(folder / "colour.png", procedural(u, v))
+    (folder / "textured.mtl").write_text("newmtl skin\nKd 1 1 1\nmap_Kd colour.png\n")
+    text = (folder / "textured.obj").read_text()
+    (folder / "textured.obj").write_text("mtllib textured.mtl\nusemtl skin\n" + text)
+    return folder / "textured.obj"

@@ -160,7 +160,7 @@ def test_a_batch_killed_at_random_moments_finishes_with_identical_outputs(tmp_pa
     ]
     assert subprocess.run(clean, cwd=Path(__file__).resolve().parents[1]).returncode == 0
     killed, reference = _outputs(tmp_path / "killed"), _outputs(tmp_path / "clean")
-    assert killed.keys() == reference.keys() and len(killed) == 4 * 7  # seven files per asset
+    assert killed.keys() == reference.keys() and len(killed) == 4 * 8  # eight files per asset (low.mtl with them)
     assert all(killed[k] == reference[k] for k in reference)
     assert not list((tmp_path / "killed").glob(".*"))
 

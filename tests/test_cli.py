@@ -28,6 +28,7 @@ def test_run_writes_every_output_and_a_readable_manifest(torus, torus_obj, tmp_p
     assert names == {
         "low.obj",
         "low.glb",
+        "low.mtl",
         "normal_ts.png",
         "normal_os.png",
         "height.exr",

@@ -5,7 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import angle_deg, base_color_at_hits, uv_at
+from conftest import angle_deg, base_color_at_hits, procedural, textured_torus, uv_at
 
 from bake.io import write_obj
 from bake.maps import bake_maps, dilate, low_poly_tangents, measure_deviation, padding_rings
@@ -391,56 +391,17 @@ def test_base_color_needs_colours_and_is_written_as_srgb(tmp_path, capsys):
     assert not (tmp_path / "o2").exists()
 
 
-def _procedural(u, v):
-    """A smooth colour pattern over the UV square, linear light (periodic, so it wraps)."""
-    return np.stack(
-        [
-            0.45 + 0.35 * np.sin(2 * np.pi * 3 * u),
-            0.45 + 0.35 * np.cos(2 * np.pi * 2 * v),
-            0.45 + 0.35 * np.sin(2 * np.pi * (u + v)),
-        ],
-        axis=-1,
-    )
-
-
-def _textured_torus(folder, faces: int = 60_000, texture_px: int = 1024):
-    """The bumpy torus with analytic UVs (theta, phi over 2 pi, split at both seams), written as
-    OBJ + MTL + an sRGB PNG of `_procedural`."""
-    from bake.io import write_png8_srgb
-
-    torus = shapes.bumpy_torus(faces=faces)
-    theta, phi = shapes.TorusBumps().params(torus.positions)
-    corner_uv = np.stack([theta, phi], axis=1)[torus.faces] / (2 * np.pi) % 1.0  # (F, 3, 2)
-    for axis in range(2):  # a face across a seam: its small coordinates go past 1
-        span = corner_uv[:, :, axis].max(axis=1) - corner_uv[:, :, axis].min(axis=1)
-        across = span > 0.5
-        corner_uv[across, :, axis] += corner_uv[across, :, axis] < 0.5
-    soup = Mesh(
-        torus.positions[torus.faces].reshape(-1, 3),
-        np.arange(3 * torus.face_count).reshape(-1, 3),
-        uvs=corner_uv.reshape(-1, 2),
-    )
-    write_obj(folder / "textured.obj", soup, header="textured torus")
-    texels = (np.arange(texture_px) + 0.5) / texture_px
-    u, v = np.meshgrid(texels, 1.0 - texels)  # row 0 is v = 1
-    write_png8_srgb(folder / "colour.png", _procedural(u, v))
-    (folder / "textured.mtl").write_text("newmtl skin\nKd 1 1 1\nmap_Kd colour.png\n")
-    text = (folder / "textured.obj").read_text()
-    (folder / "textured.obj").write_text("mtllib textured.mtl\nusemtl skin\n" + text)
-    return folder / "textured.obj"
-
-
 def test_base_color_from_a_texture_is_the_texture_at_the_hit(tmp_path):
     # The issue's bound: p99 <= 2 levels against the texture sampled at the true hit (an OBJ +
     # MTL with analytic UVs and a procedural texture).
     from bake.io import load_clean, to_srgb
 
-    dense, _ = load_clean(_textured_torus(tmp_path))
+    dense, _ = load_clean(textured_torus(tmp_path))
     assert dense.materials and dense.materials[0].base_color_texture == (tmp_path / "colour.png").resolve()
     dense = with_smooth_normals(dense)
     written, near = base_color_at_hits(dense, faces=2000, size_px=256)
     uv = uv_at(dense, near)
-    truth = to_srgb(_procedural(uv[:, 0], uv[:, 1])) * 255
+    truth = to_srgb(procedural(uv[:, 0], uv[:, 1])) * 255
     error = np.abs(written - truth)
     p99 = float(np.percentile(error, 99))
     print(f"base colour from a texture against the texture at the hit: p99 {p99:.2f} levels, max {error.max():.2f}")
@@ -452,7 +413,7 @@ def test_a_texture_baked_smaller_is_filtered_not_aliased(tmp_path):
     # sampling would give black or white texels; the footprint's mip level gives their mean.
     from bake.io import load_clean, write_png8_srgb
 
-    path = _textured_torus(tmp_path, faces=20_000)
+    path = textured_torus(tmp_path, faces=20_000)
     check = ((np.arange(1024)[:, None] // 4 + np.arange(1024)[None, :] // 4) % 2).astype(np.float64)
     write_png8_srgb(tmp_path / "colour.png", np.repeat(check[:, :, None], 3, axis=2))
     dense = with_smooth_normals(load_clean(path)[0])

@@ -60,20 +60,26 @@ def glb_vertices(
     return corner_vertex[pick], faces, np.concatenate([t[pick], w[pick, None]], axis=1)
 
 
+# The embedded images' names: the files they were written as.
+IMAGE_NAMES = {"normal": "normal_ts"}
+
+
 def write_glb(
     path: str | os.PathLike[str],
     mesh: Mesh,
     tangents: CornerTangents,
-    normal_png: bytes,
+    textures: dict[str, bytes],
     *,
     name: str = "low",
-    base_color_png: bytes | None = None,
-    base_color_alpha: bool = False,
-    occlusion_png: bytes | None = None,
+    alpha_mode: str = "OPAQUE",
+    alpha_cutoff: float = 0.5,
 ) -> None:
-    """Write the low-poly and its maps as one binary glTF 2.0 file, atomically: the normal map,
-    and where given the base colour (sRGB; alpha blended when `base_color_alpha`) and the
-    occlusion map (glTF reads its R channel, which a grey PNG's value fills)."""
+    """Write the low-poly and its maps as one binary glTF 2.0 file with one PBR material,
+    atomically. `textures` holds PNG files by glTF slot (bake.material.TEXTURE_SLOTS): `normal`
+    (required), `base_color` (sRGB), `metallic_roughness` (G roughness, B metallic),
+    `occlusion` (R) and `emissive` (sRGB); the same bytes under two slots (an ORM texture) are
+    embedded once. Factors are 1 where a texture is given, glTF's defaults or a plain grey
+    dielectric where not."""
     assert mesh.uvs is not None and mesh.normals is not None
     source, faces, tangent = glb_vertices(mesh, tangents)
     positions = mesh.positions[source].astype(np.float32)
@@ -124,29 +130,35 @@ def write_glb(
         }
     )
     index_accessor = len(accessors) - 1
-    images = [{"bufferView": add(normal_png), "mimeType": "image/png", "name": "normal_ts"}]
-    material: dict[str, object] = {
-        "name": f"{name}_baked",
-        "pbrMetallicRoughness": {
-            "baseColorFactor": [0.8, 0.8, 0.8, 1.0],
-            "metallicFactor": 0.0,
-            "roughnessFactor": 0.6,
-        },
-        "normalTexture": {"index": 0, "texCoord": 0},
-    }
-    if base_color_png is not None:
-        images.append({"bufferView": add(base_color_png), "mimeType": "image/png", "name": "base_color"})
-        material["pbrMetallicRoughness"] = {
-            "baseColorFactor": [1.0, 1.0, 1.0, 1.0],
-            "baseColorTexture": {"index": len(images) - 1, "texCoord": 0},
-            "metallicFactor": 0.0,
-            "roughnessFactor": 0.6,
-        }
-        if base_color_alpha:
-            material["alphaMode"] = "BLEND"
-    if occlusion_png is not None:
-        images.append({"bufferView": add(occlusion_png), "mimeType": "image/png", "name": "ao"})
-        material["occlusionTexture"] = {"index": len(images) - 1, "texCoord": 0}
+    images: list[dict[str, object]] = []
+    embedded: dict[bytes, int] = {}
+
+    def texture(slot: str) -> dict[str, int]:
+        data = textures[slot]
+        if data not in embedded:
+            images.append({"bufferView": add(data), "mimeType": "image/png", "name": IMAGE_NAMES.get(slot, slot)})
+            embedded[data] = len(images) - 1
+        return {"index": embedded[data], "texCoord": 0}
+
+    pbr: dict[str, object] = {"baseColorFactor": [0.8, 0.8, 0.8, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.6}
+    material: dict[str, object] = {"name": f"{name}_baked", "pbrMetallicRoughness": pbr}
+    material["normalTexture"] = texture("normal")
+    if "base_color" in textures:
+        pbr["baseColorFactor"] = [1.0, 1.0, 1.0, 1.0]
+        pbr["baseColorTexture"] = texture("base_color")
+        if alpha_mode != "OPAQUE":
+            material["alphaMode"] = alpha_mode
+        if alpha_mode == "MASK":
+            material["alphaCutoff"] = alpha_cutoff
+    if "metallic_roughness" in textures:
+        pbr["metallicFactor"] = 1.0
+        pbr["roughnessFactor"] = 1.0
+        pbr["metallicRoughnessTexture"] = texture("metallic_roughness")
+    if "occlusion" in textures:
+        material["occlusionTexture"] = texture("occlusion")
+    if "emissive" in textures:
+        material["emissiveFactor"] = [1.0, 1.0, 1.0]
+        material["emissiveTexture"] = texture("emissive")
     document = {
         "asset": {"version": "2.0", "generator": "bake"},
         "scene": 0,

@@ -302,8 +302,11 @@ READERS: dict[str, Callable[[Path], tuple[Mesh, list[str]]]] = {
 MESH_SUFFIXES = tuple(READERS)
 
 
-def write_obj(path: str | os.PathLike[str], mesh: Mesh, *, header: str = "") -> None:
-    """OBJ with v, vt (if uvs), vn (if normals) and f lines, one index per vertex.
+def write_obj(
+    path: str | os.PathLike[str], mesh: Mesh, *, header: str = "", material: tuple[str, str] | None = None
+) -> None:
+    """OBJ with v, vt (if uvs), vn (if normals) and f lines, one index per vertex; with
+    `material` (library file, material name), an mtllib line and the faces in that material.
 
     Coordinates are written with 17 significant digits so that float64 survives the
     round trip, and faces keep their order.
@@ -313,12 +316,16 @@ def write_obj(path: str | os.PathLike[str], mesh: Mesh, *, header: str = "") -> 
         assert hasattr(f, "write")
         for line in header.splitlines():
             f.write(f"# {line}\n")
+        if material is not None:
+            f.write(f"mtllib {material[0]}\n")
         f.write("".join("v %.17g %.17g %.17g\n" % tuple(p) for p in mesh.positions.tolist()))
         if mesh.uvs is not None:
             f.write("".join("vt %.17g %.17g\n" % tuple(t) for t in mesh.uvs.tolist()))
         if mesh.normals is not None:
             f.write("".join("vn %.17g %.17g %.17g\n" % tuple(n) for n in mesh.normals.tolist()))
         one = (mesh.faces + 1).tolist()
+        if material is not None:
+            f.write(f"usemtl {material[1]}\n")
         if mesh.uvs is not None and mesh.normals is not None:
             f.write("".join("f {0}/{0}/{0} {1}/{1}/{1} {2}/{2}/{2}\n".format(*t) for t in one))
         elif mesh.uvs is not None:

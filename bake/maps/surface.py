@@ -19,7 +19,7 @@ from bake.maps.kind import Chunk
 from bake.mesh import Mesh
 from bake.tangents import CornerTangents, frame_at, mikktspace
 
-__all__ = ["slot_at_hits", "add_rows", "shading_normals", "dense_frames"]
+__all__ = ["slot_at_hits", "add_rows", "shading_normals", "dense_frames", "perturb"]
 
 
 @numba.njit(nogil=True, cache=True)
@@ -134,7 +134,7 @@ def add_rows(
 
 
 @numba.njit(nogil=True, cache=True)
-def _perturb(
+def perturb(
     hit_face: NDArray[np.int64],
     hit_uv: NDArray[np.float64],
     faces: NDArray[np.int64],
@@ -146,6 +146,9 @@ def _perturb(
     scale: NDArray[np.float64],
     out: NDArray[np.float64],
 ) -> None:
+    """(R, 3) unit normals at hits (face, barycentrics of its 2nd and 3rd vertex): the smooth
+    normal, perturbed by the (R, 3) encoded normal-map texel where `textured` (its x and y times
+    `scale`), in the MikkTSpace corner frames; rows with no hit untouched."""
     bary = np.zeros(3)
     for i in range(hit_face.shape[0]):
         g = hit_face[i]
@@ -181,7 +184,7 @@ def shading_normals(chunk: Chunk, frames: CornerTangents) -> NDArray[np.float64]
         scales = np.array([m.normal_scale for m in dense.materials], np.float64)
         scale[textured] = scales[dense.face_material[chunk.hit_face[textured]]]
     out = np.zeros((len(texel), 3))
-    _perturb(
+    perturb(
         chunk.hit_face,
         chunk.hit_uv,
         dense.faces,

@@ -1,0 +1,104 @@
+"""The finished low-poly asset around the maps: the ORM texture glTF packs, low.glb's PBR
+material and low.obj's material library (low.mtl).
+
+- `orm.png` (8-bit linear RGB; R occlusion, G roughness, B metallic, glTF's channel layout) is
+  written whenever metallic-roughness and an occlusion (`ao`, the dense mesh's `occlusion`, or
+  both multiplied) are baked; low.glb then points its metallicRoughnessTexture and
+  occlusionTexture at it.
+- low.glb's material: baseColorTexture (with the dense materials' alpha mode where the map has
+  alpha), metallicRoughnessTexture, normalTexture, occlusionTexture, emissiveTexture.
+- low.mtl: map_Kd, map_Ke, norm and map_Bump (the normal map, as Blender's exporter writes it)
+  for the maps that were baked.
+"""
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bake.io import write_png8_linear, write_text
+from bake.material import Material
+
+__all__ = ["occlusion_of", "write_orm", "glb_textures", "alpha_mode", "has_mtl", "write_mtl", "MTL_NAME"]
+
+MTL_NAME = "low.mtl"
+ORM_RECORD = {
+    "map": "orm",
+    "encoding": "8-bit linear, R = occlusion, G = roughness, B = metallic (glTF's occlusion and metallicRoughness)",
+}
+
+
+def occlusion_of(images: dict[str, NDArray[np.float32]]) -> tuple[NDArray[np.float32] | None, list[str]]:
+    """The occlusion the asset carries: `ao` (the dense geometry's), `occlusion` (the dense
+    materials' own, painted below that geometry), their product where both are baked."""
+    names: list[str] = [n for n in ("ao", "occlusion") if n in images]
+    if not names:
+        return None, []
+    product = np.ones_like(images[names[0]])
+    for name in names:
+        product *= images[name]
+    return product, names
+
+
+def write_orm(stage: Path, images: dict[str, NDArray[np.float32]]) -> dict[str, Any] | None:
+    """orm.png from the padded maps, when metallic-roughness and an occlusion are both baked;
+    returns its manifest record."""
+    occlusion, sources = occlusion_of(images)
+    if occlusion is None or "metallic_roughness" not in images:
+        return None
+    orm = images["metallic_roughness"].copy()
+    orm[..., 0] = occlusion
+    write_png8_linear(stage / "orm.png", orm)
+    return {**ORM_RECORD, "occlusion": " x ".join(sources)}
+
+
+def glb_textures(stage: Path, normal_png: Path) -> dict[str, bytes]:
+    """The written files low.glb embeds, by glTF slot: the first of each slot's files that the
+    bake wrote (the ORM texture serves two slots and is embedded once)."""
+    textures = {"normal": normal_png.read_bytes()}
+    for slot, files in (
+        ("base_color", ["base_color.png"]),
+        ("metallic_roughness", ["orm.png", "metallic_roughness.png"]),
+        ("occlusion", ["orm.png", "ao.png", "occlusion.png"]),
+        ("emissive", ["emissive.png"]),
+    ):
+        found = next((stage / f for f in files if (stage / f).is_file()), None)
+        if found is not None:
+            textures[slot] = found.read_bytes()
+    return textures
+
+
+def alpha_mode(materials: tuple[Material, ...], has_alpha: bool) -> tuple[str, float]:
+    """low.glb's alphaMode for a base colour map with or without alpha: MASK (with the cutoff)
+    where every dense material that cuts does, BLEND otherwise."""
+    if not has_alpha:
+        return "OPAQUE", 0.5
+    see_through = [m for m in materials if m.alpha_mode != "OPAQUE"]
+    if see_through and all(m.alpha_mode == "MASK" for m in see_through):
+        return "MASK", see_through[0].alpha_cutoff
+    return "BLEND", 0.5
+
+
+# The maps low.mtl names, with its statements for each.
+MTL_MAPS = {
+    "base_color": ["map_Kd base_color.png"],
+    "emissive": ["Ke 1 1 1", "map_Ke emissive.png"],
+    "normal_ts": ["norm normal_ts.png", "map_Bump -bm 1 normal_ts.png"],
+}
+
+
+def has_mtl(maps: tuple[str, ...]) -> bool:
+    """Whether low.obj gets a material library: some map it names is baked."""
+    return any(name in MTL_MAPS for name in maps)
+
+
+def write_mtl(stage: Path, maps: tuple[str, ...]) -> dict[str, Any]:
+    """low.mtl naming the baked maps an OBJ user expects (`has_mtl`); returns its manifest record."""
+    lines = ["# bake: the low-poly's baked maps (low.obj's material)", "newmtl baked"]
+    lines.append("Kd 1 1 1" if "base_color" in maps else "Kd 0.8 0.8 0.8")
+    for name, statements in MTL_MAPS.items():
+        if name in maps:
+            lines += statements
+    write_text(stage / MTL_NAME, "\n".join(lines) + "\n")
+    return {"content": "low.obj's material: " + ", ".join(n for n in MTL_MAPS if n in maps)}
