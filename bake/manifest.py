@@ -67,6 +67,8 @@ def input_record(path: Path, mesh: Mesh, cleaning: Cleaning) -> dict[str, Any]:
 
 def settings_record(settings: "BakeSettings") -> dict[str, Any]:
     record = asdict(settings)
-    record["maps"] = list(settings.maps)
+    # "default": what the dense mesh feeds (the manifest's `maps` lists them), so that a batch's
+    # up-to-date check compares what was asked for.
+    record["maps"] = "default" if settings.maps is None else list(settings.maps)
     record.pop("threads")  # does not change the output
     return record

@@ -4,7 +4,7 @@ Kept apart from the numerical code (numba, Embree) so that the command line can 
 and `bake --help` answer, without loading it.
 """
 
-__all__ = ["MAP_KINDS", "MAP_NAMES", "DEFAULT_MAPS", "TECHNIQUES", "UP_AXES"]
+__all__ = ["MAP_KINDS", "MAP_NAMES", "DEFAULT_MAPS", "APPEARANCE_MAPS", "TECHNIQUES", "UP_AXES"]
 
 # The map kinds, in the order they are baked and listed: name -> the module that defines it
 # (its `KIND`, a bake.maps.kind.MapKind). A new map is a new module and one line here.
@@ -24,9 +24,12 @@ MAP_KINDS = {
     "material_id": "bake.maps.material_id",
 }
 MAP_NAMES = tuple(MAP_KINDS)
-# What a bake makes unless `maps` says otherwise. `ao` traces rays of its own (`ao_rays` per
-# sample, about as many again as the whole bake for each one): asked for by name.
+# The maps of the dense mesh's shape, which every mesh feeds (bake_maps' default).
 DEFAULT_MAPS = ("normal_ts", "normal_os", "height")
+# What `bake run` and `bake maps` make unless `maps` says otherwise (settings.maps None): the shape's
+# maps, these of its appearance where the dense mesh has them (bake.pipeline.default_maps), and
+# `ao`. Curvature, thickness, bent normals, positions and material IDs are asked for by name.
+APPEARANCE_MAPS = ("base_color", "metallic_roughness", "occlusion", "emissive")
 
 # Relief techniques of the verification renderer (bake.render), plainest first.
 TECHNIQUES = ("vertex", "normal_os", "normal_ts", "bump", "parallax", "pom", "displace")

@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +44,7 @@ from bake.maps.kind import EncodeOptions, Output
 from bake.material import Material, feeds
 from bake.memory import check_fits
 from bake.mesh import Mesh, Topology, with_smooth_normals
+from bake.names import APPEARANCE_MAPS, DEFAULT_MAPS, MAP_NAMES
 from bake.raycast import build_scene
 from bake.settings import BakeSettings, target_faces
 from bake.simplify import check_tears, fit_to_surface, simplify, target_notes, tears
@@ -117,6 +118,52 @@ def _check_feeds(dense_path: Path, dense: Mesh, maps: tuple[str, ...]) -> None:
                 )
 
 
+def _source(dense: Mesh, name: str) -> str:
+    """What of the dense mesh map `name` is baked from, for the manifest."""
+    kind = kind_of(name)
+    textured = any(slot in m.textures for m in dense.materials for slot in kind.slots)
+    if name == "material_id":
+        return "the dense materials' names"
+    if not kind.slots:
+        return "the dense geometry"
+    if kind.optional_slots:
+        return "the dense geometry and its normal maps" if textured else "the dense geometry"
+    parts = ["vertex colours"] if name == "base_color" and dense.colors is not None else []
+    if dense.materials:
+        parts.append("material factors and textures" if textured else "material factors")
+    return " x ".join(parts)
+
+
+def resolve_maps(
+    dense_path: Path, dense: Mesh, asked: tuple[str, ...] | None
+) -> tuple[tuple[str, ...], dict[str, Any]]:
+    """The maps to bake, checked against what the dense mesh feeds (`_check_feeds`), and the
+    manifest's record of them. `asked` None is the default: the shape's maps, each appearance
+    map the dense mesh feeds and bake can read (one it cannot read is left out, with a note),
+    and ao."""
+    notes = []
+    given = asked
+    if asked is None:
+        chosen = set(DEFAULT_MAPS) | {"ao"}
+        for name in APPEARANCE_MAPS:
+            if not fed(dense, name):
+                continue
+            unread = next((m.unread[s] for m in dense.materials for s in kind_of(name).slots if s in m.unread), None)
+            if unread:
+                notes.append(f"{dense_path}: `{name}` not baked: {unread}")
+                continue
+            chosen.add(name)
+        asked = tuple(n for n in MAP_NAMES if n in chosen)
+    _check_feeds(dense_path, dense, asked)
+    record = {
+        "asked": "default" if given is None else list(given),
+        "baked": list(asked),
+        "sources": {name: _source(dense, name) for name in asked},
+        "notes": notes,
+    }
+    return asked, record
+
+
 def _gutter_notes(unwrapped: Unwrapped, settings: BakeSettings) -> list[str]:
     if unwrapped.gutter_px >= settings.padding_px:
         return []
@@ -140,7 +187,7 @@ def run(
     with clock.stage("load"):
         dense, cleaning = load_clean(dense_path)
     check_fits(dense_path, dense.face_count, settings.size_px, settings.samples, simplify=True)
-    _check_feeds(dense_path, dense, settings.maps)
+    maps, maps_record = resolve_maps(dense_path, dense, settings.maps)
     # The input's record holds its checksum and topology (bodies, boundary edges): timed apart.
     with clock.stage("inputs"):
         inputs = {"dense": input_record(dense_path, dense, cleaning)}
@@ -169,7 +216,9 @@ def run(
         "atlas_px": list(unwrapped.atlas_px),
         "gutter_px": round(unwrapped.gutter_px, 3),
     }
-    return _bake_and_write("run", dense, unwrapped.mesh, out, settings, clock, inputs, low_info)
+    return _bake_and_write(
+        "run", dense, unwrapped.mesh, out, replace(settings, maps=maps), clock, inputs, low_info, maps_record
+    )
 
 
 def bake_onto(
@@ -187,7 +236,7 @@ def bake_onto(
     with clock.stage("load"):
         dense, dense_cleaning = load_clean(dense_path)
         check_fits(dense_path, dense.face_count, settings.size_px, settings.samples, simplify=False)
-        _check_feeds(dense_path, dense, settings.maps)
+        maps, maps_record = resolve_maps(dense_path, dense, settings.maps)
         low, low_cleaning = load_clean(low_path)
     with clock.stage("inputs"):
         inputs = {
@@ -212,7 +261,18 @@ def bake_onto(
     else:
         low = check_uvs(low, str(low_path))
         low_info = {"source": f"{low_path}, its own uvs", "notes": []}
-    return _bake_and_write("maps", dense, low, out, settings, clock, inputs, low_info, low_name=str(low_path))
+    return _bake_and_write(
+        "maps",
+        dense,
+        low,
+        out,
+        replace(settings, maps=maps),
+        clock,
+        inputs,
+        low_info,
+        maps_record,
+        low_name=str(low_path),
+    )
 
 
 def _bake_and_write(
@@ -224,8 +284,11 @@ def _bake_and_write(
     clock: _Clock,
     inputs: dict[str, Any],
     low_info: dict[str, Any],
+    maps_record: dict[str, Any],
     low_name: str = "low-poly",
 ) -> BakeResult:
+    """Bake and write; `settings.maps` is resolved (`resolve_maps`), `maps_record` says so."""
+    assert settings.maps is not None
     out = Path(out)
     low = with_smooth_normals(low)
     # One set of frames serves the bake and low.glb, so the two can never differ.
@@ -277,7 +340,8 @@ def _bake_and_write(
         "schema": MANIFEST_SCHEMA,
         "command": command,
         "inputs": inputs,
-        "settings": settings_record(settings),
+        "settings": {**settings_record(settings), "maps": maps_record["asked"]},
+        "maps": maps_record,
         "low_poly": {
             **low_info,
             "faces": low.face_count,

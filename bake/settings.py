@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bake.names import DEFAULT_MAPS, MAP_NAMES
+from bake.names import MAP_NAMES
 from bake.parallel import default_threads
 from bake.simplify import target_face_count
 from bake.texels import samples_per_side
@@ -24,7 +24,8 @@ class BakeSettings:
     ratio: float | None = None  # or a fraction of the dense face count
     size_px: int = 2048
     samples: int = 4  # per texel, a square number
-    maps: tuple[str, ...] = DEFAULT_MAPS
+    # None: the shape's maps, the appearance maps the dense mesh feeds, and ao (bake.pipeline.default_maps)
+    maps: tuple[str, ...] | None = None
     padding_px: int = 8
     max_front: float | None = None  # None: derived from the measured deviation
     max_back: float | None = None
@@ -46,10 +47,10 @@ class BakeSettings:
         samples_per_side(self.samples)
         if not 0 <= self.padding_px <= 256:
             raise ValueError(f"`padding_px`: expected 0 to 256 px, found {self.padding_px}")
-        unknown = [m for m in self.maps if m not in MAP_NAMES]
-        if unknown or not self.maps:
+        unknown = [m for m in self.maps or () if m not in MAP_NAMES]
+        if unknown or self.maps == ():
             raise ValueError(
-                f"`maps`: expected a comma-separated subset of {','.join(MAP_NAMES)}, found {','.join(self.maps)}"
+                f"`maps`: expected a comma-separated subset of {','.join(MAP_NAMES)}, found {','.join(self.maps or ())}"
             )
         if not 1 <= self.ao_rays <= 4096:
             raise ValueError(f"`ao_rays`: expected 1 to 4096, found {self.ao_rays}")

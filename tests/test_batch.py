@@ -134,6 +134,8 @@ def test_a_batch_killed_at_random_moments_finishes_with_identical_outputs(tmp_pa
         str(inputs / "*.obj"),
         "--jobs",
         "2",
+        "--maps",
+        "normal_ts,normal_os,height",  # the shape's maps: the batch, not ao, is under test
         "--quiet",
     ]
     import random
@@ -156,6 +158,8 @@ def test_a_batch_killed_at_random_moments_finishes_with_identical_outputs(tmp_pa
         str(inputs / "*.obj"),
         "--jobs",
         "2",
+        "--maps",
+        "normal_ts,normal_os,height",  # the shape's maps: the batch, not ao, is under test
         "--quiet",
     ]
     assert subprocess.run(clean, cwd=Path(__file__).resolve().parents[1]).returncode == 0
@@ -230,6 +234,8 @@ def test_a_dask_cluster_finishes_the_batch_when_a_worker_is_killed(tmp_path):
                 str(inputs / "*.obj"),
                 "--scheduler",
                 address,
+                "--maps",
+                "normal_ts,normal_os,height",  # the shape's maps: the batch, not ao, is under test
                 "--quiet",
             ],
             cwd=root,

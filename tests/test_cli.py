@@ -33,6 +33,7 @@ def test_run_writes_every_output_and_a_readable_manifest(torus, torus_obj, tmp_p
         "normal_os.png",
         "height.exr",
         "height.png",
+        "ao.png",
         "manifest.json",
     }
     m = json.loads((out / "manifest.json").read_text())
@@ -215,8 +216,13 @@ def test_ambient_occlusion_is_baked_when_asked_for(torus_obj, tmp_path):
     assert m["ao"]["rays"] == 8 and m["ao"]["derived"] and m["ao"]["distance"] > 0
     ao = read_image(out / "ao.png")[..., 0]
     assert 0.5 < ao.mean() <= 1.0 and ao.shape == (128, 128)
-    # Not baked unless asked for: its rays cost more than the rest of the bake.
+    # Baked by default (the appearance issue), with the shape's maps; a --maps without it has none.
     assert _run("run", torus_obj, "--faces", "500", *_fast(out), "--quiet") == 0
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["maps"]["asked"] == "default" and m["settings"]["maps"] == "default"
+    assert m["maps"]["baked"] == ["normal_ts", "normal_os", "height", "ao"] and (out / "ao.png").exists()
+    assert m["maps"]["sources"]["ao"] == "the dense geometry" and m["maps"]["notes"] == []
+    assert _run("run", torus_obj, "--faces", "500", *_fast(out), "--maps", "normal_ts,height", "--quiet") == 0
     assert not (out / "ao.png").exists() and json.loads((out / "manifest.json").read_text())["ao"] is None
 
 

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from bake import __version__
 from bake.errors import BakeError, ConfigError
-from bake.names import DEFAULT_MAPS, MAP_NAMES, TECHNIQUES, UP_AXES
+from bake.names import APPEARANCE_MAPS, DEFAULT_MAPS, MAP_NAMES, TECHNIQUES, UP_AXES
 
 if TYPE_CHECKING:
     from bake.settings import BakeSettings
@@ -130,8 +130,9 @@ def _map_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--maps",
         type=_maps,
-        default=DEFAULT_MAPS,
-        help=f"maps to bake, of {','.join(MAP_NAMES)} (default {','.join(DEFAULT_MAPS)})",
+        default=None,
+        help=f"maps to bake, of {','.join(MAP_NAMES)} (default {','.join(DEFAULT_MAPS)}, ao, and "
+        f"those of {','.join(APPEARANCE_MAPS)} the dense mesh has)",
     )
     parser.add_argument("--ao-rays", type=_ao_rays, default=16, help="ao: occlusion rays per sample (default 16)")
     parser.add_argument(
