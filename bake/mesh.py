@@ -45,6 +45,9 @@ class Mesh:
     uvs: NDArray[np.float64] | None = None  # (V, 2) v = 1 is the top image row
     normals: NDArray[np.float64] | None = None  # (V, 3) unit, smooth
     colors: NDArray[np.float64] | None = None  # (V, 4) RGBA in linear light, [0, 1] (files' sRGB decoded)
+    # (V, 4) the file's own tangents (glTF TANGENT: unit xyz, w = bitangent sign, B = w N x T),
+    # for its normal maps; None: MikkTSpace, as glTF says for a mesh without them.
+    tangents: NDArray[np.float64] | None = None
     face_material: NDArray[np.int64] | None = None  # (F,) index into `materials`, -1 for none
     materials: tuple[Material, ...] = ()
 
@@ -184,7 +187,9 @@ def validate(mesh: Mesh, name: str) -> Mesh:
         )
     # The vertices faces use, for the per-vertex checks below (one sort, not one per attribute).
     referenced = (
-        np.unique(faces) if mesh.uvs is not None or mesh.normals is not None or mesh.colors is not None else None
+        np.unique(faces)
+        if mesh.uvs is not None or mesh.normals is not None or mesh.colors is not None or mesh.tangents is not None
+        else None
     )
     uvs = mesh.uvs
     if uvs is not None:
@@ -216,6 +221,12 @@ def validate(mesh: Mesh, name: str) -> Mesh:
         if not np.isfinite(colors[referenced]).all():
             raise MeshError(f"{name}: some vertex colours are not finite")
         colors = np.clip(colors, 0.0, 1.0)
+    tangents = mesh.tangents
+    if tangents is not None:
+        tangents = np.asarray(tangents, dtype=np.float64)
+        usable = tangents.shape == (positions.shape[0], 4) and normals is not None
+        if not usable or not np.isfinite(tangents[referenced]).all():
+            tangents = None  # unusable file tangents: MikkTSpace instead, as for a file without them
     face_material = mesh.face_material
     if face_material is not None:
         face_material = np.asarray(face_material, dtype=np.int64)
@@ -229,6 +240,7 @@ def validate(mesh: Mesh, name: str) -> Mesh:
         uvs=uvs,
         normals=normals,
         colors=colors,
+        tangents=tangents,
         face_material=face_material,
         materials=mesh.materials,
     )
@@ -282,6 +294,7 @@ def clean(mesh: Mesh) -> tuple[Mesh, Cleaning]:
         uvs=None if mesh.uvs is None else mesh.uvs[used],
         normals=None if mesh.normals is None else mesh.normals[used],
         colors=None if mesh.colors is None else mesh.colors[used],
+        tangents=None if mesh.tangents is None else mesh.tangents[used],
         face_material=None if mesh.face_material is None else mesh.face_material[keep],
         materials=mesh.materials,
     )
@@ -387,4 +400,5 @@ def with_smooth_normals(mesh: Mesh) -> Mesh:
     """The mesh with `normals` filled in (kept as they are when it already has them)."""
     if mesh.normals is not None:
         return mesh
-    return replace(mesh, normals=smooth_normals(mesh.positions, mesh.faces))
+    # The file's tangents belong to its own normals: without those, MikkTSpace on the new ones.
+    return replace(mesh, normals=smooth_normals(mesh.positions, mesh.faces), tangents=None)

@@ -425,10 +425,10 @@ def test_a_bad_texture_is_refused_in_one_line_with_nothing_written(tmp_path, cap
     assert not out.exists() and not list(tmp_path.glob(".out*"))
 
 
-@pytest.mark.parametrize("change", ["texcoord", "transform", "color_0"])
+@pytest.mark.parametrize("change", ["texcoord", "transform"])
 def test_glb_colour_that_cannot_be_read_refuses_a_base_color_bake(tmp_path, capsys, change):
-    # Never silently wrong: a texture on another UV set or moved by KHR_texture_transform, or
-    # COLOR_0 vertex colours, refuse `base_color` (other maps still bake).
+    # Never silently wrong: a texture on another UV set or moved by KHR_texture_transform refuses
+    # `base_color` (other maps still bake). COLOR_0 is read (tests/test_materials.py).
     import struct
 
     import trimesh
@@ -448,13 +448,9 @@ def test_glb_colour_that_cannot_be_read_refuses_a_base_color_bake(tmp_path, caps
         document["meshes"][0]["primitives"][0]["attributes"]["TEXCOORD_1"] = document["meshes"][0]["primitives"][0][
             "attributes"
         ]["TEXCOORD_0"]
-    elif change == "transform":
+    else:
         texture["extensions"] = {"KHR_texture_transform": {"scale": [2, 2]}}
         document["extensionsUsed"] = ["KHR_texture_transform"]
-    else:
-        document["meshes"][0]["primitives"][0]["attributes"]["COLOR_0"] = document["meshes"][0]["primitives"][0][
-            "attributes"
-        ]["POSITION"]
     text = json.dumps(document).encode()
     text += b" " * (-len(text) % 4)
     rest = data[20 + length :]

@@ -367,6 +367,21 @@ JSON_DEFECTS: dict[str, tuple[Callable[[], tuple[Doc, bytes]], Mutation, tuple[s
         lambda d, b: d["accessors"][1].update(count=3),
         ("accessors[1] (NORMAL of meshes[0].primitives[0]) has count 3, but POSITION (accessors[0]) has 4",),
     ),
+    "TANGENT a VEC3": (
+        quad,
+        lambda d, b: d["meshes"][0]["primitives"][0]["attributes"].update(TANGENT=1),
+        ("accessors[1] (TANGENT of meshes[0].primitives[0]) is VEC3 of FLOAT, expected VEC4 of FLOAT",),
+    ),
+    "COLOR_0 the indices": (
+        quad,
+        lambda d, b: d["meshes"][0]["primitives"][0]["attributes"].update(
+            COLOR_0=d["meshes"][0]["primitives"][0]["indices"]
+        ),
+        (
+            "(COLOR_0 of meshes[0].primitives[0]) is SCALAR of",
+            "expected VEC3 or VEC4 of FLOAT or UNSIGNED_BYTE or UNSIGNED_SHORT",
+        ),
+    ),
     "normalized TEXCOORD_0": (
         quad,
         lambda d, b: d["accessors"][2].update(componentType=5123, normalized=True),

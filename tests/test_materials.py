@@ -271,3 +271,77 @@ def test_maps_a_mesh_cannot_feed_are_refused_in_one_line(pbr_torus, tmp_path, ca
     err = capsys.readouterr().err.strip()
     assert "`normal_ts`: materials[0].normalTexture uses TEXCOORD_1; only TEXCOORD_0 is read" in err
     assert main(["run", str(moved), "--out", str(tmp_path / "h"), "--maps", "height", *args]) == 0
+
+
+def _add_attribute(path: Path, key: str, values: np.ndarray) -> None:
+    """Append a FLOAT vertex attribute to the first primitive of a GLB (trimesh writes no TANGENT)."""
+    data = path.read_bytes()
+    length = struct.unpack_from("<I", data, 12)[0]
+    document = json.loads(data[20 : 20 + length])
+    binary = data[28 + length :]
+    extra = np.ascontiguousarray(values, np.float32).tobytes()
+    document["bufferViews"].append({"buffer": 0, "byteOffset": len(binary), "byteLength": len(extra)})
+    document["accessors"].append(
+        {"bufferView": len(document["bufferViews"]) - 1, "componentType": 5126, "count": len(values), "type": "VEC4"}
+    )
+    document["meshes"][0]["primitives"][0]["attributes"][key] = len(document["accessors"]) - 1
+    binary += extra
+    document["buffers"][0]["byteLength"] = len(binary)
+    text = json.dumps(document).encode()
+    text += b" " * (-len(text) % 4)
+    total = 12 + 8 + len(text) + 8 + len(binary)
+    path.write_bytes(
+        struct.pack("<III", 0x46546C67, 2, total)
+        + struct.pack("<II", len(text), 0x4E4F534A)
+        + text
+        + struct.pack("<II", len(binary), 0x004E4942)
+        + binary
+    )
+
+
+def test_the_files_own_tangents_frame_its_normal_map(tmp_path):
+    # glTF: a primitive's TANGENTs, where it has them, are its normal map's frame (MikkTSpace
+    # only where it has none). Here T = +y, w = +1, so B = N x T = -x: not MikkTSpace's (+x, +y).
+    grid = shapes.plane(cells=32)
+    material = trimesh.visual.material.PBRMaterial(name="n", normalTexture=_image(_texture(_waves) * 0.5 + 0.5))
+    path = tmp_path / "turned.glb"
+    normals = np.tile([0.0, 0.0, 1.0], (grid.vertex_count, 1))
+    trimesh.Trimesh(
+        grid.positions,
+        grid.faces,
+        vertex_normals=normals,
+        visual=trimesh.visual.TextureVisuals(uv=grid.positions[:, :2], material=material),
+        process=False,
+    ).export(path)
+    _add_attribute(path, "TANGENT", np.tile([0.0, 1.0, 0.0, 1.0], (grid.vertex_count, 1)))
+    dense = with_smooth_normals(load_clean(path)[0])
+    assert dense.tangents is not None and np.allclose(dense.tangents, [0, 1, 0, 1])
+    square = shapes.plane()
+    low = with_smooth_normals(Mesh(square.positions, square.faces, uvs=square.positions[:, :2].copy()))
+    baked, covered, near = _bake_at_hits(dense, ("normal_os",), size_px=64, low=low)
+    uv = uv_at(dense, near)
+    t = _waves(uv[:, 0], uv[:, 1])
+    truth = np.stack([-t[:, 1], t[:, 0], t[:, 2]], axis=1)
+    error = angle_deg(baked.normal_os.reshape(-1, 3)[covered], truth)
+    print(f"normal map in the file's own tangents: p99 {np.percentile(error, 99):.3f} deg, max {error.max():.3f}")
+    assert np.percentile(error, 99) < 0.5 and error.max() < 1.0
+
+
+def test_a_glb_bakes_its_color_0_vertex_colours_as_linear(tmp_path):
+    # glTF's COLOR_0 is linear (unlike PLY's sRGB bytes): the bake is the colours interpolated at
+    # the true hit, to within 1 level of 8-bit sRGB (the vertex-colour bound of the issue).
+    torus = shapes.bumpy_torus(faces=20_000)
+    rgba = np.ones((torus.vertex_count, 4))
+    rgba[:, :3] = 0.5 + 0.45 * np.sin(3.0 * torus.positions + np.array([0.0, 1.0, 2.0]))
+    path = tmp_path / "painted.glb"
+    trimesh.Trimesh(
+        torus.positions, torus.faces, vertex_colors=np.rint(rgba * 255).astype(np.uint8), process=False
+    ).export(path)
+    dense = with_smooth_normals(load_clean(path)[0])
+    assert dense.colors is not None
+    stored = np.rint(rgba * 255) / 255  # as the file holds them: normalized bytes
+    baked, covered, near = _bake_at_hits(dense, ("base_color",), faces=1500, size_px=128)
+    truth = (stored[dense.faces[near.face]] * near.barycentric[:, :, None]).sum(axis=1)[:, :3]
+    error = np.abs(np.rint(to_srgb(baked.base_color.reshape(-1, 4)[covered, :3]) * 255) - to_srgb(truth) * 255)
+    print(f"COLOR_0 against the colours at the hit: p99 {np.percentile(error, 99):.2f} levels, max {error.max():.2f}")
+    assert np.percentile(error, 99) <= 1.0

@@ -36,11 +36,12 @@ from typing import Any
 from urllib.parse import unquote
 
 import numpy as np
+from numpy.typing import NDArray
 
 from bake.errors import MeshError
 from bake.io.files import one_line
 
-__all__ = ["check_gltf", "material_extras"]
+__all__ = ["check_gltf", "material_extras", "primitive_attributes", "PrimitiveAttributes"]
 
 GLB_MAGIC = b"glTF"
 CHUNK_JSON, CHUNK_BIN = 0x4E4F534A, 0x004E4942
@@ -65,6 +66,7 @@ TYPES = {
 }
 INDEX_DTYPES = {5121: "<u1", 5123: "<u2", 5125: "<u4"}
 FLOAT = 5126
+UNSIGNED_BYTE, UNSIGNED_SHORT = 5121, 5123
 TRIANGLES = 4
 MODES = {
     0: "points",
@@ -120,7 +122,7 @@ def material_extras(path: Path) -> tuple[dict[str, dict[str, float]], dict[str, 
 
     Returns (by material name, `normal_scale` and `occlusion_strength` where the file sets them;
     by texture slot, why a bake of it is refused, never silently wrong: a texture on another UV
-    set than the first, KHR_texture_transform, COLOR_0 vertex colours for `base_color`, or two
+    set than the first, KHR_texture_transform, or two
     materials of one name that differ in scale or strength)."""
     data = Path(path).read_bytes()
     tree = _parse_json(_glb_chunks(data)[0] if path.suffix.lower() == ".glb" else data, "the file")
@@ -151,13 +153,44 @@ def material_extras(path: Path) -> tuple[dict[str, dict[str, float]], dict[str, 
                         slot, f"materials[{i}] shares the name {name!r} with another of a different {field}"
                     )
         extras[name] = own
-    for m, mesh in enumerate(tree.get("meshes", [])):
-        for p, primitive in enumerate(mesh.get("primitives", [])):
-            if "COLOR_0" in (primitive.get("attributes") or {}):
-                unread.setdefault(
-                    "base_color", f"meshes[{m}].primitives[{p}] has COLOR_0 vertex colours, which are not read yet"
-                )
     return extras, unread
+
+
+@dataclass(frozen=True, slots=True)
+class PrimitiveAttributes:
+    """What bake reads itself of one triangle primitive, beside trimesh: matched to trimesh's
+    meshes by their positions (trimesh keeps each primitive's vertices as the file has them)."""
+
+    positions: NDArray[np.float32]  # (N, 3) POSITION as stored
+    tangents: NDArray[np.float64] | None  # (N, 4) TANGENT
+    colors: NDArray[np.float64] | None  # (N, 4) COLOR_0, linear RGBA (alpha 1 for VEC3)
+
+
+def primitive_attributes(path: Path) -> list[PrimitiveAttributes]:
+    """TANGENT and COLOR_0 of every primitive of a checked glTF that has either (see check_gltf)."""
+    data = Path(path).read_bytes()
+    glb = path.suffix.lower() == ".glb"
+    text, binary = _glb_chunks(data) if glb else (data, None)
+    checker = _Checker(path, _parse_json(text, "the file"), binary, glb=glb)
+    try:
+        checker.check()
+        out = []
+        for mesh in checker.tree.get("meshes", []):
+            for primitive in mesh.get("primitives", []):
+                attributes = primitive["attributes"]
+                if "TANGENT" not in attributes and "COLOR_0" not in attributes:
+                    continue
+                tangents = checker.values(attributes["TANGENT"]) if "TANGENT" in attributes else None
+                colors = None
+                if "COLOR_0" in attributes:
+                    colors = np.ones((checker.accessors[attributes["COLOR_0"]].count, 4))
+                    value = checker.values(attributes["COLOR_0"])
+                    colors[:, : value.shape[1]] = value
+                positions = checker.values(attributes["POSITION"]).astype(np.float32)
+                out.append(PrimitiveAttributes(positions, tangents, colors))
+    except _Invalid as exc:
+        raise MeshError(f"{path}: {exc}") from None
+    return out
 
 
 class _Invalid(Exception):
@@ -551,6 +584,12 @@ class _Checker:
                         f"accessors[{accessor.index}] ({role}) has count {accessor.count}, "
                         f"but POSITION (accessors[{position.index}]) has {position.count}"
                     )
+        for key, kinds, components in (
+            ("TANGENT", ("VEC4",), (FLOAT,)),
+            ("COLOR_0", ("VEC3", "VEC4"), (FLOAT, UNSIGNED_BYTE, UNSIGNED_SHORT)),
+        ):
+            if key in attributes:
+                self._vertex_attribute(attributes[key], f"{key} of {where}", kinds, components, position)
         indices = _index(primitive, "indices", where, "accessors", count)
         if indices is None:
             if position.count % 3:
@@ -558,6 +597,44 @@ class _Checker:
         else:
             self._indices(self._accessor(indices, f"indices of {where}"), f"indices of {where}", position)
         _index(primitive, "material", where, "materials", materials)
+
+    def _vertex_attribute(
+        self, index: int, role: str, kinds: tuple[str, ...], components: tuple[int, ...], position: _Accessor
+    ) -> None:
+        """An attribute bake reads itself (TANGENT, COLOR_0): one of `kinds` of `components`, a
+        value per vertex, dense."""
+        accessor = self._accessor(index, role)
+        where = f"accessors[{accessor.index}] ({role})"
+        if accessor.sparse or accessor.view is None:
+            raise _Invalid(f"{where} is sparse or has no bufferView, which is not supported")
+        if accessor.type not in kinds or accessor.component not in components:
+            found = f"{accessor.type} of {COMPONENTS[accessor.component][0]}"
+            expected = " or ".join(kinds) + " of " + " or ".join(COMPONENTS[c][0] for c in components)
+            raise _Invalid(f"{where} is {found}, expected {expected}")
+        if accessor.component != FLOAT and not self.accessor_objects[index].get("normalized"):
+            raise _Invalid(f"{where} holds integers but is not normalized, as glTF requires for colours")
+        if accessor.count != position.count:
+            raise _Invalid(
+                f"{where} has count {accessor.count}, but POSITION (accessors[{position.index}]) has {position.count}"
+            )
+
+    def values(self, index: int) -> NDArray[np.float64]:
+        """(count, components) an accessor's values as floats (normalized integers scaled to [0, 1])."""
+        accessor = self._accessor(index, "")
+        assert accessor.view is not None
+        view = self.views[accessor.view]
+        name, width = COMPONENTS[accessor.component]
+        columns = TYPES[accessor.type][0]
+        stride = view.stride or accessor.size
+        raw = self._read(view.buffer, view.offset + accessor.offset, stride * (accessor.count - 1) + accessor.size)
+        dtype = {FLOAT: "<f4", UNSIGNED_BYTE: "<u1", UNSIGNED_SHORT: "<u2"}[accessor.component]
+        rows = np.lib.stride_tricks.as_strided(
+            np.frombuffer(raw, np.uint8), shape=(accessor.count, accessor.size), strides=(stride, 1)
+        )
+        values = np.ascontiguousarray(rows).view(dtype)[:, :columns].astype(np.float64)
+        if accessor.component != FLOAT:
+            values /= float(np.iinfo(dtype).max)
+        return values
 
     def _expect(self, accessor: _Accessor, role: str, kind: str) -> None:
         where = f"accessors[{accessor.index}] ({role})"

@@ -12,6 +12,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -131,10 +132,10 @@ def _read_gltf(path: Path) -> tuple[Mesh, list[str]]:
     glTF's own terms), then read by trimesh; what trimesh does not keep of the materials (the
     normal map's scale, the occlusion's strength) and what bake cannot read (another UV set,
     KHR_texture_transform, COLOR_0) from the file's own JSON."""
-    from bake.io.gltf_check import check_gltf, material_extras
+    from bake.io.gltf_check import check_gltf, material_extras, primitive_attributes
 
     check_gltf(path)
-    mesh, notes = _read_trimesh(path)
+    mesh, notes = _read_trimesh(path, primitive_attributes(path))
     extras, unread = material_extras(path)
     materials = tuple(
         replace(
@@ -153,8 +154,10 @@ def _read_gltf(path: Path) -> tuple[Mesh, list[str]]:
     return mesh, notes
 
 
-def _read_trimesh(path: Path) -> tuple[Mesh, list[str]]:
-    """Any format trimesh reads, processing off; a scene's meshes are placed and joined."""
+def _read_trimesh(path: Path, attributes: list[Any] | None = None) -> tuple[Mesh, list[str]]:
+    """Any format trimesh reads, processing off; a scene's meshes are placed and joined. A glTF's
+    `attributes` (gltf_check.primitive_attributes: TANGENT, COLOR_0) join the meshes whose
+    positions they match."""
     import trimesh
 
     try:
@@ -163,7 +166,7 @@ def _read_trimesh(path: Path) -> tuple[Mesh, list[str]]:
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore")
             loaded = trimesh.load(path, process=False)
-            parts = _parts(loaded)
+            parts = _parts(loaded, attributes or [])
     except Exception as exc:  # trimesh raises many types for a broken file
         raise MeshError(f"{path}: cannot read the file: {one_line(exc)}") from None
     if not parts:
@@ -172,23 +175,31 @@ def _read_trimesh(path: Path) -> tuple[Mesh, list[str]]:
     return _concatenate(parts), notes
 
 
-def _parts(loaded: object) -> list[Mesh]:
+def _parts(loaded: object, attributes: list[Any]) -> list[Mesh]:
     import trimesh
 
     if isinstance(loaded, trimesh.Trimesh):
-        return [_from_trimesh(loaded, np.eye(4))]
+        return [_from_trimesh(loaded, np.eye(4), attributes)]
     if isinstance(loaded, trimesh.Scene):
         parts = []
         for node in loaded.graph.nodes_geometry:
             transform, name = loaded.graph[node]
             geometry = loaded.geometry[name]
             if isinstance(geometry, trimesh.Trimesh):
-                parts.append(_from_trimesh(geometry, np.asarray(transform, dtype=np.float64)))
+                parts.append(_from_trimesh(geometry, np.asarray(transform, dtype=np.float64), attributes))
         return parts
     return []
 
 
-def _from_trimesh(tm: object, transform: NDArray[np.float64]) -> Mesh:
+def _matching(attributes: list[Any], vertices: NDArray[np.floating]) -> Any:
+    """The primitive's own attributes whose positions are these vertices, or None."""
+    stored = np.asarray(vertices, np.float32)
+    return next(
+        (a for a in attributes if a.positions.shape == stored.shape and np.array_equal(a.positions, stored)), None
+    )
+
+
+def _from_trimesh(tm: object, transform: NDArray[np.float64], attributes: list[Any] | None = None) -> Mesh:
     import trimesh
 
     assert isinstance(tm, trimesh.Trimesh)
@@ -201,20 +212,27 @@ def _from_trimesh(tm: object, transform: NDArray[np.float64]) -> Mesh:
     uv = getattr(tm.visual, "uv", None)
     if uv is not None and len(uv) == len(positions):
         uvs = np.array(uv, dtype=np.float64)
+    own = _matching(attributes or [], tm.vertices)
+    tangents = None if own is None or own.tangents is None else own.tangents.copy()
+    colors = None if own is None else own.colors
     if not np.array_equal(transform, np.eye(4)):
         positions = positions @ transform[:3, :3].T + transform[:3, 3]
         if normals is not None:
             normals = normals @ np.linalg.inv(transform[:3, :3])
+        if tangents is not None:
+            # Tangents follow the surface; a mirroring transform turns the bitangent's side.
+            tangents[:, :3] = tangents[:, :3] @ transform[:3, :3].T
+            tangents[:, 3] *= np.sign(np.linalg.det(transform[:3, :3])) or 1.0
     material = _pbr_material(getattr(tm.visual, "material", None))
-    if material is None:
-        return Mesh(positions=positions, faces=faces, uvs=uvs, normals=normals)
     return Mesh(
         positions=positions,
         faces=faces,
         uvs=uvs,
         normals=normals,
-        face_material=np.zeros(len(faces), np.int64),
-        materials=(material,),
+        colors=colors,
+        tangents=tangents,
+        face_material=None if material is None else np.zeros(len(faces), np.int64),
+        materials=() if material is None else (material,),
     )
 
 
@@ -260,6 +278,14 @@ def _concatenate(parts: list[Mesh]) -> Mesh:
         uvs = np.concatenate([p.uvs for p in parts if p.uvs is not None])
     if all(p.normals is not None for p in parts):
         normals = np.concatenate([p.normals for p in parts if p.normals is not None])
+    # Vertex colours and file tangents where some part has them: white, and MikkTSpace's
+    # stand-in (dense_frames reads all or none, so a part without them drops them all).
+    colors = None
+    if any(p.colors is not None for p in parts):
+        colors = np.concatenate([np.ones((p.vertex_count, 4)) if p.colors is None else p.colors for p in parts])
+    tangents = None
+    if all(p.tangents is not None for p in parts):
+        tangents = np.concatenate([p.tangents for p in parts if p.tangents is not None])
     materials: tuple[Material, ...] = ()
     face_material = None
     if any(p.materials for p in parts):
@@ -278,6 +304,8 @@ def _concatenate(parts: list[Mesh]) -> Mesh:
         faces=np.concatenate([p.faces + o for p, o in zip(parts, offsets, strict=False)]),
         uvs=uvs,
         normals=normals,
+        colors=colors,
+        tangents=tangents,
         face_material=face_material,
         materials=materials,
     )

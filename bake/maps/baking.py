@@ -26,6 +26,7 @@ from bake.appearance import load_textures
 from bake.errors import MissError
 from bake.maps.kind import Chunk, MapKind, SampleOptions
 from bake.maps.surface import dense_frames, shading_normals
+from bake.maps.surface import warm_up as surface_warm_up
 from bake.material import TEXTURE_SLOTS
 from bake.mesh import Mesh, diagonal, with_smooth_normals
 from bake.names import DEFAULT_MAPS, MAP_KINDS, MAP_NAMES
@@ -678,3 +679,4 @@ def warm_up() -> None:
     _hit_point_sums(samples.texel, face, point, normal, signed, sums)
     _means(0, hits, sums, False, np.zeros(3), np.zeros((64, 3)))
     dilate(np.zeros((8, 8), np.float32), samples.covered, 1)
+    surface_warm_up()

@@ -200,7 +200,30 @@ def shading_normals(chunk: Chunk, frames: CornerTangents) -> NDArray[np.float64]
 
 
 def dense_frames(dense: Mesh) -> CornerTangents:
-    """MikkTSpace corner frames of the dense mesh (smooth normals and uvs), for its normal maps."""
+    """The dense mesh's corner frames for its normal maps: the file's own tangents where it has
+    them (glTF's TANGENT), else MikkTSpace of its smooth normals and uvs, as glTF says."""
     assert dense.normals is not None and dense.uvs is not None
     f = dense.faces
+    if dense.tangents is not None:
+        corner = dense.tangents[f]  # (F, 3, 4)
+        length = np.maximum(np.linalg.norm(corner[..., :3], axis=2, keepdims=True), 1e-300)
+        return CornerTangents(tangent=corner[..., :3] / length, sign=np.where(corner[..., 3] < 0, -1.0, 1.0))
     return mikktspace(dense.positions[f], dense.normals[f], dense.uvs[f])
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the sampling kernels on one hit of a one-texel texture."""
+    from bake.appearance import load_textures
+    from bake.material import Material
+
+    positions = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    faces = np.array([[0, 1, 2]])
+    textures = load_textures((Material("warm", textures={"base_color": np.ones((1, 1, 4), np.float32)}),))
+    one, hit = np.zeros(1, np.int64), np.full((1, 2), 1.0 / 3)
+    out, textured = np.zeros((1, 4)), np.zeros(1, np.bool_)
+    uvs = positions[:, :2].copy()
+    _at_hits(one, one, hit, positions, uvs, faces, positions, uvs, faces, one, textures.texels, textures.levels,
+             textures.level_count, textures.of_material, textures.factor, 0.1, out, textured)  # fmt: skip
+    tangent, sign = np.tile([1.0, 0.0, 0.0], (1, 3, 1)), np.ones((1, 3))
+    normals = np.tile([0.0, 0.0, 1.0], (3, 1))
+    perturb(one, hit, faces, normals, tangent, sign, out, textured, np.ones(1), np.zeros((1, 3)))
