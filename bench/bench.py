@@ -7,6 +7,10 @@
    as whole processes (wall time, start-up included).
 3. Prints bake's stage times, its rays per second against the raw Embree rate for the
    same rays, and the peak memory of a 4096 px bake.
+3b. Times the appearance maps the same way (`appearance_speed`): base colour, tangent-space
+   normal and AO at 2048 px from the coloured torus, against Cycles' DIFFUSE colour, NORMAL
+   and AO bakes writing the same files, and AO rays/s against bare Embree occluded queries.
+   `python bench/bench.py appearance-speed` runs this part alone.
 4. With ../shared/meshes present: render fidelity, the armadillo compare, the fit's deviation
    figures, and a bake of each mesh (faces, seconds, rays/s, misses).
 
@@ -21,8 +25,9 @@ import statistics
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -100,6 +105,286 @@ def raw_embree_rate(dense: Path, low_uv: Path) -> float:
             list(pool.map(lambda c: scene.embree.run(rays[0][c], rays[2][c], dists=dists[c], output=1), chunks))
         best = max(best, r / (time.perf_counter() - start))
     return best
+
+
+def raw_occlusion_rate(dense: Path, low_uv: Path, distance: float, rays: int = 16) -> float:
+    """Rays per second of bare occluded queries (EmbreeScene.run, query="OCCLUDED") on every
+    core, on bake's own AO rays (bake.maps.ao) from the dense hits of one sample per texel at
+    2048 px, `rays` per hit, in texel order and batches of bake's size."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from bake.io import load_mesh
+    from bake.maps.ao import BATCH, OFFSET, _occlusion_rays
+    from bake.maps.baking import _surface_rays
+    from bake.mesh import with_smooth_normals
+    from bake.parallel import default_threads, even_spans
+    from bake.raycast import build_scene
+    from bake.texels import texel_samples
+
+    low = with_smooth_normals(load_mesh(low_uv))
+    mesh = with_smooth_normals(load_mesh(dense))
+    scene = build_scene(mesh)
+    s = texel_samples(low, size_px=2048)
+    r = len(s.face)
+    point, normal = np.zeros((r, 3)), np.zeros((r, 3))
+    ahead_o, behind_o, ahead_d, behind_d = (np.zeros((r, 3), np.float32) for _ in range(4))
+    _surface_rays(
+        low.positions,
+        low.normals,
+        low.faces,
+        s.face,
+        s.barycentric,
+        scene.centre,
+        1e-5,
+        point,
+        normal,
+        ahead_o,
+        behind_o,
+        ahead_d,
+        behind_d,
+    )
+    # The nearer of the two hits along the low-poly's normal, as the bake takes it.
+    reach = np.full(r, 0.05, np.float32)
+    ahead = scene.embree.run(ahead_o, ahead_d, dists=reach, output=1)
+    behind = scene.embree.run(behind_o, behind_d, dists=reach, output=1)
+    take_behind = (behind["primID"] >= 0) & ((ahead["primID"] < 0) | (behind["tfar"] < ahead["tfar"]))
+    face = np.where(take_behind, behind["primID"], ahead["primID"]).astype(np.int64)
+    uv = np.stack([np.where(take_behind, behind[k], ahead[k]) for k in ("u", "v")], axis=1).astype(np.float64)
+    hit = face >= 0
+    face, uv = face[hit], uv[hit]
+    origin = np.zeros((len(face) * rays, 3), np.float32)
+    direction = np.zeros((len(face) * rays, 3), np.float32)
+    diagonal = float(np.linalg.norm(mesh.positions.max(axis=0) - mesh.positions.min(axis=0)))
+    _occlusion_rays(
+        np.arange(len(face)),
+        0,
+        face,
+        uv,
+        mesh.positions,
+        mesh.faces,
+        mesh.normals,
+        scene.centre,
+        OFFSET * diagonal,
+        rays,
+        origin,
+        direction,
+    )
+    limit = np.full(len(origin), distance, np.float32)
+    spans = even_spans(len(origin), BATCH * rays)
+    best = 0.0
+    for _ in range(3):
+        start = time.perf_counter()
+        with ThreadPoolExecutor(default_threads()) as pool:
+            list(
+                pool.map(
+                    lambda b: scene.embree.run(
+                        origin[b[0] : b[1]], direction[b[0] : b[1]], dists=limit[b[0] : b[1]], query="OCCLUDED"
+                    ),
+                    spans,
+                )
+            )
+        best = max(best, len(origin) / (time.perf_counter() - start))
+    return best
+
+
+def _machine_busy_s() -> float:
+    """CPU seconds the whole machine has spent busy since boot (all cores, /proc/stat)."""
+    fields = [int(x) for x in Path("/proc/stat").read_text().split("\n")[0].split()[1:8]]
+    return (sum(fields) - fields[3] - fields[4]) / os.sysconf("SC_CLK_TCK")  # less idle, iowait
+
+
+def wait_for_quiet(limit_s: float = 120.0, threshold: float = 0.15) -> float:
+    """Wait (up to `limit_s`) until other processes use under `threshold` of the machine for a
+    second, so that a timed run starts on a quiet machine; returns the last busy fraction."""
+    if not Path("/proc/stat").exists():
+        return 0.0
+    cores = os.cpu_count() or 1
+    deadline = time.perf_counter() + limit_s
+    while True:
+        start = _machine_busy_s()
+        time.sleep(1.0)
+        busy = (_machine_busy_s() - start) / cores
+        if busy < threshold or time.perf_counter() > deadline:
+            return busy
+
+
+@dataclass(frozen=True, slots=True)
+class Run:
+    wall_s: float  # the whole command, start-up and writing included
+    cpu_s: float  # the child's user + system time
+    others: float  # fraction of the machine other processes used meanwhile
+    stdout: str
+
+
+def quiet_run(*args: object, tries: int = 3, threshold: float = 0.1) -> Run:
+    """Run a command on a quiet machine: started after `wait_for_quiet`, and run again (up to
+    `tries` times in all) while other processes took more than `threshold` of the machine
+    during it; the least disturbed run is kept. The machine here is shared: a test suite
+    started elsewhere halves a 2-core bake's speed."""
+    runs: list[Run] = []
+    proc = Path("/proc/stat").exists()
+    for _ in range(tries):
+        wait_for_quiet()
+        before, busy = resource.getrusage(resource.RUSAGE_CHILDREN), _machine_busy_s() if proc else 0.0
+        seconds, stdout = timed(*args)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
+        others = max(0.0, (_machine_busy_s() - busy - cpu) / (seconds * (os.cpu_count() or 1))) if proc else 0.0
+        runs.append(Run(seconds, cpu, others, stdout))
+        if others < threshold:
+            break
+    return min(runs, key=lambda r: r.others)
+
+
+# The appearance comparison: bake's default sampling, 4 samples per texel x 16 occlusion rays
+# = 64 AO rays per texel; Cycles shoots one AO ray per sample, so it gets 64 AO samples (and
+# 1 sample for the colour and normal bakes, where more only jitter inside the hit triangle).
+APPEARANCE_MAPS = "base_color,normal_ts,ao"
+SAMPLES, AO_RAYS, CYCLES_AO_SAMPLES = 4, 16, 64
+PADDING_PX = 8  # bake's default padding; Blender's margin ('Adjacent Faces') the same
+
+
+def coloured_torus_ply() -> tuple[Path, float]:
+    """The 300k-face bumpy torus with smooth vertex colours as binary PLY (8-bit sRGB, the way
+    scanners write them; both bake and Blender read it), and a tenth of its diagonal (bake's
+    default AO distance)."""
+    import trimesh
+
+    from bake.io import to_srgb
+    from fixtures import shapes
+
+    path = OUT / "torus-300k-colour.ply"
+    torus = shapes.coloured_torus(faces=300_000)
+    if not path.exists():
+        assert torus.colors is not None
+        srgb = np.concatenate([to_srgb(torus.colors[:, :3]), torus.colors[:, 3:]], axis=1)
+        rgba8 = np.rint(srgb * 255).astype(np.uint8)
+        trimesh.Trimesh(torus.positions, torus.faces, vertex_colors=rgba8, process=False).export(path)
+    lo, hi = torus.positions.min(axis=0), torus.positions.max(axis=0)
+    return path, float(np.linalg.norm(hi - lo)) / 10.0
+
+
+def appearance_speed(low_uv: Path) -> None:
+    """Wall time of `bake maps` baking base colour, tangent-space normal and AO at 2048 px from
+    the coloured 300k-face torus onto its 3k-face low-poly, against Cycles baking the same three
+    maps (DIFFUSE colour pass, NORMAL, AO) and writing the same files; alternating, ROUNDS times
+    each, whole processes, each started on a quiet machine (`quiet_run`); medians. Then AO rays
+    per second against bare Embree's."""
+    dense, distance = coloured_torus_ply()
+    folder = OUT / "appearance-speed"
+    ours_out, peer_out, no_ao_out = folder / "bake", folder / "blender", folder / "bake-no-ao"
+    common = [BIN / "bake", "maps", dense, low_uv, "--size", 2048, "--samples", SAMPLES, "--padding", PADDING_PX]
+    common += ["--ao-rays", AO_RAYS, "--ao-distance", f"{distance:.6g}", "--quiet"]
+    ours_cmd = [*common, "--out", ours_out, "--maps", APPEARANCE_MAPS]
+    no_ao_cmd = [*common, "--out", no_ao_out, "--maps", APPEARANCE_MAPS.replace(",ao", "")]
+    sh(*ours_cmd)  # warm the numba cache and the file cache
+    manifest = json.loads((ours_out / "manifest.json").read_text())
+    front, back = manifest["rays"]["max_front"], manifest["rays"]["max_back"]
+    peer = blender_python()
+    peer_cmd = [
+        peer,
+        ROOT / "bench" / "blender_peer.py",
+        "--dense",
+        dense,
+        "--low",
+        low_uv,
+        "--out",
+        peer_out,
+        "--size",
+        2048,
+        "--maps",
+        APPEARANCE_MAPS,
+        "--samples",
+        1,
+        "--ao-samples",
+        CYCLES_AO_SAMPLES,
+        "--ao-distance",
+        f"{distance:.6g}",
+        "--margin",
+        PADDING_PX,
+        "--extrusion",
+        front,
+        "--max-ray-distance",
+        front + back,
+        "--smooth-dense",
+        "--save",
+        "images",
+    ]
+    runs: dict[str, list[Run]] = {"bake": [], "Blender": []}
+    ray_stage: dict[str, list[float]] = {"ao": [], "no ao": []}
+    for i in range(ROUNDS):
+        runs["bake"].append(quiet_run(*ours_cmd))
+        ray_stage["ao"].append(json.loads((ours_out / "manifest.json").read_text())["seconds"]["rays"])
+        if peer is not None:
+            runs["Blender"].append(quiet_run(*peer_cmd))
+        quiet_run(*no_ao_cmd)
+        ray_stage["no ao"].append(json.loads((no_ao_out / "manifest.json").read_text())["seconds"]["rays"])
+        print(
+            f"appearance round {i + 1}: "
+            + ", ".join(
+                f"{k} {r[-1].wall_s:.2f} s (cpu {r[-1].cpu_s:.1f} s, others {r[-1].others:.0%})"
+                for k, r in runs.items()
+                if r
+            ),
+            flush=True,
+        )
+
+    def median(values: Iterable[float]) -> float:
+        return statistics.median(list(values))
+
+    def summary(of: list[Run]) -> str:
+        return (
+            f"median {median(r.wall_s for r in of):6.2f} s, cpu {median(r.cpu_s for r in of):6.1f} s "
+            f"(runs: {', '.join(f'{r.wall_s:.2f}' for r in of)})"
+        )
+
+    print(
+        f"\nappearance maps, 300k -> 3k faces, 2048 px, {APPEARANCE_MAPS.replace(',', ' + ')}, AO distance "
+        f"{distance:.4g}, margin {PADDING_PX} px (wall, whole process, writing the same files)"
+    )
+    print(f"  bake: {SAMPLES} samples per texel x {AO_RAYS} AO rays, all cores   {summary(runs['bake'])}")
+    ours = median(r.wall_s for r in runs["bake"])
+    peer_seconds = [json.loads(r.stdout.strip().splitlines()[-1]) for r in runs["Blender"]]
+    if peer_seconds:
+        theirs = median(r.wall_s for r in runs["Blender"])
+        cpu_ratio = median(r.cpu_s for r in runs["Blender"]) / median(r.cpu_s for r in runs["bake"])
+        print(
+            f"  Blender {peer_seconds[0]['blender']} Cycles CPU, {peer_seconds[0]['threads']} threads: 1 sample, "
+            f"{CYCLES_AO_SAMPLES} AO samples   {summary(runs['Blender'])}"
+        )
+        print(
+            f"  bake is {theirs / ours:.2f}x faster in wall time (the issue asks for at least 5x), "
+            f"{cpu_ratio:.2f}x in CPU time"
+        )
+        stages = [p["seconds"] for p in peer_seconds]
+        print("  Blender stages (median s): " + ", ".join(f"{k} {median(s[k] for s in stages):.2f}" for k in stages[0]))
+    else:
+        print("  Blender is skipped (no Python with bpy): no comparison")
+    hits = manifest["rays"]["samples"] - manifest["rays"]["missed"]
+    ao_rays = hits * AO_RAYS
+    whole = median(ray_stage["ao"])
+    extra = whole - median(ray_stage["no ao"])
+    print(
+        f"  bake's AO rays: {ao_rays / 1e6:.0f} M; {ao_rays / whole / 1e6:.2f} M/s over its whole ray stage "
+        f"({whole:.2f} s, colour and normals included), {ao_rays / extra / 1e6:.2f} M/s over the time ao adds "
+        f"to it ({extra:.2f} s against the same bake without ao)"
+    )
+    if peer_seconds:
+        # Blender bakes the texels whose centre lies in a chart: about bake's hits / SAMPLES.
+        cycles_rays = hits / SAMPLES * CYCLES_AO_SAMPLES
+        cycles_ao = median(p["seconds"]["bake_ao"] for p in peer_seconds)
+        print(
+            f"  Cycles' AO rays: about {cycles_rays / 1e6:.0f} M in its AO bake's {cycles_ao:.2f} s: "
+            f"{cycles_rays / cycles_ao / 1e6:.2f} M/s"
+        )
+    wait_for_quiet()
+    raw_ao = raw_occlusion_rate(dense, low_uv, distance, AO_RAYS)
+    wait_for_quiet()
+    raw = raw_embree_rate(dense, low_uv)
+    print(
+        f"  raw Embree, all cores: {raw_ao / 1e6:.2f} M/s occluded queries on bake's own AO rays, "
+        f"{raw / 1e6:.2f} M/s closest-hit queries on its forward rays (raw_embree_rate)"
+    )
 
 
 def peak_memory_mb(*args: object) -> float:
@@ -418,6 +703,8 @@ def main() -> None:
     )
     print(f"  peak memory at 4096 px, 1 sample: {mb:.0f} MB")
 
+    appearance_speed(low_uv)
+
     render_times(dense, ours_out)
     batch_throughput()
     if SHARED.is_dir():
@@ -455,4 +742,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    # `bench.py appearance-speed` runs that comparison alone (what `make bench` runs in its turn).
+    if sys.argv[1:] == ["appearance-speed"]:
+        appearance_speed(inputs()[1])
+    else:
+        main()
