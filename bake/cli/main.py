@@ -228,6 +228,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _up_option(p, "for --max-flip's renders: ")
 
+    p = sub.add_parser("lod", help="a chain of levels of detail, each baked and measured, as one glTF")
+    p.set_defaults(command_parser=p)
+    p.add_argument("dense", help="dense mesh (OBJ, PLY, STL, OFF, GLB, glTF)")
+    chain = p.add_mutually_exclusive_group()
+    chain.add_argument("--faces", type=_list(_count), default=None, help="the levels' face counts")
+    chain.add_argument("--levels", type=_threads, default=None, help="this many levels, halving the faces")
+    p.add_argument(
+        "--max-flip",
+        type=_fraction,
+        default=0.05,
+        help="the mean FLIP each level keeps to where it is shown (default 0.05); alone, it chooses the levels",
+    )
+    p.add_argument(
+        "--screen-sizes",
+        type=_list(_size),
+        default=(2048, 1024, 512, 256, 128),
+        help="screen sizes in pixels across the asset, to measure and switch at (default 2048,1024,512,256,128)",
+    )
+    _map_options(p)
+    _up_option(p, "for the renders: ")
+
     p = sub.add_parser("maps", help="bake a dense mesh onto an existing low-poly")
     p.add_argument("dense", help="dense mesh")
     p.add_argument("low", help="low-poly mesh with uvs (or use --unwrap)")
@@ -344,7 +365,7 @@ def _settings(args: argparse.Namespace) -> "BakeSettings":
         fields["threads"] = args.threads
     if args.command == "run":
         fields.update(faces=args.faces, ratio=args.ratio, fit=args.fit, allow_tears=args.allow_tears)
-    else:
+    elif args.command == "maps":
         fields.update(unwrap=args.unwrap)
     return BakeSettings(**fields)
 
@@ -449,6 +470,27 @@ def main(argv: Sequence[str] | None = None) -> int:
                     f"  low-poly {m['low_poly']['faces']:,} faces, atlas coverage "
                     f"{100 * m['low_poly']['atlas_coverage']:.1f}%, rays missed {100 * m['rays']['miss_fraction']:.3f}%"
                 )
+        elif args.command == "lod":
+            from bake.lod import make_chain
+
+            record = make_chain(
+                args.dense,
+                args.out,
+                _settings(args),
+                faces=list(args.faces) if args.faces else None,
+                levels=args.levels,
+                max_flip=args.max_flip,
+                screen_sizes=tuple(args.screen_sizes),
+                up=args.up,
+                report=None if args.quiet else (lambda line: print(f"bake: {line}", file=sys.stderr, flush=True)),
+            )
+            if not args.quiet:
+                for level in record["levels"]:
+                    print(
+                        f"  {level['faces']:>9,} faces, {level['texture_px']} px maps, shown at "
+                        f"{','.join(map(str, level['shown_at_px'])) or 'no size'} px"
+                    )
+                print(f"{args.out}: lod.glb, lod.json, {', '.join(lv['folder'] for lv in record['levels'])}")
         elif args.command == "simplify":
             info = simplify_file(
                 args.dense, args.output, faces=args.faces, ratio=args.ratio, fit=args.fit, allow_tears=args.allow_tears

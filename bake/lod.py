@@ -1,0 +1,290 @@
+"""A chain of levels of detail as one asset: `bake lod DENSE --out DIR`.
+
+Each level is simplified from the dense mesh, fitted, unwrapped and baked against the original
+dense mesh (`bake.pipeline.run`, every map `bake run` bakes), in `DIR/level-<faces>/`. What a
+level looks like is measured where it would be shown: at each screen size s (pixels across the
+framed bounding box, bake.render.frame), the level's normal-mapped render against the dense
+mesh's, mean FLIP over three views about the up axis, both at s px with 4 samples a pixel. A
+level's maps are baked at TEXELS_PER_PIXEL times the largest screen size it is shown at (a power
+of two, at most `size_px`): a level never seen above 128 px needs no 2048 px maps.
+
+- `--faces A,B,C` or `--levels N` (halving from the dense count): the levels are given; each is
+  shown at the screen sizes where it is the coarsest level within `max_flip`, and its switch size
+  is the smallest screen size at which it is shown.
+- `--max-flip E` alone: for each screen size, largest first, the fewest faces within E there, by
+  bisection between the halving ladder's rungs (to within LOD_RESOLUTION); the chain is the
+  distinct counts found, finest first.
+
+Outputs: `lod.glb` (the levels, MSFT_lod on the finest level's node, MSFT_screencoverage in its
+extras), `lod.json` (LOD_SCHEMA: per level faces, vertices, bytes, switch size and coverage, FLIP
+at each screen size, two-sided Hausdorff and RMS distance), the level folders.
+"""
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bake.errors import BakeError
+from bake.io import load_mesh, staging, write_text
+from bake.mesh import Mesh, with_smooth_normals
+from bake.metrics import image_error
+from bake.settings import BakeSettings
+
+__all__ = ["SCREEN_SIZES", "LOD_SCHEMA", "make_chain", "halving_ladder"]
+
+SCREEN_SIZES = (2048, 1024, 512, 256, 128)
+LOD_SCHEMA = 1
+# The bisection between two rungs stops once its ends are within this factor.
+LOD_RESOLUTION = 1.1
+# The coarsest level worth baking.
+SMALLEST = 32
+# Samples per pixel of every render: at a few hundred pixels the dense mesh's triangles are
+# smaller than a pixel, and one sample a pixel aliases them into noise no level can match (at
+# one sample, the armadillo needed more faces at 256 px than at 512).
+PIXEL_SAMPLES = 4
+# Map texels per screen pixel of the largest size a level is shown at. An atlas covers part of
+# its square and a view sees part of the surface: on the armadillo at 5,405 faces, maps at 1x
+# the screen size made the error grow as the screen shrank (mean FLIP 0.048, 0.090, 0.140 at
+# 512, 256, 128 px), at 2x it still grew at 128 px, at 4x it falls (0.038, 0.032, 0.030).
+TEXELS_PER_PIXEL = 4
+# The smallest texture a level gets.
+SMALLEST_TEXTURE = 64
+
+Report = Callable[[str], None]
+
+
+@dataclass
+class _Measure:
+    """The dense mesh's renders at each screen size, and every level measured so far."""
+
+    dense_path: Path
+    dense: Mesh
+    settings: BakeSettings
+    work: Path
+    up: str
+    views: int = 3
+    references: dict[int, list[Any]] = field(default_factory=dict)
+    flips: dict[tuple[int, int], float] = field(default_factory=dict)  # (faces, size) -> mean FLIP
+    folders: dict[tuple[int, int], Path] = field(default_factory=dict)  # (faces, texture px) -> bake
+    report: Report | None = None
+
+    def _views(self, size: int) -> list[tuple[Any, list[Any]]]:
+        from bake.render import frame, light_for_view, light_from, views_around
+
+        lo, hi = self.dense.positions.min(axis=0), self.dense.positions.max(axis=0)
+        out = []
+        for az, el in views_around(self.views):
+            camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=size, up=self.up)
+            out.append((camera, [light_from(*light_for_view(az, el), up=self.up)]))
+        return out
+
+    def bake(self, faces: int, texture_px: int) -> Path:
+        """The level of `faces` baked with `texture_px` maps (once)."""
+        from bake.pipeline import run
+
+        key = (faces, texture_px)
+        if key not in self.folders:
+            folder = self.work / f"level-{faces}-{texture_px}"
+            settings = replace(self.settings, faces=faces, ratio=None, size_px=texture_px)
+            run(self.dense_path, folder, settings)
+            self.folders[key] = folder
+        return self.folders[key]
+
+    def flip(self, faces: int, size: int) -> float:
+        """Mean FLIP of the level of `faces` at screen size `size` (its maps at that size)."""
+        from bake.render import load_relief_maps, render, render_relief
+
+        if (faces, size) in self.flips:
+            return self.flips[(faces, size)]
+        try:
+            folder = self.bake(faces, texture_size(size, self.settings.size_px))
+        except BakeError as exc:  # too coarse to bake at all
+            if self.report is not None:
+                self.report(f"{faces:,} faces: not baked ({exc})")
+            self.flips[(faces, size)] = math.inf
+            return math.inf
+        if size not in self.references:
+            self.references[size] = [
+                render(self.dense, c, lights, samples=PIXEL_SAMPLES) for c, lights in self._views(size)
+            ]
+        maps = load_relief_maps(folder)
+        errors = []
+        for (camera, lights), ref in zip(self._views(size), self.references[size], strict=True):
+            r = render_relief(maps, "normal_ts", camera, lights, samples=PIXEL_SAMPLES)
+            errors.append(image_error(ref.rgb, r.rgb, ref.mask | r.mask).flip_mean)
+        value = float(np.mean(errors))
+        self.flips[(faces, size)] = value
+        if self.report is not None:
+            self.report(f"{faces:,} faces at {size} px: mean FLIP {value:.4f}")
+        return value
+
+
+def texture_size(screen_px: int, most: int) -> int:
+    """The maps' side for a level shown up to `screen_px`: TEXELS_PER_PIXEL times it, the next
+    power of two, clamped to [SMALLEST_TEXTURE, most]."""
+    wanted = TEXELS_PER_PIXEL * screen_px
+    return int(min(most, max(SMALLEST_TEXTURE, 1 << max(0, math.ceil(math.log2(wanted))))))
+
+
+def halving_ladder(total: int, smallest: int = SMALLEST) -> list[int]:
+    """Face counts from `total` halving down to `smallest`: the fixed-ratio chain of engine tools."""
+    counts = [total]
+    while counts[-1] // 2 >= smallest:
+        counts.append(counts[-1] // 2)
+    return counts
+
+
+def _shown(levels: list[int], flips: Callable[[int, int], float], sizes: list[int], bound: float) -> dict[int, int]:
+    """Screen size -> the coarsest level within `bound` there (the finest where none is)."""
+    return {s: next((f for f in reversed(levels) if flips(f, s) <= bound), levels[0]) for s in sizes}
+
+
+def _fewest(measure: _Measure, size: int, bound: float, ladder: list[int]) -> int:
+    """The fewest faces within `bound` at `size`: the ladder climbed from its coarsest rung to the
+    first that passes (error falls with the face count, so the rungs above are not baked), then
+    bisection towards the rung below it, which fails, to within LOD_RESOLUTION."""
+    high = next((f for f in reversed(ladder) if measure.flip(f, size) <= bound), None)
+    if high is None:
+        return ladder[0]
+    lower = [f for f in ladder if f < high]
+    if not lower:
+        return high
+    low = max(lower)
+    while high > low * LOD_RESOLUTION and high - low > 1:
+        middle = int(round(math.sqrt(low * high)))
+        if middle in (low, high):
+            break
+        if measure.flip(middle, size) <= bound:
+            high = middle
+        else:
+            low = middle
+    return high
+
+
+def make_chain(
+    dense_path: str | Path,
+    out: str | Path,
+    settings: BakeSettings,
+    *,
+    faces: list[int] | None = None,
+    levels: int | None = None,
+    max_flip: float = 0.05,
+    screen_sizes: tuple[int, ...] = SCREEN_SIZES,
+    up: str = "y",
+    report: Report | None = None,
+) -> dict[str, Any]:
+    """Make, bake and measure the chain; write lod.glb, lod.json and the level folders into
+    `out` (staged, replaced as a whole). Returns lod.json's content."""
+    from bake.asset import alpha_mode, glb_textures
+    from bake.io.gltf import LodLevel, write_lod_glb
+    from bake.maps import low_poly_tangents
+    from bake.metrics import deviation, gpu_bytes
+
+    settings.check()
+    dense_path, out = Path(dense_path), Path(out)
+    sizes = sorted({int(s) for s in screen_sizes}, reverse=True)
+    dense = with_smooth_normals(load_mesh(dense_path))
+    total = dense.face_count
+    with staging(out) as stage:
+        measure = _Measure(dense_path, dense, settings, stage / ".work", up, report=report)
+        ladder = halving_ladder(total)
+        if faces is not None:
+            chain = sorted({min(int(f), total) for f in faces}, reverse=True)
+        elif levels is not None:
+            chain = ladder[: max(1, levels)]
+        else:
+            chain = sorted({_fewest(measure, s, max_flip, ladder) for s in sizes}, reverse=True)
+        shown = _shown(chain, measure.flip, sizes, max_flip)
+        baseline = _shown(ladder, measure.flip, sizes, max_flip) if faces is None and levels is None else None
+        records = []
+        lod_levels = []
+        for i, count in enumerate(chain):
+            at = [s for s in sizes if shown[s] == count]
+            if not at and i:  # never the coarsest within the bound anywhere: not worth shipping
+                continue
+            top = max(at) if at else sizes[0]
+            texture_px = texture_size(top, settings.size_px)
+            baked = measure.bake(count, texture_px)
+            folder = stage / f"level-{count}"
+            baked.rename(folder)
+            measure.folders[(count, texture_px)] = folder
+            manifest = json.loads((folder / "manifest.json").read_text())
+            low = load_mesh(folder / "low.obj")
+            low = with_smooth_normals(replace(low, face_material=None, materials=()))
+            distances = deviation(dense, low)
+            switch = min(at) if at else sizes[0]
+            records.append(
+                {
+                    "faces": low.face_count,
+                    "target_faces": count,
+                    "vertices": low.vertex_count,
+                    # POSITION, NORMAL, TEXCOORD_0 and TANGENT: 48 bytes a vertex, as in bake compare
+                    "gpu_bytes": gpu_bytes(low.vertex_count, low.face_count, attributes_bytes=48),
+                    "shown_at_px": at,
+                    "switch_px": switch,
+                    "screen_coverage": None,  # set below, once the last level is known
+                    "texture_px": texture_px,
+                    "flip_mean": {str(s): round(measure.flip(count, s), 6) for s in sizes},
+                    "hausdorff": distances["hausdorff"],
+                    "rms": distances["rms"],
+                    "hausdorff_px_at_switch": round(distances["hausdorff"] / _extent(dense) * switch, 4),
+                    "texture_bytes": sum(p.stat().st_size for p in folder.glob("*.png")),
+                    "folder": folder.name,
+                    "maps": manifest["maps"]["baked"],
+                }
+            )
+            has_alpha = (manifest["outputs"].get("base_color.png") or {}).get("channels") == "RGBA"
+            mode, cutoff = alpha_mode(dense.materials, has_alpha)
+            normal_png = folder / "normal_ts.png"
+            if settings.flip_green:  # glTF's normal maps are +Y: embed the map as baked
+                from bake.io import write_png16
+                from bake.render import load_relief_maps
+
+                normal_png = measure.work / f"normal-{count}.png"
+                normal_png.parent.mkdir(parents=True, exist_ok=True)
+                write_png16(normal_png, load_relief_maps(folder).normal_ts, scale=0.5, offset=0.5)
+            lod_levels.append(
+                LodLevel(
+                    mesh=low,
+                    tangents=low_poly_tangents(low),
+                    textures=glb_textures(folder, normal_png),
+                    coverage=switch / sizes[0],
+                    alpha_mode=mode,
+                    alpha_cutoff=cutoff,
+                )
+            )
+        # MSFT_screencoverage: each level from its switch size down; nothing is drawn below the
+        # last value, so the coarsest level's is 0 (it stays on screen however small).
+        lod_levels[-1] = replace(lod_levels[-1], coverage=0.0)
+        for record_, level in zip(records, lod_levels, strict=True):
+            record_["screen_coverage"] = level.coverage
+        write_lod_glb(stage / "lod.glb", lod_levels)
+        record: dict[str, Any] = {
+            "schema": LOD_SCHEMA,
+            "dense": str(dense_path),
+            "dense_faces": total,
+            "max_flip": max_flip,
+            "screen_sizes": sizes,
+            "measured_on": f"normal_ts renders, {measure.views} views about +{up.upper()}, at each screen size, "
+            "mean FLIP against the dense mesh",
+            "screen_coverage": f"switch_px / {sizes[0]} (the largest screen size)",
+            "levels": records,
+            "triangles_shown": {str(s): shown[s] for s in sizes},
+        }
+        if baseline is not None:
+            record["halving_chain_triangles_shown"] = {str(s): baseline[s] for s in sizes}
+        write_text(stage / "lod.json", json.dumps(record, indent=2, sort_keys=False) + "\n")
+        import shutil
+
+        shutil.rmtree(stage / ".work", ignore_errors=True)
+    return record
+
+
+def _extent(mesh: Mesh) -> float:
+    """The framed extent of the mesh: its bounding box's diagonal, what a screen size spans."""
+    return float(np.linalg.norm(mesh.positions.max(axis=0) - mesh.positions.min(axis=0)))

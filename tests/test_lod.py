@@ -1,0 +1,125 @@
+"""`bake lod`: a chain of levels, each baked against the dense mesh and measured where it is shown.
+
+The bound is checked from renders made here, not from lod.json's figures."""
+
+import json
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bake.cli.main import main
+from bake.io import load_mesh, write_obj
+from bake.io.gltf import glb_vertices
+from bake.maps import low_poly_tangents
+from bake.mesh import with_smooth_normals
+from bake.metrics import image_error
+from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief, views_around
+from fixtures import shapes
+
+SIZES = (128, 64, 32)
+BOUND = 0.08
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory) -> tuple[Path, Path, dict]:
+    folder = tmp_path_factory.mktemp("lod")
+    dense = folder / "torus.obj"
+    write_obj(dense, shapes.bumpy_torus(faces=20_000))
+    out = folder / "lod"
+    args = ["--max-flip", str(BOUND), "--screen-sizes", ",".join(map(str, SIZES)), "--size", "512", "--samples", "1"]
+    args += ["--maps", "normal_ts,normal_os,height", "--up", "z", "--quiet"]
+    assert main(["lod", str(dense), "--out", str(out), *args]) == 0
+    return dense, out, json.loads((out / "lod.json").read_text())
+
+
+def _flip(dense, folder: Path, size: int) -> float:
+    """Mean FLIP of a level's normal-mapped renders against the dense mesh's: 3 views about +Z,
+    4 samples a pixel, as bake lod measures, drawn here again."""
+    maps = load_relief_maps(folder)
+    lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
+    errors = []
+    for az, el in views_around(3):
+        camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=size, up="z")
+        lights = [light_from(*light_for_view(az, el), up="z")]
+        ref = render(dense, camera, lights, samples=4)
+        low = render_relief(maps, "normal_ts", camera, lights, samples=4)
+        errors.append(image_error(ref.rgb, low.rgb, ref.mask | low.mask).flip_mean)
+    return float(np.mean(errors))
+
+
+def test_every_level_meets_the_bound_wherever_it_is_shown(chain):
+    dense_path, out, record = chain
+    dense = with_smooth_normals(load_mesh(dense_path))
+    levels = record["levels"]
+    assert record["schema"] == 1 and len(levels) >= 2
+    faces = [lv["faces"] for lv in levels]
+    assert faces == sorted(faces, reverse=True) and len(set(faces)) == len(faces)
+    shown = sorted(s for lv in levels for s in lv["shown_at_px"])
+    assert shown == sorted(SIZES)  # each screen size shows exactly one level
+    for level in levels:
+        for size in level["shown_at_px"]:
+            flip = _flip(dense, out / level["folder"], size)
+            print(
+                f"{level['faces']:,} faces at {size} px: mean FLIP {flip:.4f}, lod.json {level['flip_mean'][str(size)]}"
+            )
+            assert flip <= BOUND
+        # Its maps follow the largest size it is shown at.
+        assert level["texture_px"] == min(512, max(64, 4 * max(level["shown_at_px"])))
+
+
+def test_the_chain_draws_no_more_than_halving_and_fewer_at_most_sizes(chain):
+    _, _, record = chain
+    ours = {int(s): f for s, f in record["triangles_shown"].items()}
+    halving = {int(s): f for s, f in record["halving_chain_triangles_shown"].items()}
+    print("screen px: chain / halving target faces", {s: (ours[s], halving[s]) for s in SIZES})
+    assert all(ours[s] <= halving[s] for s in SIZES)
+    assert sum(ours[s] < halving[s] for s in SIZES) * 2 > len(SIZES)
+
+
+def test_lod_glb_carries_the_chain_with_each_levels_own_frames(chain):
+    _, out, record = chain
+    data = (out / "lod.glb").read_bytes()
+    length = struct.unpack_from("<I", data, 12)[0]
+    document = json.loads(data[20 : 20 + length])
+    binary = data[28 + length :]
+    root = document["nodes"][document["scenes"][0]["nodes"][0]]
+    ids = root["extensions"]["MSFT_lod"]["ids"]
+    coverage = root["extras"]["MSFT_screencoverage"]
+    assert len(ids) == len(record["levels"]) - 1 and "MSFT_lod" in document["extensionsUsed"]
+    assert "MSFT_lod" not in document.get("extensionsRequired", [])
+    assert coverage == [lv["screen_coverage"] for lv in record["levels"]] and coverage[-1] == 0.0
+    assert all(a > b for a, b in zip(coverage, coverage[1:], strict=False))
+    for node, level in zip([root] + [document["nodes"][i] for i in ids], record["levels"], strict=True):
+        primitive = document["meshes"][node["mesh"]]["primitives"][0]
+        accessor = document["accessors"][primitive["attributes"]["TANGENT"]]
+        view = document["bufferViews"][accessor["bufferView"]]
+        offset = view.get("byteOffset", 0) + accessor.get("byteOffset", 0)
+        stored = np.frombuffer(binary, np.float32, count=accessor["count"] * 4, offset=offset).reshape(-1, 4)
+        low = with_smooth_normals(load_mesh(out / level["folder"] / "low.obj"))
+        _, _, expected = glb_vertices(low, low_poly_tangents(low))
+        assert np.array_equal(stored, expected.astype(np.float32))
+
+
+def test_lod_glb_passes_the_khronos_validator(chain):
+    import shutil
+    import subprocess
+
+    from test_gltf import VALIDATOR
+
+    node = shutil.which("node")
+    if node is None or not VALIDATOR.is_dir():
+        pytest.skip("the glTF-Validator is not installed (make validator: Node.js and npm)")
+    script = (
+        "const v = require(process.argv[1]); const fs = require('fs');"
+        "v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])))"
+        ".then(r => console.log(JSON.stringify(r.issues)))"
+        ".catch(e => { console.error(String(e)); process.exit(2); });"
+    )
+    _, out, _ = chain
+    done = subprocess.run([node, "-e", script, str(VALIDATOR), str(out / "lod.glb")], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    issues = json.loads(done.stdout)
+    print(f"lod.glb: {issues['numErrors']} errors, {issues['numWarnings']} warnings, {issues['numInfos']} infos")
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"][:5]
