@@ -4,7 +4,9 @@ folder (staged, then committed by renames).
 - `meshes.py`: `load_mesh` (READERS: one reader per file suffix) and `write_obj`;
 - `obj.py`: the fast reader of plain OBJ files;
 - `images.py`: 16-bit PNG, 8-bit sRGB PNG, EXR, `read_image`;
-- `gltf.py`: the low-poly as a GLB with its normal map;
+- `gltf.py`: the low-poly as a GLB with its PBR material, and a chain of levels as one GLB (MSFT_lod);
+- `gltf_check.py`: a glTF's structure checked before trimesh reads it, and what bake reads itself;
+- `mtl.py`: an OBJ's material library;
 - `files.py`: atomic writes, checksums, the umask;
 - `folder.py`: the staging folder of a bake and its commit.
 """

@@ -2,8 +2,12 @@
 
 - `kind.py`: what a kind declares (`MapKind`: channels, fill, how it accumulates a chunk of
   hits, how it is written and read back) and the `Chunk` of hits it is handed;
-- `normal_ts.py`, `normal_os.py`, `height.py`, `ao.py` (ambient occlusion, with rays of its
-  own): the kinds, listed in `bake.names.MAP_KINDS`;
+- the kinds, listed in `bake.names.MAP_KINDS`: the shape's (`normal_ts.py`, `normal_os.py`,
+  `height.py`, `curvature.py`, `position.py`), those that trace rays of their own (`ao.py`,
+  `bent_normal.py`, `thickness.py`) and the dense materials' (`base_color.py`,
+  `metallic_roughness.py`, `occlusion.py`, `emissive.py`, `material_id.py`);
+- `surface.py`: what the dense materials give at the hits (factor x texture by slot, and the
+  dense mesh's own normal maps in its tangent frames);
 - `baking.py`: the driver (`bake_maps`, `measure_deviation`, `Maps`);
 - `padding.py`: growing every map outward from its charts (`dilate`).
 

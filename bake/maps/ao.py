@@ -11,6 +11,7 @@ unbiased across samples. Stored as `ao.png`, 16-bit grey, linear, 1 beyond the c
 """
 
 import math
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -128,7 +129,10 @@ def _add_open(
         sums[texel[picked[j]], 0] += open_count / rays
 
 
-def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
+def occlusion_batches(chunk: Chunk) -> Iterator[tuple[NDArray[np.int64], NDArray[np.float32], NDArray[np.int32]]]:
+    """The chunk's occlusion rays, BATCH hits at a time: (picked samples, their `ao_rays`
+    directions each, and rtcOccluded's answer per ray: -1 where nothing is in the way). Shared
+    by the kinds that read these rays (ao, bent_normal), so they agree ray for ray."""
     dense = chunk.dense
     assert dense.normals is not None
     rays = chunk.options.ao_rays
@@ -160,7 +164,12 @@ def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
             )
         else:
             occluded = np.full(len(origin), -1, np.int32)
-        _add_open(picked, chunk.texel, occluded, rays, sums)
+        yield picked, direction, occluded
+
+
+def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
+    for picked, _, occluded in occlusion_batches(chunk):
+        _add_open(picked, chunk.texel, occluded, chunk.options.ao_rays, sums)
 
 
 def _encode(image: NDArray[np.float32], covered: NDArray[np.bool_], options: EncodeOptions) -> list[Output]:

@@ -20,7 +20,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.maps.ao import BATCH, OFFSET, _occlusion_rays
+from bake.maps.ao import occlusion_batches
 from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, dense_normal_at
 from bake.maps.unit import read_unit_png
 
@@ -67,35 +67,7 @@ def _add_open_directions(
 def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
     dense = chunk.dense
     assert dense.normals is not None
-    rays = chunk.options.ao_rays
-    hit = np.flatnonzero(chunk.hit_face >= 0)
-    centre = np.zeros(3) if chunk.scene is None else chunk.scene.centre
-    offset = OFFSET * chunk.options.diagonal
-    for start in range(0, max(len(hit), 1), BATCH):
-        picked = hit[start : start + BATCH]
-        origin = np.zeros((len(picked) * rays, 3), np.float32)
-        direction = np.zeros((len(picked) * rays, 3), np.float32)
-        _occlusion_rays(
-            picked,
-            chunk.first_sample,
-            chunk.hit_face,
-            chunk.hit_uv,
-            dense.positions,
-            dense.faces,
-            dense.normals,
-            centre,
-            offset,
-            rays,
-            origin,
-            direction,
-        )
-        if len(picked) and chunk.scene is not None:
-            limit = np.full(len(origin), chunk.options.ao_distance, np.float32)
-            occluded = np.asarray(
-                chunk.scene.embree.run(origin, direction, dists=limit, query="OCCLUDED"), dtype=np.int32
-            )
-        else:
-            occluded = np.full(len(origin), -1, np.int32)
+    for picked, direction, occluded in occlusion_batches(chunk):
         _add_open_directions(
             picked,
             chunk.texel,
@@ -105,7 +77,7 @@ def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
             dense.normals,
             direction,
             occluded,
-            rays,
+            chunk.options.ao_rays,
             sums,
         )
 
