@@ -33,7 +33,7 @@ from bake.render import frame, light_for_view, light_from, load_relief_maps, ren
 from bake.settings import BakeSettings
 from bake.simplify import target_face_count
 
-__all__ = ["REPORT_SCHEMA", "CompareSettings", "compare_levels"]
+__all__ = ["REPORT_SCHEMA", "CompareSettings", "compare_levels", "embedded_image"]
 
 REPORT_SCHEMA = 1
 REPORT_MARKER = "report.json"  # the file that makes a folder a comparison report, replaced as a whole
@@ -215,7 +215,7 @@ def _plot(path: Path, report: dict[str, Any]) -> None:
     plt.close(fig)
 
 
-def _embedded(folder: Path, name: str, alt: str) -> str:
+def embedded_image(folder: Path, name: str, alt: str) -> str:
     """An <img> holding the PNG `name` of `folder` as a data URI, so the page is one file."""
     data = base64.b64encode((folder / name).read_bytes()).decode("ascii")
     return f"<img data-file='{html.escape(name)}' alt='{html.escape(alt)}' src='data:image/png;base64,{data}'>"
@@ -257,11 +257,13 @@ def _page(report: dict[str, Any], folder: Path) -> str:
             continue
         lines = []
         for v in views:
-            cells = [f"<th>view {v + 1}</th><td>{_embedded(folder, f'dense-view{v}.png', f'dense, view {v + 1}')}</td>"]
+            cells = [
+                f"<th>view {v + 1}</th><td>{embedded_image(folder, f'dense-view{v}.png', f'dense, view {v + 1}')}</td>"
+            ]
             for t in techniques:
                 base = f"{lv['folder']}-{t}-view{v}"
-                cells.append(f"<td>{_embedded(folder, base + '.png', f'{t}, view {v + 1}')}</td>")
-                cells.append(f"<td>{_embedded(folder, base + '-flip.png', f'FLIP of {t}, view {v + 1}')}</td>")
+                cells.append(f"<td>{embedded_image(folder, base + '.png', f'{t}, view {v + 1}')}</td>")
+                cells.append(f"<td>{embedded_image(folder, base + '-flip.png', f'FLIP of {t}, view {v + 1}')}</td>")
             lines.append(f"<tr>{''.join(cells)}</tr>")
         figures.append(
             f"<h3>{lv['faces']:,} triangles</h3><table class='imgs'><tr><th></th><th>dense mesh</th>{labels}</tr>"
@@ -299,7 +301,7 @@ mesh is marked torn. This page holds its images; the PNG files beside it are the
 <th>GPU vertex and index buffers (MB)</th><th>map files (MB)</th><th>bake time (s)</th>
 <th>bodies, boundary edges</th></tr>
 {"".join(rows)}</table>
-<h2>Error against triangle count</h2><div class="plot">{_embedded(folder, "error.png", "error plot")}</div>
+<h2>Error against triangle count</h2><div class="plot">{embedded_image(folder, "error.png", "error plot")}</div>
 <h2>Renders: the dense mesh, then each technique with its FLIP heat map</h2>
 {"".join(figures)}
 </body></html>

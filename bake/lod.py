@@ -17,7 +17,8 @@ of two, at most `size_px`): a level never seen above 128 px needs no 2048 px map
 
 Outputs: `lod.glb` (the levels, MSFT_lod on the finest level's node, MSFT_screencoverage in its
 extras), `lod.json` (LOD_SCHEMA: per level faces, vertices, bytes, switch size and coverage, FLIP
-at each screen size, two-sided Hausdorff and RMS distance), the level folders.
+at each screen size, two-sided Hausdorff and RMS distance), `index.html` (the chain, a plot of
+FLIP against screen size, each level beside the dense mesh at its switch size), the level folders.
 """
 
 import json
@@ -279,10 +280,106 @@ def make_chain(
         if baseline is not None:
             record["halving_chain_triangles_shown"] = {str(s): baseline[s] for s in sizes}
         write_text(stage / "lod.json", json.dumps(record, indent=2, sort_keys=False) + "\n")
+        _switch_renders(measure, stage, records)
+        _plot(stage / "flip.png", record)
+        write_text(stage / "index.html", _page(record, stage))
         import shutil
 
         shutil.rmtree(stage / ".work", ignore_errors=True)
     return record
+
+
+def _switch_renders(measure: _Measure, stage: Path, records: list[dict[str, Any]]) -> None:
+    """images/level-<faces>.png: the dense mesh and the level side by side at its switch size,
+    first view, as `lod` measured them."""
+    from bake.io import write_png8_srgb
+    from bake.render import load_relief_maps, render_relief
+
+    (stage / "images").mkdir(exist_ok=True)
+    for level in records:
+        size = level["switch_px"]
+        measure.flip(level["target_faces"], size)  # the dense renders at that size, cached
+        camera, lights = measure._views(size)[0]
+        ref = measure.references[size][0]
+        low = render_relief(
+            load_relief_maps(stage / level["folder"]), "normal_ts", camera, lights, samples=PIXEL_SAMPLES
+        )
+        write_png8_srgb(stage / "images" / f"{level['folder']}.png", np.concatenate([ref.rgb, low.rgb], axis=1))
+
+
+def _plot(path: Path, record: dict[str, Any]) -> None:
+    """Mean FLIP against screen size, a line per level, the bound dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from bake.io import atomic_path
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    sizes = record["screen_sizes"]
+    for level in record["levels"]:
+        ys = [level["flip_mean"][str(s)] for s in sizes]
+        ax.plot(sizes, ys, marker="o", label=f"{level['faces']:,} faces")
+    ax.axhline(record["max_flip"], linestyle="--", color="grey", label=f"bound {record['max_flip']}")
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("screen size (px across the asset)")
+    ax.set_ylabel("mean FLIP against the dense mesh")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", metadata={"Software": "bake", "Creation Time": None})
+    plt.close(fig)
+
+
+def _page(record: dict[str, Any], folder: Path) -> str:
+    """index.html: the chain, the plot and each level at its switch size; one file (images
+    embedded, as bake compare's page)."""
+    import html
+
+    from bake.comparison import embedded_image
+
+    e = html.escape
+    sizes = record["screen_sizes"]
+    head = "".join(f"<th>FLIP at {s} px</th>" for s in sizes)
+    rows = []
+    for lv in record["levels"]:
+        flips = "".join(
+            f"<td{' class=shown' if s in lv['shown_at_px'] else ''}>{lv['flip_mean'][str(s)]:.4f}</td>" for s in sizes
+        )
+        rows.append(
+            f"<tr><td>{lv['faces']:,}</td><td>{lv['vertices']:,}</td><td>{lv['texture_px']}</td>"
+            f"<td>{', '.join(map(str, lv['shown_at_px']))}</td><td>{lv['switch_px']}</td>"
+            f"<td>{lv['screen_coverage']:.4g}</td><td>{lv['hausdorff_px_at_switch']:.2f}</td>{flips}</tr>"
+        )
+    renders = "".join(
+        f"<figure>{embedded_image(folder / 'images', lv['folder'] + '.png', lv['folder'])}"
+        f"<figcaption>dense (left) and {lv['faces']:,} faces (right) at {lv['switch_px']} px</figcaption></figure>"
+        for lv in record["levels"]
+    )
+    halving = record.get("halving_chain_triangles_shown")
+    compare = ""
+    if halving is not None:
+        cells = "".join(f"<td>{record['triangles_shown'][str(s)]:,} / {halving[str(s)]:,}</td>" for s in sizes)
+        compare = (
+            "<h2>Faces drawn: this chain / halving</h2><table><tr>"
+            + "".join(f"<th>{s} px</th>" for s in sizes)
+            + f"</tr><tr>{cells}</tr></table>"
+        )
+    return f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>bake lod: {e(Path(record["dense"]).name)}</title>
+<style>body{{font-family:sans-serif;max-width:1400px;margin:1em auto}}table{{border-collapse:collapse}}
+td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}}td.shown{{background:#dfd}}
+figure{{display:inline-block;margin:6px}}img{{max-width:680px}}</style></head><body>
+<h1>{e(Path(record["dense"]).name)}: {record["dense_faces"]:,} faces, {len(record["levels"])} levels</h1>
+<p>Each level within mean FLIP {record["max_flip"]} where it is shown (green): {e(record["measured_on"])}.</p>
+<table><tr><th>faces</th><th>vertices</th><th>maps px</th><th>shown at px</th><th>switch px</th>
+<th>screen coverage</th><th>Hausdorff px at switch</th>{head}</tr>{"".join(rows)}</table>
+{compare}
+<h2>Mean FLIP against screen size</h2>{embedded_image(folder, "flip.png", "mean FLIP against screen size")}
+<h2>Each level at its switch size</h2>{renders}
+</body></html>
+"""
 
 
 def _extent(mesh: Mesh) -> float:

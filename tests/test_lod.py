@@ -102,6 +102,15 @@ def test_lod_glb_carries_the_chain_with_each_levels_own_frames(chain):
         assert np.array_equal(stored, expected.astype(np.float32))
 
 
+def test_the_report_page_holds_the_chain_in_one_file(chain):
+    _, out, record = chain
+    page = (out / "index.html").read_text()
+    assert page.count("<img") == 1 + len(record["levels"]) and "src='data:image/png;base64," in page
+    assert "http" not in page.replace("http-equiv", "")  # nothing fetched from elsewhere
+    for level in record["levels"]:
+        assert f"<td>{level['faces']:,}</td>" in page and (out / "images" / f"{level['folder']}.png").is_file()
+
+
 def test_lod_glb_passes_the_khronos_validator(chain):
     import shutil
     import subprocess
