@@ -16,7 +16,7 @@ size = 2048
 ```
 
 Settings are the options of `bake run` and `bake maps` without their dashes: `faces`, `ratio`,
-`size`, `samples`, `padding`, `maps`, `max_front`, `max_back`, `flip_green`, `max_miss`,
+`size`, `samples`, `padding`, `maps`, `max_front`, `max_back`, `flip_green`, `normal_bits`, `max_miss`,
 `unwrap`, `fit`, `allow_tears`, `keep_backfaces`, `ao_rays`, `ao_distance`. An unknown key or
 table, or a value of the wrong type or range, is refused as `FILE:LINE: ...`. An asset takes
 `[defaults]`, then the command line's options, then its own table; a `faces` in a later layer
@@ -95,6 +95,7 @@ SETTINGS: dict[str, tuple[str, Callable[[Any], Any]]] = {
     "max_front": ("max_front", _real(lambda v: v >= 0, "a distance >= 0")),
     "max_back": ("max_back", _real(lambda v: v >= 0, "a distance >= 0")),
     "flip_green": ("flip_green", _boolean),
+    "normal_bits": ("normal_bits", _integer(8, 16, " bits")),
     "max_miss": ("max_miss_fraction", _real(lambda v: 0.0 <= v <= 1.0, "a fraction in [0, 1]")),
     "unwrap": ("unwrap", _boolean),
     "fit": ("fit", _boolean),

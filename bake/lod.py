@@ -236,6 +236,8 @@ def make_chain(
                     "hausdorff_px_at_switch": round(distances["hausdorff"] / _extent(dense) * switch, 4),
                     "texture_bytes": sum(p.stat().st_size for p in folder.glob("*.png")),
                     "folder": folder.name,
+                    # With --normal-bits 8: the delivered normal map's angle to the baked one.
+                    "normal_map_error_deg": manifest["outputs"].get("normal_ts.png", {}).get("error_deg"),
                     "maps": manifest["maps"]["baked"],
                 }
             )

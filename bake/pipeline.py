@@ -426,7 +426,7 @@ def _pad_and_write(
     low.obj, low.mtl, low.glb, each kind's files, orm.png, manifest.json."""
     pad = settings.padding_px
     rings = padding_rings(maps.covered, pad)
-    options = EncodeOptions(flip_green=settings.flip_green, materials=materials)
+    options = EncodeOptions(flip_green=settings.flip_green, normal_bits=settings.normal_bits, materials=materials)
 
     def pad_and_encode(name: str) -> list[Output]:
         kind = kind_of(name)
@@ -456,7 +456,12 @@ def _pad_and_write(
         png = stage / "normal_ts.png"
         if settings.flip_green:
             png = stage / ".normal_ts_gl.png"
-            write_png16(png, maps.normal_ts, scale=0.5, offset=0.5)
+            if settings.normal_bits == 8:
+                from bake.maps.normal_ts import quantise_8bit
+
+                write_png8_linear(png, quantise_8bit(maps.normal_ts))
+            else:
+                write_png16(png, maps.normal_ts, scale=0.5, offset=0.5)
         has_alpha = any(o.name == "base_color.png" and o.record["channels"] == "RGBA" for o in written)
         mode, cutoff = alpha_mode(materials, has_alpha)
         write_glb(stage / "low.glb", low, tangents, glb_textures(stage, png), alpha_mode=mode, alpha_cutoff=cutoff)

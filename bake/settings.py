@@ -30,6 +30,7 @@ class BakeSettings:
     max_front: float | None = None  # None: derived from the measured deviation
     max_back: float | None = None
     flip_green: bool = False  # DirectX-style tangent-space maps (-Y)
+    normal_bits: int = 16  # normal_ts.png's bits per channel: 16, or 8 (dithered) for delivery
     unwrap: bool = False  # bake_onto: make a new atlas even if the low-poly has uvs
     max_miss_fraction: float = 0.05
     fit: bool = True  # run: fit the simplified vertices to the dense surface (bake.simplify)
@@ -52,6 +53,8 @@ class BakeSettings:
             raise ValueError(
                 f"`maps`: expected a comma-separated subset of {','.join(MAP_NAMES)}, found {','.join(self.maps or ())}"
             )
+        if self.normal_bits not in (8, 16):
+            raise ValueError(f"`normal_bits`: expected 8 or 16, found {self.normal_bits}")
         if not 1 <= self.ao_rays <= 4096:
             raise ValueError(f"`ao_rays`: expected 1 to 4096, found {self.ao_rays}")
         if self.ao_distance is not None and not (np.isfinite(self.ao_distance) and self.ao_distance > 0):

@@ -466,3 +466,24 @@ def test_glb_colour_that_cannot_be_read_refuses_a_base_color_bake(tmp_path, caps
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"bake: error: {path}: `base_color`: ") and "\n" not in err, err
     assert _run("run", path, "--out", tmp_path / "out", "--maps", "normal_ts", *args) == 0
+
+
+def test_eight_bit_normal_maps_are_dithered_and_their_error_is_measured(torus_obj, tmp_path):
+    import OpenImageIO as oiio
+
+    wide, narrow = tmp_path / "wide", tmp_path / "narrow"
+    common = ["--faces", "600", "--size", "128", "--samples", "1", "--padding", "2", "--maps", "normal_ts", "--quiet"]
+    assert _run("run", torus_obj, "--out", wide, *common) == 0
+    assert _run("run", torus_obj, "--out", narrow, *common, "--normal-bits", "8") == 0
+    spec = oiio.ImageInput.open(str(narrow / "normal_ts.png")).spec()
+    assert spec.format == oiio.UINT8
+    exact, delivered = read_image(wide / "normal_ts.png"), read_image(narrow / "normal_ts.png")
+    covered = np.abs(exact - 0.5).sum(axis=2) > 0  # inside the charts and their padding
+    error = (delivered - exact)[covered] * 255
+    assert np.abs(error).max() <= 1.0 + 1e-3  # within one level: rounding after a half-level offset
+    assert np.abs(error.mean(axis=0)).max() < 0.05  # dithered: unbiased, no banding towards one side
+    n = lambda rgb: (rgb * 2 - 1) / np.linalg.norm(rgb * 2 - 1, axis=-1, keepdims=True)  # noqa: E731
+    angle = np.degrees(np.arccos(np.clip((n(exact[covered]) * n(delivered[covered])).sum(axis=1), -1, 1)))
+    record = json.loads((narrow / "manifest.json").read_text())["outputs"]["normal_ts.png"]
+    print(f"8-bit normal map: p50 {np.percentile(angle, 50):.3f} deg, p99 {np.percentile(angle, 99):.3f}; {record}")
+    assert record["error_deg"]["p99"] < 1.0 and np.percentile(angle, 99) < 1.0

@@ -143,6 +143,13 @@ def _map_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-back", type=_distance, help="ray length inward from the low-poly (default: measured)")
     parser.add_argument("--flip-green", action="store_true", help="DirectX tangent-space maps (-Y green)")
     parser.add_argument(
+        "--normal-bits",
+        type=int,
+        choices=(8, 16),
+        default=16,
+        help="normal_ts.png's bits per channel: 16 (default), or 8 dithered for delivery (its error in the manifest)",
+    )
+    parser.add_argument(
         "--keep-backfaces",
         action="store_true",
         help="keep hits on dense faces facing away from the low-poly (default: skipped, the ray goes on)",
@@ -171,6 +178,7 @@ _BATCH_SETTINGS: list[tuple[tuple[str, ...], str, dict[str, Any]]] = [
     (("--max-front",), "max_front", dict(type=_distance, help="ray length outward from the low-poly")),
     (("--max-back",), "max_back", dict(type=_distance, help="ray length inward from the low-poly")),
     (("--flip-green",), "flip_green", dict(action="store_const", const=True, help="DirectX tangent-space maps")),
+    (("--normal-bits",), "normal_bits", dict(type=int, choices=(8, 16), help="normal_ts.png's bits: 16 or 8")),
     (("--max-miss",), "max_miss_fraction", dict(type=_fraction, help="fail an asset past this fraction of misses")),
     (("--unwrap",), "unwrap", dict(action="store_const", const=True, help="new atlases for NAME_low meshes")),
     (("--ao-rays",), "ao_rays", dict(type=_ao_rays, help="ao: occlusion rays per sample")),
@@ -356,6 +364,7 @@ def _settings(args: argparse.Namespace) -> "BakeSettings":
         max_front=args.max_front,
         max_back=args.max_back,
         flip_green=args.flip_green,
+        normal_bits=args.normal_bits,
         max_miss_fraction=args.max_miss,
         keep_backfaces=args.keep_backfaces,
         ao_rays=args.ao_rays,

@@ -86,6 +86,7 @@ def shading_of(chunk: Chunk) -> tuple[NDArray[np.float64], bool]:
 @dataclass(frozen=True, slots=True)
 class EncodeOptions:
     flip_green: bool = False  # DirectX tangent-space maps
+    normal_bits: int = 16  # normal_ts.png: 16, or 8 dithered
     materials: tuple[Any, ...] = ()  # the dense mesh's bake.material.Material, for records that name them
 
 

@@ -20,6 +20,7 @@ from bake.maps.unit import read_unit_png
 from bake.tangents import frame_at
 
 ENCODING = "rgb = n_tangent * 0.5 + 0.5, 16-bit linear"
+ENCODING_8 = "rgb = n_tangent * 0.5 + 0.5, 8-bit linear, dithered (R2 sequence, half a level)"
 
 
 @numba.njit(nogil=True, cache=True)
@@ -93,9 +94,37 @@ def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
     )
 
 
+def quantise_8bit(image: NDArray[np.float32]) -> NDArray[np.float32]:
+    """rgb = n * 0.5 + 0.5 in 8 bits, dithered: each texel offset by up to half a level before
+    rounding, by the R2 low-discrepancy sequence over its column and row (Roberts 2018), so that smooth
+    gradients do not band; the same offsets every time. Returns the levels / 255."""
+    y, x = np.mgrid[: image.shape[0], : image.shape[1]].astype(np.float64)
+    offset = np.modf(x * 0.7548776662466927 + y * 0.5698402909980532)[0] - 0.5
+    levels = np.rint(np.clip((image * 0.5 + 0.5) * 255.0 + offset[..., None], 0.0, 255.0))
+    return (levels / 255.0).astype(np.float32)
+
+
+def _error_8bit(
+    image: NDArray[np.float32], encoded: NDArray[np.float32], covered: NDArray[np.bool_]
+) -> dict[str, float]:
+    """Angle between the baked normals and the 8-bit file's, decoded and renormalised, degrees."""
+    if not covered.any():
+        return {"p50": 0.0, "p99": 0.0}
+    decoded = encoded[covered] * 2.0 - 1.0
+    decoded /= np.maximum(np.linalg.norm(decoded, axis=1, keepdims=True), 1e-12)
+    baked = image[covered] / np.maximum(np.linalg.norm(image[covered], axis=1, keepdims=True), 1e-12)
+    angle = np.degrees(np.arccos(np.clip((decoded * baked).sum(axis=1), -1.0, 1.0)))
+    return {"p50": round(float(np.percentile(angle, 50)), 4), "p99": round(float(np.percentile(angle, 99)), 4)}
+
+
 def _encode(image: NDArray[np.float32], covered: NDArray[np.bool_], options: EncodeOptions) -> list[Output]:
     pixels = image * np.array([1.0, -1.0, 1.0], np.float32) if options.flip_green else image
-    record = {"map": "normal_ts", "encoding": ENCODING, "green": "-Y" if options.flip_green else "+Y"}
+    record: dict[str, Any] = {"map": "normal_ts", "encoding": ENCODING, "green": "-Y" if options.flip_green else "+Y"}
+    if options.normal_bits == 8:
+        encoded = quantise_8bit(pixels)
+        record["encoding"] = ENCODING_8
+        record["error_deg"] = _error_8bit(pixels, encoded, covered)
+        return [Output("normal_ts.png", record, encoded, "png8")]
     return [Output("normal_ts.png", record, pixels, "png16", scale=0.5, offset=0.5)]
 
 
