@@ -20,7 +20,16 @@ from numpy.typing import NDArray
 from bake.io import write_png8_linear, write_text
 from bake.material import Material
 
-__all__ = ["occlusion_of", "write_orm", "glb_textures", "alpha_mode", "has_mtl", "write_mtl", "MTL_NAME"]
+__all__ = [
+    "occlusion_of",
+    "write_orm",
+    "glb_texture_files",
+    "glb_textures",
+    "alpha_mode",
+    "has_mtl",
+    "write_mtl",
+    "MTL_NAME",
+]
 
 MTL_NAME = "low.mtl"
 ORM_RECORD = {
@@ -53,20 +62,25 @@ def write_orm(stage: Path, images: dict[str, NDArray[np.float32]]) -> dict[str, 
     return {**ORM_RECORD, "occlusion": " x ".join(sources)}
 
 
-def glb_textures(stage: Path, normal_png: Path) -> dict[str, bytes]:
+def glb_texture_files(stage: Path, normal_png: Path) -> dict[str, Path]:
     """The written files low.glb embeds, by glTF slot: the first of each slot's files that the
-    bake wrote (the ORM texture serves two slots and is embedded once)."""
-    textures = {"normal": normal_png.read_bytes()}
-    for slot, files in (
+    bake wrote (the ORM texture serves two slots)."""
+    files = {"normal": normal_png}
+    for slot, names in (
         ("base_color", ["base_color.png"]),
         ("metallic_roughness", ["orm.png", "metallic_roughness.png"]),
         ("occlusion", ["orm.png", "ao.png", "occlusion.png"]),
         ("emissive", ["emissive.png"]),
     ):
-        found = next((stage / f for f in files if (stage / f).is_file()), None)
+        found = next((stage / f for f in names if (stage / f).is_file()), None)
         if found is not None:
-            textures[slot] = found.read_bytes()
-    return textures
+            files[slot] = found
+    return files
+
+
+def glb_textures(stage: Path, normal_png: Path) -> dict[str, bytes]:
+    """`glb_texture_files`' bytes (the ORM texture is embedded once: equal bytes)."""
+    return {slot: path.read_bytes() for slot, path in glb_texture_files(stage, normal_png).items()}
 
 
 def alpha_mode(materials: tuple[Material, ...], has_alpha: bool) -> tuple[str, float]:

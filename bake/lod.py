@@ -177,11 +177,14 @@ def make_chain(
     max_flip: float = 0.05,
     screen_sizes: tuple[int, ...] = SCREEN_SIZES,
     up: str = "y",
+    textures: str = "png",
     report: Report | None = None,
 ) -> dict[str, Any]:
     """Make, bake and measure the chain; write lod.glb, lod.json and the level folders into
-    `out` (staged, replaced as a whole). Returns lod.json's content."""
-    from bake.asset import alpha_mode, glb_textures
+    `out` (staged, replaced as a whole). Returns lod.json's content. `textures` "ktx2": lod.glb
+    embeds each map as UASTC KTX2 (KHR_texture_basisu, bake.io.ktx2), and lod.json gives the
+    normal maps' angular error after decoding."""
+    from bake.asset import alpha_mode, glb_texture_files
     from bake.io.gltf import LodLevel, write_lod_glb
     from bake.maps import low_poly_tangents
     from bake.metrics import deviation, gpu_bytes
@@ -251,11 +254,17 @@ def make_chain(
                 normal_png = measure.work / f"normal-{count}.png"
                 normal_png.parent.mkdir(parents=True, exist_ok=True)
                 write_png16(normal_png, load_relief_maps(folder).normal_ts, scale=0.5, offset=0.5)
+            files = glb_texture_files(folder, normal_png)
+            if textures == "ktx2":
+                files = _compressed(folder, files)
+                from bake.io.ktx2 import normal_error_deg
+
+                records[-1]["normal_map_ktx2_error_deg"] = normal_error_deg(normal_png, files["normal"])
             lod_levels.append(
                 LodLevel(
                     mesh=low,
                     tangents=low_poly_tangents(low),
-                    textures=glb_textures(folder, normal_png),
+                    textures={slot: path.read_bytes() for slot, path in files.items()},
                     coverage=switch / sizes[0],
                     alpha_mode=mode,
                     alpha_cutoff=cutoff,
@@ -289,6 +298,24 @@ def make_chain(
 
         shutil.rmtree(stage / ".work", ignore_errors=True)
     return record
+
+
+# How each glTF slot's texture is compressed: colour (sRGB) or linear data.
+KTX2_KINDS = {"base_color": "colour", "emissive": "colour", "normal": "normal"}
+
+
+def _compressed(folder: Path, files: dict[str, Path]) -> dict[str, Path]:
+    """Each texture of a level as KTX2 beside its PNG (once per file: the ORM serves two slots)."""
+    from bake.io.ktx2 import encode
+
+    out: dict[str, Path] = {}
+    done: dict[Path, Path] = {}
+    for slot, png in files.items():
+        if png not in done:
+            done[png] = folder / (png.stem.lstrip(".") + ".ktx2")
+            encode(png, done[png], kind=KTX2_KINDS.get(slot, "data"))
+        out[slot] = done[png]
+    return out
 
 
 def _switch_renders(measure: _Measure, stage: Path, records: list[dict[str, Any]]) -> None:

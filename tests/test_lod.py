@@ -132,3 +132,26 @@ def test_lod_glb_passes_the_khronos_validator(chain):
     issues = json.loads(done.stdout)
     print(f"lod.glb: {issues['numErrors']} errors, {issues['numWarnings']} warnings, {issues['numInfos']} infos")
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"][:5]
+
+
+def test_ktx2_textures_are_embedded_and_their_normal_error_measured(tmp_path):
+    from bake.io.ktx2 import encoder
+
+    if encoder() is None:
+        pytest.skip("the Basis Universal encoder is not installed (make validator)")
+    dense = tmp_path / "torus.obj"
+    write_obj(dense, shapes.bumpy_torus(faces=8000))
+    out = tmp_path / "lod"
+    args = ["--faces", "1500,400", "--screen-sizes", "128,64", "--size", "512", "--samples", "1", "--up", "z"]
+    assert main(["lod", str(dense), "--out", str(out), *args, "--textures", "ktx2", "--quiet"]) == 0
+    record = json.loads((out / "lod.json").read_text())
+    for level in record["levels"]:
+        error = level["normal_map_ktx2_error_deg"]
+        print(f"{level['faces']:,} faces, UASTC normal map decoded to BC7: p50 {error['p50']} deg, p99 {error['p99']}")
+        assert error["decoded_as"] == "BC7" and 0 < error["p50"] <= error["p99"] < 3.0
+    data = (out / "lod.glb").read_bytes()
+    document = json.loads(data[20 : 20 + struct.unpack_from("<I", data, 12)[0]])
+    assert {image["mimeType"] for image in document["images"]} == {"image/ktx2"}
+    assert all("KHR_texture_basisu" in t["extensions"] and "source" not in t for t in document["textures"])
+    assert document["extensionsRequired"] == ["KHR_texture_basisu"]
+    assert all(ktx.read_bytes().startswith(b"\xabKTX 20\xbb") for ktx in out.glob("level-*/normal_ts.ktx2"))

@@ -65,6 +65,10 @@ def glb_vertices(
     return corner_vertex[pick], faces, np.concatenate([t[pick], w[pick, None]], axis=1)
 
 
+# KTX2's file identifier (KTX 2.0 specification, section 3.1), and the glTF extension that carries it.
+KTX2_MAGIC = b"\xabKTX 20\xbb\r\n\x1a\n"
+BASISU = "KHR_texture_basisu"
+
 # The embedded images' names: the files they were written as.
 IMAGE_NAMES = {"normal": "normal_ts"}
 ALPHA_MODES = ("OPAQUE", "MASK", "BLEND")
@@ -150,9 +154,10 @@ class _Document:
         return len(self.meshes) - 1
 
     def texture(self, data: bytes, name: str) -> dict[str, int]:
-        """A texture reference to the PNG `data`, embedding it unless the same bytes already are."""
+        """A texture reference to the PNG or KTX2 `data`, embedding it unless the same bytes already are."""
         if data not in self.embedded:
-            self.images.append({"bufferView": self.view(data), "mimeType": "image/png", "name": name})
+            mime = "image/ktx2" if data.startswith(KTX2_MAGIC) else "image/png"
+            self.images.append({"bufferView": self.view(data), "mimeType": mime, "name": name})
             self.embedded[data] = len(self.images) - 1
         return {"index": self.embedded[data], "texCoord": 0}
 
@@ -195,8 +200,21 @@ class _Document:
     ) -> None:
         """Write the document as GLB, atomically; the scene holds node 0 only."""
         document: dict[str, object] = {"asset": {"version": "2.0", "generator": "bake"}}
+        textures: list[dict[str, object]] = []
+        for i, image in enumerate(self.images):
+            if image["mimeType"] == "image/ktx2":
+                # KHR_texture_basisu with no PNG fallback: a viewer without it cannot draw the
+                # asset, so the extension is required as well as used.
+                textures.append({"sampler": 0, "extensions": {BASISU: {"source": i}}})
+            else:
+                textures.append({"source": i, "sampler": 0})
+        compressed = any(image["mimeType"] == "image/ktx2" for image in self.images)
+        if compressed:
+            extensions_used = [*extensions_used, BASISU]
         if extensions_used:
             document["extensionsUsed"] = extensions_used
+        if compressed:
+            document["extensionsRequired"] = [BASISU]
         document.update(
             {
                 "scene": 0,
@@ -204,7 +222,7 @@ class _Document:
                 "nodes": nodes,
                 "meshes": self.meshes,
                 "materials": self.materials,
-                "textures": [{"source": i, "sampler": 0} for i in range(len(self.images))],
+                "textures": textures,
                 # Linear filtering with mip-maps; the baked padding keeps them from reading empty texels.
                 "samplers": [{"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071}],
                 "images": self.images,
