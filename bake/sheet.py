@@ -23,6 +23,7 @@ def write_sheet(
     panels: list[tuple[str, NDArray[np.floating], NDArray[np.bool_]]],
     *,
     title: str = "",
+    reference_label: str = "dense (vertex normals)",
 ) -> dict[str, float]:
     """Write the sheet as PNG; return each panel's mean FLIP over the union of the two masks."""
     import matplotlib
@@ -34,7 +35,7 @@ def write_sheet(
     fig, axes = plt.subplots(2, columns, figsize=(2.6 * columns, 5.6), dpi=150)
     figures: dict[str, float] = {}
     axes[0, 0].imshow(to_srgb(reference), interpolation="lanczos")
-    axes[0, 0].set_title("dense (vertex normals)", fontsize=8)
+    axes[0, 0].set_title(reference_label, fontsize=8)
     axes[1, 0].axis("off")
     image = None
     for c, (name, rgb, panel_mask) in enumerate(panels, start=1):

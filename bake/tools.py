@@ -120,7 +120,9 @@ def render_file(
             f"{Path(manifest['inputs']['dense']['path']).name}: {manifest['inputs']['dense']['faces']:,} faces -> "
             f"{manifest['low_poly']['faces']:,} faces, rendered at {size_px} px"
         )
-        return write_sheet(out, reference.rgb, reference.mask, panels, title=title)
+        own = any("normal" in m.textures for m in dense.materials)
+        label = "dense (its normal maps)" if own else "dense (vertex normals)"
+        return write_sheet(out, reference.rgb, reference.mask, panels, title=title, reference_label=label)
     if technique == "vertex" and not mesh_path.is_dir():
         mesh = load_mesh(mesh_path)
         lo, hi = relief.bounds if relief is not None else (mesh.positions.min(axis=0), mesh.positions.max(axis=0))
