@@ -258,8 +258,10 @@ def make_chain(
             if textures == "ktx2":
                 files = _compressed(folder, files)
                 from bake.io.ktx2 import normal_error_deg
+                from bake.texels import texel_samples
 
-                records[-1]["normal_map_ktx2_error_deg"] = normal_error_deg(normal_png, files["normal"])
+                inside = texel_samples(low, size_px=texture_px, samples=1).covered  # the texels it draws
+                records[-1]["normal_map_ktx2_error_deg"] = normal_error_deg(normal_png, files["normal"], inside)
             lod_levels.append(
                 LodLevel(
                     mesh=low,

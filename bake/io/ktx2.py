@@ -15,6 +15,7 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -59,9 +60,12 @@ def encode(png: Path, ktx2: Path, *, kind: str) -> None:
     _run(["-ktx2", "-uastc", "-uastc_level", "2", "-mipmap", *flags, "-output_file", str(ktx2), str(png)], str(png))
 
 
-def normal_error_deg(png: Path, ktx2: Path) -> dict[str, float | str]:
+def normal_error_deg(png: Path, ktx2: Path, texels: Any = None) -> dict[str, float | str]:
     """p50 and p99 angle between the normals of `png` (the 16-bit map) and of `ktx2` transcoded
-    to BC7, over the texels the map does not leave at its fill (0, 0, 1)."""
+    to BC7, over `texels` ((S, S) bool: those the low-poly's triangles cover), or where none are
+    given over the texels not left at the fill (0, 0, 1). Measured on the level's own texels the
+    figures are higher than over every filled texel: the padding is smooth and compresses well
+    (the armadillo's 5,000-face level, 1024 px: p99 3.64 against 3.26 deg)."""
     from bake.io.images import read_image
 
     with tempfile.TemporaryDirectory() as folder:
@@ -72,7 +76,7 @@ def normal_error_deg(png: Path, ktx2: Path) -> dict[str, float | str]:
             raise BakeError(f"{ktx2}: basisu wrote no BC7 level 0 when unpacking")
         after = read_image(decoded)[..., :3].astype(np.float64) * 2.0 - 1.0
     before = read_image(png)[..., :3].astype(np.float64) * 2.0 - 1.0
-    mask = np.abs(before - np.array([0.0, 0.0, 1.0])).max(axis=2) > 1e-4
+    mask = np.abs(before - np.array([0.0, 0.0, 1.0])).max(axis=2) > 1e-4 if texels is None else np.asarray(texels)
     if not mask.any():
         return {"p50": 0.0, "p99": 0.0, "decoded_as": "BC7"}
     a = before[mask] / np.linalg.norm(before[mask], axis=1, keepdims=True)
