@@ -32,10 +32,15 @@ from pathlib import Path
 
 import numpy as np
 
+from bake.names import DEFAULT_MAPS
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "out" / "bench"
 BIN = Path(sys.executable).parent
 ROUNDS = int(os.environ.get("BAKE_BENCH_ROUNDS", "3"))
+# The shape's maps, the set the core timings (against Blender, batch throughput) were measured
+# with before `ao` joined the default set.
+SHAPE_MAPS = ",".join(DEFAULT_MAPS)
 SHARED = ROOT.parent / "shared" / "meshes"
 
 
@@ -429,7 +434,8 @@ def render_fidelity() -> None:
     print("\nrender fidelity, 2 % of the faces, 1024 px maps, 320 px renders: mean FLIP against the dense mesh")
     for name in ("stanford-bunny.obj", "armadillo.obj"):
         out = OUT / "fidelity" / name
-        run(SHARED / name, out, BakeSettings(ratio=0.02, size_px=1024, samples=1, max_miss_fraction=1.0))
+        settings = BakeSettings(ratio=0.02, size_px=1024, samples=1, max_miss_fraction=1.0, maps=DEFAULT_MAPS)
+        run(SHARED / name, out, settings)
         maps = load_relief_maps(out)
         dense = load_mesh(SHARED / name)
         for az, el in ((30.0, 20.0), (120.0, 10.0), (250.0, 40.0)):
@@ -487,6 +493,36 @@ def appearance_figures() -> None:
             f"  {path.name:28s} {maps.low.face_count:5,} faces: baked maps {b:.4f}, colours at the vertices "
             f"{v:.4f}: {v / b:.2f}x closer"
         )
+
+
+def lod_chains() -> None:
+    """`bake lod` of the armadillo with --max-flip 0.05 at 512, 256 and 128 px: its chain and
+    the halving chain switched by the same bound, side by side, and the wall time. (At the
+    default sizes, 2048 down to 128, each candidate bakes 2048 px maps and renders at 2048 px:
+    far longer.)"""
+    out = OUT / "lod-armadillo"
+    seconds, _ = timed(
+        BIN / "bake",
+        "lod",
+        SHARED / "armadillo.obj",
+        "--out",
+        out,
+        "--max-flip",
+        "0.05",
+        "--screen-sizes",
+        "512,256,128",
+        "--maps",
+        SHAPE_MAPS,
+        "--quiet",
+    )
+    record = json.loads((out / "lod.json").read_text())
+    print(
+        f"\nbake lod armadillo --max-flip 0.05, screen sizes 512,256,128: {seconds:.0f} s, {len(record['levels'])} levels"
+    )
+    print(f"  {'screen px':>9s} {'chain faces':>12s} {'halving faces':>14s}")
+    for size in record["screen_sizes"]:
+        ours, halving = record["triangles_shown"][str(size)], record["halving_chain_triangles_shown"][str(size)]
+        print(f"  {size:9d} {ours:12,d} {halving:14,d}")
 
 
 def compare_figures() -> None:
@@ -553,7 +589,9 @@ def batch_throughput() -> None:
         if not path.exists():
             write_obj(path, shapes.bumpy_torus(faces=40_000 + 5_000 * (i % 6)))
     config = folder / "batch.toml"
-    config.write_text('include = ["in/*.obj"]\n[defaults]\nfaces = 2000\nsize = 1024\nsamples = 1\n')
+    config.write_text(
+        f'include = ["in/*.obj"]\n[defaults]\nfaces = 2000\nsize = 1024\nsamples = 1\nmaps = "{SHAPE_MAPS}"\n'
+    )
     runs: dict[str, list[float]] = {"--jobs 1": [], "--jobs 2": [], "Dask": []}
     with dask_cluster() as address:
         if address is not None:
@@ -634,7 +672,8 @@ def dask_cluster() -> Iterator[str | None]:
 def main() -> None:
     dense, low_uv = inputs()
     ours_out, peer_out = OUT / "bake-2048", OUT / "blender-2048"
-    ours_cmd = [BIN / "bake", "maps", dense, low_uv, "--out", ours_out, "--size", "2048", "--samples", "1", "--quiet"]
+    ours_cmd = [BIN / "bake", "maps", dense, low_uv, "--out", ours_out, "--size", "2048", "--samples", "1"]
+    ours_cmd += ["--maps", SHAPE_MAPS, "--quiet"]
     sh(*ours_cmd)  # warm the numba cache and the file cache
     manifest = json.loads((ours_out / "manifest.json").read_text())
     front, back = manifest["rays"]["max_front"], manifest["rays"]["max_back"]
@@ -699,7 +738,19 @@ def main() -> None:
 
     big = OUT / "bake-4096"
     mb = peak_memory_mb(
-        BIN / "bake", "maps", dense, low_uv, "--out", big, "--size", "4096", "--samples", "1", "--quiet"
+        BIN / "bake",
+        "maps",
+        dense,
+        low_uv,
+        "--out",
+        big,
+        "--size",
+        "4096",
+        "--samples",
+        "1",
+        "--maps",
+        SHAPE_MAPS,
+        "--quiet",
     )
     print(f"  peak memory at 4096 px, 1 sample: {mb:.0f} MB")
 
@@ -711,6 +762,7 @@ def main() -> None:
         render_fidelity()
         appearance_figures()
         compare_figures()
+        lod_chains()
         fit_figures()
         print("\nshared meshes, bake run --faces 3000 --size 1024 --samples 1")
         print(f"  {'mesh':30s} {'faces in':>9s} {'out':>6s} {'seconds':>8s} {'rays/s':>8s} {'missed':>8s}")
@@ -730,6 +782,8 @@ def main() -> None:
                 "1024",
                 "--samples",
                 "1",
+                "--maps",
+                SHAPE_MAPS,
                 "--quiet",
                 "--max-miss",
                 "1",
