@@ -517,7 +517,8 @@ def lod_chains() -> None:
     )
     record = json.loads((out / "lod.json").read_text())
     print(
-        f"\nbake lod armadillo --max-flip 0.05, screen sizes 512,256,128: {seconds:.0f} s, {len(record['levels'])} levels"
+        f"\nbake lod armadillo --max-flip 0.05, screen sizes 512,256,128: {seconds:.0f} s, "
+        f"{len(record['levels'])} levels"
     )
     print(f"  {'screen px':>9s} {'chain faces':>12s} {'halving faces':>14s}")
     for size in record["screen_sizes"]:
