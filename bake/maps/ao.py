@@ -3,11 +3,12 @@ the dense normal that meet no dense surface within `ao_distance` (1 = open, 0 = 
 
 The first kind that traces rays of its own. Per hit, `ao_rays` occlusion rays (Embree's
 rtcOccluded, which stops at the first hit) leave the dense surface, set off along the face's
-geometric normal by OFFSET of the diagonal; a direction below the face's plane (the smooth
-normal tilts past it) is mirrored above it. Directions are a Hammersley set, stratified and
-low-discrepancy, mapped to the cosine-weighted hemisphere and rotated per sample by a hash of
-the sample's index (Cranley-Patterson): deterministic for any chunking or thread count, and
-unbiased across samples. Stored as `ao.png`, 16-bit grey, linear, 1 beyond the charts.
+geometric normal (turned to the smooth normal's side) by OFFSET of the diagonal; a direction
+below the face's plane (the smooth normal tilts past it) is mirrored above it (`cone_rays`).
+Directions are a Hammersley set, stratified and low-discrepancy, mapped to the cosine-weighted
+hemisphere and rotated per sample by a hash of the sample's index (Cranley-Patterson):
+deterministic for any chunking or thread count, and unbiased across samples. Stored as
+`ao.png`, 16-bit grey, linear, 1 beyond the charts.
 """
 
 import math
@@ -52,7 +53,7 @@ def _hash01(seed: int, salt: int) -> float:
 
 
 @numba.njit(nogil=True, cache=True)
-def _occlusion_rays(
+def cone_rays(
     picked: NDArray[np.int64],
     first_sample: int,
     hit_face: NDArray[np.int64],
@@ -63,10 +64,20 @@ def _occlusion_rays(
     centre: NDArray[np.float64],
     offset: float,
     rays: int,
+    inward: bool,
+    sin_cone: float,
     origin: NDArray[np.float32],
     direction: NDArray[np.float32],
+    cosine: NDArray[np.float64],
 ) -> None:
-    """`rays` origins and directions per picked sample, Embree-centred float32."""
+    """`rays` origins and directions per picked sample's dense hit (Embree-centred float32), and
+    each direction's cosine to the axis: cosine-weighted about the dense smooth normal n (the
+    hemisphere for `sin_cone` 1), or about -n with `inward` (thickness). The origin leaves the
+    face's plane by `offset` on the axis's side; the face normal is first turned to n's side,
+    whatever the winding, and a direction past the plane is mirrored back across it. One
+    Hammersley set, rotated per sample by a hash of its index: the kinds that share these rays
+    (ao, bent_normal, thickness) agree ray for ray, for any chunking or thread count."""
+    side = -1.0 if inward else 1.0
     for j in range(picked.shape[0]):
         i = picked[j]
         g = hit_face[i]
@@ -77,19 +88,23 @@ def _occlusion_rays(
         gx = e1[1] * e2[2] - e1[2] * e2[1]
         gy = e1[2] * e2[0] - e1[0] * e2[2]
         gz = e1[0] * e2[1] - e1[1] * e2[0]
-        length = max(math.sqrt(gx * gx + gy * gy + gz * gz), 1e-300)
-        gx, gy, gz = gx / length, gy / length, gz / length
         nx, ny, nz = dense_normal_at(g, u, v, faces, normals)
-        # An orthonormal frame about n (Duff et al. 2017, without the branch on the sign's zero).
-        sign = 1.0 if nz >= 0.0 else -1.0
-        k = -1.0 / (sign + nz)
-        m = nx * ny * k
-        tx, ty, tz = 1.0 + sign * nx * nx * k, sign * m, -sign * nx
-        bx, by, bz = m, sign + ny * ny * k, -ny
+        length = max(math.sqrt(gx * gx + gy * gy + gz * gz), 1e-300)
+        if gx * nx + gy * ny + gz * nz < 0.0:
+            length = -length
+        gx, gy, gz = gx / length, gy / length, gz / length
+        # The axis, and an orthonormal frame about it (Duff et al. 2017).
+        mx, my, mz = side * nx, side * ny, side * nz
+        sign = 1.0 if mz >= 0.0 else -1.0
+        k = -1.0 / (sign + mz)
+        m = mx * my * k
+        tx, ty, tz = 1.0 + sign * mx * mx * k, sign * m, -sign * mx
+        bx, by, bz = m, sign + my * my * k, -my
         w = 1.0 - u - v
-        px = w * positions[a, 0] + u * positions[b, 0] + v * positions[c, 0] + gx * offset - centre[0]
-        py = w * positions[a, 1] + u * positions[b, 1] + v * positions[c, 1] + gy * offset - centre[1]
-        pz = w * positions[a, 2] + u * positions[b, 2] + v * positions[c, 2] + gz * offset - centre[2]
+        lift = side * offset
+        px = w * positions[a, 0] + u * positions[b, 0] + v * positions[c, 0] + gx * lift - centre[0]
+        py = w * positions[a, 1] + u * positions[b, 1] + v * positions[c, 1] + gy * lift - centre[1]
+        pz = w * positions[a, 2] + u * positions[b, 2] + v * positions[c, 2] + gz * lift - centre[2]
         shift1 = _hash01(first_sample + i, 1)
         shift2 = _hash01(first_sample + i, 2)
         for r in range(rays):
@@ -97,20 +112,27 @@ def _occlusion_rays(
             s2 = _radical_inverse(r) + shift2
             s1 -= math.floor(s1)
             s2 -= math.floor(s2)
-            radius = math.sqrt(s1)
+            # The cosine-weighted disc, shrunk to the cone's: sin^2 of the angle to the axis is
+            # uniform in [0, sin_cone^2].
+            radius = sin_cone * math.sqrt(s1)
             phi = 2.0 * math.pi * s2
-            x, y, z = radius * math.cos(phi), radius * math.sin(phi), math.sqrt(max(0.0, 1.0 - s1))
-            dx = x * tx + y * bx + z * nx
-            dy = x * ty + y * by + z * ny
-            dz = x * tz + y * bz + z * nz
-            below = dx * gx + dy * gy + dz * gz
-            if below < 0.0:  # under the face's plane: mirrored above it
-                dx -= 2.0 * below * gx
-                dy -= 2.0 * below * gy
-                dz -= 2.0 * below * gz
+            x, y, z = (
+                radius * math.cos(phi),
+                radius * math.sin(phi),
+                math.sqrt(max(0.0, 1.0 - sin_cone * sin_cone * s1)),
+            )
+            dx = x * tx + y * bx + z * mx
+            dy = x * ty + y * by + z * my
+            dz = x * tz + y * bz + z * mz
+            across = dx * gx + dy * gy + dz * gz
+            if across * side < 0.0:  # past the face's plane: mirrored back
+                dx -= 2.0 * across * gx
+                dy -= 2.0 * across * gy
+                dz -= 2.0 * across * gz
             q = j * rays + r
             origin[q, 0], origin[q, 1], origin[q, 2] = px, py, pz
             direction[q, 0], direction[q, 1], direction[q, 2] = dx, dy, dz
+            cosine[q] = dx * mx + dy * my + dz * mz
 
 
 @numba.njit(nogil=True, cache=True)
@@ -143,7 +165,7 @@ def occlusion_batches(chunk: Chunk) -> Iterator[tuple[NDArray[np.int64], NDArray
         picked = hit[start : start + BATCH]
         origin = np.zeros((len(picked) * rays, 3), np.float32)
         direction = np.zeros((len(picked) * rays, 3), np.float32)
-        _occlusion_rays(
+        cone_rays(
             picked,
             chunk.first_sample,
             chunk.hit_face,
@@ -154,8 +176,11 @@ def occlusion_batches(chunk: Chunk) -> Iterator[tuple[NDArray[np.int64], NDArray
             centre,
             offset,
             rays,
+            False,
+            1.0,
             origin,
             direction,
+            np.zeros(len(origin)),
         )
         if len(picked) and chunk.scene is not None:
             limit = np.full(len(origin), chunk.options.ao_distance, np.float32)

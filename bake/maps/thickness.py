@@ -27,8 +27,8 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.maps.ao import BATCH, OFFSET, _hash01, _radical_inverse
-from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, dense_normal_at
+from bake.maps.ao import BATCH, OFFSET, cone_rays
+from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output
 from bake.maps.unit import read_scalar
 
 EXR_ENCODING = (
@@ -40,79 +40,6 @@ PNG_ENCODING = "16-bit linear grey, value = thickness / range[1]: 0 thin, 1 the 
 # relief, narrow enough that no ray runs along a thin part instead of across it (at 30 deg a ray
 # travels at most 1.15 times the width of a slab).
 CONE_DEG = 30.0
-
-
-@numba.njit(nogil=True, cache=True)
-def _inward_rays(
-    picked: NDArray[np.int64],
-    first_sample: int,
-    hit_face: NDArray[np.int64],
-    hit_uv: NDArray[np.float64],
-    positions: NDArray[np.float64],
-    faces: NDArray[np.int64],
-    normals: NDArray[np.float64],
-    centre: NDArray[np.float64],
-    offset: float,
-    rays: int,
-    sin_cone: float,
-    origin: NDArray[np.float32],
-    direction: NDArray[np.float32],
-    cosine: NDArray[np.float64],
-) -> None:
-    """`rays` origins and directions per picked sample (Embree-centred float32), and each ray's
-    cosine to the inverted dense normal."""
-    for j in range(picked.shape[0]):
-        i = picked[j]
-        g = hit_face[i]
-        u, v = hit_uv[i, 0], hit_uv[i, 1]
-        a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
-        e1 = positions[b] - positions[a]
-        e2 = positions[c] - positions[a]
-        gx = e1[1] * e2[2] - e1[2] * e2[1]
-        gy = e1[2] * e2[0] - e1[0] * e2[2]
-        gz = e1[0] * e2[1] - e1[1] * e2[0]
-        nx, ny, nz = dense_normal_at(g, u, v, faces, normals)
-        # The face's plane normal on the smooth normal's side, whatever the winding: "inside" is
-        # behind it.
-        length = max(math.sqrt(gx * gx + gy * gy + gz * gz), 1e-300)
-        if gx * nx + gy * ny + gz * nz < 0.0:
-            length = -length
-        gx, gy, gz = gx / length, gy / length, gz / length
-        # An orthonormal frame about m = -n (Duff et al. 2017), as ao.py builds one about n.
-        mx, my, mz = -nx, -ny, -nz
-        sign = 1.0 if mz >= 0.0 else -1.0
-        k = -1.0 / (sign + mz)
-        m = mx * my * k
-        tx, ty, tz = 1.0 + sign * mx * mx * k, sign * m, -sign * mx
-        bx, by, bz = m, sign + my * my * k, -my
-        w = 1.0 - u - v
-        px = w * positions[a, 0] + u * positions[b, 0] + v * positions[c, 0] - gx * offset - centre[0]
-        py = w * positions[a, 1] + u * positions[b, 1] + v * positions[c, 1] - gy * offset - centre[1]
-        pz = w * positions[a, 2] + u * positions[b, 2] + v * positions[c, 2] - gz * offset - centre[2]
-        shift1 = _hash01(first_sample + i, 1)
-        shift2 = _hash01(first_sample + i, 2)
-        for r in range(rays):
-            s1 = (r + 0.5) / rays + shift1
-            s2 = _radical_inverse(r) + shift2
-            s1 -= math.floor(s1)
-            s2 -= math.floor(s2)
-            # The cosine-weighted hemisphere's disc, shrunk to the cone's: sin^2 of the angle to
-            # the axis is uniform in [0, sin^2 CONE_DEG].
-            radius = sin_cone * math.sqrt(s1)
-            phi = 2.0 * math.pi * s2
-            x, y, z = radius * math.cos(phi), radius * math.sin(phi), math.sqrt(max(0.0, 1.0 - radius * radius))
-            dx = x * tx + y * bx + z * mx
-            dy = x * ty + y * by + z * my
-            dz = x * tz + y * bz + z * mz
-            above = dx * gx + dy * gy + dz * gz
-            if above > 0.0:  # over the face's plane: mirrored below it
-                dx -= 2.0 * above * gx
-                dy -= 2.0 * above * gy
-                dz -= 2.0 * above * gz
-            q = j * rays + r
-            origin[q, 0], origin[q, 1], origin[q, 2] = px, py, pz
-            direction[q, 0], direction[q, 1], direction[q, 2] = dx, dy, dz
-            cosine[q] = -(dx * nx + dy * ny + dz * nz)
 
 
 @numba.njit(nogil=True, cache=True)
@@ -150,7 +77,7 @@ def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
         origin = np.zeros((len(picked) * rays, 3), np.float32)
         direction = np.zeros((len(picked) * rays, 3), np.float32)
         cosine = np.zeros(len(picked) * rays)
-        _inward_rays(
+        cone_rays(
             picked,
             chunk.first_sample,
             chunk.hit_face,
@@ -161,6 +88,7 @@ def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
             centre,
             offset,
             rays,
+            True,
             sin_cone,
             origin,
             direction,
