@@ -85,7 +85,7 @@ ZERO_FILL_BYTES = 1 << 26
 _SCHEME = re.compile(r"[A-Za-z][A-Za-z0-9+.-]*:")
 
 
-def check_gltf(path: Path) -> None:
+def check_gltf(path: Path) -> Any:
     """Refuse a .glb or .gltf file that trimesh would misread, fail on, or read outside its folder for.
 
     Checks the GLB container (magic, version, total and chunk lengths, JSON then BIN), the JSON
@@ -93,6 +93,9 @@ def check_gltf(path: Path) -> None:
     buffer, bufferView and accessor sizes against the bytes available, triangle primitives and
     their index values, node trees (one parent each, no cycles), buffer and image URIs (a
     base64 `data:` URI, or an existing file inside the file's own folder) and extensions.
+
+    Returns the checked document, for `material_extras` and `primitive_attributes` to read
+    without checking it again.
 
     Raises
     ------
@@ -102,7 +105,7 @@ def check_gltf(path: Path) -> None:
     """
     path = Path(path)
     try:
-        _check(path)
+        return _check(path)
     except _Invalid as exc:
         raise MeshError(f"{path}: {exc}") from None
 
@@ -117,15 +120,14 @@ _TEXTURE_KEYS = {
 }
 
 
-def material_extras(path: Path) -> tuple[dict[str, dict[str, float]], dict[str, str]]:
+def material_extras(path: Path, checked: Any = None) -> tuple[dict[str, dict[str, float]], dict[str, str]]:
     """What a checked glTF's materials say that trimesh does not keep, and what bake cannot read.
 
     Returns (by material name, `normal_scale` and `occlusion_strength` where the file sets them;
     by texture slot, why a bake of it is refused, never silently wrong: a texture on another UV
     set than the first, KHR_texture_transform, or two
     materials of one name that differ in scale or strength)."""
-    data = Path(path).read_bytes()
-    tree = _parse_json(_glb_chunks(data)[0] if path.suffix.lower() == ".glb" else data, "the file")
+    tree = (checked if checked is not None else check_gltf(path)).tree
     extras: dict[str, dict[str, float]] = {}
     unread: dict[str, str] = {}
     for i, material in enumerate(tree.get("materials", [])):
@@ -166,14 +168,11 @@ class PrimitiveAttributes:
     colors: NDArray[np.float64] | None  # (N, 4) COLOR_0, linear RGBA (alpha 1 for VEC3)
 
 
-def primitive_attributes(path: Path) -> list[PrimitiveAttributes]:
-    """TANGENT and COLOR_0 of every primitive of a checked glTF that has either (see check_gltf)."""
-    data = Path(path).read_bytes()
-    glb = path.suffix.lower() == ".glb"
-    text, binary = _glb_chunks(data) if glb else (data, None)
-    checker = _Checker(path, _parse_json(text, "the file"), binary, glb=glb)
+def primitive_attributes(path: Path, checked: Any = None) -> list[PrimitiveAttributes]:
+    """TANGENT and COLOR_0 of every primitive of a glTF that has either; `checked`: what
+    check_gltf returned for it (else it is checked here)."""
+    checker = checked if checked is not None else check_gltf(path)
     try:
-        checker.check()
         out = []
         for mesh in checker.tree.get("meshes", []):
             for primitive in mesh.get("primitives", []):
@@ -217,7 +216,7 @@ class _Accessor:
     sparse: bool
 
 
-def _check(path: Path) -> None:
+def _check(path: Path) -> "_Checker":
     suffix = path.suffix.lower()
     if suffix not in (".glb", ".gltf"):
         raise _Invalid(f"not a .glb or .gltf file (suffix {path.suffix!r})")
@@ -231,7 +230,9 @@ def _check(path: Path) -> None:
     else:
         binary = None
         tree = _parse_json(data, "the file")
-    _Checker(path, tree, binary, glb=suffix == ".glb").check()
+    checker = _Checker(path, tree, binary, glb=suffix == ".glb")
+    checker.check()
+    return checker
 
 
 def _chunk_name(kind: int) -> str:

@@ -134,9 +134,9 @@ def _read_gltf(path: Path) -> tuple[Mesh, list[str]]:
     KHR_texture_transform, COLOR_0) from the file's own JSON."""
     from bake.io.gltf_check import check_gltf, material_extras, primitive_attributes
 
-    check_gltf(path)
-    mesh, notes = _read_trimesh(path, primitive_attributes(path))
-    extras, unread = material_extras(path)
+    checked = check_gltf(path)
+    mesh, notes = _read_trimesh(path, primitive_attributes(path, checked))
+    extras, unread = material_extras(path, checked)
     materials = tuple(
         replace(
             m,
