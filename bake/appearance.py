@@ -92,6 +92,8 @@ def load_textures(materials: tuple[Material, ...], slot: str = "base_color") -> 
         rgba[..., :3] = decode(pixels[..., :1] if grey else pixels[..., :3])
         if channels in (2, 4):
             rgba[..., 3] = pixels[..., channels - 1]
+        if slot == "opacity":  # one value in every channel: the alpha where the file has one
+            rgba[...] = (pixels[..., channels - 1] if channels in (2, 4) else pixels[..., 0])[..., None]
         table = []
         for level in _pyramid(rgba):
             h, w = level.shape[:2]

@@ -9,7 +9,9 @@ Its textures are kept by slot, glTF's names for what a texture holds:
 - `occlusion`: linear, R = occlusion (glTF occlusionTexture);
 - `emissive`: sRGB colour (MTL map_Ke; glTF emissiveTexture);
 - `normal`: linear, rgb = n * 0.5 + 0.5 in the surface's MikkTSpace frame, +Y up (MTL norm or
-  map_Bump; glTF normalTexture).
+  map_Bump; glTF normalTexture);
+- `opacity`: linear, the base colour's alpha is multiplied by it (MTL map_d: the file's alpha
+  channel where it has one, else its first; glTF keeps alpha in baseColorTexture).
 
 A texture is a file resolved inside the input's folder, or the pixels a file embeds (a GLB's
 images: (H, W, C) encoded values in [0, 1]).
@@ -22,7 +24,7 @@ from typing import Any
 
 __all__ = ["Material", "TEXTURE_SLOTS", "SRGB_SLOTS", "feeds"]
 
-TEXTURE_SLOTS = ("base_color", "metallic_roughness", "occlusion", "emissive", "normal")
+TEXTURE_SLOTS = ("base_color", "metallic_roughness", "occlusion", "emissive", "normal", "opacity")
 # The slots whose texels are colours, encoded in sRGB (glTF 2.0, 3.9.2 and 3.9.5); the others hold
 # data and are read as they are.
 SRGB_SLOTS = ("base_color", "emissive")

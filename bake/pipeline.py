@@ -93,11 +93,11 @@ NEEDS = {
 def fed(dense: Mesh, name: str) -> bool:
     """Whether the dense mesh has what map `name` bakes from (its colour, its materials' textures)."""
     kind = kind_of(name)
-    if kind.optional_slots:
+    if kind.optional_slots or not kind.slots:
         return True
-    return all(
-        feeds(dense.materials, slot) or (slot == "base_color" and dense.colors is not None) for slot in kind.slots
-    )
+    # A kind bakes from its first slot; the others refine it where the mesh has them.
+    slot = kind.slots[0]
+    return feeds(dense.materials, slot) or (slot == "base_color" and dense.colors is not None)
 
 
 def _check_feeds(dense_path: Path, dense: Mesh, maps: tuple[str, ...]) -> None:
@@ -106,7 +106,7 @@ def _check_feeds(dense_path: Path, dense: Mesh, maps: tuple[str, ...]) -> None:
     for name in maps:
         kind = kind_of(name)
         if not fed(dense, name):
-            missing = next(s for s in kind.slots if not feeds(dense.materials, s))
+            missing = kind.slots[0]
             raise BakeError(f"{dense_path}: `{name}` needs the dense mesh's {NEEDS[missing]}, and it has none")
         for slot in kind.slots:
             unread = next((m.unread[slot] for m in dense.materials if slot in m.unread), None)

@@ -345,3 +345,34 @@ def test_a_glb_bakes_its_color_0_vertex_colours_as_linear(tmp_path):
     error = np.abs(np.rint(to_srgb(baked.base_color.reshape(-1, 4)[covered, :3]) * 255) - to_srgb(truth) * 255)
     print(f"COLOR_0 against the colours at the hit: p99 {np.percentile(error, 99):.2f} levels, max {error.max():.2f}")
     assert np.percentile(error, 99) <= 1.0
+
+
+def test_an_mtl_map_d_cuts_the_base_colours_alpha(tmp_path):
+    # MTL map_d: the opacity texture's value multiplies the base colour's alpha (a grey file: its
+    # only channel), read as linear data; the bake writes RGBA and low.glb blends.
+    grid = shapes.plane(cells=32)
+    write_obj(tmp_path / "leaf.obj", Mesh(grid.positions, grid.faces, uvs=grid.positions[:, :2].copy()))
+    write_png8_srgb(tmp_path / "green.png", np.broadcast_to([0.1, 0.6, 0.2], (64, 64, 3)).copy())
+    opacity = _texture(lambda u, v: 0.55 + 0.4 * np.sin(2 * np.pi * u) * np.cos(2 * np.pi * v), 256)
+    Image.fromarray(np.rint(opacity * 255).astype(np.uint8), mode="L").save(tmp_path / "cut.png")
+    (tmp_path / "leaf.mtl").write_text("newmtl leaf\nKd 1 1 1\nmap_Kd green.png\nmap_d cut.png\n")
+    text = (tmp_path / "leaf.obj").read_text()
+    (tmp_path / "leaf.obj").write_text("mtllib leaf.mtl\nusemtl leaf\n" + text)
+    dense = with_smooth_normals(load_clean(tmp_path / "leaf.obj")[0])
+    assert "opacity" in dense.materials[0].textures
+    square = shapes.plane()
+    low = with_smooth_normals(Mesh(square.positions, square.faces, uvs=square.positions[:, :2].copy()))
+    baked, covered, near = _bake_at_hits(dense, ("base_color",), size_px=96, low=low)
+    uv = uv_at(dense, near)
+    truth = bilinear(np.rint(opacity * 255)[..., None] / 255, uv)[:, 0]
+    error = np.abs(baked.base_color.reshape(-1, 4)[covered, 3] - truth) * 255
+    print(f"MTL map_d against the opacity at the hit: p99 {np.percentile(error, 99):.2f} levels, max {error.max():.2f}")
+    assert np.percentile(error, 99) <= 2.0
+    out = tmp_path / "out"
+    args = ["--size", "64", "--samples", "1", "--maps", "normal_ts,base_color", "--quiet"]
+    assert main(["maps", str(tmp_path / "leaf.obj"), str(tmp_path / "leaf.obj"), "--out", str(out), *args]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["outputs"]["base_color.png"]["channels"] == "RGBA"
+    data = (out / "low.glb").read_bytes()
+    document = json.loads(data[20 : 20 + struct.unpack_from("<I", data, 12)[0]])
+    assert document["materials"][0]["alphaMode"] == "BLEND"

@@ -1,8 +1,8 @@
-"""Wavefront material libraries (MTL): what an OBJ's materials give: base colour (Kd, d, map_Kd),
-emission (Ke, map_Ke) and a tangent-space normal map (norm, or map_Bump as exporters such as
-Blender's write normal maps; its -bm option is the normal scale).
+"""Wavefront material libraries (MTL): what an OBJ's materials give: base colour (Kd, d, map_Kd,
+and map_d's opacity), emission (Ke, map_Ke) and a tangent-space normal map (norm, or map_Bump as
+exporters such as Blender's write normal maps; its -bm option is the normal scale).
 
-Other statements (Ka, Ks, Ns, illum, map_d, ...) are not baked and are said in a note. A texture
+Other statements (Ka, Ks, Ns, illum, ...) are not baked and are said in a note. A texture
 path resolves against the MTL's folder and must lie inside the OBJ's folder.
 """
 
@@ -17,7 +17,14 @@ from bake.material import Material
 __all__ = ["read_mtl"]
 
 # Texture statements and the material slot (bake.material.TEXTURE_SLOTS) each fills.
-TEXTURES = {"map_Kd": "base_color", "map_Ke": "emissive", "norm": "normal", "map_Bump": "normal", "bump": "normal"}
+TEXTURES = {
+    "map_Kd": "base_color",
+    "map_Ke": "emissive",
+    "norm": "normal",
+    "map_Bump": "normal",
+    "bump": "normal",
+    "map_d": "opacity",
+}
 
 
 def _texture(at: str, key: str, rest: list[str], folder: Path, root: Path) -> tuple[Path, float | None]:
@@ -76,7 +83,7 @@ def read_mtl(path: Path, root: Path, where: str) -> tuple[dict[str, Material], l
             current[TEXTURES[key]], scale = _texture(at, key, rest, path.parent, root)
             if scale is not None:
                 current["bm"] = scale
-        else:  # Ka, Ks, Ns, illum, map_d, ...: not baked
+        else:  # Ka, Ks, Ns, illum, ...: not baked
             ignored.add(key)
     out = {}
     for name, fields in materials.items():
@@ -94,11 +101,8 @@ def read_mtl(path: Path, root: Path, where: str) -> tuple[dict[str, Material], l
             base_color=(float(linear[0]), float(linear[1]), float(linear[2]), float(np.clip(d[0], 0.0, 1.0))),
             emissive=(float(glow[0]), float(glow[1]), float(glow[2])),
             normal_scale=scale,
-            textures={slot: fields[slot] for slot in ("base_color", "emissive", "normal") if slot in fields},
+            textures={slot: fields[slot] for slot in TEXTURES.values() if slot in fields},
         )
-    notes = (
-        [f"{path}: {', '.join(sorted(ignored))} not read (only Kd, Ke, d, map_Kd, map_Ke, norm and map_Bump are)"]
-        if ignored
-        else []
-    )
+    read = "Kd, Ke, d, map_Kd, map_Ke, map_d, norm and map_Bump"
+    notes = [f"{path}: {', '.join(sorted(ignored))} not read (only {read} are)"] if ignored else []
     return out, notes

@@ -46,6 +46,8 @@ def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
     if dense.colors is None and not dense.materials and (chunk.hit_face >= 0).any():
         raise BakeError("the dense mesh has no colours for `base_color` (vertex colours or a colour texture)")
     values, _ = slot_at_hits(chunk, "base_color")
+    opacity, cut = slot_at_hits(chunk, "opacity")
+    values[cut, 3] *= opacity[cut, 0]
     if dense.colors is not None:
         _times_vertex_colours(chunk.hit_face, chunk.hit_uv, dense.faces, dense.colors, values)
     if dense.face_material is not None and any(m.alpha_mode == "OPAQUE" for m in dense.materials):
@@ -82,5 +84,5 @@ KIND = MapKind(
     accumulate=_accumulate,
     encode=_encode,
     decode=_decode,
-    slots=("base_color",),
+    slots=("base_color", "opacity"),
 )

@@ -119,7 +119,7 @@ class MapKind:
     decode: Callable[[Path, dict[str, Any]], NDArray[np.float32] | None]
     needs_tangents: bool = False
     # The dense materials' texture slots it reads (bake.material.TEXTURE_SLOTS): the driver loads
-    # them into `SampleOptions.textures`.
+    # them into `SampleOptions.textures`. It bakes from the first; the others refine it.
     slots: tuple[str, ...] = ()
     # The slots are read where the dense mesh has them, and the map bakes without them too (the
     # dense mesh's own normal map, in the normal maps).
