@@ -10,35 +10,15 @@ texel's alpha is below 1, else RGB; black beyond the padding.
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import BakeError
 from bake.io import from_srgb, read_image
 from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output
-from bake.maps.surface import add_rows, slot_at_hits
+from bake.maps.surface import add_rows, slot_at_hits, vertex_values_at_hits
 
 ENCODING = "8-bit sRGB colour (alpha linear, where there is alpha): the dense surface's colour"
-
-
-@numba.njit(nogil=True, cache=True)
-def _times_vertex_colours(
-    hit_face: NDArray[np.int64],
-    hit_uv: NDArray[np.float64],
-    faces: NDArray[np.int64],
-    colors: NDArray[np.float64],
-    values: NDArray[np.float64],
-) -> None:
-    for i in range(hit_face.shape[0]):
-        g = hit_face[i]
-        if g < 0:
-            continue
-        u, v = hit_uv[i, 0], hit_uv[i, 1]
-        a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
-        w = 1.0 - u - v
-        for k in range(4):
-            values[i, k] *= w * colors[a, k] + u * colors[b, k] + v * colors[c, k]
 
 
 def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
@@ -49,7 +29,9 @@ def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
     opacity, cut = slot_at_hits(chunk, "opacity")
     values[cut, 3] *= opacity[cut, 0]
     if dense.colors is not None:
-        _times_vertex_colours(chunk.hit_face, chunk.hit_uv, dense.faces, dense.colors, values)
+        colours = np.ones_like(values)
+        vertex_values_at_hits(chunk.hit_face, chunk.hit_uv, dense.faces, dense.colors, colours)
+        values *= colours
     if dense.face_material is not None and any(m.alpha_mode == "OPAQUE" for m in dense.materials):
         # glTF: an OPAQUE material's alpha is ignored, whatever its texture holds.
         opaque = np.array([m.alpha_mode == "OPAQUE" for m in dense.materials] + [False])

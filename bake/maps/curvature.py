@@ -22,11 +22,11 @@ over covered texels, in the manifest); 0 (flat) beyond the padding.
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, SampleOptions
+from bake.maps.surface import add_vertex_values
 from bake.maps.unit import read_scalar
 from bake.mesh import Mesh, edge_uses, weld_by_position
 
@@ -129,28 +129,11 @@ def _prepare(dense: Mesh, options: SampleOptions) -> NDArray[np.float64]:
     return mean_curvature(dense)
 
 
-@numba.njit(nogil=True, cache=True)
-def _add(
-    texel: NDArray[np.int64],
-    hit_face: NDArray[np.int64],
-    hit_uv: NDArray[np.float64],
-    faces: NDArray[np.int64],
-    curvature: NDArray[np.float64],
-    sums: NDArray[np.float64],
-) -> None:
-    for i in range(texel.shape[0]):
-        g = hit_face[i]
-        if g >= 0:
-            u, v = hit_uv[i, 0], hit_uv[i, 1]
-            a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
-            sums[texel[i], 0] += (1.0 - u - v) * curvature[a] + u * curvature[b] + v * curvature[c]
-
-
 def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
     curvature = chunk.prepared.get("curvature")
     if curvature is None:  # a chunk made by hand, outside bake_maps
         curvature = mean_curvature(chunk.dense)
-    _add(chunk.texel, chunk.hit_face, chunk.hit_uv, chunk.dense.faces, curvature, sums)
+    add_vertex_values(chunk, curvature[:, None], sums)
 
 
 def png_scale(image: NDArray[np.float32], covered: NDArray[np.bool_]) -> float:

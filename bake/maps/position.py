@@ -13,39 +13,19 @@ and its coverage only. On a complete bake the two differ by less than a texel's 
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from bake.io import read_image
 from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output
+from bake.maps.surface import add_vertex_values
 
 EXR_ENCODING = "32-bit float RGB = object-space x, y, z of the dense hit, object units"
 PNG_ENCODING = "16-bit linear RGB, value = (p - min) / size per axis, over the covered texels' bounding box"
 
 
-@numba.njit(nogil=True, cache=True)
-def _add(
-    texel: NDArray[np.int64],
-    hit_face: NDArray[np.int64],
-    hit_uv: NDArray[np.float64],
-    positions: NDArray[np.float64],
-    faces: NDArray[np.int64],
-    sums: NDArray[np.float64],
-) -> None:
-    for i in range(texel.shape[0]):
-        g = hit_face[i]
-        if g < 0:
-            continue
-        u, v = hit_uv[i, 0], hit_uv[i, 1]
-        a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
-        w = 1.0 - u - v
-        for k in range(3):
-            sums[texel[i], k] += w * positions[a, k] + u * positions[b, k] + v * positions[c, k]
-
-
 def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
-    _add(chunk.texel, chunk.hit_face, chunk.hit_uv, chunk.dense.positions, chunk.dense.faces, sums)
+    add_vertex_values(chunk, chunk.dense.positions, sums)
 
 
 def position_box(image: NDArray[np.float32], covered: NDArray[np.bool_]) -> tuple[list[float], list[float]]:

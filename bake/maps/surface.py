@@ -19,7 +19,15 @@ from bake.maps.kind import Chunk
 from bake.mesh import Mesh
 from bake.tangents import CornerTangents, frame_at, mikktspace
 
-__all__ = ["slot_at_hits", "add_rows", "shading_normals", "dense_frames", "perturb"]
+__all__ = [
+    "slot_at_hits",
+    "add_rows",
+    "vertex_values_at_hits",
+    "add_vertex_values",
+    "shading_normals",
+    "dense_frames",
+    "perturb",
+]
 
 
 @numba.njit(nogil=True, cache=True)
@@ -119,6 +127,34 @@ def slot_at_hits(chunk: Chunk, slot: str) -> tuple[NDArray[np.float64], NDArray[
         textured,
     )
     return out, textured
+
+
+@numba.njit(nogil=True, cache=True)
+def vertex_values_at_hits(
+    hit_face: NDArray[np.int64],
+    hit_uv: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    values: NDArray[np.float64],
+    out: NDArray[np.float64],
+) -> None:
+    """(R, C) `out`: the dense mesh's (V, C) per-vertex `values` interpolated at each hit (its
+    face and the barycentrics of the 2nd and 3rd vertex); rows with no hit untouched."""
+    for i in range(hit_face.shape[0]):
+        g = hit_face[i]
+        if g < 0:
+            continue
+        u, v = hit_uv[i, 0], hit_uv[i, 1]
+        a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
+        w = 1.0 - u - v
+        for k in range(values.shape[1]):
+            out[i, k] = w * values[a, k] + u * values[b, k] + v * values[c, k]
+
+
+def add_vertex_values(chunk: Chunk, values: NDArray[np.float64], sums: NDArray[np.float64]) -> None:
+    """Add the dense mesh's (V, C) per-vertex `values`, interpolated at each hit, to the texel sums."""
+    at = np.zeros((len(chunk.hit_face), values.shape[1]))
+    vertex_values_at_hits(chunk.hit_face, chunk.hit_uv, chunk.dense.faces, values, at)
+    add_rows(chunk.texel, chunk.hit_face, at, sums)
 
 
 @numba.njit(nogil=True, cache=True)
