@@ -1,5 +1,8 @@
 """Shared helpers: the shared mesh folder, angular error, small baked scenes."""
 
+import json
+import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +14,33 @@ from bake.mesh import Mesh
 from fixtures import shapes
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+
+
+# The Khronos glTF-Validator, as `make validator` installs it (npm).
+VALIDATOR = Path(__file__).resolve().parents[1] / ".cache" / "node" / "node_modules" / "gltf-validator"
+
+
+def validator_node() -> str:
+    """Node.js, where the glTF-Validator is installed beside it; skips the calling test otherwise."""
+    node = shutil.which("node")
+    if node is None or not VALIDATOR.is_dir():
+        pytest.skip("the glTF-Validator is not installed (make validator: Node.js and npm)")
+    return node
+
+
+def khronos_issues(*paths: Path) -> list[dict]:
+    """The glTF-Validator's `issues` report of each file (numErrors, numWarnings, numInfos,
+    messages), all in one Node.js process; skips the calling test where it is not installed."""
+    script = (
+        "const v = require(process.argv[1]); const fs = require('fs');"
+        "Promise.all(process.argv.slice(2).map(p => v.validateBytes(new Uint8Array(fs.readFileSync(p)))))"
+        ".then(rs => console.log(JSON.stringify(rs.map(r => r.issues))))"
+        ".catch(e => { console.error(String(e)); process.exit(2); });"
+    )
+    command = [validator_node(), "-e", script, str(VALIDATOR), *map(str, paths)]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
 
 
 def shared_mesh(name: str) -> Path:

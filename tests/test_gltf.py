@@ -1,23 +1,19 @@
 """low.glb: its layout and conventions, and the Khronos glTF-Validator on every GLB written."""
 
 import json
-import shutil
 import struct
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
-from conftest import shared_mesh
+from conftest import khronos_issues, shared_mesh, validator_node
 
 from bake.cli.main import main
 from bake.io import load_mesh
 from bake.maps import low_poly_tangents
 from bake.tangents import mikktspace
 from fixtures import shapes
-
-VALIDATOR = Path(__file__).resolve().parents[1] / ".cache" / "node" / "node_modules" / "gltf-validator"
 
 
 def _chunks(path: Path) -> tuple[dict, bytes]:
@@ -116,9 +112,7 @@ def test_khronos_mirror_test_tangents_are_mikktspace_on_obj_uvs():
 
 
 def test_every_glb_passes_the_khronos_validator(baked, torus_obj, tmp_path):
-    node = shutil.which("node")
-    if node is None or not VALIDATOR.is_dir():
-        pytest.skip("the glTF-Validator is not installed (make validator: Node.js and npm)")
+    validator_node()  # skips before the bakes where it is not installed
     dx = tmp_path / "dx"
     dense = torus_obj
     assert (
@@ -139,12 +133,6 @@ def test_every_glb_passes_the_khronos_validator(baked, torus_obj, tmp_path):
         )
         == 0
     )
-    script = (
-        "const v = require(process.argv[1]); const fs = require('fs');"
-        "v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])))"
-        ".then(r => console.log(JSON.stringify(r.issues)))"
-        ".catch(e => { console.error(String(e)); process.exit(2); });"
-    )
     # With every map the GLB can carry: base colour, occlusion and the normal map.
     coloured = tmp_path / "coloured.ply"
     torus = shapes.bumpy_torus(faces=6000)
@@ -156,12 +144,8 @@ def test_every_glb_passes_the_khronos_validator(baked, torus_obj, tmp_path):
     material = read_glb(full / "low.glb")[0]["materials"][0]
     assert set(material) >= {"normalTexture", "occlusionTexture"}
     assert "baseColorTexture" in material["pbrMetallicRoughness"]
-    for glb in (baked / "low.glb", dx / "low.glb", full / "low.glb"):
-        done = subprocess.run(
-            [node, "-e", script, str(VALIDATOR), str(glb)], capture_output=True, text=True, timeout=120
-        )
-        assert done.returncode == 0, done.stderr
-        issues = json.loads(done.stdout)
+    files = (baked / "low.glb", dx / "low.glb", full / "low.glb")
+    for glb, issues in zip(files, khronos_issues(*files), strict=True):
         assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"][:5]
         print(
             f"{glb.parent.name}/low.glb: {issues['numErrors']} errors, {issues['numWarnings']} warnings, "

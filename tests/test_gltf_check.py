@@ -5,21 +5,18 @@ import base64
 import copy
 import json
 import os
-import shutil
 import struct
-import subprocess
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
-from conftest import shared_mesh
+from conftest import khronos_issues, shared_mesh, validator_node
 
 from bake.errors import MeshError
 from bake.io.gltf_check import check_gltf
 
-VALIDATOR = Path(__file__).resolve().parents[1] / ".cache" / "node" / "node_modules" / "gltf-validator"
 CHUNK_JSON, CHUNK_BIN = 0x4E4F534A, 0x004E4942
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
 COMPONENT = {np.dtype(np.float32): 5126, np.dtype(np.uint16): 5123, np.dtype(np.uint32): 5125}
@@ -196,19 +193,9 @@ def test_the_hierarchy_places_its_deepest_node_through_every_transform(tmp_path)
 
 
 def test_hand_built_glbs_pass_the_khronos_validator(tmp_path):
-    node = shutil.which("node")
-    if node is None or not VALIDATOR.is_dir():
-        pytest.skip("the glTF-Validator is not installed (make validator: Node.js and npm)")
-    paths = [str(write(tmp_path, "glb", *make(), name=name.replace(" ", "_"))) for name, (make, _) in VALID.items()]
-    script = (
-        "const v = require(process.argv[1]); const fs = require('fs');"
-        "Promise.all(process.argv.slice(2).map(p => v.validateBytes(new Uint8Array(fs.readFileSync(p)))))"
-        ".then(rs => console.log(JSON.stringify(rs.map(r => r.issues))))"
-        ".catch(e => { console.error(String(e)); process.exit(2); });"
-    )
-    done = subprocess.run([node, "-e", script, str(VALIDATOR), *paths], capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr
-    for path, issues in zip(paths, json.loads(done.stdout), strict=True):
+    validator_node()
+    paths = [write(tmp_path, "glb", *make(), name=name.replace(" ", "_")) for name, (make, _) in VALID.items()]
+    for path, issues in zip(paths, khronos_issues(*paths), strict=True):
         print(f"{Path(path).name}: {issues['numErrors']} errors, {issues['numWarnings']} warnings")
         assert issues["numErrors"] == 0, issues["messages"][:5]
 

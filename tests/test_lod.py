@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import khronos_issues
 
 from bake.cli.main import main
 from bake.io import load_mesh, write_obj
@@ -112,24 +113,8 @@ def test_the_report_page_holds_the_chain_in_one_file(chain):
 
 
 def test_lod_glb_passes_the_khronos_validator(chain):
-    import shutil
-    import subprocess
-
-    from test_gltf import VALIDATOR
-
-    node = shutil.which("node")
-    if node is None or not VALIDATOR.is_dir():
-        pytest.skip("the glTF-Validator is not installed (make validator: Node.js and npm)")
-    script = (
-        "const v = require(process.argv[1]); const fs = require('fs');"
-        "v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])))"
-        ".then(r => console.log(JSON.stringify(r.issues)))"
-        ".catch(e => { console.error(String(e)); process.exit(2); });"
-    )
     _, out, _ = chain
-    done = subprocess.run([node, "-e", script, str(VALIDATOR), str(out / "lod.glb")], capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    issues = json.loads(done.stdout)
+    (issues,) = khronos_issues(out / "lod.glb")
     print(f"lod.glb: {issues['numErrors']} errors, {issues['numWarnings']} warnings, {issues['numInfos']} infos")
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"][:5]
 

@@ -1,14 +1,12 @@
 """lod.glb: a chain of levels of detail in one GLB (MSFT_lod), and low.glb's bytes kept as they were."""
 
 import hashlib
-import json
-import shutil
-import subprocess
 
 import numpy as np
 import pytest
 import trimesh
-from test_gltf import VALIDATOR, _accessor, _chunks
+from conftest import khronos_issues
+from test_gltf import _accessor, _chunks
 
 from bake.io import load_mesh, write_png16
 from bake.io.gltf import LodLevel, glb_vertices, write_glb, write_lod_glb
@@ -132,18 +130,7 @@ def test_readers_see_the_finest_level_in_the_scene(chain):
 
 def test_lod_glb_passes_the_khronos_validator(chain):
     _, path = chain
-    node = shutil.which("node")
-    if node is None or not VALIDATOR.is_dir():
-        pytest.skip("the glTF-Validator is not installed (make validator: Node.js and npm)")
-    script = (
-        "const v = require(process.argv[1]); const fs = require('fs');"
-        "v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])))"
-        ".then(r => console.log(JSON.stringify(r.issues)))"
-        ".catch(e => { console.error(String(e)); process.exit(2); });"
-    )
-    done = subprocess.run([node, "-e", script, str(VALIDATOR), str(path)], capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr
-    issues = json.loads(done.stdout)
+    (issues,) = khronos_issues(path)
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"][:5]
     # Infos expected: MSFT_lod is not one the validator knows, and nodes 1, 2 are in no scene.
     print("lod.glb:", [(m["code"], m.get("pointer")) for m in issues["messages"]])
