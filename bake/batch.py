@@ -2,8 +2,9 @@
 
 Input: meshes named on the command line (paths or globs) or a TOML config; `NAME_high.*` beside
 `NAME_low.*` pairs into one `bake maps` job, any other mesh is a dense-only `bake run` job.
-Output: `OUT/NAME/` per asset (a complete bake folder, written atomically by the pipeline) and
-`OUT/batch.json` listing every asset's status (`ok`, `skipped`, `failed`), figures and outputs.
+Output: `OUT/NAME/` per asset (a complete bake folder, written atomically by the pipeline; with
+`lod = true`, a chain's folder as `bake lod` writes it) and `OUT/batch.json` listing every asset's
+status (`ok`, `skipped`, `failed`), figures and outputs.
 
 An asset whose inputs (sha256) and settings match its existing manifest is skipped unless
 `force`. Every output stays inside OUT: an asset name that is not one plain path component, or
@@ -23,7 +24,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from bake.config import check_settings, config_out, read_config
+from bake.config import LOD_FIELDS, check_settings, config_out, read_config
 from bake.errors import BakeError
 from bake.io import MESH_SUFFIXES, sha256, write_text
 
@@ -104,12 +105,16 @@ def safe_output(out: Path, name: str) -> Path:
     return target
 
 
-def _up_to_date(folder: Path, job: Job, settings_record: dict[str, Any]) -> bool:
-    manifest_path = folder / "manifest.json"
-    if not manifest_path.is_file():
-        return False
+def _up_to_date(folder: Path, job: Job, settings_record: dict[str, Any], lod: dict[str, Any] | None) -> bool:
     try:
-        manifest = json.loads(manifest_path.read_text())
+        if lod is not None:
+            chain = json.loads((folder / "lod.json").read_text())
+            return (chain["settings"], chain["lod_settings"], chain["dense_sha256"]) == (
+                settings_record,
+                lod,
+                sha256(job.dense),
+            )
+        manifest = json.loads((folder / "manifest.json").read_text())
         if manifest["settings"] != settings_record:
             return False
         inputs = manifest["inputs"]
@@ -120,9 +125,24 @@ def _up_to_date(folder: Path, job: Job, settings_record: dict[str, Any]) -> bool
         return False
 
 
+def _lod_settings(job: Job) -> Any:
+    """The job's chain settings (bake.lod.LodSettings), or None where it is one bake."""
+    from bake.lod import LodSettings
+
+    if not job.settings.get("lod"):
+        return None
+    if job.low is not None:
+        raise BakeError(f"{job.low}: `lod` makes its own levels from the dense mesh; it takes no low-poly")
+    own = {f.removeprefix("lod_"): v for f, v in job.settings.items() if f in LOD_FIELDS and f != "lod"}
+    lod = LodSettings(**own)
+    lod.check()
+    return lod
+
+
 def _bake_one(job: Job, out: str, force: bool) -> dict[str, Any]:
     """One asset, in a worker process: its record for batch.json, never an exception."""
     from bake._malloc import keep_freed_memory
+    from bake.lod import make_chain
     from bake.manifest import settings_record
     from bake.pipeline import bake_onto, run
     from bake.settings import BakeSettings
@@ -139,11 +159,35 @@ def _bake_one(job: Job, out: str, force: bool) -> dict[str, Any]:
 
     try:
         folder = safe_output(Path(out), job.name)
-        settings = replace(BakeSettings(threads=1), **job.settings)
+        own = {f: v for f, v in job.settings.items() if f not in LOD_FIELDS}
+        settings = replace(BakeSettings(threads=1), **own)
         settings.check()
+        lod = _lod_settings(job)
         record["settings"] = settings_record(settings)
-        if not force and _up_to_date(folder, job, record["settings"]):
-            record.update(status="skipped", reason="inputs and settings match the existing manifest")
+        lod_record = None if lod is None else json.loads(json.dumps(asdict(lod)))
+        if lod_record is not None:
+            record["lod_settings"] = lod_record
+        if not force and _up_to_date(folder, job, record["settings"], lod_record):
+            record.update(status="skipped", reason="inputs and settings match the existing outputs")
+        elif lod is not None:
+            stage["name"] = "lod"
+            chain = make_chain(
+                job.dense,
+                folder,
+                settings,
+                faces=None if lod.faces is None else list(lod.faces),
+                levels=lod.levels,
+                max_flip=lod.max_flip,
+                screen_sizes=lod.screen_sizes,
+                up=lod.up,
+                textures=lod.textures,
+            )
+            record.update(
+                status="ok",
+                faces=[level["faces"] for level in chain["levels"]],
+                switch_px=[level["switch_px"] for level in chain["levels"]],
+                outputs=sorted(["lod.glb", "lod.json", "index.html", *(lv["folder"] for lv in chain["levels"])]),
+            )
         else:
             result = (
                 bake_onto(job.dense, job.low, folder, settings, progress=progress)

@@ -17,10 +17,13 @@ size = 2048
 
 Settings are the options of `bake run` and `bake maps` without their dashes: `faces`, `ratio`,
 `size`, `samples`, `padding`, `maps`, `max_front`, `max_back`, `flip_green`, `normal_bits`, `max_miss`,
-`unwrap`, `fit`, `allow_tears`, `keep_backfaces`, `ao_rays`, `ao_distance`. An unknown key or
-table, or a value of the wrong type or range, is refused as `FILE:LINE: ...`. An asset takes
+`unwrap`, `fit`, `allow_tears`, `keep_backfaces`, `ao_rays`, `ao_distance`. `lod = true` makes the
+asset a chain of levels (`bake lod`, bake.lod) instead of one bake, with `bake lod`'s options:
+`lod_faces = [20000, 5000, 1000]` or `lod_levels = 4`, `lod_max_flip`, `screen_sizes`, `textures`
+("png" or "ktx2") and `up` ("y" or "z"); they change nothing where `lod` is not true. An unknown key
+or table, or a value of the wrong type or range, is refused as `FILE:LINE: ...`. An asset takes
 `[defaults]`, then the command line's options, then its own table; a `faces` in a later layer
-replaces an earlier `ratio`, and the other way.
+replaces an earlier `ratio`, and the other way, as `lod_faces` and `lod_levels` do.
 """
 
 import math
@@ -34,7 +37,7 @@ from typing import Any
 from bake.errors import ConfigError
 from bake.names import MAP_NAMES
 
-__all__ = ["SETTINGS", "read_config", "config_out", "check_settings", "layer"]
+__all__ = ["SETTINGS", "LOD_FIELDS", "read_config", "config_out", "check_settings", "layer"]
 
 
 def _integer(low: int, high: float, unit: str) -> Callable[[Any], Any]:
@@ -83,6 +86,24 @@ def _maps(value: Any) -> Any:
     return tuple(n for n in MAP_NAMES if n in names)
 
 
+def _sizes(low: int, high: float, unit: str) -> Callable[[Any], Any]:
+    def check(value: Any) -> Any:
+        if not isinstance(value, list | tuple) or not value:
+            raise ValueError(f"a list of whole numbers{unit}")
+        return tuple(_integer(low, high, unit)(v) for v in value)
+
+    return check
+
+
+def _one_of(*choices: str) -> Callable[[Any], Any]:
+    def check(value: Any) -> Any:
+        if value not in choices:
+            raise ValueError(" or ".join(f'"{c}"' for c in choices))
+        return value
+
+    return check
+
+
 # Config key -> (BakeSettings field, check returning the value to use or raising ValueError
 # with what was expected). The same bounds as the command line's options.
 SETTINGS: dict[str, tuple[str, Callable[[Any], Any]]] = {
@@ -103,7 +124,19 @@ SETTINGS: dict[str, tuple[str, Callable[[Any], Any]]] = {
     "keep_backfaces": ("keep_backfaces", _boolean),
     "ao_rays": ("ao_rays", _integer(1, 4096, " rays")),
     "ao_distance": ("ao_distance", _real(lambda v: v > 0, "a distance > 0")),
+    # The chain's settings (bake.lod.LodSettings, `lod_` dropped), used where `lod` is true.
+    "lod": ("lod", _boolean),
+    "lod_faces": ("lod_faces", _sizes(4, math.inf, " of faces")),
+    "lod_levels": ("lod_levels", _integer(1, 64, " levels")),
+    "lod_max_flip": ("lod_max_flip", _real(lambda v: 0.0 < v <= 1.0, "a fraction in (0, 1]")),
+    "screen_sizes": ("lod_screen_sizes", _sizes(16, 16384, " px")),
+    "textures": ("lod_textures", _one_of("png", "ktx2")),
+    "up": ("lod_up", _one_of("y", "z")),
 }
+# The fields above that are not BakeSettings': the chain's.
+LOD_FIELDS = ("lod", "lod_faces", "lod_levels", "lod_max_flip", "lod_screen_sizes", "lod_textures", "lod_up")
+# Pairs of settings of which a layer gives one: a later layer's replaces an earlier one's other.
+_EITHER = (("faces", "ratio"), ("lod_faces", "lod_levels"))
 _TOP = ("out", "include", "defaults", "asset")
 _ASSET = ("name", "dense", "low")
 _AT_LINE = re.compile(r"\s*\(at (?:line (\d+), column \d+|end of document)\)$")
@@ -171,8 +204,9 @@ def _table(lines: _Lines, table: Any, section: str, index: int, allowed: tuple[s
             settings[field] = check(value)
         except ValueError as exc:
             raise ConfigError(f"{where}: `{key}` must be {exc}, found {_found(value)}") from None
-    if "faces" in settings and "ratio" in settings:
-        raise ConfigError(f"{lines.where(section, index, 'ratio')}: give `faces` or `ratio`, not both")
+    for one, other in _EITHER:
+        if one in settings and other in settings:
+            raise ConfigError(f"{lines.where(section, index, other)}: give `{one}` or `{other}`, not both")
     return settings
 
 
@@ -195,9 +229,11 @@ def check_settings(settings: dict[str, Any], where: str) -> dict[str, Any]:
 
 
 def layer(under: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    """`over`'s settings on top of `under`'s; a target in `over` (faces or ratio) replaces both."""
-    if "faces" in over or "ratio" in over:
-        under = {k: v for k, v in under.items() if k not in ("faces", "ratio")}
+    """`over`'s settings on top of `under`'s; one of a pair in `over` (faces or ratio, lod_faces
+    or lod_levels) replaces both of `under`'s."""
+    for pair in _EITHER:
+        if any(k in over for k in pair):
+            under = {k: v for k, v in under.items() if k not in pair}
     return {**under, **over}
 
 

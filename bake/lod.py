@@ -24,19 +24,19 @@ FLIP against screen size, each level beside the dense mesh at its switch size), 
 import json
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from bake.errors import BakeError
-from bake.io import load_mesh, staging, write_text
+from bake.io import load_mesh, sha256, staging, write_text
 from bake.mesh import Mesh, with_smooth_normals
 from bake.metrics import image_error
 from bake.settings import BakeSettings
 
-__all__ = ["SCREEN_SIZES", "LOD_SCHEMA", "make_chain", "halving_ladder"]
+__all__ = ["SCREEN_SIZES", "LOD_SCHEMA", "LodSettings", "make_chain", "halving_ladder"]
 
 SCREEN_SIZES = (2048, 1024, 512, 256, 128)
 LOD_SCHEMA = 1
@@ -57,6 +57,35 @@ TEXELS_PER_PIXEL = 4
 SMALLEST_TEXTURE = 64
 
 Report = Callable[[str], None]
+
+
+@dataclass(frozen=True, slots=True)
+class LodSettings:
+    """The chain's own choices, beside the BakeSettings of its levels' bakes: `bake lod`'s
+    options, a batch config's `lod_*` keys."""
+
+    faces: tuple[int, ...] | None = None  # the levels' face counts, given
+    levels: int | None = None  # or this many, halving from the dense count
+    max_flip: float = 0.05  # the mean FLIP a level keeps to where it is shown
+    screen_sizes: tuple[int, ...] = SCREEN_SIZES
+    textures: str = "png"  # lod.glb's textures: png, or ktx2 (UASTC)
+    up: str = "y"  # the renders' up axis
+
+    def check(self) -> None:
+        if self.faces is not None and self.levels is not None:
+            raise ValueError("give the levels' `faces` or their number of `levels`, not both")
+        if self.faces is not None and (not self.faces or min(self.faces) < 4):
+            raise ValueError(f"`faces`: expected face counts of at least 4, found {list(self.faces)}")
+        if self.levels is not None and self.levels < 1:
+            raise ValueError(f"`levels`: expected at least 1, found {self.levels}")
+        if not 0.0 < self.max_flip <= 1.0:
+            raise ValueError(f"`max_flip`: expected a fraction in (0, 1], found {self.max_flip}")
+        if not self.screen_sizes or not all(16 <= s <= 16384 for s in self.screen_sizes):
+            raise ValueError(f"`screen_sizes`: expected sizes of 16 to 16384 px, found {list(self.screen_sizes)}")
+        if self.textures not in ("png", "ktx2"):
+            raise ValueError(f"`textures`: expected png or ktx2, found {self.textures}")
+        if self.up not in ("y", "z"):
+            raise ValueError(f"`up`: expected y or z, found {self.up}")
 
 
 @dataclass
@@ -186,10 +215,13 @@ def make_chain(
     normal maps' angular error after decoding."""
     from bake.asset import alpha_mode, glb_texture_files
     from bake.io.gltf import LodLevel, write_lod_glb
+    from bake.manifest import settings_record
     from bake.maps import low_poly_tangents
     from bake.metrics import deviation, gpu_bytes
 
     settings.check()
+    chosen = LodSettings(None if faces is None else tuple(faces), levels, max_flip, tuple(screen_sizes), textures, up)
+    chosen.check()
     dense_path, out = Path(dense_path), Path(out)
     sizes = sorted({int(s) for s in screen_sizes}, reverse=True)
     dense = with_smooth_normals(load_mesh(dense_path))
@@ -281,6 +313,7 @@ def make_chain(
         record: dict[str, Any] = {
             "schema": LOD_SCHEMA,
             "dense": str(dense_path),
+            "dense_sha256": sha256(dense_path),
             "dense_faces": total,
             "max_flip": max_flip,
             "screen_sizes": sizes,
@@ -289,6 +322,9 @@ def make_chain(
             "screen_coverage": f"switch_px / {sizes[0]} (the largest screen size)",
             "levels": records,
             "triangles_shown": {str(s): shown[s] for s in sizes},
+            # What made the chain, so that a batch can tell an up-to-date one (bake.batch).
+            "settings": settings_record(settings),
+            "lod_settings": asdict(chosen),
         }
         if baseline is not None:
             record["halving_chain_triangles_shown"] = {str(s): baseline[s] for s in sizes}

@@ -470,3 +470,56 @@ def test_two_batches_started_together_leave_complete_outputs(tmp_path):
         manifest = json.loads((out / f"t{i}" / "manifest.json").read_text())
         assert {p.name for p in (out / f"t{i}").iterdir()} == set(manifest["outputs"])
     assert sorted(p.name for p in out.iterdir()) == ["batch.json", "t0", "t1", "t2"]
+
+
+def test_a_batch_makes_chains_and_skips_them_when_up_to_date(tmp_path, capsys):
+    import struct
+
+    inputs = _assets(tmp_path / "in")
+    body = (
+        'include = ["torus_*.obj"]\nout = "../out"\n[defaults]\nlod = true\nlod_faces = [1200, 300]\n'
+        'screen_sizes = [64, 32]\nup = "z"\nsize = 256\nsamples = 1\nmaps = "normal_ts"\n'
+        '[[asset]]\nname = "one"\ndense = "torus_b.obj"\nlod_levels = 1\nlod = false\n'
+    )
+    config = _config(inputs, body)
+    assert main(["batch", str(config), *FAST, "--quiet"]) == 0
+    out = tmp_path / "out"
+    report = json.loads((out / "batch.json").read_text())
+    assets = {a["name"]: a for a in report["assets"]}
+    assert {n: a["status"] for n, a in assets.items()} == {"one": "ok", "torus_a": "ok"}
+    # torus_a is a chain of two levels, as `bake lod` writes it; `one` turned it off: one bake.
+    chain = json.loads((out / "torus_a" / "lod.json").read_text())
+    assert [lv["target_faces"] for lv in chain["levels"]] == [1200, 300]
+    assert assets["torus_a"]["faces"] == [lv["faces"] for lv in chain["levels"]]
+    assert chain["lod_settings"]["screen_sizes"] == [64, 32] and chain["lod_settings"]["up"] == "z"
+    data = (out / "torus_a" / "lod.glb").read_bytes()
+    document = json.loads(data[20 : 20 + struct.unpack_from("<I", data, 12)[0]])
+    assert len(document["meshes"]) == 2 and "MSFT_lod" in document["extensionsUsed"]
+    assert {"lod.glb", "lod.json", "index.html"} <= set(assets["torus_a"]["outputs"])
+    assert (out / "one" / "manifest.json").is_file() and not (out / "one" / "lod.json").exists()
+    # Unchanged inputs and settings: both skipped; a changed bound rebakes the chain only.
+    assert main(["batch", str(config), *FAST, "--quiet"]) == 0
+    assert {a["status"] for a in json.loads((out / "batch.json").read_text())["assets"]} == {"skipped"}
+    assert main(["batch", str(config), *FAST, "--lod-max-flip", "0.2", "--quiet"]) == 0
+    statuses = {a["name"]: a["status"] for a in json.loads((out / "batch.json").read_text())["assets"]}
+    assert statuses == {"one": "skipped", "torus_a": "ok"}
+    assert json.loads((out / "torus_a" / "lod.json").read_text())["max_flip"] == 0.2
+
+
+def test_lod_settings_are_checked_and_a_chain_takes_no_low_poly(tmp_path, capsys):
+    inputs = _assets(tmp_path / "in")
+    config = _config(inputs, 'include = ["*.obj"]\n[defaults]\nlod_faces = [300]\nlod_levels = 2\n')
+    assert main(["batch", str(config), "--out", str(tmp_path / "o1"), "--quiet"]) == 3
+    assert f"{config}:4: give `lod_faces` or `lod_levels`, not both" in capsys.readouterr().err
+    config = _config(inputs, 'include = ["*.obj"]\n[defaults]\ntextures = "jpeg"\n')
+    assert main(["batch", str(config), "--out", str(tmp_path / "o2"), "--quiet"]) == 3
+    assert '`textures` must be "png" or "ktx2"' in capsys.readouterr().err
+    write_obj(inputs / "pair_high.obj", shapes.bumpy_torus(faces=6000))
+    write_obj(inputs / "pair_low.obj", shapes.bumpy_torus(faces=300))
+    out = tmp_path / "o3"
+    args = ["--lod", "--lod-faces", "300", "--screen-sizes", "32", "--size", "64", "--samples", "1", "--quiet"]
+    assert main(["batch", str(inputs / "pair_*.obj"), "--out", str(out), *args]) == 1
+    (failed,) = json.loads((out / "batch.json").read_text())["assets"]
+    assert failed["status"] == "failed" and "takes no low-poly" in failed["reason"]
+    with pytest.raises(SystemExit):
+        main(["batch", str(inputs / "pair_*.obj"), "--out", str(out), "--lod-faces", "300", "--lod-levels", "2"])

@@ -189,7 +189,17 @@ _BATCH_SETTINGS: list[tuple[tuple[str, ...], str, dict[str, Any]]] = [
         dict(action="store_const", const=True, help="keep hits on back faces"),
     ),
     (("--threads",), "threads", dict(type=_threads, help="threads per worker process (default 1)")),
+    # The chain's options (`bake lod`'s), used by assets with `lod`.
+    (("--lod",), "lod", dict(action="store_const", const=True, help="make each asset a chain of levels (bake lod)")),
+    (("--lod-faces",), "lod_faces", dict(type=_list(_count), help="with --lod: the levels' face counts")),
+    (("--lod-levels",), "lod_levels", dict(type=_threads, help="with --lod: this many levels, halving the faces")),
+    (("--lod-max-flip",), "lod_max_flip", dict(type=_fraction, help="with --lod: the mean FLIP bound (default 0.05)")),
+    (("--screen-sizes",), "lod_screen_sizes", dict(type=_list(_size), help="with --lod: screen sizes in pixels")),
+    (("--textures",), "lod_textures", dict(choices=("png", "ktx2"), help="with --lod: lod.glb's textures")),
+    (("--up",), "lod_up", dict(choices=UP_AXES, help="with --lod: the renders' up axis (default y)")),
 ]
+# Of each of these pairs, one may be given.
+_BATCH_EITHER = (("faces", "ratio"), ("lod_faces", "lod_levels"))
 
 
 def _batch_settings(parser: argparse.ArgumentParser) -> None:
@@ -198,9 +208,10 @@ def _batch_settings(parser: argparse.ArgumentParser) -> None:
         "the options of `bake run` and `bake maps`, with their defaults; given here, they lie over "
         "a config's [defaults] and under each [[asset]]'s own settings",
     )
-    target = group.add_mutually_exclusive_group()
+    either = {field: group.add_mutually_exclusive_group() for pair in _BATCH_EITHER for field in pair[:1]}
+    either.update({pair[1]: either[pair[0]] for pair in _BATCH_EITHER})
     for flags, field, options in _BATCH_SETTINGS:
-        where = target if field in ("faces", "ratio") else group
+        where = either.get(field, group)
         if "type" in options:
             options = {"metavar": flags[0][2:].upper().replace("-", "_"), **options}
         where.add_argument(*flags, dest=f"setting_{field}", default=None, **options)

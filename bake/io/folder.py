@@ -16,7 +16,11 @@ from pathlib import Path
 from bake.errors import BakeError
 from bake.io.files import one_line, umask
 
-__all__ = ["staging", "check_output", "check_file_output"]
+__all__ = ["staging", "check_output", "check_file_output", "BAKE_MARKERS"]
+
+# The files that mark a folder as bake's own: a bake's manifest, a chain's lod.json (bake.lod).
+# Either kind may replace the other (a batch asset turned into a chain, or back).
+BAKE_MARKERS = ("manifest.json", "lod.json")
 
 
 def _writable(folder: Path, what: Path) -> None:
@@ -33,16 +37,18 @@ def _writable(folder: Path, what: Path) -> None:
         raise BakeError(f"{what}: cannot write there: {one_line(exc)}") from None
 
 
-def check_output(out: str | os.PathLike[str], marker: str = "manifest.json") -> Path:
+def check_output(out: str | os.PathLike[str], marker: str | tuple[str, ...] = BAKE_MARKERS) -> Path:
     """`out` as a Path, if a bake can be written there: a new folder, an empty one, or one of
-    bake's own (holding `marker`), whose outputs the new bake replaces. Otherwise BakeError."""
+    bake's own (holding `marker`, or one of them), whose outputs the new bake replaces.
+    Otherwise BakeError."""
     out = Path(out)
+    markers = (marker,) if isinstance(marker, str) else marker
     if out.exists() or out.is_symlink():
         if not out.is_dir():
             raise BakeError(f"{out}: exists and is not a folder")
-        if not (out / marker).is_file() and any(out.iterdir()):
+        if not any((out / m).is_file() for m in markers) and any(out.iterdir()):
             raise BakeError(
-                f"{out}: the folder holds other files and no {marker}, so it is not one of bake's: "
+                f"{out}: the folder holds other files and no {' or '.join(markers)}, so it is not one of bake's: "
                 "name a new or empty folder (a bake replaces its folder as a whole)"
             )
     _writable(out.parent, out)
@@ -61,7 +67,7 @@ def check_file_output(path: str | os.PathLike[str], suffixes: tuple[str, ...]) -
 
 
 @contextmanager
-def staging(out: Path, marker: str = "manifest.json") -> Iterator[Path]:
+def staging(out: Path, marker: str | tuple[str, ...] = BAKE_MARKERS) -> Iterator[Path]:
     """A fresh folder beside `out`; it replaces `out` as a whole when the block succeeds."""
     out = check_output(out, marker)
     out.parent.mkdir(parents=True, exist_ok=True)
