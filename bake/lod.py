@@ -19,6 +19,9 @@ Outputs: `lod.glb` (the levels, MSFT_lod on the finest level's node, MSFT_screen
 extras), `lod.json` (LOD_SCHEMA: per level faces, vertices, bytes, switch size and coverage, FLIP
 at each screen size, two-sided Hausdorff and RMS distance), `index.html` (the chain, a plot of
 FLIP against screen size, each level beside the dense mesh at its switch size), the level folders.
+
+With `textures="ktx2"` every measurement, the search's included, renders the level with the
+normal and base colour maps it ships: UASTC KTX2, transcoded to BC7 and decoded.
 """
 
 import json
@@ -98,6 +101,7 @@ class _Measure:
     work: Path
     up: str
     views: int = 3
+    textures: str = "png"  # ktx2: levels are measured with the textures compressed, as lod.glb ships them
     references: dict[int, list[Any]] = field(default_factory=dict)
     flips: dict[tuple[int, int], float] = field(default_factory=dict)  # (faces, size) -> mean FLIP
     folders: dict[tuple[int, int], Path] = field(default_factory=dict)  # (faces, texture px) -> bake
@@ -142,7 +146,7 @@ class _Measure:
             self.references[size] = [
                 render(self.dense, c, lights, samples=PIXEL_SAMPLES) for c, lights in self._views(size)
             ]
-        maps = load_relief_maps(folder)
+        maps = self.as_shipped(folder, load_relief_maps(folder))
         errors = []
         for (camera, lights), ref in zip(self._views(size), self.references[size], strict=True):
             r = render_relief(maps, "normal_ts", camera, lights, samples=PIXEL_SAMPLES)
@@ -152,6 +156,42 @@ class _Measure:
         if self.report is not None:
             self.report(f"{faces:,} faces at {size} px: mean FLIP {value:.4f}")
         return value
+
+    def normal_png(self, folder: Path) -> Path:
+        """The tangent-space normal map as glTF takes it (+Y): the bake's own, or with
+        `flip_green` the map re-encoded +Y beside the work."""
+        if not self.settings.flip_green:
+            return folder / "normal_ts.png"
+        from bake.io import write_png16
+        from bake.render import load_relief_maps
+
+        png = self.work / f"{folder.name}-normal_ts.png"
+        if not png.is_file():
+            png.parent.mkdir(parents=True, exist_ok=True)
+            write_png16(png, load_relief_maps(folder).normal_ts, scale=0.5, offset=0.5)
+        return png
+
+    def as_shipped(self, folder: Path, maps: Any) -> Any:
+        """`maps` with the textures the renders read (the normal map, the base colour) as lod.glb
+        carries them: with `ktx2`, compressed into the level's folder and decoded as a GPU would
+        (BC7), so that what is measured is what is shipped."""
+        if self.textures != "ktx2":
+            return maps
+        from bake.io import from_srgb
+        from bake.io.ktx2 import decode, decode_normals
+
+        files = _compressed(folder, {"normal": self.normal_png(folder), **_colour_file(folder)})
+        images = dict(maps.images, normal_ts=decode_normals(files["normal"]))
+        if "base_color" in files:
+            colour = decode(files["base_color"])
+            colour[..., :3] = from_srgb(colour[..., :3])
+            images["base_color"] = colour
+        return replace(maps, images=images)
+
+
+def _colour_file(folder: Path) -> dict[str, Path]:
+    path = folder / "base_color.png"
+    return {"base_color": path} if path.is_file() else {}
 
 
 def texture_size(screen_px: int, most: int) -> int:
@@ -227,7 +267,7 @@ def make_chain(
     dense = with_smooth_normals(load_mesh(dense_path))
     total = dense.face_count
     with staging(out) as stage:
-        measure = _Measure(dense_path, dense, settings, stage / ".work", up, report=report)
+        measure = _Measure(dense_path, dense, settings, stage / ".work", up, textures=textures, report=report)
         ladder = halving_ladder(total)
         if faces is not None:
             chain = sorted({min(int(f), total) for f in faces}, reverse=True)
@@ -278,14 +318,7 @@ def make_chain(
             )
             has_alpha = (manifest["outputs"].get("base_color.png") or {}).get("channels") == "RGBA"
             mode, cutoff = alpha_mode(dense.materials, has_alpha)
-            normal_png = folder / "normal_ts.png"
-            if settings.flip_green:  # glTF's normal maps are +Y: embed the map as baked
-                from bake.io import write_png16
-                from bake.render import load_relief_maps
-
-                normal_png = measure.work / f"normal-{count}.png"
-                normal_png.parent.mkdir(parents=True, exist_ok=True)
-                write_png16(normal_png, load_relief_maps(folder).normal_ts, scale=0.5, offset=0.5)
+            normal_png = measure.normal_png(folder)  # glTF's normal maps are +Y
             files = glb_texture_files(folder, normal_png)
             if textures == "ktx2":
                 files = _compressed(folder, files)
@@ -318,7 +351,8 @@ def make_chain(
             "max_flip": max_flip,
             "screen_sizes": sizes,
             "measured_on": f"normal_ts renders, {measure.views} views about +{up.upper()}, at each screen size, "
-            "mean FLIP against the dense mesh",
+            "mean FLIP against the dense mesh"
+            + (", the level's KTX2 normal and base colour maps decoded as BC7" if textures == "ktx2" else ""),
             "screen_coverage": f"switch_px / {sizes[0]} (the largest screen size)",
             "levels": records,
             "triangles_shown": {str(s): shown[s] for s in sizes},
@@ -343,16 +377,16 @@ KTX2_KINDS = {"base_color": "colour", "emissive": "colour", "normal": "normal"}
 
 
 def _compressed(folder: Path, files: dict[str, Path]) -> dict[str, Path]:
-    """Each texture of a level as KTX2 beside its PNG (once per file: the ORM serves two slots)."""
+    """Each texture of a level as KTX2 in its folder, encoded once per file (the ORM serves two
+    slots; the textures measured are the ones shipped): `normal_ts.ktx2`, else the PNG's name."""
     from bake.io.ktx2 import encode
 
     out: dict[str, Path] = {}
-    done: dict[Path, Path] = {}
     for slot, png in files.items():
-        if png not in done:
-            done[png] = folder / (png.stem.lstrip(".") + ".ktx2")
-            encode(png, done[png], kind=KTX2_KINDS.get(slot, "data"))
-        out[slot] = done[png]
+        ktx2 = folder / ("normal_ts.ktx2" if slot == "normal" else png.stem + ".ktx2")
+        if not ktx2.is_file():
+            encode(png, ktx2, kind=KTX2_KINDS.get(slot, "data"))
+        out[slot] = ktx2
     return out
 
 
@@ -368,9 +402,9 @@ def _switch_renders(measure: _Measure, stage: Path, records: list[dict[str, Any]
         measure.flip(level["target_faces"], size)  # the dense renders at that size, cached
         camera, lights = measure._views(size)[0]
         ref = measure.references[size][0]
-        low = render_relief(
-            load_relief_maps(stage / level["folder"]), "normal_ts", camera, lights, samples=PIXEL_SAMPLES
-        )
+        folder = stage / level["folder"]
+        maps = measure.as_shipped(folder, load_relief_maps(folder))
+        low = render_relief(maps, "normal_ts", camera, lights, samples=PIXEL_SAMPLES)
         write_png8_srgb(stage / "images" / f"{level['folder']}.png", np.concatenate([ref.rgb, low.rgb], axis=1))
 
 

@@ -4,6 +4,7 @@ The bound is checked from renders made here, not from lod.json's figures."""
 
 import json
 import struct
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -35,10 +36,12 @@ def chain(tmp_path_factory) -> tuple[Path, Path, dict]:
     return dense, out, json.loads((out / "lod.json").read_text())
 
 
-def _flip(dense, folder: Path, size: int) -> float:
+def _flip(dense, folder: Path, size: int, normals=None) -> float:
     """Mean FLIP of a level's normal-mapped renders against the dense mesh's: 3 views about +Z,
-    4 samples a pixel, as bake lod measures, drawn here again."""
+    4 samples a pixel, as bake lod measures, drawn here again (with `normals` for its map)."""
     maps = load_relief_maps(folder)
+    if normals is not None:
+        maps = replace(maps, images={**maps.images, "normal_ts": normals})
     lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
     errors = []
     for az, el in views_around(3):
@@ -140,3 +143,16 @@ def test_ktx2_textures_are_embedded_and_their_normal_error_measured(tmp_path):
     assert all("KHR_texture_basisu" in t["extensions"] and "source" not in t for t in document["textures"])
     assert document["extensionsRequired"] == ["KHR_texture_basisu"]
     assert all(ktx.read_bytes().startswith(b"\xabKTX 20\xbb") for ktx in out.glob("level-*/normal_ts.ktx2"))
+    # The chain was measured with the normal maps it ships, decoded as a GPU reads them: drawn
+    # here again from the KTX2 in lod.glb, each level's FLIP where its maps were measured.
+    from bake.io.ktx2 import decode_normals
+
+    surface = with_smooth_normals(load_mesh(dense))
+    for level in record["levels"]:
+        ktx2 = out / level["folder"] / "normal_ts.ktx2"
+        assert ktx2.read_bytes() in data
+        top = max(level["shown_at_px"] or record["screen_sizes"][:1])  # as lod sized its maps
+        shipped = _flip(surface, out / level["folder"], top, decode_normals(ktx2))
+        png = _flip(surface, out / level["folder"], top)
+        print(f"{level['faces']:,} faces at {top} px: mean FLIP {shipped:.5f} with KTX2, {png:.5f} with PNG")
+        assert abs(shipped - level["flip_mean"][str(top)]) < 1e-6 and shipped != png
