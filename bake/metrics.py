@@ -45,8 +45,23 @@ def flip_map(reference: NDArray[np.floating], test: NDArray[np.floating]) -> NDA
     return np.asarray(error, dtype=np.float32).reshape(reference.shape[:2])
 
 
+# FLIP's widest filter at its default 67 pixels per degree reaches 9 px (the feature filters,
+# 3 sigma of 0.041 * 67 px): beyond this margin around the mask, a pixel's error cannot change a
+# masked one's, so FLIP runs on the mask's box and the margin only. The error over the mask is
+# the same to the last bit as over the whole frame (tested); the armadillo covers 15 % of its
+# 2048 px frame, whose FLIP took 8.0 s whole and 1.9 s cropped.
+FLIP_MARGIN_PX = 32
+
+
 def image_error(reference: NDArray[np.floating], test: NDArray[np.floating], mask: NDArray[np.bool_]) -> ImageError:
     """FLIP and PSNR of `test` against `reference` over the pixels of `mask`."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size:
+        box = (
+            slice(max(0, rows[0] - FLIP_MARGIN_PX), rows[-1] + 1 + FLIP_MARGIN_PX),
+            slice(max(0, cols[0] - FLIP_MARGIN_PX), cols[-1] + 1 + FLIP_MARGIN_PX),
+        )
+        reference, test, mask = reference[box], test[box], mask[box]
     error = flip_map(reference, test)[mask]
     diff = (np.asarray(reference, np.float64) - np.asarray(test, np.float64))[mask]
     mse = float((diff**2).mean()) if diff.size else 0.0

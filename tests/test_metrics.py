@@ -30,3 +30,21 @@ def test_closest_distances_match_brute_force_and_deviation_of_offset_planes():
     lifted = Mesh(b.positions + [0.0, 0.0, 0.3], b.faces)
     d = deviation(a, lifted, samples=2000)
     assert d["hausdorff"] == pytest.approx(0.3, abs=1e-12) and d["rms"] == pytest.approx(0.3, abs=1e-12)
+
+
+def test_flip_over_the_masks_box_equals_flip_over_the_whole_frame():
+    # image_error runs FLIP on the mask's box and a margin: the figures must not change.
+    from bake.metrics import flip_map, image_error
+    from bake.render import frame, light_from, render
+
+    mesh = shapes.bumpy_torus(faces=4000)
+    lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
+    camera = frame(lo - 0.3 * (hi - lo), hi + 0.3 * (hi - lo), azimuth_deg=30, elevation_deg=20, size_px=192, up="z")
+    lights = [light_from(70, 45, up="z")]
+    reference = render(mesh, camera, lights, samples=1)
+    test = render(shapes.bumpy_torus(faces=1000), camera, lights, samples=1)
+    mask = reference.mask | test.mask
+    assert 0.02 < mask.mean() < 0.5  # the box leaves much of the frame out
+    whole = flip_map(reference.rgb, test.rgb)[mask]
+    cropped = image_error(reference.rgb, test.rgb, mask)
+    assert cropped.flip_mean == float(whole.mean()) > 0 and cropped.flip_p99 == float(np.percentile(whole, 99))
