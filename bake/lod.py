@@ -11,9 +11,12 @@ of two, at most `size_px`): a level never seen above 128 px needs no 2048 px map
 - `--faces A,B,C` or `--levels N` (halving from the dense count): the levels are given; each is
   shown at the screen sizes where it is the coarsest level within `max_flip`, and its switch size
   is the smallest screen size at which it is shown.
-- `--max-flip E` alone: for each screen size, largest first, the fewest faces within E there, by
+- `--max-flip E` alone: for each screen size, smallest first, the fewest faces within E there, by
   bisection between the halving ladder's rungs (to within LOD_RESOLUTION); the chain is the
   distinct counts found, finest first.
+
+Both take a level's error to grow with the screen size: a count that fails at one size is not
+tried at larger ones (`_shown`, `_search`). That can only cost triangles, never the bound.
 
 Outputs: `lod.glb` (the levels, MSFT_lod on the finest level's node, MSFT_screencoverage in its
 extras), `lod.json` (LOD_SCHEMA: per level faces, vertices, bytes, switch size and coverage, FLIP
@@ -104,7 +107,9 @@ class _Measure:
     textures: str = "png"  # ktx2: levels are measured with the textures compressed, as lod.glb ships them
     references: dict[int, list[Any]] = field(default_factory=dict)
     flips: dict[tuple[int, int], float] = field(default_factory=dict)  # (faces, size) -> mean FLIP
-    folders: dict[tuple[int, int], Path] = field(default_factory=dict)  # (faces, texture px) -> bake
+    folders: dict[tuple[int, int, tuple[str, ...]], Path] = field(default_factory=dict)  # (faces, px, maps) -> bake
+    shipped_maps: tuple[str, ...] = ()
+    measured_maps: tuple[str, ...] = ()
     report: Report | None = None
 
     def _views(self, size: int) -> list[tuple[Any, list[Any]]]:
@@ -117,14 +122,27 @@ class _Measure:
             out.append((camera, [light_from(*light_for_view(az, el), up=self.up)]))
         return out
 
-    def bake(self, faces: int, texture_px: int) -> Path:
-        """The level of `faces` baked with `texture_px` maps (once)."""
+    def __post_init__(self) -> None:
+        from bake.pipeline import resolve_maps
+
+        self.shipped_maps, _ = resolve_maps(self.dense_path, self.dense, self.settings.maps)
+        # A candidate is baked with the maps its renders read, and a level kept with all of them
+        # (the same low-poly and atlas: the same normal map, to the byte): on the armadillo at
+        # 2048 px the default set's ao alone took longer than the normal map.
+        self.measured_maps = ("normal_ts", *(["base_color"] if "base_color" in self.shipped_maps else []))
+
+    def bake(self, faces: int, texture_px: int, *, every_map: bool = False) -> Path:
+        """The level of `faces` baked with `texture_px` maps (once): the maps its renders read,
+        or with `every_map` all that `bake run` would bake."""
         from bake.pipeline import run
 
-        key = (faces, texture_px)
+        maps = self.shipped_maps if every_map else self.measured_maps
+        key = (faces, texture_px, maps)
         if key not in self.folders:
-            folder = self.work / f"level-{faces}-{texture_px}"
-            settings = replace(self.settings, faces=faces, ratio=None, size_px=texture_px)
+            folder = self.work / f"level-{faces}-{texture_px}-{len(self.folders)}"
+            # All maps: as the user asked (None: bake run's default set, recorded so in the manifest).
+            asked = self.settings.maps if every_map else maps
+            settings = replace(self.settings, faces=faces, ratio=None, size_px=texture_px, maps=asked)
             run(self.dense_path, folder, settings)
             self.folders[key] = folder
         return self.folders[key]
@@ -210,30 +228,50 @@ def halving_ladder(total: int, smallest: int = SMALLEST) -> list[int]:
 
 
 def _shown(levels: list[int], flips: Callable[[int, int], float], sizes: list[int], bound: float) -> dict[int, int]:
-    """Screen size -> the coarsest level within `bound` there (the finest where none is)."""
-    return {s: next((f for f in reversed(levels) if flips(f, s) <= bound), levels[0]) for s in sizes}
+    """Screen size -> the coarsest of `levels` within `bound` there (the finest where none is).
+
+    Sizes are taken smallest first, and a level coarser than the one a smaller size shows is not
+    tried: a level's error grows with the screen size (more of what it lost is resolved). The
+    assumption can only cost triangles, never the bound: every level is measured where it is shown."""
+    shown: dict[int, int] = {}
+    finest_first = sorted(levels, reverse=True)
+    start = len(finest_first) - 1
+    for size in sorted(sizes):
+        tried = range(start, -1, -1)
+        start = next((i for i in tried if flips(finest_first[i], size) <= bound), 0)
+        shown[size] = finest_first[start]
+    return shown
 
 
-def _fewest(measure: _Measure, size: int, bound: float, ladder: list[int]) -> int:
-    """The fewest faces within `bound` at `size`: the ladder climbed from its coarsest rung to the
-    first that passes (error falls with the face count, so the rungs above are not baked), then
-    bisection towards the rung below it, which fails, to within LOD_RESOLUTION."""
-    high = next((f for f in reversed(ladder) if measure.flip(f, size) <= bound), None)
-    if high is None:
-        return ladder[0]
-    lower = [f for f in ladder if f < high]
-    if not lower:
-        return high
-    low = max(lower)
-    while high > low * LOD_RESOLUTION and high - low > 1:
-        middle = int(round(math.sqrt(low * high)))
-        if middle in (low, high):
-            break
-        if measure.flip(middle, size) <= bound:
-            high = middle
-        else:
-            low = middle
-    return high
+def _search(measure: _Measure, sizes: list[int], bound: float, ladder: list[int]) -> dict[int, int]:
+    """Screen size -> the fewest faces within `bound` there, to within LOD_RESOLUTION.
+
+    Sizes are taken smallest first; at each, the counts at or below the largest count that failed
+    at a smaller size are not tried (as in `_shown`). The smaller size's answer is tried first,
+    then the halving ladder's rungs above it climbed to the first that passes (error falls with
+    the face count, so the rungs above that one are not baked), then bisection down towards the
+    largest count known to fail."""
+    found: dict[int, int] = {}
+    failing, previous = 0, None
+    for size in sorted(sizes):
+        tried = [previous] if previous else []
+        tried += [f for f in reversed(ladder) if f > max(previous or 0, failing)]
+        high = next((f for f in tried if measure.flip(f, size) <= bound), None)
+        if high is None:  # nothing within the bound: the dense mesh's own count
+            found[size] = previous = ladder[0]
+            continue
+        low = max([failing, *(f for f in tried if f < high)])
+        while low and high > low * LOD_RESOLUTION and high - low > 1:
+            middle = int(round(math.sqrt(low * high)))
+            if middle in (low, high):
+                break
+            if measure.flip(middle, size) <= bound:
+                high = middle
+            else:
+                low = middle
+        found[size] = previous = high
+        failing = low
+    return found
 
 
 def make_chain(
@@ -274,7 +312,7 @@ def make_chain(
         elif levels is not None:
             chain = ladder[: max(1, levels)]
         else:
-            chain = sorted({_fewest(measure, s, max_flip, ladder) for s in sizes}, reverse=True)
+            chain = sorted(set(_search(measure, sizes, max_flip, ladder).values()), reverse=True)
         shown = _shown(chain, measure.flip, sizes, max_flip)
         baseline = _shown(ladder, measure.flip, sizes, max_flip) if faces is None and levels is None else None
         records = []
@@ -285,10 +323,10 @@ def make_chain(
                 continue
             top = max(at) if at else sizes[0]
             texture_px = texture_size(top, settings.size_px)
-            baked = measure.bake(count, texture_px)
+            baked = measure.bake(count, texture_px, every_map=True)
             folder = stage / f"level-{count}"
             baked.rename(folder)
-            measure.folders[(count, texture_px)] = folder
+            measure.folders[(count, texture_px, measure.shipped_maps)] = folder
             manifest = json.loads((folder / "manifest.json").read_text())
             low = load_mesh(folder / "low.obj")
             low = with_smooth_normals(replace(low, face_material=None, materials=()))
