@@ -496,34 +496,47 @@ def appearance_figures() -> None:
 
 
 def lod_chains() -> None:
-    """`bake lod` of the armadillo with --max-flip 0.05 at 512, 256 and 128 px: its chain and
-    the halving chain switched by the same bound, side by side, and the wall time. (At the
-    default sizes, 2048 down to 128, each candidate bakes 2048 px maps and renders at 2048 px:
-    far longer.)"""
+    """`bake lod` of the armadillo with --max-flip 0.05 at the default screen sizes (2048 down to
+    128 px) and the default maps: its chain and the halving chain switched by the same bound,
+    side by side, and the wall time."""
     out = OUT / "lod-armadillo"
-    seconds, _ = timed(
-        BIN / "bake",
-        "lod",
-        SHARED / "armadillo.obj",
-        "--out",
-        out,
-        "--max-flip",
-        "0.05",
-        "--screen-sizes",
-        "512,256,128",
-        "--maps",
-        SHAPE_MAPS,
-        "--quiet",
-    )
+    seconds, _ = timed(BIN / "bake", "lod", SHARED / "armadillo.obj", "--out", out, "--max-flip", "0.05", "--quiet")
     record = json.loads((out / "lod.json").read_text())
     print(
-        f"\nbake lod armadillo --max-flip 0.05, screen sizes 512,256,128: {seconds:.0f} s, "
+        f"\nbake lod armadillo --max-flip 0.05, screen sizes {','.join(map(str, record['screen_sizes']))}: "
+        f"{seconds:.0f} s, "
         f"{len(record['levels'])} levels"
     )
     print(f"  {'screen px':>9s} {'chain faces':>12s} {'halving faces':>14s}")
     for size in record["screen_sizes"]:
         ours, halving = record["triangles_shown"][str(size)], record["halving_chain_triangles_shown"][str(size)]
         print(f"  {size:9d} {ours:12,d} {halving:14,d}")
+    # Every level within the bound where it is shown, from renders made here, not lod.json's.
+    for level in record["levels"]:
+        for size in level["shown_at_px"]:
+            redrawn = lod_flip(SHARED / "armadillo.obj", out / level["folder"], size)
+            print(f"  {level['faces']:,} faces at {size} px, redrawn: mean FLIP {redrawn:.4f}")
+            assert redrawn <= record["max_flip"], (level["faces"], size, redrawn)
+
+
+def lod_flip(dense_path: Path, folder: Path, size: int, up: str = "y") -> float:
+    """Mean FLIP of a bake folder's normal-mapped renders against the dense mesh's, three views
+    about `up`, 4 samples a pixel: what `bake lod` measures, drawn again."""
+    from bake.io import load_mesh
+    from bake.mesh import with_smooth_normals
+    from bake.metrics import image_error
+    from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief, views_around
+
+    dense = with_smooth_normals(load_mesh(dense_path))
+    maps = load_relief_maps(folder)
+    lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
+    errors = []
+    for az, el in views_around(3):
+        camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=size, up=up)
+        lights = [light_from(*light_for_view(az, el), up=up)]
+        ref, low = render(dense, camera, lights, samples=4), render_relief(maps, "normal_ts", camera, lights, samples=4)
+        errors.append(image_error(ref.rgb, low.rgb, ref.mask | low.mask).flip_mean)
+    return float(np.mean(errors))
 
 
 def compare_figures() -> None:

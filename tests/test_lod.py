@@ -156,3 +156,12 @@ def test_ktx2_textures_are_embedded_and_their_normal_error_measured(tmp_path):
         png = _flip(surface, out / level["folder"], top)
         print(f"{level['faces']:,} faces at {top} px: mean FLIP {shipped:.5f} with KTX2, {png:.5f} with PNG")
         assert abs(shipped - level["flip_mean"][str(top)]) < 1e-6 and shipped != png
+    # The validator (2.0.0-dev.3.10, the newest on npm) has no KHR_texture_basisu and no KTX2
+    # reader (glTF-Validator issue #177): it warns on every image/ktx2, for its MIME type and its
+    # unread format. Those two warnings on those images are allowed; any other issue is not.
+    (issues,) = khronos_issues(out / "lod.glb")
+    ktx2 = {f"/images/{i}" for i, image in enumerate(document["images"]) if image["mimeType"] == "image/ktx2"}
+    unknown = {(f"{p}/mimeType", "VALUE_NOT_IN_LIST") for p in ktx2} | {(p, "IMAGE_UNRECOGNIZED_FORMAT") for p in ktx2}
+    warnings = [(m["pointer"], m["code"]) for m in issues["messages"] if m["severity"] == 1]
+    print(f"lod.glb with KTX2: {issues['numErrors']} errors, warnings {sorted(set(c for _, c in warnings))}")
+    assert issues["numErrors"] == 0 and warnings and set(warnings) <= unknown, issues["messages"][:5]
