@@ -513,10 +513,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
             if not args.quiet:
                 for level in record["levels"]:
-                    print(
-                        f"  {level['faces']:>9,} faces, {level['texture_px']} px maps, shown at "
-                        f"{','.join(map(str, level['shown_at_px'])) or 'no size'} px"
-                    )
+                    # The finest level is kept even where a coarser one meets the bound everywhere.
+                    at = level["shown_at_px"]
+                    where = f"shown at {','.join(map(str, at))} px" if at else "not needed at these sizes"
+                    print(f"  {level['faces']:>9,} faces, {level['texture_px']} px maps, {where}")
                 print(f"{args.out}: lod.glb, lod.json, {', '.join(lv['folder'] for lv in record['levels'])}")
         elif args.command == "simplify":
             info = simplify_file(
