@@ -195,21 +195,18 @@ class _Measure:
         (BC7), so that what is measured is what is shipped."""
         if self.textures != "ktx2":
             return maps
+        from bake.asset import glb_texture_files
         from bake.io import from_srgb
         from bake.io.ktx2 import decode, decode_normals
 
-        files = _compressed(folder, {"normal": self.normal_png(folder), **_colour_file(folder)})
+        read = glb_texture_files(folder, self.normal_png(folder))
+        files = _compressed(folder, {slot: read[slot] for slot in ("normal", "base_color") if slot in read})
         images = dict(maps.images, normal_ts=decode_normals(files["normal"]))
         if "base_color" in files:
             colour = decode(files["base_color"])
             colour[..., :3] = from_srgb(colour[..., :3])
             images["base_color"] = colour
         return replace(maps, images=images)
-
-
-def _colour_file(folder: Path) -> dict[str, Path]:
-    path = folder / "base_color.png"
-    return {"base_color": path} if path.is_file() else {}
 
 
 def texture_size(screen_px: int, most: int) -> int:

@@ -49,7 +49,7 @@ def flip_map(reference: NDArray[np.floating], test: NDArray[np.floating]) -> NDA
 # 3 sigma of 0.041 * 67 px): beyond this margin around the mask, a pixel's error cannot change a
 # masked one's, so FLIP runs on the mask's box and the margin only. The error over the mask is
 # the same to the last bit as over the whole frame (tested); the armadillo covers 15 % of its
-# 2048 px frame, whose FLIP took 8.0 s whole and 1.9 s cropped.
+# 2048 px frame, whose FLIP took 7.9 s whole and 2.3 s cropped (front view).
 FLIP_MARGIN_PX = 32
 
 
