@@ -16,25 +16,29 @@ from numpy.typing import NDArray
 from bake.mesh import Mesh
 from bake.parallel import default_threads, even_spans, run_spans
 
-__all__ = ["Closest", "SurfaceGrid", "closest_points"]
+__all__ = ["Closest", "SurfaceGrid", "closest_points", "closest_on_corners"]
 
 
 @numba.njit(nogil=True, cache=True)
-def _closest_on_triangle(px: float, py: float, pz: float, tri: NDArray[np.float64]) -> tuple[float, float, float]:
-    """Barycentric weights (of the 1st, 2nd, 3rd vertex) of the triangle's point nearest to p
-    (Ericson, Real-Time Collision Detection, 5.1.5)."""
-    ax, ay, az = tri[0, 0], tri[0, 1], tri[0, 2]
-    abx, aby, abz = tri[1, 0] - ax, tri[1, 1] - ay, tri[1, 2] - az
-    acx, acy, acz = tri[2, 0] - ax, tri[2, 1] - ay, tri[2, 2] - az
+def closest_on_corners(
+    px: float, py: float, pz: float,
+    ax: float, ay: float, az: float,
+    bx: float, by: float, bz: float,
+    cx: float, cy: float, cz: float,
+) -> tuple[float, float, float]:  # fmt: skip
+    """Barycentric weights (of a, b, c) of the point of triangle abc nearest to p (Ericson,
+    Real-Time Collision Detection, 5.1.5)."""
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    acx, acy, acz = cx - ax, cy - ay, cz - az
     apx, apy, apz = px - ax, py - ay, pz - az
     d1 = abx * apx + aby * apy + abz * apz
     d2 = acx * apx + acy * apy + acz * apz
     if d1 <= 0.0 and d2 <= 0.0:
         return 1.0, 0.0, 0.0
-    bpx, bpy, bpz = px - tri[1, 0], py - tri[1, 1], pz - tri[1, 2]
+    bpx, bpy, bpz = px - bx, py - by, pz - bz
     d3 = abx * bpx + aby * bpy + abz * bpz
     d4 = acx * bpx + acy * bpy + acz * bpz
-    cpx, cpy, cpz = px - tri[2, 0], py - tri[2, 1], pz - tri[2, 2]
+    cpx, cpy, cpz = px - cx, py - cy, pz - cz
     d5 = abx * cpx + aby * cpy + abz * cpz
     d6 = acx * cpx + acy * cpy + acz * cpz
     vc = d1 * d4 - d3 * d2
@@ -58,6 +62,14 @@ def _closest_on_triangle(px: float, py: float, pz: float, tri: NDArray[np.float6
         return 1.0, 0.0, 0.0
     v, w = vb / denom, vc / denom
     return 1.0 - v - w, v, w
+
+
+@numba.njit(nogil=True, cache=True)
+def _closest_on_triangle(px: float, py: float, pz: float, tri: NDArray[np.float64]) -> tuple[float, float, float]:
+    """`closest_on_corners` of a (3, 3) triangle."""
+    return closest_on_corners(  # type: ignore[no-any-return]
+        px, py, pz, tri[0, 0], tri[0, 1], tri[0, 2], tri[1, 0], tri[1, 1], tri[1, 2], tri[2, 0], tri[2, 1], tri[2, 2]
+    )
 
 
 @numba.njit(nogil=True, cache=True)

@@ -45,7 +45,7 @@ from bake.material import Material, feeds
 from bake.memory import check_fits
 from bake.mesh import Mesh, Topology, with_smooth_normals
 from bake.names import APPEARANCE_MAPS, DEFAULT_MAPS, MAP_NAMES
-from bake.raycast import build_scene
+from bake.raycast import Scene, build_scene
 from bake.settings import BakeSettings, target_faces
 from bake.simplify import check_tears, fit_to_surface, simplify, target_notes, tears
 from bake.tangents import CornerTangents
@@ -195,9 +195,12 @@ def run(
     with clock.stage("simplify"):
         simplified = simplify(dense, target_faces=target, fit=False)
     low, fit = simplified.mesh, None
+    # One Embree scene of the dense mesh serves the fit's nearest points and the bake's rays.
+    with clock.stage("scene"):
+        scene = build_scene(with_smooth_normals(dense))
     if settings.fit and target < dense.face_count:
         with clock.stage("fit"):
-            low, fit = fit_to_surface(low, dense, threads=settings.threads)
+            low, fit = fit_to_surface(low, dense, threads=settings.threads, scene=scene)
     dense_shape = Topology(**inputs["dense"]["topology"])
     shape = check_tears(dense_path, dense_shape, low, allow=settings.allow_tears)
     with clock.stage("unwrap"):
@@ -217,7 +220,16 @@ def run(
         "gutter_px": round(unwrapped.gutter_px, 3),
     }
     return _bake_and_write(
-        "run", dense, unwrapped.mesh, out, replace(settings, maps=maps), clock, inputs, low_info, maps_record
+        "run",
+        dense,
+        unwrapped.mesh,
+        out,
+        replace(settings, maps=maps),
+        clock,
+        inputs,
+        low_info,
+        maps_record,
+        scene=scene,
     )
 
 
@@ -286,8 +298,10 @@ def _bake_and_write(
     low_info: dict[str, Any],
     maps_record: dict[str, Any],
     low_name: str = "low-poly",
+    scene: Scene | None = None,
 ) -> BakeResult:
-    """Bake and write; `settings.maps` is resolved (`resolve_maps`), `maps_record` says so."""
+    """Bake and write; `settings.maps` is resolved (`resolve_maps`), `maps_record` says so.
+    `scene` is the dense mesh's, with its smooth normals, where the caller has built it."""
     assert settings.maps is not None
     out = Path(out)
     low = with_smooth_normals(low)
@@ -297,8 +311,9 @@ def _bake_and_write(
         samples = texel_samples(low, size_px=settings.size_px, samples=settings.samples)
     if len(samples.face) == 0:
         raise BakeError(f"{low_name}: no texel centre lies inside any UV face at {settings.size_px} px")
-    with clock.stage("scene"):
-        scene = build_scene(with_smooth_normals(dense))
+    if scene is None:
+        with clock.stage("scene"):
+            scene = build_scene(with_smooth_normals(dense))
     deviation: Deviation | None = None
     front, back = settings.max_front, settings.max_back
     if front is None or back is None:

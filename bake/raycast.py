@@ -2,23 +2,30 @@
 
 Embree works in float32, so the scene is built around the bounds' centre and
 hit points are rebuilt in float64 from face ids and barycentrics. Triangles are
-hit from both sides. One `EmbreeScene.run` traces serially but releases the
-GIL, so `cast` splits large batches over threads.
+hit from both sides. Embree reads those float32 arrays in place (bake.embree);
+one `EmbreeScene.run` traces serially but releases the GIL, so `cast` splits large
+batches over threads.
 """
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from bake.mesh import Mesh
+from bake.nearest import Closest
 from bake.parallel import default_threads, even_spans, run_spans
 
-__all__ = ["Hits", "Scene", "build_scene", "cast", "hit_points"]
+if TYPE_CHECKING:
+    from bake.embree import EmbreeScene
+
+__all__ = ["Hits", "Scene", "build_scene", "cast", "closest", "hit_points"]
 
 # Rays per Embree call when a batch is split across threads.
 THREAD_CHUNK = 262_144
+# Points per Embree point-query call when a batch is split across threads.
+POINT_CHUNK = 16_384
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,25 +39,16 @@ class Hits:
 class Scene:
     mesh: Mesh
     centre: NDArray[np.float64]  # (3,) subtracted before the float32 cast
-    embree: Any  # embreex.rtcore_scene.EmbreeScene
+    embree: "EmbreeScene"  # Embree on shared buffers (bake.embree)
 
 
 def build_scene(mesh: Mesh) -> Scene:
     """Embree scene of `mesh`, built once and shared by every query."""
-    from embreex import rtcore_scene
-    from embreex.mesh_construction import TriangleMesh
+    from bake.embree import EmbreeScene
 
-    from bake import _forksafe
-
-    _forksafe.mark("Embree")
     lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
     centre = 0.5 * (lo + hi)
-    scene = rtcore_scene.EmbreeScene()
-    TriangleMesh(
-        scene=scene,
-        vertices=np.ascontiguousarray(mesh.positions - centre, dtype=np.float32),
-        indices=np.ascontiguousarray(mesh.faces, dtype=np.int32),
-    )
+    scene = EmbreeScene(mesh.positions, mesh.faces, offset=centre)
     return Scene(mesh=mesh, centre=centre, embree=scene)
 
 
@@ -109,3 +107,25 @@ def hit_points(scene: Scene, hits: Hits) -> NDArray[np.float64]:
     points = p[:, 0] * (1.0 - u - v) + p[:, 1] * u + p[:, 2] * v
     points[hits.face < 0] = 0.0
     return points
+
+
+def closest(scene: Scene, points: ArrayLike, *, threads: int | None = None) -> Closest:
+    """The exact nearest point of the scene's surface to each of `points` (P, 3), by Embree's
+    point query (bake.embree): no grid of the dense mesh to build, and a query costs the
+    BVH's depth, not the faces near it. Ties between faces (a point nearest a shared vertex or
+    edge) go to the lowest face index."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    mesh = scene.mesh
+    threads = default_threads() if threads is None else threads
+    parts = run_spans(
+        lambda a, b: scene.embree.closest(points[a:b], mesh.positions, mesh.faces),
+        even_spans(len(points), POINT_CHUNK),
+        threads=threads,
+    )
+    if not parts:
+        return Closest(face=np.zeros(0, np.int64), barycentric=np.zeros((0, 3)), distance=np.zeros(0))
+    return Closest(
+        face=np.concatenate([p[0] for p in parts]),
+        barycentric=np.concatenate([p[1] for p in parts]),
+        distance=np.concatenate([p[2] for p in parts]),
+    )

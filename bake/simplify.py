@@ -22,7 +22,7 @@ casts its rays along those normals.
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,7 +34,6 @@ from bake.mesh import (
     Topology,
     bodies,
     clean,
-    diagonal,
     edge_uses,
     face_normals,
     first_equal,
@@ -43,7 +42,10 @@ from bake.mesh import (
     topology,
     welded,
 )
-from bake.nearest import SurfaceGrid, closest_points
+from bake.nearest import closest_points
+
+if TYPE_CHECKING:
+    from bake.raycast import Scene
 
 __all__ = [
     "Fit",
@@ -316,7 +318,13 @@ def target_notes(dense_path: Path, dense: Mesh, low: Mesh, target: int, shape: T
 
 
 def fit_to_surface(
-    low: Mesh, dense: Mesh, *, iterations: int = FIT_ITERATIONS, seed: int = 0, threads: int | None = None
+    low: Mesh,
+    dense: Mesh,
+    *,
+    iterations: int = FIT_ITERATIONS,
+    seed: int = 0,
+    threads: int | None = None,
+    scene: "Scene | None" = None,
 ) -> tuple[Mesh, Fit]:
     """`low` with its vertices moved, faces kept, to lie closer to `dense`'s surface.
 
@@ -327,9 +335,15 @@ def fit_to_surface(
     the fit. The second sum holds down the parts of the low-poly no dense point projects to.
     Vertices that share a position move as one, so the surface stays closed. Deterministic
     for a given `seed`, whatever `threads` (which split the nearest-point queries).
+
+    The dense side is sampled, never walked: `surface_samples` is one pass over its faces, and
+    the low points' nearest dense points come from Embree's point query on `scene` (the bake's
+    own scene of `dense`, built here when not given), so no grid of the dense faces is built.
     """
     import scipy.sparse as sparse
     from scipy.sparse.linalg import splu
+
+    from bake.raycast import build_scene, closest
 
     surface, inverse = welded(low)
     faces, start, count = surface.faces, surface.positions, surface.vertex_count
@@ -346,7 +360,7 @@ def fit_to_surface(
     area = np.linalg.norm(normals_before, axis=1)
     corner_area = np.repeat(np.maximum(area, 1e-300), 3)
     low_side = sparse.diags(corner_area * (samples / corner_area.sum()))
-    dense_grid = SurfaceGrid(dense, margin=0.05 * diagonal(dense))
+    scene = build_scene(dense) if scene is None else scene
 
     edges = np.unique(np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0)
     rows = np.repeat(np.arange(len(edges)), 2)
@@ -364,8 +378,8 @@ def fit_to_surface(
         """The dense points' weights on the low-poly, the low points' nearest dense points,
         and the two-sided RMS distance."""
         to_low = closest_points(points, Mesh(positions=positions, faces=faces), threads=threads)
-        to_dense = dense_grid.closest(on_low @ positions, threads=threads)
-        targets = (dense_grid.triangles[to_dense.face] * to_dense.barycentric[:, :, None]).sum(axis=1)
+        to_dense = closest(scene, on_low @ positions, threads=threads)
+        targets = (dense.positions[dense.faces[to_dense.face]] * to_dense.barycentric[:, :, None]).sum(axis=1)
         rms = float(np.sqrt((np.mean(to_low.distance**2) + np.average(to_dense.distance**2, weights=corner_area)) / 2))
         # A dense point much farther from the low-poly than any low-poly point is from the
         # dense surface lies on a part the simplifier dropped: it must not pull.

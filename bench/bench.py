@@ -683,6 +683,80 @@ def dask_cluster() -> Iterator[str | None]:
             p.wait()
 
 
+# The scale table: bumpy tori of these many faces onto 5,000 at 4096 px, one sample.
+SCALE_FACES = (1_000_000, 5_000_000, 10_000_000, 20_000_000, 50_000_000)
+SCALE_ARGS = ("--faces", "5000", "--size", "4096", "--samples", "1", "--maps", SHAPE_MAPS, "--quiet")
+
+
+def torus_ply(faces: int) -> Path:
+    """The bumpy torus of about `faces` faces as a binary PLY (written once, not committed)."""
+    path = OUT / "scale" / f"torus-{faces // 1_000_000}m.ply"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        sh(BIN / "python", "-m", "fixtures.shapes", "torus", path, "--faces", str(faces), cwd=ROOT)
+    return path
+
+
+def timed_peak(*args: object) -> tuple[float, float]:
+    """Wall seconds and peak resident MB of one command, by /usr/bin/time."""
+    done = sh("/usr/bin/time", "-f", "%e %M", *args)
+    wall, kb = done.stderr.strip().splitlines()[-1].split()
+    return float(wall), float(kb) / 1024.0
+
+
+def os_error_deg(folder: Path, samples: int = 400_000) -> tuple[float, float]:
+    """Median and 99th-percentile angle (degrees) of the baked object-space normals against
+    the torus's analytic normal, at texels drawn from the covered ones: each texel's dense
+    point is its low-poly point moved by the height map along the low-poly's normal."""
+    from bake.io import load_mesh, read_image
+    from bake.mesh import with_smooth_normals
+    from bake.texels import texel_samples
+    from fixtures.shapes import TorusBumps, torus_truth
+
+    low = with_smooth_normals(load_mesh(folder / "low.obj"))
+    manifest = json.loads((folder / "manifest.json").read_text())
+    size = manifest["settings"]["size_px"]
+    s = texel_samples(low, size_px=size, samples=1)
+    pick = np.random.default_rng(0).choice(len(s.face), size=min(samples, len(s.face)), replace=False)
+    face, bary, texel = s.face[pick], s.barycentric[pick], s.texel[pick]
+    w = bary[:, :, None]
+    point = (low.positions[low.faces[face]] * w).sum(axis=1)
+    normal = (low.normals[low.faces[face]] * w).sum(axis=1)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    height = read_image(folder / "height.exr").reshape(-1)[texel]
+    baked = read_image(folder / "normal_os.png").reshape(-1, 3)[texel] * 2.0 - 1.0
+    baked /= np.linalg.norm(baked, axis=1, keepdims=True)
+    truth = torus_truth(TorusBumps(), point + height[:, None] * normal)
+    angle = np.degrees(np.arccos(np.clip((baked * truth).sum(axis=1), -1.0, 1.0)))
+    return float(np.median(angle)), float(np.percentile(angle, 99))
+
+
+def scale_table(sizes: Iterable[int] = SCALE_FACES, blender_at: int | None = 10_000_000) -> None:
+    """Wall time and peak memory of `bake run` per stage on bumpy tori of 1M to 50M faces
+    (binary PLY) onto 5,000 faces at 4096 px, the object-space accuracy, and Blender's import
+    and Cycles bake of the same three maps onto bake's low-poly at `blender_at` faces."""
+    print("\nscale: bake run TORUS.ply " + " ".join(SCALE_ARGS[:-1]))
+    print(f"  {'faces':>11s} {'wall s':>7s} {'peak MB':>8s} {'os median':>9s} {'os p99':>7s}  stages (s)")
+    for faces in sizes:
+        dense = torus_ply(faces)
+        out = OUT / "scale" / f"bake-{faces // 1_000_000}m"
+        wall, peak = timed_peak(BIN / "bake", "run", dense, "--out", out, *SCALE_ARGS)
+        manifest = json.loads((out / "manifest.json").read_text())
+        median, p99 = os_error_deg(out)
+        stages = ", ".join(f"{k} {v:.1f}" for k, v in manifest["seconds"].items())
+        count = manifest["inputs"]["dense"]["faces"]
+        print(f"  {count:11,d} {wall:7.1f} {peak:8.0f} {median:8.3f}° {p99:6.2f}°  {stages}", flush=True)
+        peer = blender_python() if faces == blender_at else None
+        if peer is not None:
+            front, back = manifest["rays"]["max_front"], manifest["rays"]["max_back"]
+            wall, peak = timed_peak(
+                peer, ROOT / "bench" / "blender_peer.py", "--dense", dense, "--low", out / "low.obj",
+                "--out", OUT / "scale" / "blender", "--size", "4096", "--samples", "1",
+                "--extrusion", front, "--max-ray-distance", front + back, "--smooth-dense", "--save", "images",
+            )  # fmt: skip
+            print(f"  {'Blender':>11s} {wall:7.1f} {peak:8.0f}  (import and Cycles bake of the same maps)", flush=True)
+
+
 def main() -> None:
     dense, low_uv = inputs()
     ours_out, peer_out = OUT / "bake-2048", OUT / "blender-2048"
@@ -813,5 +887,8 @@ if __name__ == "__main__":
     # `bench.py appearance-speed` runs that comparison alone (what `make bench` runs in its turn).
     if sys.argv[1:] == ["appearance-speed"]:
         appearance_speed(inputs()[1])
+    elif sys.argv[1:2] == ["scale"]:
+        # `bench.py scale [FACES ...]`: the scale table alone, at the sizes given.
+        scale_table([int(float(n)) for n in sys.argv[2:]] or SCALE_FACES)
     else:
         main()
