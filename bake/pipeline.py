@@ -193,7 +193,7 @@ def run(
         inputs = {"dense": input_record(dense_path, dense, cleaning)}
     target = target_faces(dense.face_count, settings.faces, settings.ratio)
     with clock.stage("simplify"):
-        simplified = simplify(dense, target_faces=target, fit=False)
+        simplified = simplify(dense, target_faces=target, fit=False, threads=settings.threads)
     low, fit = simplified.mesh, None
     # One Embree scene of the dense mesh serves the fit's nearest points and the bake's rays.
     with clock.stage("scene"):

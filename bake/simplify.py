@@ -80,6 +80,16 @@ REBALANCED_BODIES = 8
 MIN_CLOSED_BODY_FACES = 4
 MIN_OPEN_BODY_FACES = 2
 
+# Bodies of more faces than this are first collapsed in pieces (`_in_pieces`) to an
+# intermediate count, PREPASS_PER_TARGET times their share of the target and at least
+# PREPASS_FACES, when that is less than a third of their faces.
+PREPASS_FROM_FACES = 2_000_000
+PREPASS_FACES = 300_000
+PREPASS_PER_TARGET = 40
+# Faces per piece: slabs across the body's longest axis, small enough that fast-simplification's
+# buffers, kept from piece to piece, are touched fresh only once.
+PIECE_FACES = 1_250_000
+
 # The fit: alternating projection and solve; the RMS settles within a few rounds.
 FIT_ITERATIONS = 4
 # Dense-surface points: enough for every low-poly vertex to be pulled by many, whatever the level.
@@ -138,7 +148,13 @@ def target_face_count(face_count: int, *, faces: int | None = None, ratio: float
 
 
 def simplify(
-    mesh: Mesh, *, target_faces: int, aggressiveness: float = AGGRESSIVENESS, fit: bool = True, seed: int = 0
+    mesh: Mesh,
+    *,
+    target_faces: int,
+    aggressiveness: float = AGGRESSIVENESS,
+    fit: bool = True,
+    seed: int = 0,
+    threads: int | None = None,
 ) -> Simplified:
     """Quadric simplification to `target_faces` faces, then (with `fit`) the vertices fitted to
     `mesh`'s surface; uvs and normals are dropped.
@@ -149,6 +165,9 @@ def simplify(
     never below a floor (MIN_CLOSED_BODY_FACES, MIN_OPEN_BODY_FACES), so no separate part
     collapses away; the shares add up to the target unless the floors alone exceed it. A target
     at or above the input's face count returns the welded input, cleaned and not moved.
+
+    A body of millions of faces is first collapsed in pieces to an intermediate count
+    (`_in_pieces`, on up to `threads` processes), then to its share like any other.
     """
     surface, _ = welded(mesh)
     if target_faces >= surface.face_count:
@@ -171,6 +190,7 @@ def simplify(
                 np.unique(f, return_inverse=True) for f in np.split(surface.faces[order], np.cumsum(counts)[:-1])
             )
         ]
+    pieces = [_in_pieces(p, f, int(b), threads) for (p, f), b in zip(pieces, budgets, strict=True)]
     parts = [_collapse(p, f, int(b), aggressiveness) for (p, f), b in zip(pieces, budgets, strict=True)]
     # Bodies land a face or two off their shares; the largest ones, asked again, take up the
     # difference where they have room.
@@ -261,6 +281,88 @@ def _collapse(
             break
     assert best is not None
     return best
+
+
+# The body being cut into pieces, for the forked workers of `_in_pieces` to read.
+_BODY: tuple[NDArray[np.float64], NDArray[np.int64], list[NDArray[np.int64]], list[int]] | None = None
+
+
+def _in_pieces(
+    positions: NDArray[np.float64], faces: NDArray[np.int64], budget: int, threads: int | None
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """A very dense body collapsed to an intermediate count, in slabs collapsed on their own
+    with their borders held (fast-simplification's preserve_border), so the slabs still meet
+    vertex for vertex and are welded back by position; the body as it is where it is not
+    dense enough to need it.
+
+    fast-simplification costs about 0.6-1.2 us a face and holds the GIL; its first call in a
+    process also touches GBs of fresh memory. Measured on the 10M-face bumpy torus (2 cores):
+    one call to 5,000 faces 13-20 s in the bake; eight slabs to 300k faces on two forked
+    processes, then 300k to 5,000, see the README's scale table.
+    """
+    from bake.parallel import default_threads
+
+    intermediate = max(PREPASS_FACES, PREPASS_PER_TARGET * budget)
+    if len(faces) < PREPASS_FROM_FACES or 3 * intermediate > len(faces):
+        return positions, faces
+    axis = int(np.argmax(positions.max(axis=0) - positions.min(axis=0)))
+    centre = positions[faces[:, 0], axis] + positions[faces[:, 1], axis] + positions[faces[:, 2], axis]
+    count = -(-len(faces) // PIECE_FACES)
+    # Slabs of about equal face counts between quantiles of the faces' centres (a partition,
+    # not a sort: 0.2 s for 10M faces where the argsort took 1.4 s), each in the file's face
+    # order, and so its locality.
+    cuts = np.quantile(centre, np.arange(1, count) / count)
+    slab = np.searchsorted(cuts, centre, side="right")
+    order = np.argsort(slab, kind="stable")  # small integers: a radix sort
+    slabs = np.split(order, np.cumsum(np.bincount(slab, minlength=count))[:-1])
+    shares = [max(4, int(round(intermediate * len(s) / len(faces)))) for s in slabs]
+    global _BODY
+    _BODY = (positions, faces, slabs, shares)
+    try:
+        workers = max(1, min(default_threads() if threads is None else threads, count))
+        results = _run_pieces(count, workers)
+    finally:
+        _BODY = None
+    offsets = np.cumsum([0] + [len(p) for p, _ in results])
+    joined = Mesh(
+        positions=np.concatenate([p for p, _ in results]),
+        faces=np.concatenate([f + o for (_, f), o in zip(results, offsets, strict=False)]),
+    )
+    surface, _ = clean(welded(joined)[0])
+    return surface.positions, surface.faces
+
+
+def _run_pieces(count: int, workers: int) -> list[tuple[NDArray[np.float64], NDArray[np.int64]]]:
+    """`_piece` of every slab: in forked processes where this process has started no thread
+    pool that a fork would break (bake._forksafe), else one after another."""
+    from bake import _forksafe
+
+    if workers <= 1 or _forksafe.started():
+        return [_piece(i) for i in range(count)]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+        return list(pool.map(_piece, range(count)))
+
+
+def _piece(index: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Slab `index` of `_BODY`, collapsed to its share with its border held."""
+    import fast_simplification
+
+    assert _BODY is not None
+    positions, faces, slabs, shares = _BODY
+    used, local = np.unique(faces[slabs[index]], return_inverse=True)
+    if shares[index] >= len(slabs[index]):
+        return positions[used], local.reshape(-1, 3)
+    points, triangles = fast_simplification.simplify(
+        positions[used],
+        local.reshape(-1, 3).astype(np.int32),
+        target_count=shares[index],
+        agg=FINISHING_AGGRESSIVENESS,
+        preserve_border=True,
+    )
+    return np.asarray(points, np.float64), np.asarray(triangles, np.int64)
 
 
 def _close_enough(miss: int, target: int) -> bool:

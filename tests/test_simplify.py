@@ -113,3 +113,54 @@ def test_fins_go_both_faces_and_duplicates_in_one_winding_stay():
     faces = np.array([[0, 1, 2], [2, 1, 0], [1, 2, 3], [3, 1, 2], [4, 5, 6]])
     # (0 1 2) and (2 1 0) are back to back; (1 2 3) and (3 1 2) are one face twice.
     assert _drop_fins(faces).tolist() == [[1, 2, 3], [3, 1, 2], [4, 5, 6]]
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_very_dense_body_is_collapsed_in_pieces_that_still_meet(monkeypatch, threads):
+    import bake.simplify as simplification
+
+    dense = shapes.bumpy_torus(faces=120_000)
+    # Pieces of 30k faces to an intermediate 20k: four slabs, their borders held, welded back.
+    monkeypatch.setattr(simplification, "PREPASS_FROM_FACES", 100_000)
+    monkeypatch.setattr(simplification, "PREPASS_FACES", 20_000)
+    monkeypatch.setattr(simplification, "PIECE_FACES", 30_000)
+    surface, _ = clean(dense)
+    p, f = simplification._in_pieces(surface.positions, surface.faces, 400, threads)
+    middle = Mesh(p, f)
+    assert 19_000 <= middle.face_count <= 21_000
+    assert topology(middle) == topology(dense)  # one closed body: the slabs meet vertex for vertex
+    pieces = simplify(dense, target_faces=400, fit=False, threads=threads).mesh
+    assert 396 <= pieces.face_count <= 400 and topology(pieces) == topology(dense)
+    again = simplify(dense, target_faces=400, fit=False, threads=3 - threads).mesh
+    assert np.array_equal(again.positions, pieces.positions) and np.array_equal(again.faces, pieces.faces)
+
+
+def test_pieces_lose_no_more_than_five_percent_of_the_deviation(monkeypatch):
+    import bake.simplify as simplification
+    from bake.metrics import deviation
+
+    # The proportions of the 10M-face bake (dense : intermediate : target = 33 : 60 : 1) scaled
+    # down: 1.2M faces, four slabs, 100k between, 1,000 at the end (the README has 10M's figures).
+    dense = shapes.bumpy_torus(faces=1_200_000)
+    direct = simplify(dense, target_faces=1_000, fit=False).mesh
+    monkeypatch.setattr(simplification, "PREPASS_FROM_FACES", 1_000_000)
+    monkeypatch.setattr(simplification, "PREPASS_FACES", 100_000)
+    monkeypatch.setattr(simplification, "PIECE_FACES", 300_000)
+    pieces = simplify(dense, target_faces=1_000, fit=False, threads=2).mesh
+    assert topology(pieces) == topology(dense)
+    assert deviation(dense, pieces)["rms"] <= 1.05 * deviation(dense, direct)["rms"]
+
+
+def test_pieces_of_an_open_surface_keep_its_border(monkeypatch):
+    import bake.simplify as simplification
+
+    plane = shapes.bumpy_plane(cells=200)  # 80k faces, one open border
+    monkeypatch.setattr(simplification, "PREPASS_FROM_FACES", 50_000)
+    monkeypatch.setattr(simplification, "PREPASS_FACES", 10_000)
+    monkeypatch.setattr(simplification, "PIECE_FACES", 20_000)
+    p, f = simplification._in_pieces(plane.positions, plane.faces, 500, 2)
+    before, after = topology(plane), topology(Mesh(p, f))
+    assert after.bodies == 1 and after.nonmanifold_edges == 0
+    assert after.boundary_edges == before.boundary_edges  # border vertices never move or go
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    assert np.allclose(lo[:2], plane.positions.min(axis=0)[:2]) and np.allclose(hi[:2], plane.positions.max(axis=0)[:2])
