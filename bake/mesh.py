@@ -303,16 +303,17 @@ def clean(mesh: Mesh) -> tuple[Mesh, Cleaning]:
     zero; it is a duplicate when an earlier face has the same three positions in either winding
     (fast-simplification leaves such back-to-back pairs).
     """
+    faces = np.ascontiguousarray(mesh.faces, np.int64)
     welded = weld_by_position(mesh.positions)
-    wf = welded[mesh.faces]
-    repeated = (wf[:, 0] == wf[:, 1]) | (wf[:, 1] == wf[:, 2]) | (wf[:, 0] == wf[:, 2])
-    area2 = _double_areas(np.ascontiguousarray(mesh.positions, np.float64), np.ascontiguousarray(mesh.faces, np.int64))
-    degenerate = repeated | (area2 == 0.0)
-    keys = np.ascontiguousarray(np.sort(wf, axis=1))
+    degenerate, keys = _face_keys(np.ascontiguousarray(mesh.positions, np.float64), faces, welded)
     is_first = first_equal(keys.view(np.uint64)) == np.arange(len(keys))
+    del keys
     # A duplicate of a degenerate face is counted as degenerate only.
     duplicate = ~is_first & ~degenerate
     keep = ~degenerate & ~duplicate
+    if keep.all() and _uses_every_vertex(faces, mesh.vertex_count):
+        # Nothing to drop (a well-made file): the mesh as it is, no copies of its arrays.
+        return replace(mesh, faces=faces), Cleaning(degenerate_faces=0, duplicate_faces=0, unreferenced_vertices=0)
     faces = mesh.faces[keep]
     used = np.zeros(mesh.vertex_count, dtype=bool)
     used[faces.ravel()] = True
@@ -332,6 +333,53 @@ def clean(mesh: Mesh) -> tuple[Mesh, Cleaning]:
         duplicate_faces=int(duplicate.sum()),
         unreferenced_vertices=int((~used).sum()),
     )
+
+
+@numba.njit(nogil=True, cache=True)
+def _face_keys(
+    positions: NDArray[np.float64], faces: NDArray[np.int64], welded: NDArray[np.int64]
+) -> tuple[NDArray[np.bool_], NDArray[np.int64]]:
+    """(F,) whether each face repeats a welded vertex or has no area, and (F, 3) its welded
+    vertices sorted (equal for faces on the same three positions, either winding); one pass,
+    where numpy's took 1.7 s and four 240 MB temporaries for 10M faces."""
+    n = faces.shape[0]
+    degenerate = np.zeros(n, np.bool_)
+    keys = np.zeros((n, 3), np.int64)
+    for f in range(n):
+        a, b, c = welded[faces[f, 0]], welded[faces[f, 1]], welded[faces[f, 2]]
+        i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
+        ux, uy, uz = (
+            positions[j, 0] - positions[i, 0],
+            positions[j, 1] - positions[i, 1],
+            positions[j, 2] - positions[i, 2],
+        )
+        vx, vy, vz = (
+            positions[k, 0] - positions[i, 0],
+            positions[k, 1] - positions[i, 1],
+            positions[k, 2] - positions[i, 2],
+        )
+        nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        degenerate[f] = a == b or b == c or a == c or math.sqrt(nx * nx + ny * ny + nz * nz) == 0.0
+        if a > b:
+            a, b = b, a
+        if b > c:
+            b, c = c, b
+        if a > b:
+            a, b = b, a
+        keys[f, 0], keys[f, 1], keys[f, 2] = a, b, c
+    return degenerate, keys
+
+
+@numba.njit(nogil=True, cache=True)
+def _uses_every_vertex(faces: NDArray[np.int64], count: int) -> bool:
+    used = np.zeros(count, np.bool_)
+    for f in range(faces.shape[0]):
+        for k in range(3):
+            used[faces[f, k]] = True
+    for v in range(count):
+        if not used[v]:
+            return False
+    return True
 
 
 def weld_by_position(positions: NDArray[np.float64]) -> NDArray[np.int64]:
@@ -498,14 +546,26 @@ def smooth_normals(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> 
     acc, fallback = _angle_weighted_sums(
         np.ascontiguousarray(positions, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64), welded
     )
-    acc = acc[welded]
-    fallback = fallback[welded]
-    n = np.linalg.norm(acc, axis=1)
-    weak = n < 1e-12
-    acc[weak] = fallback[weak]
-    n = np.linalg.norm(acc, axis=1)
-    acc[n < 1e-300] = (0.0, 0.0, 1.0)
-    return acc / np.linalg.norm(acc, axis=1)[:, None]
+    return _unit_normals(acc, fallback, welded)
+
+
+@numba.njit(nogil=True, cache=True)
+def _unit_normals(
+    acc: NDArray[np.float64], fallback: NDArray[np.float64], welded: NDArray[np.int64]
+) -> NDArray[np.float64]:
+    """Each vertex's welded sum, or its fallback where the sum cancels, or +z, made unit: in
+    one pass, the same bits as numpy's norms and divisions (10M faces: 0.1 s, not 0.7)."""
+    out = np.zeros((welded.shape[0], 3), np.float64)
+    for v in range(welded.shape[0]):
+        w = welded[v]
+        x, y, z = acc[w, 0], acc[w, 1], acc[w, 2]
+        if math.sqrt(x * x + y * y + z * z) < 1e-12:
+            x, y, z = fallback[w, 0], fallback[w, 1], fallback[w, 2]
+        if math.sqrt(x * x + y * y + z * z) < 1e-300:
+            x, y, z = 0.0, 0.0, 1.0
+        n = math.sqrt(x * x + y * y + z * z)
+        out[v, 0], out[v, 1], out[v, 2] = x / n, y / n, z / n
+    return out
 
 
 def with_smooth_normals(mesh: Mesh) -> Mesh:

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -352,17 +353,39 @@ def _piece(index: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
 
     assert _BODY is not None
     positions, faces, slabs, shares = _BODY
-    used, local = np.unique(faces[slabs[index]], return_inverse=True)
+    used, local = _compact(faces[slabs[index]], len(positions))
     if shares[index] >= len(slabs[index]):
-        return positions[used], local.reshape(-1, 3)
+        return positions[used], local
     points, triangles = fast_simplification.simplify(
         positions[used],
-        local.reshape(-1, 3).astype(np.int32),
+        local.astype(np.int32),
         target_count=shares[index],
         agg=FINISHING_AGGRESSIVENESS,
         preserve_border=True,
     )
     return np.asarray(points, np.float64), np.asarray(triangles, np.int64)
+
+
+@numba.njit(nogil=True, cache=True)
+def _compact(faces: NDArray[np.int64], count: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The vertices `faces` use, in order, and the faces in their new numbers: np.unique's
+    answer with return_inverse, by marking instead of sorting (0.05 s a 1.25M-face slab, not 0.25)."""
+    new = np.full(count, -1, np.int64)
+    for f in range(faces.shape[0]):
+        for k in range(3):
+            new[faces[f, k]] = 0
+    used = np.zeros(count, np.int64)
+    n = 0
+    for v in range(count):
+        if new[v] == 0:
+            new[v] = n
+            used[n] = v
+            n += 1
+    local = np.zeros_like(faces)
+    for f in range(faces.shape[0]):
+        for k in range(3):
+            local[f, k] = new[faces[f, k]]
+    return used[:n].copy(), local
 
 
 def _close_enough(miss: int, target: int) -> bool:
