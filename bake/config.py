@@ -17,7 +17,7 @@ size = 2048
 
 Settings are the options of `bake run` and `bake maps` without their dashes: `faces`, `ratio`,
 `size`, `samples`, `padding`, `maps`, `max_front`, `max_back`, `flip_green`, `normal_bits`, `max_miss`,
-`unwrap`, `fit`, `allow_tears`, `keep_backfaces`, `ao_rays`, `ao_distance`. `lod = true` makes the
+`unwrap`, `fit`, `allow_tears`, `keep_backfaces`, `ao_rays`, `ao_distance`, `max_memory` (GB). `lod = true` makes the
 asset a chain of levels (`bake lod`, bake.lod) instead of one bake, with `bake lod`'s options:
 `lod_faces = [20000, 5000, 1000]` or `lod_levels = 4`, `lod_max_flip`, `screen_sizes`, `textures`
 ("png" or "ktx2") and `up` ("y" or "z"); they change nothing where `lod` is not true. An unknown key
@@ -124,6 +124,7 @@ SETTINGS: dict[str, tuple[str, Callable[[Any], Any]]] = {
     "keep_backfaces": ("keep_backfaces", _boolean),
     "ao_rays": ("ao_rays", _integer(1, 4096, " rays")),
     "ao_distance": ("ao_distance", _real(lambda v: v > 0, "a distance > 0")),
+    "max_memory": ("max_memory_gb", _real(lambda v: v > 0, "GB > 0")),
     # The chain's settings (bake.lod.LodSettings, `lod_` dropped), used where `lod` is true.
     "lod": ("lod", _boolean),
     "lod_faces": ("lod_faces", _sizes(4, math.inf, " of faces")),

@@ -71,4 +71,5 @@ def settings_record(settings: "BakeSettings") -> dict[str, Any]:
     # up-to-date check compares what was asked for.
     record["maps"] = "default" if settings.maps is None else list(settings.maps)
     record.pop("threads")  # does not change the output
+    record.pop("max_memory_gb")  # nor does the bound (a bake it refuses writes nothing)
     return record

@@ -2,18 +2,25 @@
 it half-way.
 
 The estimate is a fit to peak resident memory (`/usr/bin/time -f %M`) of `bake maps` and `bake
-run` on the bumpy torus, on this 2-core machine:
+run` on the bumpy torus, on this 2-core machine (shape maps, 1 sample unless said):
 
 | input | measured |
 |---|---|
-| 300k faces onto 3k, 256 px, 1 sample | 281 MB |
-| 1.2M faces onto 3k, 256 px, 1 sample | 527 MB (`bake run` of it: 843 MB) |
-| 300k faces, 4096 px, 1 sample | 1,189 MB |
-| 300k faces, 2048 px, 4 samples | 716 MB |
+| `maps`, 300k faces onto 3k, 256 px | 258 MB |
+| `maps`, 1.2M faces onto 3k, 256 px | 373 MB |
+| `run`, 1.2M faces to 3k, 256 px | 740 MB |
+| `maps`, 300k faces, 4096 px | 1,162 MB |
+| `maps`, 300k faces, 2048 px, 4 samples | 697 MB |
+| `run`, 1M faces to 5k, 4096 px | 1,605 MB |
+| `run`, 10M faces to 5k, 4096 px | 2,545 MB |
+| `run`, 20M faces to 5k, 4096 px | 3,849 MB |
 
-so about 250 MB of libraries, 300 bytes per dense face for the ray-tracing scene, normals and
-records (600 with the simplification and the fit), 40 bytes per texel for the maps and their
-padding, and 20 bytes per sample. The estimate takes every texel as covered, so it errs high.
+so about 250 MB of libraries, 135 bytes per dense face (its arrays, normals, the Embree scene
+that reads them in place and its BVH), 350 MB more for `bake run` (the collapse's buffers, the
+fit's solve, the unwrap), 40 bytes per texel for the maps and their padding, and 20 bytes per
+sample. The forked workers of the collapse in pieces add nothing to the peak (the machine's
+memory in use, sampled while they ran, stayed below the process's own peak). The estimate
+takes every texel as covered, so it errs high.
 """
 
 import os
@@ -24,17 +31,17 @@ from bake.errors import BakeError
 __all__ = ["bake_bytes", "available_bytes", "check_fits"]
 
 BASE_BYTES = 250e6
-FACE_BYTES = 300
-SIMPLIFY_FACE_BYTES = 300  # more, for `bake run`: the collapse, the fit's surface grid
+FACE_BYTES = 135
+SIMPLIFY_BYTES = 350e6  # more, for `bake run`: the collapse's buffers, the fit's solve, the unwrap
 TEXEL_BYTES = 40
 SAMPLE_BYTES = 20
 
 
 def bake_bytes(faces: int, size_px: int, samples: int, *, simplify: bool) -> float:
     """Peak memory of a bake of `faces` dense faces into `size_px` maps at `samples` per texel."""
-    per_face = FACE_BYTES + (SIMPLIFY_FACE_BYTES if simplify else 0)
     texels = float(size_px) * size_px
-    return BASE_BYTES + faces * per_face + texels * (TEXEL_BYTES + samples * SAMPLE_BYTES)
+    extra = SIMPLIFY_BYTES if simplify else 0.0
+    return BASE_BYTES + extra + faces * FACE_BYTES + texels * (TEXEL_BYTES + samples * SAMPLE_BYTES)
 
 
 def available_bytes() -> float | None:
@@ -57,13 +64,25 @@ def available_bytes() -> float | None:
     return min(found) if found else None
 
 
-def check_fits(name: str | os.PathLike[str], faces: int, size_px: int, samples: int, *, simplify: bool) -> None:
-    """BakeError naming `name`, with the estimate, when the bake would not fit in memory."""
+def check_fits(
+    name: str | os.PathLike[str],
+    faces: int,
+    size_px: int,
+    samples: int,
+    *,
+    simplify: bool,
+    max_memory_gb: float | None = None,
+) -> None:
+    """BakeError naming `name`, with the estimate, when the bake would not fit in memory, or
+    in `max_memory_gb` where that is less."""
     need = bake_bytes(faces, size_px, samples, simplify=simplify)
     have = available_bytes()
+    what = "of memory available"
+    if max_memory_gb is not None and (have is None or max_memory_gb * 1e9 < have):
+        have, what = max_memory_gb * 1e9, "that `max_memory_gb` allows"
     if have is not None and need > have:
         raise BakeError(
             f"{name}: this bake needs about {need / 1e9:.1f} GB ({faces:,} dense faces, {size_px} px maps, "
-            f"{samples} samples per texel), more than the {have / 1e9:.1f} GB of memory available: "
+            f"{samples} samples per texel), more than the {have / 1e9:.1f} GB {what}: "
             "lower `size_px` or `samples`, or bake on a machine with more memory"
         )

@@ -186,7 +186,14 @@ def run(
     dense_path = Path(dense_path)
     with clock.stage("load"):
         dense, cleaning = load_clean(dense_path)
-    check_fits(dense_path, dense.face_count, settings.size_px, settings.samples, simplify=True)
+    check_fits(
+        dense_path,
+        dense.face_count,
+        settings.size_px,
+        settings.samples,
+        simplify=True,
+        max_memory_gb=settings.max_memory_gb,
+    )
     maps, maps_record = resolve_maps(dense_path, dense, settings.maps)
     # The input's record holds its checksum and topology (bodies, boundary edges): timed apart.
     with clock.stage("inputs"):
@@ -247,7 +254,14 @@ def bake_onto(
     dense_path, low_path = Path(dense_path), Path(low_path)
     with clock.stage("load"):
         dense, dense_cleaning = load_clean(dense_path)
-        check_fits(dense_path, dense.face_count, settings.size_px, settings.samples, simplify=False)
+        check_fits(
+            dense_path,
+            dense.face_count,
+            settings.size_px,
+            settings.samples,
+            simplify=False,
+            max_memory_gb=settings.max_memory_gb,
+        )
         maps, maps_record = resolve_maps(dense_path, dense, settings.maps)
         low, low_cleaning = load_clean(low_path)
     with clock.stage("inputs"):

@@ -38,6 +38,7 @@ class BakeSettings:
     keep_backfaces: bool = False  # keep hits on dense faces that face away from the low-poly (thin parts)
     ao_rays: int = 16  # `ao` map: occlusion rays per sample
     ao_distance: float | None = None  # `ao` map: reach in object units (None: a tenth of the dense diagonal)
+    max_memory_gb: float | None = None  # refuse a bake whose estimate exceeds this (None: the memory available)
     threads: int = field(default_factory=default_threads)
 
     def check(self) -> None:
@@ -59,6 +60,8 @@ class BakeSettings:
             raise ValueError(f"`ao_rays`: expected 1 to 4096, found {self.ao_rays}")
         if self.ao_distance is not None and not (np.isfinite(self.ao_distance) and self.ao_distance > 0):
             raise ValueError(f"`ao_distance`: expected a distance > 0, found {self.ao_distance}")
+        if self.max_memory_gb is not None and not (np.isfinite(self.max_memory_gb) and self.max_memory_gb > 0):
+            raise ValueError(f"`max_memory_gb`: expected GB > 0, found {self.max_memory_gb}")
         for name, value in (("`max_front`", self.max_front), ("`max_back`", self.max_back)):
             if value is not None and not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}: expected a distance >= 0, found {value}")

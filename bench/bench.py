@@ -697,11 +697,34 @@ def torus_ply(faces: int) -> Path:
     return path
 
 
-def timed_peak(*args: object) -> tuple[float, float]:
-    """Wall seconds and peak resident MB of one command, by /usr/bin/time."""
-    done = sh("/usr/bin/time", "-f", "%e %M", *args)
+def _memory_used_mb() -> float:
+    """The machine's memory in use (MemTotal less MemAvailable), MB."""
+    info = dict(line.split(":", 1) for line in Path("/proc/meminfo").read_text().splitlines())
+    return (float(info["MemTotal"].split()[0]) - float(info["MemAvailable"].split()[0])) / 1024.0
+
+
+def timed_peak(*args: object) -> tuple[float, float, float]:
+    """Wall seconds of one command, its peak resident MB (/usr/bin/time, the process alone),
+    and the peak growth of the machine's memory in use while it ran (sampled every 20 ms: the
+    process with the workers it forks)."""
+    import threading
+
+    base, peak, running = _memory_used_mb(), [0.0], [True]
+
+    def sample() -> None:
+        while running[0]:
+            peak[0] = max(peak[0], _memory_used_mb() - base)
+            time.sleep(0.02)
+
+    watcher = threading.Thread(target=sample, daemon=True)
+    watcher.start()
+    try:
+        done = sh("/usr/bin/time", "-f", "%e %M", *args)
+    finally:
+        running[0] = False
+        watcher.join()
     wall, kb = done.stderr.strip().splitlines()[-1].split()
-    return float(wall), float(kb) / 1024.0
+    return float(wall), float(kb) / 1024.0, peak[0]
 
 
 def os_error_deg(folder: Path, samples: int = 400_000) -> tuple[float, float]:
@@ -724,10 +747,10 @@ def os_error_deg(folder: Path, samples: int = 400_000) -> tuple[float, float]:
     normal = (low.normals[low.faces[face]] * w).sum(axis=1)
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
     height = read_image(folder / "height.exr").reshape(-1)[texel]
-    baked = read_image(folder / "normal_os.png").reshape(-1, 3)[texel] * 2.0 - 1.0
-    baked /= np.linalg.norm(baked, axis=1, keepdims=True)
+    baked = read_image(folder / "normal_os.png").reshape(-1, 3)[texel].astype(np.float64) * 2.0 - 1.0
     truth = torus_truth(TorusBumps(), point + height[:, None] * normal)
-    angle = np.degrees(np.arccos(np.clip((baked * truth).sum(axis=1), -1.0, 1.0)))
+    # atan2 of the cross and dot products: exact for small angles, where arccos of a dot is not.
+    angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(baked, truth), axis=1), (baked * truth).sum(axis=1)))
     return float(np.median(angle)), float(np.percentile(angle, 99))
 
 
@@ -736,25 +759,30 @@ def scale_table(sizes: Iterable[int] = SCALE_FACES, blender_at: int | None = 10_
     (binary PLY) onto 5,000 faces at 4096 px, the object-space accuracy, and Blender's import
     and Cycles bake of the same three maps onto bake's low-poly at `blender_at` faces."""
     print("\nscale: bake run TORUS.ply " + " ".join(SCALE_ARGS[:-1]))
-    print(f"  {'faces':>11s} {'wall s':>7s} {'peak MB':>8s} {'os median':>9s} {'os p99':>7s}  stages (s)")
+    print(
+        f"  {'faces':>11s} {'wall s':>7s} {'peak MB':>8s} {'tree MB':>8s} {'os median':>9s} {'os p99':>7s}  stages (s)"
+    )
     for faces in sizes:
         dense = torus_ply(faces)
         out = OUT / "scale" / f"bake-{faces // 1_000_000}m"
-        wall, peak = timed_peak(BIN / "bake", "run", dense, "--out", out, *SCALE_ARGS)
+        wall, peak, tree = timed_peak(BIN / "bake", "run", dense, "--out", out, *SCALE_ARGS)
         manifest = json.loads((out / "manifest.json").read_text())
         median, p99 = os_error_deg(out)
         stages = ", ".join(f"{k} {v:.1f}" for k, v in manifest["seconds"].items())
         count = manifest["inputs"]["dense"]["faces"]
-        print(f"  {count:11,d} {wall:7.1f} {peak:8.0f} {median:8.3f}° {p99:6.2f}°  {stages}", flush=True)
+        print(f"  {count:11,d} {wall:7.1f} {peak:8.0f} {tree:8.0f} {median:8.4f}° {p99:6.3f}°  {stages}", flush=True)
         peer = blender_python() if faces == blender_at else None
         if peer is not None:
             front, back = manifest["rays"]["max_front"], manifest["rays"]["max_back"]
-            wall, peak = timed_peak(
+            wall, peak, tree = timed_peak(
                 peer, ROOT / "bench" / "blender_peer.py", "--dense", dense, "--low", out / "low.obj",
                 "--out", OUT / "scale" / "blender", "--size", "4096", "--samples", "1",
                 "--extrusion", front, "--max-ray-distance", front + back, "--smooth-dense", "--save", "images",
             )  # fmt: skip
-            print(f"  {'Blender':>11s} {wall:7.1f} {peak:8.0f}  (import and Cycles bake of the same maps)", flush=True)
+            print(
+                f"  {'Blender':>11s} {wall:7.1f} {peak:8.0f} {tree:8.0f}  (import and Cycles bake of the same maps)",
+                flush=True,
+            )
 
 
 def main() -> None:

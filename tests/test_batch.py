@@ -385,6 +385,7 @@ def test_a_config_can_turn_the_fit_off(tmp_path):
         ('[defaults]\nfit = "no"\n', 2, "`fit` must be true or false, found 'no'"),
         ('\n[defaults]\nflip_green = "yes"\n', 3, "`flip_green` must be true or false"),
         ("[defaults]\nsamples = 3\n", 2, "`samples` must be a square number"),
+        ("[defaults]\nmax_memory = -2\n", 2, "`max_memory` must be GB > 0"),
         ('[defaults]\nmaps = "albedo"\n', 2, "`maps` must be a comma-separated string or a list"),
         ('[[asset]]\nname = "a"\ndense = "a.obj"\n[[asset]]\nname = "b"\nsize = 8\n', 6, "`size` must be 16 to 16384"),
         ('[[asset]]\nname = "a"\ndense = "a.obj"\n[[asset]]\nname = "b"\n', 4, "[[asset]] 2 needs a `dense`"),

@@ -392,16 +392,32 @@ def test_a_bake_that_cannot_fit_in_memory_is_refused_up_front(torus_obj, tmp_pat
     assert "--size" in err and not out.exists()
 
 
+def test_max_memory_bounds_a_bake_below_what_is_free(torus_obj, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert _run("run", torus_obj, *_fast(out), "--max-memory", "0.2") == 3
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith(f"bake: error: {torus_obj}: this bake needs about ") and "0.2 GB that --max-memory" in err
+    assert not out.exists()
+    assert _run("run", torus_obj, *_fast(out), "--max-memory", "64") == 0
+    assert "max_memory_gb" not in json.loads((out / "manifest.json").read_text())["settings"]
+    with pytest.raises(SystemExit) as stop:
+        _run("run", torus_obj, *_fast(tmp_path / "x"), "--max-memory", "0")
+    assert stop.value.code == 2 and "--max-memory: expected GB > 0" in capsys.readouterr().err
+
+
 def test_the_memory_estimate_covers_what_a_bake_takes():
     # Measured peaks (bake.memory's table) lie below the estimate, and not far below.
     from bake.memory import bake_bytes
 
     for faces, size, samples, simplify, measured in [
-        (300_000, 256, 1, False, 281e6),
-        (1_200_000, 256, 1, False, 527e6),
-        (1_200_000, 256, 1, True, 843e6),
-        (300_000, 4096, 1, False, 1189e6),
-        (300_000, 2048, 4, False, 716e6),
+        (300_000, 256, 1, False, 258e6),
+        (1_200_000, 256, 1, False, 373e6),
+        (1_200_000, 256, 1, True, 740e6),
+        (300_000, 4096, 1, False, 1162e6),
+        (300_000, 2048, 4, False, 697e6),
+        (1_000_000, 4096, 1, True, 1605e6),
+        (10_000_000, 4096, 1, True, 2545e6),
+        (20_000_000, 4096, 1, True, 3849e6),
     ]:
         estimate = bake_bytes(faces, size, samples, simplify=simplify)
         assert measured <= estimate * 1.05 and estimate < 1.6 * measured, (faces, size, samples, estimate)

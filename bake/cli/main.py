@@ -53,6 +53,7 @@ _distance = _number(float, "a distance", lambda v: math.isfinite(v) and v >= 0, 
 _fraction = _number(float, "a fraction", lambda v: 0.0 <= v <= 1.0, "a fraction in [0, 1]")
 _threads = _number(int, "a whole number", lambda v: v >= 1, "at least 1")
 _ao_rays = _number(int, "a whole number", lambda v: 1 <= v <= 4096, "1 to 4096")
+_gigabytes = _number(float, "a number of GB", lambda v: math.isfinite(v) and v > 0, "GB > 0")
 _reach = _number(float, "a distance", lambda v: math.isfinite(v) and v > 0, "a finite distance > 0")
 
 
@@ -160,6 +161,12 @@ def _map_options(parser: argparse.ArgumentParser) -> None:
         default=0.05,
         help="fail when a larger fraction of rays misses the dense mesh (default 0.05)",
     )
+    parser.add_argument(
+        "--max-memory",
+        type=_gigabytes,
+        default=None,
+        help="refuse, before any heavy stage, a bake estimated to need more GB than this (default: what is free)",
+    )
     parser.add_argument("--threads", type=_threads, default=None, help="worker threads (default: all cores)")
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
@@ -188,6 +195,7 @@ _BATCH_SETTINGS: list[tuple[tuple[str, ...], str, dict[str, Any]]] = [
         "keep_backfaces",
         dict(action="store_const", const=True, help="keep hits on back faces"),
     ),
+    (("--max-memory",), "max_memory_gb", dict(type=_gigabytes, help="refuse an asset estimated above this many GB")),
     (("--threads",), "threads", dict(type=_threads, help="threads per worker process (default 1)")),
     # The chain's options (`bake lod`'s), used by assets with `lod`.
     (("--lod",), "lod", dict(action="store_const", const=True, help="make each asset a chain of levels (bake lod)")),
@@ -386,6 +394,7 @@ def _settings(args: argparse.Namespace) -> "BakeSettings":
         keep_backfaces=args.keep_backfaces,
         ao_rays=args.ao_rays,
         ao_distance=args.ao_distance,
+        max_memory_gb=args.max_memory,
     )
     if args.threads is not None:
         fields["threads"] = args.threads
@@ -417,6 +426,7 @@ _FLAGS = {
     "out": "--out",
     "ao_rays": "--ao-rays",
     "ao_distance": "--ao-distance",
+    "max_memory_gb": "--max-memory",
 }
 
 
