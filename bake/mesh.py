@@ -9,6 +9,7 @@ weighted by its corner angle, Thürmer and Wüthrich 1998).
 """
 
 import math
+import weakref
 from dataclasses import dataclass, replace
 
 import numba
@@ -141,6 +142,22 @@ MAX_COORDINATE = 1e12
 MIN_EXTENT = 1e-12
 
 
+@numba.njit(nogil=True, cache=True)
+def _sound(positions: NDArray[np.float64], faces: NDArray[np.int64], limit: float) -> bool:
+    """Every coordinate finite and within ±limit, every index a vertex."""
+    for v in range(positions.shape[0]):
+        for k in range(3):
+            x = positions[v, k]
+            if not (-limit <= x <= limit):  # NaN fails too
+                return False
+    count = positions.shape[0]
+    for f in range(faces.shape[0]):
+        for k in range(3):
+            if not 0 <= faces[f, k] < count:
+                return False
+    return True
+
+
 def validate(mesh: Mesh, name: str) -> Mesh:
     """Check shapes, finiteness and index range; return the mesh with canonical dtypes.
 
@@ -158,14 +175,16 @@ def validate(mesh: Mesh, name: str) -> Mesh:
         raise MeshError(f"{name}: face indices must be integers, found {faces.dtype}")
     positions = positions.astype(np.float64, copy=False)
     faces = faces.astype(np.int64, copy=False)
-    bad = ~np.isfinite(positions).all(axis=1)
+    # One pass says whether a check below can fail (20M faces: 0.2 s where the checks took 2 s).
+    sound = _sound(np.ascontiguousarray(positions), np.ascontiguousarray(faces), MAX_COORDINATE)
+    bad = np.zeros(len(positions), bool) if sound else ~np.isfinite(positions).all(axis=1)
     if bad.any():
         first = int(np.flatnonzero(bad)[0])
         raise MeshError(
             f"{name}: {int(bad.sum())} vertices have non-finite coordinates "
             f"(first: vertex {first} at {positions[first].tolist()})"
         )
-    large = np.abs(positions).max(axis=1) > MAX_COORDINATE
+    large = np.zeros(len(positions), bool) if sound else np.abs(positions).max(axis=1) > MAX_COORDINATE
     if large.any():
         first = int(np.flatnonzero(large)[0])
         raise MeshError(
@@ -179,7 +198,7 @@ def validate(mesh: Mesh, name: str) -> Mesh:
             f"{name}: the mesh spans only {extent:.3g}; below {MIN_EXTENT:.0e} the ray tracer's 32-bit float "
             "products of its coordinates underflow: scale the mesh up"
         )
-    out_of_range = (faces < 0) | (faces >= positions.shape[0])
+    out_of_range = np.zeros((1, 3), bool) if sound else (faces < 0) | (faces >= positions.shape[0])
     if out_of_range.any():
         f, c = (int(i[0]) for i in np.nonzero(out_of_range))
         raise MeshError(
@@ -306,7 +325,7 @@ def clean(mesh: Mesh) -> tuple[Mesh, Cleaning]:
     faces = np.ascontiguousarray(mesh.faces, np.int64)
     welded = weld_by_position(mesh.positions)
     degenerate, keys = _face_keys(np.ascontiguousarray(mesh.positions, np.float64), faces, welded)
-    is_first = first_equal(keys.view(np.uint64)) == np.arange(len(keys))
+    is_first = _first_of_keys(keys, mesh.vertex_count)
     del keys
     # A duplicate of a degenerate face is counted as degenerate only.
     duplicate = ~is_first & ~degenerate
@@ -371,6 +390,43 @@ def _face_keys(
 
 
 @numba.njit(nogil=True, cache=True)
+def _first_of_keys(keys: NDArray[np.int64], count: int) -> NDArray[np.bool_]:
+    """(F,) whether each row of sorted vertex triples is the first of its equal rows: rows
+    bucketed by their lowest vertex and compared within each bucket, a few rows each (the
+    hash of every row, `first_equal`, took 1.5 s at 20M faces, its table out of cache)."""
+    n = keys.shape[0]
+    start = np.zeros(count + 1, np.int64)
+    for f in range(n):
+        start[keys[f, 0] + 1] += 1
+    for v in range(count):
+        start[v + 1] += start[v]
+    fill = start[:-1].copy()
+    rows = np.zeros(n, np.int64)  # in each bucket in face order
+    for f in range(n):
+        rows[fill[keys[f, 0]]] = f
+        fill[keys[f, 0]] += 1
+    first = np.ones(n, np.bool_)
+    for v in range(count):
+        s, e = start[v], start[v + 1]
+        if e - s <= BUCKET_SCAN:
+            for i in range(s + 1, e):
+                a = rows[i]
+                for j in range(s, i):
+                    b = rows[j]
+                    if keys[a, 1] == keys[b, 1] and keys[a, 2] == keys[b, 2]:
+                        first[a] = False
+                        break
+            continue
+        # Many rows on one vertex (a fan's centre): sorted by their other two, runs compared.
+        order = np.argsort(keys[rows[s:e], 1] * count + keys[rows[s:e], 2], kind="mergesort")
+        for i in range(1, e - s):
+            a, b = rows[s + order[i]], rows[s + order[i - 1]]
+            if keys[a, 1] == keys[b, 1] and keys[a, 2] == keys[b, 2]:
+                first[a] = False
+    return first
+
+
+@numba.njit(nogil=True, cache=True)
 def _uses_every_vertex(faces: NDArray[np.int64], count: int) -> bool:
     used = np.zeros(count, np.bool_)
     for f in range(faces.shape[0]):
@@ -382,14 +438,29 @@ def _uses_every_vertex(faces: NDArray[np.int64], count: int) -> bool:
     return True
 
 
+# The last welds, by the positions array they were made of (a weak reference: an array freed
+# leaves its entry dead). The stages of one bake weld the dense mesh's positions four times
+# (clean, topology, the simplification, the smooth normals): 0.45-1.0 s each at 20M faces.
+_WELDS: list[tuple["weakref.ref[NDArray[np.float64]]", NDArray[np.int64]]] = []
+
+
 def weld_by_position(positions: NDArray[np.float64]) -> NDArray[np.int64]:
-    """(V,) index of the first vertex with an equal position, for each vertex (positions finite)."""
+    """(V,) index of the first vertex with an equal position, for each vertex (positions finite).
+
+    Read-only: the answer for an array is kept, as Meshes never change their arrays in place."""
     if positions.shape[0] == 0:
         return np.zeros(0, np.int64)
+    for ref, first in _WELDS:
+        if ref() is positions:
+            return first
     # Adding 0.0 turns -0.0 into 0.0, so equal coordinates have equal bits; hashing the bits
     # is about 8 times faster than a lexicographic sort.
     canonical = np.ascontiguousarray(positions, dtype=np.float64) + 0.0
-    return first_equal(canonical.view(np.uint64))
+    first = first_equal(canonical.view(np.uint64))
+    first.flags.writeable = False
+    if isinstance(positions, np.ndarray):
+        _WELDS[:] = [(weakref.ref(positions), first)] + _WELDS[:1]
+    return first
 
 
 def welded(mesh: Mesh) -> tuple[Mesh, NDArray[np.int64]]:
