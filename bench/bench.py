@@ -7,6 +7,10 @@
    as whole processes (wall time, start-up included).
 3. Prints bake's stage times, its rays per second against the raw Embree rate for the
    same rays, and the peak memory of a 4096 px bake.
+3a. The scale table (`scale_table`, `python bench/bench.py scale [FACES ...]` alone): bumpy tori
+   of 1M to 50M faces as binary PLY onto 5,000 faces at 4096 px, stage times, peak memory and
+   object-space accuracy, with Blender's import and bake of the 10M one beside them.
+   `python bench/bench.py core` runs step 2-3 alone.
 3b. Times the appearance maps the same way (`appearance_speed`): base colour, tangent-space
    normal and AO at 2048 px from the coloured torus, against Cycles' DIFFUSE colour, NORMAL
    and AO bakes writing the same files, and AO rays/s against bare Embree occluded queries.
@@ -785,7 +789,9 @@ def scale_table(sizes: Iterable[int] = SCALE_FACES, blender_at: int | None = 10_
             )
 
 
-def main() -> None:
+def core_comparison() -> None:
+    """bake maps of the 300k-face torus against Blender's Cycles bake of the same three maps,
+    alternating; stage times, rays/s against bare Embree, and the peak memory at 4096 px."""
     dense, low_uv = inputs()
     ours_out, peer_out = OUT / "bake-2048", OUT / "blender-2048"
     ours_cmd = [BIN / "bake", "maps", dense, low_uv, "--out", ours_out, "--size", "2048", "--samples", "1"]
@@ -870,10 +876,16 @@ def main() -> None:
     )
     print(f"  peak memory at 4096 px, 1 sample: {mb:.0f} MB")
 
+
+def main() -> None:
+    core_comparison()
+    dense, low_uv = inputs()
+    ours_out = OUT / "bake-2048"
     appearance_speed(low_uv)
 
     render_times(dense, ours_out)
     batch_throughput()
+    scale_table()
     if SHARED.is_dir():
         render_fidelity()
         appearance_figures()
@@ -915,6 +927,8 @@ if __name__ == "__main__":
     # `bench.py appearance-speed` runs that comparison alone (what `make bench` runs in its turn).
     if sys.argv[1:] == ["appearance-speed"]:
         appearance_speed(inputs()[1])
+    elif sys.argv[1:] == ["core"]:
+        core_comparison()  # `bench.py core`: the 300k-face comparison with Blender alone
     elif sys.argv[1:2] == ["scale"]:
         # `bench.py scale [FACES ...]`: the scale table alone, at the sizes given.
         scale_table([int(float(n)) for n in sys.argv[2:]] or SCALE_FACES)
