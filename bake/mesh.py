@@ -289,23 +289,20 @@ def surface_samples(mesh: Mesh, count: int, rng: np.random.Generator) -> NDArray
 
 
 @numba.njit(nogil=True, cache=True)
+def _double_area(positions: NDArray[np.float64], i: int, j: int, k: int) -> float:
+    """Twice the area of triangle (i, j, k): the length of its `face_normals` row, the same bits."""
+    ux, uy, uz = positions[j, 0] - positions[i, 0], positions[j, 1] - positions[i, 1], positions[j, 2] - positions[i, 2]
+    vx, vy, vz = positions[k, 0] - positions[i, 0], positions[k, 1] - positions[i, 1], positions[k, 2] - positions[i, 2]
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    return math.sqrt(nx * nx + ny * ny + nz * nz)
+
+
+@numba.njit(nogil=True, cache=True)
 def _double_areas(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:
     """(F,) twice each face's area: the length of `face_normals`, without its temporaries."""
     out = np.zeros(faces.shape[0], np.float64)
     for f in range(faces.shape[0]):
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        ux, uy, uz = (
-            positions[b, 0] - positions[a, 0],
-            positions[b, 1] - positions[a, 1],
-            positions[b, 2] - positions[a, 2],
-        )
-        vx, vy, vz = (
-            positions[c, 0] - positions[a, 0],
-            positions[c, 1] - positions[a, 1],
-            positions[c, 2] - positions[a, 2],
-        )
-        nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-        out[f] = math.sqrt(nx * nx + ny * ny + nz * nz)
+        out[f] = _double_area(positions, faces[f, 0], faces[f, 1], faces[f, 2])
     return out
 
 
@@ -366,19 +363,8 @@ def _face_keys(
     keys = np.zeros((n, 3), np.int64)
     for f in range(n):
         a, b, c = welded[faces[f, 0]], welded[faces[f, 1]], welded[faces[f, 2]]
-        i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
-        ux, uy, uz = (
-            positions[j, 0] - positions[i, 0],
-            positions[j, 1] - positions[i, 1],
-            positions[j, 2] - positions[i, 2],
-        )
-        vx, vy, vz = (
-            positions[k, 0] - positions[i, 0],
-            positions[k, 1] - positions[i, 1],
-            positions[k, 2] - positions[i, 2],
-        )
-        nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-        degenerate[f] = a == b or b == c or a == c or math.sqrt(nx * nx + ny * ny + nz * nz) == 0.0
+        area2 = _double_area(positions, faces[f, 0], faces[f, 1], faces[f, 2])
+        degenerate[f] = a == b or b == c or a == c or area2 == 0.0
         if a > b:
             a, b = b, a
         if b > c:

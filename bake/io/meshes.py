@@ -68,8 +68,11 @@ def _read_bytes(path: Path) -> bytes:
         raise MeshError(f"{path}: cannot read the file: {exc.strerror or one_line(exc)}") from None
 
 
-# `o NAME`, `g NAME` and `mtllib FILE` lines, found in the raw bytes (0.05 s for a 30 MB file).
-_OBJ_NAMES = re.compile(rb"^[ \t]*(o|g|mtllib)[ \t]+([^\r\n#]*)", re.MULTILINE)
+# `o NAME`, `g NAME` and `mtllib FILE` lines: the regex is tried only on lines that start
+# with o, g or m (found by numba: 0.4 s for a 570 MB file, where the regex over all of it
+# took 4.3 s).
+_OBJ_NAMES = re.compile(rb"[ \t]*(o|g|mtllib)[ \t]+([^\r\n#]*)")
+_NAME_FIRSTS = np.frombuffer(b"ogm", np.uint8)
 
 
 def _read_obj(path: Path) -> tuple[Mesh, list[str]]:
@@ -77,12 +80,15 @@ def _read_obj(path: Path) -> tuple[Mesh, list[str]]:
     reader (obj.py), which keeps each face's `usemtl`. Libraries are read (bake.appearance:
     Kd, d, map_Kd) when they lie inside the file's folder; one outside it is never opened."""
     from bake.io.mtl import read_mtl
-    from bake.io.obj import read_obj_lines, read_plain_obj
+    from bake.io.obj import lines_starting, read_obj_lines, read_plain_obj
 
     data = _read_bytes(path)
     objects: dict[bytes, list[str]] = {b"o": [], b"g": [], b"mtllib": []}
-    for key, value in _OBJ_NAMES.findall(data):
-        objects[key].append(value.decode("utf-8", errors="replace").strip() or "(unnamed)")
+    for start, end in lines_starting(np.frombuffer(data, np.uint8), _NAME_FIRSTS):
+        named = _OBJ_NAMES.match(data, int(start), int(end))
+        if named is not None:
+            key, value = named.groups()
+            objects[key].append(value.decode("utf-8", errors="replace").strip() or "(unnamed)")
     notes: list[str] = []
     library: dict[str, Material] = {}
     for name in objects[b"mtllib"]:

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from bake.errors import MeshError
 from bake.io.images import from_srgb
 
-__all__ = ["read_plain_obj", "read_obj_lines", "ObjLines", "corner_key"]
+__all__ = ["read_plain_obj", "read_obj_lines", "ObjLines", "corner_key", "lines_starting"]
 
 _SPACE, _TAB, _CR, _LF, _HASH = 32, 9, 13, 10, 35
 
@@ -41,6 +41,29 @@ def _next_line(data: NDArray[np.uint8], i: int) -> tuple[int, int, int]:
     while i < n and data[i] != _LF:
         i += 1
     return start, i, i + 1
+
+
+@numba.njit(cache=True)
+def lines_starting(data: NDArray[np.uint8], firsts: NDArray[np.uint8]) -> NDArray[np.int64]:
+    """(L, 2) start and end (its newline) of each line whose first byte after blanks is one of
+    `firsts`; the start is the line's own, before its blanks."""
+    n = data.shape[0]
+    found = np.zeros((0, 2), np.int64)
+    out = np.zeros((64, 2), np.int64)
+    count = 0
+    i = 0
+    while i < n:
+        line = i
+        start, end, i = _next_line(data, i)
+        if start < n and (data[start] == firsts[0] or data[start] == firsts[1] or data[start] == firsts[2]):
+            if count == out.shape[0]:
+                grown = np.zeros((2 * count, 2), np.int64)
+                grown[:count] = out
+                out = grown
+            out[count, 0], out[count, 1] = line, end
+            count += 1
+    found = out[:count].copy()
+    return found
 
 
 @numba.njit(cache=True)
