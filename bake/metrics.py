@@ -14,7 +14,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake.mesh import Mesh, diagonal, surface_samples
-from bake.nearest import closest_points
 
 __all__ = ["ImageError", "image_error", "flip_map", "deviation", "closest_distances", "gpu_bytes", "DEVIATION_SAMPLES"]
 
@@ -94,8 +93,13 @@ def deviation(dense: Mesh, low: Mesh, *, samples: int = DEVIATION_SAMPLES, seed:
 
 
 def closest_distances(points: NDArray[np.float64], mesh: Mesh) -> NDArray[np.float64]:
-    """(P,) exact distance from each point to the nearest point of `mesh`'s surface."""
-    return closest_points(points, mesh).distance
+    """(P,) exact distance from each point to the nearest point of `mesh`'s surface, by Embree's
+    point query (bake.raycast.closest): the same distances, bit for bit, as the grid of
+    `bake.nearest` gives, with no grid of a dense mesh's faces to build (the grid's cost grew
+    with the faces: 4 s and more at 10M)."""
+    from bake.raycast import build_scene, closest
+
+    return closest(build_scene(mesh), points).distance
 
 
 def gpu_bytes(vertices: int, faces: int, *, attributes_bytes: int) -> dict[str, int]:
