@@ -164,6 +164,18 @@ def resolve_maps(
     return asked, record
 
 
+def _check_memory(dense_path: Path, dense: Mesh, settings: BakeSettings, *, simplify: bool) -> None:
+    """The memory check (bake.memory) of a bake of `dense` with `settings`, before its first heavy stage."""
+    check_fits(
+        dense_path,
+        dense.face_count,
+        settings.size_px,
+        settings.samples,
+        simplify=simplify,
+        max_memory_gb=settings.max_memory_gb,
+    )
+
+
 def _gutter_notes(unwrapped: Unwrapped, settings: BakeSettings) -> list[str]:
     if unwrapped.gutter_px >= settings.padding_px:
         return []
@@ -186,14 +198,7 @@ def run(
     dense_path = Path(dense_path)
     with clock.stage("load"):
         dense, cleaning = load_clean(dense_path)
-    check_fits(
-        dense_path,
-        dense.face_count,
-        settings.size_px,
-        settings.samples,
-        simplify=True,
-        max_memory_gb=settings.max_memory_gb,
-    )
+    _check_memory(dense_path, dense, settings, simplify=True)
     maps, maps_record = resolve_maps(dense_path, dense, settings.maps)
     # The input's record holds its checksum and topology (bodies, boundary edges): timed apart.
     with clock.stage("inputs"):
@@ -254,14 +259,7 @@ def bake_onto(
     dense_path, low_path = Path(dense_path), Path(low_path)
     with clock.stage("load"):
         dense, dense_cleaning = load_clean(dense_path)
-        check_fits(
-            dense_path,
-            dense.face_count,
-            settings.size_px,
-            settings.samples,
-            simplify=False,
-            max_memory_gb=settings.max_memory_gb,
-        )
+        _check_memory(dense_path, dense, settings, simplify=False)
         maps, maps_record = resolve_maps(dense_path, dense, settings.maps)
         low, low_cleaning = load_clean(low_path)
     with clock.stage("inputs"):
