@@ -149,6 +149,7 @@ class _Measure:
 
     def flip(self, faces: int, size: int) -> float:
         """Mean FLIP of the level of `faces` at screen size `size` (its maps at that size)."""
+        from bake.raycast import build_scene
         from bake.render import load_relief_maps, render, render_relief
 
         if (faces, size) in self.flips:
@@ -161,8 +162,9 @@ class _Measure:
             self.flips[(faces, size)] = math.inf
             return math.inf
         if size not in self.references:
+            scene = build_scene(self.dense)  # one for the size's views, not one each
             self.references[size] = [
-                render(self.dense, c, lights, samples=PIXEL_SAMPLES) for c, lights in self._views(size)
+                render(self.dense, c, lights, samples=PIXEL_SAMPLES, scene=scene) for c, lights in self._views(size)
             ]
         maps = self.as_shipped(folder, load_relief_maps(folder))
         errors = []

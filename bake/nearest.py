@@ -1,7 +1,8 @@
 """Exact nearest points on a triangle mesh: a uniform grid of the triangles, searched ring by
 ring outward from each query point's cell until no closer triangle can lie beyond (the search
-stops at the searched box's nearest wall). Serves the fit (simplify.py) and the geometric
-deviation (metrics.py).
+stops at the searched box's nearest wall). Serves the fit's queries against the low-poly
+(simplify.py), rebuilt each round as its vertices move; queries against a dense mesh use
+Embree's point query instead (bake.raycast.closest), which shares `closest_on_corners`.
 
 Point-to-triangle: Ericson, *Real-Time Collision Detection* (2005), 5.1.5.
 """
