@@ -91,6 +91,24 @@ def test_the_fast_obj_reader_gives_what_trimesh_gives(tmp_path, text):
         assert np.array_equal(ours.uvs[ours.faces], theirs.visual.uv[theirs.faces])
 
 
+@pytest.mark.parametrize("extra", ["", "f 1 2 3 4\n"])  # a quad sends the file to the line reader
+def test_negative_obj_indices_count_back_from_their_own_line(tmp_path, extra):
+    # Two objects, each written with relative indices after its own vertices and uvs.
+    one = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf -3/-3 -2/-2 -1/-1\n"
+    two = "v 5 0 0\nv 6 0 0\nv 5 1 0\nv 6 1 0\nvt 0.5 0\nvt 1 0.5\nvt 0.5 1\nvt 0 0.5\nf -4/-4 -3/-3 -2/-2\n"
+    path = tmp_path / "m.obj"
+    path.write_text(one + two + extra.replace("f 1 2 3 4", "f 1/1 2/2 3/3 4/4"))
+    mesh = load_mesh(path)
+    corners = mesh.positions[mesh.faces]
+    assert np.array_equal(corners[0], [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    assert np.array_equal(corners[1], [[5, 0, 0], [6, 0, 0], [5, 1, 0]])
+    assert np.array_equal(mesh.uvs[mesh.faces[1]], [[0.5, 0], [1, 0.5], [0.5, 1]])
+    # Counting back past the first vertex names the line.
+    path.write_text("v 0 0 0\nv 1 0 0\nf -1 -2 -3\nv 0 1 0\n" + extra)
+    with pytest.raises(MeshError, match=r"m\.obj:3: a face refers to vertex -3, the file has 2 vertices before it"):
+        load_mesh(path)
+
+
 @pytest.mark.parametrize(
     "text",
     [

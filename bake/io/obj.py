@@ -5,10 +5,13 @@ this reader takes about 0.1 s. A numba pass sorts the lines and parses face
 indices; numbers are parsed by numpy's C parser, so values round exactly as
 trimesh's do. It keeps what `trimesh.load(path, process=False)` keeps: face
 order, corner order, and one vertex per distinct (v, vt, vn) triple, in v
-order. Anything it does not handle returns None: `v` lines with colours or w,
-polygons, `l`/`p` elements, corners with and without vt in one file,
-out-of-range indices, anything that is not a number. `read_obj_lines` reads
-those files line by line, and names the line of anything wrong in them.
+order; a negative index counts back from its own line, as the OBJ spec says
+(trimesh counts back from the end of the file, which differs where objects
+follow one another, each with its faces after its vertices). Anything it does
+not handle returns None: `v` lines with colours or w, polygons, `l`/`p`
+elements, corners with and without vt in one file, out-of-range indices,
+anything that is not a number. `read_obj_lines` reads those files line by
+line, and names the line of anything wrong in them.
 """
 
 import warnings
@@ -141,10 +144,16 @@ def _scan(
                         value = value * 10 + (data[j] - 48)
                         digits += 1
                         j += 1
-                    corners[base + corner * 3 + part] = sign * value if digits else 0
                     if digits == 0 and part == 0:
                         counts[7] = 1
                         return counts
+                    if digits and sign < 0:
+                        # Counted back from this line (the spec's rule): -1 is the last one read.
+                        value = counts[part] + 1 - value
+                        if value <= 0:
+                            counts[7] = 1  # before the first: the line reader names the line
+                            return counts
+                    corners[base + corner * 3 + part] = value if digits else 0
                     if j < end and data[j] == 47:  # '/'
                         j += 1
                     else:
@@ -209,8 +218,9 @@ def _floats(raw: NDArray[np.uint8], count: int, width: int) -> NDArray[np.float6
 
 
 def _resolve(index: NDArray[np.int64], count: int) -> NDArray[np.int64] | None:
-    """1-based and negative (relative) OBJ indices to 0-based; None if any is out of range."""
-    out = np.where(index < 0, index + count, index - 1)
+    """1-based OBJ indices (`_scan` has counted negative ones back from their line) to 0-based;
+    None if any is out of range."""
+    out = index - 1
     if out.size and (out.min() < 0 or out.max() >= count):
         return None
     return out
@@ -301,7 +311,9 @@ def _number(token: str, where: str) -> float:
         raise MeshError(f"{where}: {token[:40]!r} is not a number") from None
 
 
-def _index(token: str, where: str, kind: str) -> int:
+def _index(token: str, where: str, kind: str, read: int) -> int:
+    """The 1-based index `token` names; a negative one counts back from the `read` elements of
+    its kind before this line (-1 is the last), as the OBJ spec says."""
     if not token or not (token.isdigit() or (token[0] == "-" and token[1:].isdigit())):
         raise MeshError(f"{where}: {token[:40]!r} is not a {kind} index")
     value = int(token)  # Python integers: 99999999999 stays 99999999999
@@ -309,6 +321,11 @@ def _index(token: str, where: str, kind: str) -> int:
         raise MeshError(f"{where}: a face refers to {kind} 0 (OBJ counts from 1)")
     if abs(value) >= 2**62:
         raise MeshError(f"{where}: a face refers to {kind} {value}, beyond what any file holds")
+    if value < 0:
+        if read + value < 0:
+            plural = {"vertex": "vertices"}.get(kind, kind + "s")
+            raise MeshError(f"{where}: a face refers to {kind} {value}, the file has {read} {plural} before it")
+        value += read + 1
     return value
 
 
@@ -345,7 +362,7 @@ def read_obj_lines(data: bytes, name: str) -> ObjLines:
     v: list[tuple[float, float, float]] = []
     vt: list[tuple[float, float]] = []
     vn: list[tuple[float, float, float]] = []
-    corners: list[tuple[int, int, int]] = []  # 1-based or negative, as written; 0 for none
+    corners: list[tuple[int, int, int]] = []  # 1-based (negative ones counted back); 0 for none
     corner_line: list[int] = []
     ignored = {"l": 0, "p": 0}
     extra_values = 0
@@ -382,9 +399,9 @@ def read_obj_lines(data: bytes, name: str) -> ObjLines:
                 parts = token.split("/")
                 if len(parts) > 3:
                     raise MeshError(f"{where}: {token[:40]!r} is not a face corner (v, v/vt, v//vn or v/vt/vn)")
-                vi = _index(parts[0], where, "vertex")
-                ti = _index(parts[1], where, "texture coordinate") if len(parts) > 1 and parts[1] else 0
-                ni = _index(parts[2], where, "normal") if len(parts) > 2 and parts[2] else 0
+                vi = _index(parts[0], where, "vertex", len(v))
+                ti = _index(parts[1], where, "texture coordinate", len(vt)) if len(parts) > 1 and parts[1] else 0
+                ni = _index(parts[2], where, "normal", len(vn)) if len(parts) > 2 and parts[2] else 0
                 face.append((vi, ti, ni))
             face_material.extend([current] * (len(face) - 2))
             for k in range(1, len(face) - 1):
@@ -414,9 +431,7 @@ def read_obj_lines(data: bytes, name: str) -> ObjLines:
                 notes.append(f"{name}: some face corners have {what} and some do not: the {what} are ignored")
             resolved.append(None)
             continue
-        # Negative indices count back from the file's last element, as the fast reader and trimesh
-        # count (the OBJ spec counts back from the face's line: the same wherever faces come last).
-        out = np.where(raw_index < 0, raw_index + count, raw_index - 1)
+        out = raw_index - 1  # negative ones were counted back from their line as they were read
         bad = np.flatnonzero((out < 0) | (out >= count))
         if bad.size:
             i = int(bad[0])
