@@ -385,6 +385,9 @@ def _bake_and_write(
             "samples": maps.samples,
             "retried": maps.retried_samples,
             "found_on_retry": maps.found_on_retry,
+            # Still no hit, and the line along the normal passes beside the dense surface: the
+            # nearest dense point within the limit.
+            "found_by_nearest": maps.found_by_nearest,
             "missed": maps.missed_samples,
             # Texels where no front-facing hit was found: only the far sides of thin parts.
             "backface_only_texels": maps.backface_only_texels,

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from conftest import angle_deg, base_color_at_hits, procedural, textured_torus, uv_at
 
+from bake.errors import MissError
 from bake.io import write_obj
 from bake.maps import bake_maps, dilate, low_poly_tangents, measure_deviation, padding_rings
 from bake.mesh import Mesh, with_smooth_normals
@@ -26,7 +27,15 @@ def torus_bake():
     samples = texel_samples(low, size_px=1024, samples=1)
     scene = build_scene(dense)
     dev = measure_deviation(scene, low, samples)
-    maps = bake_maps(scene, low, samples, max_front=dev.max_distance, max_back=dev.max_distance, keep_hit_points=True)
+    maps = bake_maps(
+        scene,
+        low,
+        samples,
+        max_front=dev.max_distance,
+        max_back=dev.max_distance,
+        retry_distance=dev.retry_distance,  # as the pipeline bakes: one longer try past the estimate
+        keep_hit_points=True,
+    )
     return bumps, low, samples, maps
 
 
@@ -423,3 +432,32 @@ def test_a_texture_baked_smaller_is_filtered_not_aliased(tmp_path):
     )
     grey = maps.base_color[maps.covered][:, 0]
     assert abs(float(np.median(grey)) - 0.5) < 0.05 and np.percentile(np.abs(grey - 0.5), 95) < 0.15
+
+
+@pytest.mark.parametrize(
+    ("x", "height", "found"),
+    [(0.5, 0.002, True), (0.5, 0.5, False), (1.001, 0.002, False)],
+    ids=["over the plane", "too far", "beside its border"],
+)
+def test_a_sample_whose_rays_pass_beside_the_dense_surface_takes_its_nearest_point(x, height, found):
+    # The dense mesh is the unit square at z = 0; the low-poly is a small wall `height` above it
+    # whose normals run along +x: no ray along them meets the plane at any distance. Within the
+    # ray limit, the nearest point of the plane is the hit, unless it lies on the plane's border
+    # (a hole's rim, a sample over the hole): then, as when it is too far, a miss stays a miss.
+    dense = with_smooth_normals(shapes.plane(cells=4))
+    wall = np.array([[x, 0.2, height], [x, 0.8, height], [x, 0.5, height + 0.001]])
+    low = with_smooth_normals(Mesh(wall, np.array([[0, 1, 2]]), uvs=np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]])))
+    samples = texel_samples(low, size_px=16)
+    scene = build_scene(dense)
+    maps = bake_maps(scene, low, samples, max_front=0.01, max_back=0.01, retry_distance=0.1, maps=("height",))
+    count = len(samples.face)
+    assert maps.retried_samples == count and maps.found_on_retry == 0
+    if found:
+        assert maps.found_by_nearest == count and maps.missed_samples == 0
+        # The plane point straight below, at the sample's height above it.
+        assert np.allclose(np.abs(maps.height[maps.covered]), height, atol=0.0011)
+    else:
+        assert maps.found_by_nearest == 0 and maps.missed_samples == count
+    # The refusal counts the samples given their nearest point: they found nothing along their rays.
+    with pytest.raises(MissError):
+        bake_maps(scene, low, samples, max_front=0.01, max_back=0.01, retry_distance=0.1, max_miss_fraction=0.5)

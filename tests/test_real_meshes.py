@@ -67,7 +67,10 @@ def test_bunny_and_armadillo_figures(name, max_miss, tmp_path):
     # skipped, a pilot ray through a hole hit the inside far away, and the limit jumped to the
     # retry distance, so no sample was counted as retried.)
     assert rays["found_on_retry"] < 0.001 * rays["samples"]
-    assert rays["retried"] - rays["found_on_retry"] <= rays["missed"]
+    # A retried sample that found nothing is a miss, or lies beside the dense surface and took
+    # its nearest point (few: the holes' samples stay misses).
+    assert rays["retried"] - rays["found_on_retry"] <= rays["missed"] + rays["found_by_nearest"]
+    assert rays["found_by_nearest"] <= 0.0005 * rays["samples"]
     # Charts and their padding hold unit normals; normal_os is (0, 0, 0) beyond the padding.
     for f in ("normal_os.png", "normal_ts.png"):
         n = read_image(tmp_path / "out" / f) * 2 - 1

@@ -13,6 +13,7 @@ kind's fill and `covered` is False there; `dilate` (padding.py) then grows every
 """
 
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from importlib import import_module
@@ -28,7 +29,7 @@ from bake.maps.kind import Chunk, MapKind, SampleOptions
 from bake.maps.surface import dense_frames, shading_normals
 from bake.maps.surface import warm_up as surface_warm_up
 from bake.material import TEXTURE_SLOTS
-from bake.mesh import Mesh, diagonal, with_smooth_normals
+from bake.mesh import Mesh, diagonal, edge_uses, welded, with_smooth_normals
 from bake.names import DEFAULT_MAPS, MAP_KINDS, MAP_NAMES
 from bake.parallel import default_threads, run_spans
 from bake.raycast import Scene
@@ -89,6 +90,7 @@ class Maps:
     missed_samples: int
     retried_samples: int  # found no hit within the limits and were traced again
     found_on_retry: int  # of those, the ones whose longer rays found the dense surface
+    found_by_nearest: int  # of those left, the ones given the nearest dense point (see _trace)
     backface_only_texels: int  # texels left uncovered because every hit on the way was a back face
     max_front: float
     max_back: float
@@ -350,6 +352,7 @@ class _Traced:
     uv: NDArray[np.float64]  # (R, 2) barycentrics of the hit's 2nd and 3rd vertex
     retried: int  # samples traced a second time, up to the retry distance
     found_on_retry: int  # of those, the ones that found the dense surface then
+    found_by_nearest: int  # of those left, the ones given the nearest dense point
     backface_only: NDArray[np.bool_]  # (R,) no hit, but a back face was skipped on the way
 
 
@@ -363,11 +366,19 @@ def _trace(
     offset: float,
     retry: float | None = None,
     skip_backfaces: bool = False,
+    nearest: float | None = None,
 ) -> _Traced:
     """Both rays of each sample, nearest hit kept (one thread; callers run chunks in parallel).
 
     With `skip_backfaces`, hits on dense faces that point against the sample's normal are
-    skipped and the ray goes on, as Substance and Marmoset do."""
+    skipped and the ray goes on, as Substance and Marmoset do. With `nearest`, a sample that
+    still has no hit after the retry, and lies within `nearest` of the dense surface, takes
+    the surface's nearest point (signed by its side of the sample's normal) unless that point
+    is on the dense mesh's border: there the line along the normal passes beside the dense
+    mesh altogether, as where a low-poly face folds beside a thin part (armadillo, 3k faces at
+    512 px: one texel whose rays met nothing in either direction at any distance), while a
+    nearest point on the border is a hole's rim, and the sample over the hole stays a miss
+    (the bunny's 324 such samples at 512 px)."""
     assert low.normals is not None
     r = face.shape[0]
     point = np.zeros((r, 3), np.float64)
@@ -409,11 +420,61 @@ def _trace(
         # A derived limit is an estimate; a sample beyond it gets one more, longer try.
         again = np.flatnonzero(hit < 0)
         second = _trace(scene, low, face[again], bary[again], retry, retry, offset, skip_backfaces=skip_backfaces)
+        assert second.found_by_nearest == 0
         hit[again], signed[again], uv[again] = second.face, second.signed, second.uv
         backface_only[again] = second.backface_only
         found_again = int((second.face >= 0).sum())
     retried = int(missed) if retry is not None else 0
-    return _Traced(point, normal, hit, signed, uv, retried, found_again, backface_only)
+    by_nearest = 0
+    lost = np.flatnonzero(hit < 0) if nearest is not None and missed else np.zeros(0, np.int64)
+    if lost.size and nearest is not None:
+        from bake.raycast import closest
+
+        near = closest(scene, point[lost], threads=1)
+        close = (near.distance <= nearest) & ~_on_border(scene, near.face, near.barycentric)
+        lost, dense = lost[close], scene.mesh
+        corners = dense.positions[dense.faces[near.face[close]]]
+        offset_to = np.einsum("rk,rkd->rd", near.barycentric[close], corners) - point[lost]
+        side = np.where(np.einsum("rd,rd->r", offset_to, normal[lost]) < 0, -1.0, 1.0)
+        hit[lost], signed[lost] = near.face[close], side * near.distance[close]
+        uv[lost] = near.barycentric[close, 1:]
+        backface_only[lost] = False
+        by_nearest = int(lost.size)
+    return _Traced(point, normal, hit, signed, uv, retried, found_again, by_nearest, backface_only)
+
+
+def _on_border(scene: Scene, face: NDArray[np.int64], barycentric: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Whether each point (a dense face and its weights) lies on a boundary edge or vertex of
+    the dense mesh, welded by position; the border is found once per scene."""
+    with _BORDERS_LOCK:
+        return _border_test(scene, face, barycentric)
+
+
+def _border_test(scene: Scene, face: NDArray[np.int64], barycentric: NDArray[np.float64]) -> NDArray[np.bool_]:
+    border = _BORDERS.get(id(scene.mesh))
+    if border is None or border[0] is not scene.mesh:
+        surface, _ = welded(scene.mesh)
+        uses = edge_uses(surface.faces)  # (F, 3): edges v0 v1, v1 v2, v2 v0
+        on_edge = uses == 1
+        vertex = np.zeros(surface.vertex_count, np.bool_)
+        vertex[surface.faces[:, :2][on_edge[:, 0]]] = True
+        vertex[surface.faces[:, 1:][on_edge[:, 1]]] = True
+        vertex[surface.faces[:, [2, 0]][on_edge[:, 2]]] = True
+        border = (scene.mesh, on_edge, vertex[surface.faces])
+        _BORDERS.clear()
+        _BORDERS[id(scene.mesh)] = border
+    _, on_edge, at_vertex = border
+    zero = barycentric == 0.0
+    # On edge v0 v1 the weight of v2 is 0, and so on; at a vertex, the other two are 0.
+    edge = (zero[:, 2] & on_edge[face, 0]) | (zero[:, 0] & on_edge[face, 1]) | (zero[:, 1] & on_edge[face, 2])
+    corner = (zero.sum(axis=1) >= 2) & (at_vertex[face] & ~zero).any(axis=1)
+    return edge | corner
+
+
+# The last scene's border (`_on_border`): the dense mesh it was found on, its faces' boundary
+# edges and boundary vertices.
+_BORDERS: dict[int, tuple[Mesh, NDArray[np.bool_], NDArray[np.bool_]]] = {}
+_BORDERS_LOCK = threading.Lock()
 
 
 def measure_deviation(
@@ -488,7 +549,8 @@ def bake_maps(
     max_front, max_back : float
         Ray lengths outward and inward from the low-poly surface, object units.
     max_miss_fraction : float
-        Raise `MissError` when a larger fraction of samples finds no hit.
+        Raise `MissError` when a larger fraction of samples finds no hit along its rays (those
+        given their nearest point, see `_trace`, count here).
     retry_distance : float, optional
         Samples with no hit within the limits are traced again up to this distance both ways.
     keep_backfaces : bool
@@ -532,15 +594,28 @@ def bake_maps(
 
     retried: list[int] = []
     found_on_retry: list[int] = []
+    found_by_nearest: list[int] = []
     backface_only = np.zeros(texels, np.bool_)  # texels with a sample that met only back faces
 
     def work(a: int, b: int) -> None:
         face, bary = samples.face[a:b], samples.barycentric[a:b]
         base = int(samples.texel[a])
         local = int(samples.texel[b - 1]) - base + 1
-        traced = _trace(scene, low, face, bary, max_front, max_back, offset, retry_distance, not keep_backfaces)
+        traced = _trace(
+            scene,
+            low,
+            face,
+            bary,
+            max_front,
+            max_back,
+            offset,
+            retry_distance,
+            not keep_backfaces,
+            nearest=None if retry_distance is None else max(max_front, max_back),
+        )
         retried.append(traced.retried)
         found_on_retry.append(traced.found_on_retry)
+        found_by_nearest.append(traced.found_by_nearest)
         backface_only[samples.texel[a:b][traced.backface_only]] = True
         chunk = Chunk(
             texel=samples.texel[a:b] - base,
@@ -590,7 +665,9 @@ def bake_maps(
     run_spans(work, list(zip(bounds[:-1], bounds[1:], strict=False)), threads=max(1, threads), done=report)
 
     missed = count - int(hits_per_texel.sum(dtype=np.int64))
-    if count and missed / count > max_miss_fraction:
+    # The refusal counts what the rays missed, the samples given their nearest point too: a
+    # low-poly far from matching the dense mesh is refused as before.
+    if count and (missed + sum(found_by_nearest)) / count > max_miss_fraction:
         raise MissError(
             f"{name}: {100.0 * missed / count:.1f}% of rays found no dense surface within "
             f"{max_front:.4g} in front and {max_back:.4g} behind (is the low-poly aligned "
@@ -618,6 +695,7 @@ def bake_maps(
         missed_samples=missed,
         retried_samples=sum(retried),
         found_on_retry=sum(found_on_retry),
+        found_by_nearest=sum(found_by_nearest),
         backface_only_texels=int((backface_only & uncovered).sum()),
         max_front=float(max_front),
         max_back=float(max_back),
