@@ -25,6 +25,15 @@ __all__ = ["Unwrapped", "unwrap", "check_uvs"]
 ORDINARY_SIZE = (1e-3, 1e4)
 # Gutters are packed this much wider than asked, so the atlas can be scaled down to fit.
 PAD_HEADROOM = 1.25
+# xatlas charts one mesh on one thread, in time that grows faster than its faces (armadillo
+# levels, 2 cores: 12.5k faces 2.0 s, 25k 4.1 s, 50k 14.1 s) but charts the meshes of one atlas
+# on a thread each. A mesh over SPLIT_FACES is cut into pieces of about PIECE_FACES (halved along
+# the longest axis, by face centre) given to xatlas as meshes of one atlas, packed together:
+# 50k faces, 2 cores: 14 s -> 3.1 s on the armadillo, 28 s -> 3.6 s on the turbine blade, with
+# more charts (219 -> 323, 211 -> 187) and the same packing efficiency. Below it the atlas is
+# what it always was.
+SPLIT_FACES = 10_000
+PIECE_FACES = 1_500
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,7 +45,17 @@ class Unwrapped:
     gutter_px: float  # the gutter kept between charts: `padding_px` unless too many charts left no room
 
 
-def _pack(mesh: Mesh, texels_per_unit: float, padding_px: int) -> tuple[object, int, int]:
+@dataclass(frozen=True, slots=True)
+class _Packed:
+    source: NDArray[np.int64]  # (V',) input vertex of each output vertex
+    faces: NDArray[np.int64]  # (F, 3) into the output vertices, in the input's face order
+    texel: NDArray[np.float64]  # (V', 2) packed position in texels
+    width: int
+    height: int
+    charts: int
+
+
+def _pack(mesh: Mesh, texels_per_unit: float, padding_px: int) -> _Packed:
     """xatlas's charts and packing, in coordinates it can work with.
 
     xatlas needs only the shape, and works in float32: at 1e19 its squared lengths overflow
@@ -53,19 +72,62 @@ def _pack(mesh: Mesh, texels_per_unit: float, padding_px: int) -> tuple[object, 
     # other is moved to the origin and scaled to unit area.
     if not (ORDINARY_SIZE[0] <= size <= ORDINARY_SIZE[1]) or np.abs(centre).max() > ORDINARY_SIZE[1]:
         positions, scale = (positions - centre) / max(size, 1e-300), max(size, 1e-300)
+    normals = mesh.normals
     atlas = xatlas.Atlas()
-    atlas.add_mesh(
-        positions.astype(np.float32),
-        mesh.faces.astype(np.uint32),
-        None if mesh.normals is None else mesh.normals.astype(np.float32),
-    )
+    pieces = _pieces(positions, mesh.faces)
+    kept = []
+    for ids in pieces:
+        if len(pieces) == 1:
+            used, local = np.arange(len(positions)), mesh.faces
+        else:
+            used, local = np.unique(mesh.faces[ids], return_inverse=True)
+        atlas.add_mesh(
+            positions[used].astype(np.float32),
+            local.reshape(-1, 3).astype(np.uint32),
+            None if normals is None else normals[used].astype(np.float32),
+        )
+        kept.append(used)
     pack = xatlas.PackOptions()
     pack.padding = int(padding_px)
     pack.bilinear = True
     pack.texels_per_unit = float(texels_per_unit * scale)
     pack.resolution = 0
     atlas.generate(pack_options=pack)
-    return atlas, int(atlas.width), int(atlas.height)
+    width, height = int(atlas.width), int(atlas.height)
+    sources, uvs = [], []
+    faces = np.empty_like(mesh.faces)
+    offset = 0
+    for index, (ids, used) in enumerate(zip(pieces, kept, strict=True)):
+        vmapping, indices, uv = atlas[index]  # type: ignore[index]
+        sources.append(used[np.asarray(vmapping, dtype=np.int64)])
+        uvs.append(np.asarray(uv, dtype=np.float64))
+        faces[ids] = np.asarray(indices, dtype=np.int64).reshape(-1, 3) + offset
+        offset += len(vmapping)
+    texel = np.concatenate(uvs) * np.array([width, height], dtype=np.float64)
+    return _Packed(np.concatenate(sources), faces, texel, width, height, int(atlas.chart_count))  # type: ignore[attr-defined]
+
+
+def _pieces(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> list[NDArray[np.int64]]:
+    """Face ids of the pieces xatlas charts apart (see SPLIT_FACES): one piece, all the faces,
+    up to SPLIT_FACES; beyond it, halves of halves along the longest axis of the face centres."""
+    if len(faces) <= SPLIT_FACES:
+        return [np.arange(len(faces))]
+    centres = positions[faces].mean(axis=1)
+    out: list[NDArray[np.int64]] = []
+
+    def halve(ids: NDArray[np.int64], count: int) -> None:
+        if count == 1:
+            out.append(np.sort(ids))
+            return
+        spread = centres[ids].max(axis=0) - centres[ids].min(axis=0)
+        order = ids[np.argsort(centres[ids, int(np.argmax(spread))], kind="stable")]
+        first = count // 2
+        cut = round(len(order) * first / count)
+        halve(order[:cut], first)
+        halve(order[cut:], count - first)
+
+    halve(np.arange(len(faces)), math.ceil(len(faces) / PIECE_FACES))
+    return out
 
 
 def _area(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> float:
@@ -92,49 +154,45 @@ def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4, name: str = "low-po
     area = _area(mesh.positions, mesh.faces)
     # First guess: charts cover about half of the texture.
     tpu = float(np.sqrt(0.5 * size_px * size_px / max(area, 1e-300)))
-    # Pack once with wider gutters, then scale the whole atlas to the texture: the gutters
-    # scale too, and stay at least `padding_px` while the scale is at least 1 / PAD_HEADROOM.
-    # A 50k-face mesh takes about 7 s per xatlas pack, so one pack instead of a search matters.
-    # Where many charts make the gutters alone outgrow the texture, the charts shrink first,
-    # then the packing gutter narrows to what is needed (xatlas pads each chart on every side,
-    # plus a texel for bilinear: charts packed with padding P lie 2P + 2 texels apart, measured
-    # on the armadillo at P = 2, 4, 8), and as a last resort the gutter shrinks with the atlas.
+    # Pack once, then scale the whole atlas to the texture: the gutters scale too. xatlas pads
+    # each chart on every side, plus a texel for bilinear, so charts packed with padding P lie
+    # 2P + 1 texels apart (measured between the charts' edges on armadillo and turbine blade
+    # levels at P = 2 and 5, and by tests/test_unwrap.py); P is the least that keeps the gutter
+    # at least `padding_px` while the scale is at least 1 / PAD_HEADROOM. (Packing with P =
+    # 1.25 x `padding_px`, as bake did first, left gutters of 2.5 x the padding: 50k faces at
+    # 1024 px covered 41 % of the texture, 51 % now.) A 50k-face mesh takes 3-5 s per xatlas
+    # pack, so one pack instead of a search matters. Where many charts make the gutters alone
+    # outgrow the texture, the charts shrink first, and as a last resort the gutter shrinks
+    # with the atlas.
+    packed_padding = max(0, math.ceil((math.ceil(padding_px * PAD_HEADROOM) - 1) / 2))
+    gap = 2 * packed_padding + 1
     best = None
     last = None
-    for packed_padding, gap in (
-        (math.ceil(padding_px * PAD_HEADROOM), math.ceil(padding_px * PAD_HEADROOM)),
-        (math.ceil(padding_px / 2), 2 * math.ceil(padding_px / 2) + 2),
-    ):
-        previous_side = math.inf
-        for _ in range(8):
-            atlas, width, height = _pack(mesh, tpu, packed_padding)
-            side = max(width, height, 1)
-            scale = size_px / side
-            last = (atlas, width, height, scale, gap * scale)
-            if scale * gap >= padding_px:
-                best = last
-                break
-            if side > 0.97 * previous_side:
-                break  # the gutters, not the charts, set the atlas's size now
-            previous_side = side
-            # Charts too large for the gutters to survive the shrink: shrink the charts instead.
-            tpu *= scale * gap / padding_px * 0.98
-        if best is not None:
+    previous_side = math.inf
+    for _ in range(8):
+        packed = _pack(mesh, tpu, packed_padding)
+        side = max(packed.width, packed.height, 1)
+        scale = size_px / side
+        last = (packed, scale, gap * scale)
+        if scale * gap >= padding_px:
+            best = last
             break
+        if side > 0.97 * previous_side:
+            break  # the gutters, not the charts, set the atlas's size now
+        previous_side = side
+        # Charts too large for the gutters to survive the shrink: shrink the charts instead.
+        tpu *= scale * gap / padding_px * 0.98
     assert last is not None
-    atlas, width, height, scale, gutter = best if best is not None else last
-    vmapping, indices, uv = atlas[0]  # type: ignore[index]
-    source = np.asarray(vmapping, dtype=np.int64)
-    texel = np.asarray(uv, dtype=np.float64) * np.array([width, height], dtype=np.float64)
-    uvs = texel * (scale / float(size_px))
+    packed, scale, gutter = best if best is not None else last
+    source = packed.source
     out = Mesh(
         positions=mesh.positions[source],
-        faces=np.asarray(indices, dtype=np.int64).reshape(-1, 3),
-        uvs=uvs,
+        faces=packed.faces,
+        uvs=packed.texel * (scale / float(size_px)),
         normals=None if mesh.normals is None else mesh.normals[source],
     )
-    atlas_px = (min(size_px, round(width * scale)), min(size_px, round(height * scale)))
-    return Unwrapped(out, source, int(atlas.chart_count), atlas_px, min(float(padding_px), gutter))  # type: ignore[attr-defined]
+    atlas_px = (min(size_px, round(packed.width * scale)), min(size_px, round(packed.height * scale)))
+    return Unwrapped(out, source, packed.charts, atlas_px, min(float(padding_px), gutter))
 
 
 def check_uvs(mesh: Mesh, name: str) -> Mesh:

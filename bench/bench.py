@@ -11,6 +11,10 @@
    of 1M to 50M faces as binary PLY onto 5,000 faces at 4096 px, stage times, peak memory and
    object-space accuracy, with Blender's import and bake of the 10M one beside them.
    `python bench/bench.py core` runs step 2-3 alone.
+3c. With ../shared/meshes present, `unwrap_levels` (`python bench/bench.py unwrap` alone):
+   50,000-face levels of the armadillo and the turbine blade unwrapped at 1024, 2048 and 4096 px
+   (seconds, charts, the texture's share that texel centres cover), in pieces as bake does, and
+   as one mesh (SPLIT_FACES raised past the level) for the figure it replaces.
 3b. Times the appearance maps the same way (`appearance_speed`): base colour, tangent-space
    normal and AO at 2048 px from the coloured torus, against Cycles' DIFFUSE colour, NORMAL
    and AO bakes writing the same files, and AO rays/s against bare Embree occluded queries.
@@ -877,6 +881,32 @@ def core_comparison() -> None:
     print(f"  peak memory at 4096 px, 1 sample: {mb:.0f} MB")
 
 
+def unwrap_levels() -> None:
+    """50k-face levels of two shared scans unwrapped in pieces (as bake does) and as one mesh."""
+    import bake.unwrap as unwrap_module
+    from bake.io import load_clean
+    from bake.mesh import with_smooth_normals
+    from bake.simplify import simplify
+    from bake.texels import texel_samples
+
+    print("\nunwrap, 50,000-face levels (fit off), padding 4 px: seconds, charts, texture covered")
+    split = unwrap_module.SPLIT_FACES
+    for name in ("armadillo.obj", "turbineblade.ply"):
+        dense, _ = load_clean(SHARED / name)
+        level = with_smooth_normals(simplify(dense, target_faces=50_000, fit=False).mesh)
+        for label, limit in (("in pieces", split), ("one mesh", 10**9)):
+            unwrap_module.SPLIT_FACES = limit
+            cells = []
+            for size in (1024, 2048, 4096):
+                start = time.perf_counter()
+                result = unwrap_module.unwrap(level, size_px=size, padding_px=4)
+                seconds = time.perf_counter() - start
+                covered = float(texel_samples(result.mesh, size_px=size).covered.mean())
+                cells.append(f"{size} px {seconds:5.2f} s {result.charts:4d} charts {covered:6.1%}")
+            print(f"  {name:17s} {level.face_count:,} faces, {label:9s}: " + "; ".join(cells), flush=True)
+        unwrap_module.SPLIT_FACES = split
+
+
 def main() -> None:
     core_comparison()
     dense, low_uv = inputs()
@@ -888,6 +918,7 @@ def main() -> None:
     scale_table()
     if SHARED.is_dir():
         render_fidelity()
+        unwrap_levels()
         appearance_figures()
         compare_figures()
         lod_chains()
@@ -927,6 +958,8 @@ if __name__ == "__main__":
     # `bench.py appearance-speed` runs that comparison alone (what `make bench` runs in its turn).
     if sys.argv[1:] == ["appearance-speed"]:
         appearance_speed(inputs()[1])
+    elif sys.argv[1:] == ["unwrap"]:
+        unwrap_levels()  # `bench.py unwrap`: the 50k-face levels' unwrap alone
     elif sys.argv[1:] == ["core"]:
         core_comparison()  # `bench.py core`: the 300k-face comparison with Blender alone
     elif sys.argv[1:2] == ["scale"]:
