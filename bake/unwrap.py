@@ -34,6 +34,12 @@ PAD_HEADROOM = 1.25
 # what it always was.
 SPLIT_FACES = 10_000
 PIECE_FACES = 1_500
+# From this texture side up, charts are packed at half the side with half the gutter and the
+# atlas scaled twice as far; xatlas's packing time grows with the texels it places charts
+# among. A 5k-face torus level: 4096 px 1.79 s -> 0.99 s, 8192 px 4.25 s -> 1.56 s, covering
+# 50.5 -> 53.2 % and 50.4 -> 51.2 %; the armadillo's 50k-face level 3.95 -> 3.28 s and
+# 9.36 -> 5.20 s, 57.0 -> 57.3 % and 60.2 -> 58.3 % (gutters 6.6 and 7.3 px where 4 were asked).
+HALF_PACK_PX = 4096
 
 
 @dataclass(frozen=True, slots=True)
@@ -152,19 +158,22 @@ def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4, name: str = "low-po
     """
     mesh = with_smooth_normals(mesh)
     area = _area(mesh.positions, mesh.faces)
+    # Packing time grows with the atlas's texels: from HALF_PACK_PX up the charts are packed at
+    # half the side and scaled up twice as far (see HALF_PACK_PX).
+    shrink = 2 if size_px >= HALF_PACK_PX else 1
     # First guess: charts cover about half of the texture.
-    tpu = float(np.sqrt(0.5 * size_px * size_px / max(area, 1e-300)))
+    tpu = float(np.sqrt(0.5 * size_px * size_px / max(area, 1e-300))) / shrink
     # Pack once, then scale the whole atlas to the texture: the gutters scale too. xatlas pads
     # each chart on every side, plus a texel for bilinear, so charts packed with padding P lie
     # 2P + 1 texels apart (measured between the charts' edges on armadillo and turbine blade
     # levels at P = 2 and 5, and by tests/test_unwrap.py); P is the least that keeps the gutter
-    # at least `padding_px` while the scale is at least 1 / PAD_HEADROOM. (Packing with P =
-    # 1.25 x `padding_px`, as bake did first, left gutters of 2.5 x the padding: 50k faces at
-    # 1024 px covered 41 % of the texture, 51 % now.) A 50k-face mesh takes 3-5 s per xatlas
-    # pack, so one pack instead of a search matters. Where many charts make the gutters alone
-    # outgrow the texture, the charts shrink first, and as a last resort the gutter shrinks
-    # with the atlas.
-    packed_padding = max(0, math.ceil((math.ceil(padding_px * PAD_HEADROOM) - 1) / 2))
+    # at least `padding_px` while the scale is at least 1 / PAD_HEADROOM of what was packed for.
+    # (Packing with P = 1.25 x `padding_px`, as bake did first, left gutters of 2.5 x the
+    # padding: 50k faces at 1024 px covered 41 % of the texture, 51 % now.) A 50k-face mesh
+    # takes 3-5 s per xatlas pack, so one pack instead of a search matters. Where many charts
+    # make the gutters alone outgrow the texture, the charts shrink first, and as a last resort
+    # the gutter shrinks with the atlas.
+    packed_padding = max(0, math.ceil((padding_px * PAD_HEADROOM / shrink - 1) / 2))
     gap = 2 * packed_padding + 1
     best = None
     last = None

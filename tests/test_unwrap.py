@@ -12,7 +12,7 @@ from bake.mesh import (
 )
 from bake.simplify import simplify
 from bake.texels import texel_samples
-from bake.unwrap import SPLIT_FACES, check_uvs, unwrap
+from bake.unwrap import HALF_PACK_PX, SPLIT_FACES, check_uvs, unwrap
 from fixtures import shapes
 
 
@@ -57,6 +57,16 @@ def test_unwrap_fits_the_texture_with_square_texels_and_a_gutter(torus):
     assert result.gutter_px == 4 and _chart_gap_px(uv * 256, result.mesh.faces) >= 4
     with pytest.raises(UVError, match="no texture coordinates"):
         check_uvs(low, "low.obj")
+
+
+def test_a_large_texture_is_packed_at_half_its_side_and_keeps_the_gutter(torus):
+    # From HALF_PACK_PX up the charts are packed at half the side, then scaled twice as far.
+    low = simplify(torus, target_faces=1000).mesh
+    result = unwrap(low, size_px=HALF_PACK_PX, padding_px=4)
+    uv = result.mesh.uvs
+    assert uv.min() >= 0 and uv.max() <= 1 and max(result.atlas_px) == HALF_PACK_PX
+    assert result.gutter_px == 4 and _chart_gap_px(uv * HALF_PACK_PX, result.mesh.faces, reach=24.0) >= 4
+    assert texel_samples(result.mesh, size_px=HALF_PACK_PX).overlapping == 0
 
 
 def test_unwrap_fits_many_charts_into_a_small_texture():
