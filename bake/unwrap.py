@@ -29,9 +29,9 @@ PAD_HEADROOM = 1.25
 # levels, 2 cores: 12.5k faces 2.0 s, 25k 4.1 s, 50k 14.1 s) but charts the meshes of one atlas
 # on a thread each. A mesh over SPLIT_FACES is cut into pieces of about PIECE_FACES (halved along
 # the longest axis, by face centre) given to xatlas as meshes of one atlas, packed together:
-# 50k faces, 2 cores: 14 s -> 3.1 s on the armadillo, 28 s -> 3.6 s on the turbine blade, with
-# more charts (219 -> 323, 211 -> 187) and the same packing efficiency. Below it the atlas is
-# what it always was.
+# 50k-face levels at 1024 px, 2 cores: 14.4 s -> 3.2 s on the armadillo, 29.8 s -> 3.5 s on the
+# turbine blade (`bench.py unwrap`), with other charts (219 -> 301, 211 -> 171) and about the
+# same coverage. Below it the charts are what they were.
 SPLIT_FACES = 10_000
 PIECE_FACES = 1_500
 # From this texture side up, charts are packed at half the side with half the gutter and the

@@ -378,7 +378,8 @@ def _trace(
     mesh altogether, as where a low-poly face folds beside a thin part (armadillo, 3k faces at
     512 px: one texel whose rays met nothing in either direction at any distance), while a
     nearest point on the border is a hole's rim, and the sample over the hole stays a miss
-    (the bunny's 324 such samples at 512 px)."""
+    (the bunny's 3k-face bake at 512 px: 450 samples over its holes stay misses, 12 elsewhere
+    take their nearest point)."""
     assert low.normals is not None
     r = face.shape[0]
     point = np.zeros((r, 3), np.float64)
