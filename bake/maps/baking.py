@@ -32,7 +32,7 @@ from bake.material import TEXTURE_SLOTS
 from bake.mesh import Mesh, diagonal, edge_uses, welded, with_smooth_normals
 from bake.names import DEFAULT_MAPS, MAP_KINDS, MAP_NAMES
 from bake.parallel import default_threads, run_spans
-from bake.raycast import Scene
+from bake.raycast import Scene, closest
 from bake.tangents import CornerTangents, mikktspace
 from bake.texels import TexelSamples
 
@@ -366,13 +366,13 @@ def _trace(
     offset: float,
     retry: float | None = None,
     skip_backfaces: bool = False,
-    nearest: float | None = None,
+    nearest: "_Nearest | None" = None,
 ) -> _Traced:
     """Both rays of each sample, nearest hit kept (one thread; callers run chunks in parallel).
 
     With `skip_backfaces`, hits on dense faces that point against the sample's normal are
     skipped and the ray goes on, as Substance and Marmoset do. With `nearest`, a sample that
-    still has no hit after the retry, and lies within `nearest` of the dense surface, takes
+    still has no hit after the retry, and lies within `nearest.limit` of the dense surface, takes
     the surface's nearest point (signed by its side of the sample's normal) unless that point
     is on the dense mesh's border: there the line along the normal passes beside the dense
     mesh altogether, as where a low-poly face folds beside a thin part (armadillo, 3k faces at
@@ -421,61 +421,67 @@ def _trace(
         # A derived limit is an estimate; a sample beyond it gets one more, longer try.
         again = np.flatnonzero(hit < 0)
         second = _trace(scene, low, face[again], bary[again], retry, retry, offset, skip_backfaces=skip_backfaces)
-        assert second.found_by_nearest == 0
         hit[again], signed[again], uv[again] = second.face, second.signed, second.uv
         backface_only[again] = second.backface_only
         found_again = int((second.face >= 0).sum())
     retried = int(missed) if retry is not None else 0
     by_nearest = 0
-    lost = np.flatnonzero(hit < 0) if nearest is not None and missed else np.zeros(0, np.int64)
-    if lost.size and nearest is not None:
-        from bake.raycast import closest
+    if nearest is not None and missed:
+        by_nearest = nearest.fill(point, normal, hit, signed, uv, backface_only)
+    return _Traced(point, normal, hit, signed, uv, retried, found_again, by_nearest, backface_only)
 
-        near = closest(scene, point[lost], threads=1)
-        close = (near.distance <= nearest) & ~_on_border(scene, near.face, near.barycentric)
-        lost, dense = lost[close], scene.mesh
+
+class _Nearest:
+    """The nearest-point fallback of one bake (see `_trace`): the ray limit it works within, and
+    the dense mesh's border, found on first use (welded by position) and shared by the threads."""
+
+    def __init__(self, scene: Scene, limit: float) -> None:
+        self.scene, self.limit = scene, limit
+        self._lock = threading.Lock()
+        self._border: tuple[NDArray[np.bool_], NDArray[np.bool_]] | None = None
+
+    def fill(
+        self,
+        point: NDArray[np.float64],
+        normal: NDArray[np.float64],
+        hit: NDArray[np.int64],
+        signed: NDArray[np.float64],
+        uv: NDArray[np.float64],
+        backface_only: NDArray[np.bool_],
+    ) -> int:
+        """Give the samples without a hit their nearest dense point where `_trace` says; in place.
+        Returns how many."""
+        lost = np.flatnonzero(hit < 0)
+        if not lost.size:
+            return 0
+        near = closest(self.scene, point[lost], threads=1)
+        close = (near.distance <= self.limit) & ~self._on_border(near.face, near.barycentric)
+        lost, dense = lost[close], self.scene.mesh
         corners = dense.positions[dense.faces[near.face[close]]]
         offset_to = np.einsum("rk,rkd->rd", near.barycentric[close], corners) - point[lost]
         side = np.where(np.einsum("rd,rd->r", offset_to, normal[lost]) < 0, -1.0, 1.0)
         hit[lost], signed[lost] = near.face[close], side * near.distance[close]
         uv[lost] = near.barycentric[close, 1:]
         backface_only[lost] = False
-        by_nearest = int(lost.size)
-    return _Traced(point, normal, hit, signed, uv, retried, found_again, by_nearest, backface_only)
+        return int(lost.size)
 
-
-def _on_border(scene: Scene, face: NDArray[np.int64], barycentric: NDArray[np.float64]) -> NDArray[np.bool_]:
-    """Whether each point (a dense face and its weights) lies on a boundary edge or vertex of
-    the dense mesh, welded by position; the border is found once per scene."""
-    with _BORDERS_LOCK:
-        return _border_test(scene, face, barycentric)
-
-
-def _border_test(scene: Scene, face: NDArray[np.int64], barycentric: NDArray[np.float64]) -> NDArray[np.bool_]:
-    border = _BORDERS.get(id(scene.mesh))
-    if border is None or border[0] is not scene.mesh:
-        surface, _ = welded(scene.mesh)
-        uses = edge_uses(surface.faces)  # (F, 3): edges v0 v1, v1 v2, v2 v0
-        on_edge = uses == 1
-        vertex = np.zeros(surface.vertex_count, np.bool_)
-        vertex[surface.faces[:, :2][on_edge[:, 0]]] = True
-        vertex[surface.faces[:, 1:][on_edge[:, 1]]] = True
-        vertex[surface.faces[:, [2, 0]][on_edge[:, 2]]] = True
-        border = (scene.mesh, on_edge, vertex[surface.faces])
-        _BORDERS.clear()
-        _BORDERS[id(scene.mesh)] = border
-    _, on_edge, at_vertex = border
-    zero = barycentric == 0.0
-    # On edge v0 v1 the weight of v2 is 0, and so on; at a vertex, the other two are 0.
-    edge = (zero[:, 2] & on_edge[face, 0]) | (zero[:, 0] & on_edge[face, 1]) | (zero[:, 1] & on_edge[face, 2])
-    corner = (zero.sum(axis=1) >= 2) & (at_vertex[face] & ~zero).any(axis=1)
-    return edge | corner
-
-
-# The last scene's border (`_on_border`): the dense mesh it was found on, its faces' boundary
-# edges and boundary vertices.
-_BORDERS: dict[int, tuple[Mesh, NDArray[np.bool_], NDArray[np.bool_]]] = {}
-_BORDERS_LOCK = threading.Lock()
+    def _on_border(self, face: NDArray[np.int64], barycentric: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Whether each point (a dense face and its weights) lies on a boundary edge or vertex."""
+        with self._lock:
+            if self._border is None:
+                surface, _ = welded(self.scene.mesh)
+                on_edge = edge_uses(surface.faces) == 1  # (F, 3): edges v0 v1, v1 v2, v2 v0
+                vertex = np.zeros(surface.vertex_count, np.bool_)
+                vertex[surface.faces[:, :2][on_edge[:, 0]]] = True
+                vertex[surface.faces[:, 1:][on_edge[:, 1]]] = True
+                vertex[surface.faces[:, [2, 0]][on_edge[:, 2]]] = True
+                self._border = (on_edge, vertex[surface.faces])
+        on_edge, at_vertex = self._border
+        zero = barycentric == 0.0
+        # On edge v0 v1 the weight of v2 is 0, and so on; at a vertex, the other two are 0.
+        edge = (zero[:, 2] & on_edge[face, 0]) | (zero[:, 0] & on_edge[face, 1]) | (zero[:, 1] & on_edge[face, 2])
+        corner = (zero.sum(axis=1) >= 2) & (at_vertex[face] & ~zero).any(axis=1)
+        return edge | corner
 
 
 def measure_deviation(
@@ -596,6 +602,7 @@ def bake_maps(
     retried: list[int] = []
     found_on_retry: list[int] = []
     found_by_nearest: list[int] = []
+    nearest = None if retry_distance is None else _Nearest(scene, max(max_front, max_back))
     backface_only = np.zeros(texels, np.bool_)  # texels with a sample that met only back faces
 
     def work(a: int, b: int) -> None:
@@ -612,7 +619,7 @@ def bake_maps(
             offset,
             retry_distance,
             not keep_backfaces,
-            nearest=None if retry_distance is None else max(max_front, max_back),
+            nearest=nearest,
         )
         retried.append(traced.retried)
         found_on_retry.append(traced.found_on_retry)
