@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from bake.io import write_png8_linear, write_text
 from bake.material import Material
+from bake.names import FIRST_TILE
 
 __all__ = [
     "occlusion_of",
@@ -29,6 +30,8 @@ __all__ = [
     "has_mtl",
     "write_mtl",
     "MTL_NAME",
+    "tile_file",
+    "mtl_names",
 ]
 
 MTL_NAME = "low.mtl"
@@ -50,21 +53,30 @@ def occlusion_of(images: dict[str, NDArray[np.float32]]) -> tuple[NDArray[np.flo
     return product, names
 
 
-def write_orm(stage: Path, images: dict[str, NDArray[np.float32]]) -> dict[str, Any] | None:
-    """orm.png from the padded maps, when metallic-roughness and an occlusion are both baked;
-    returns its manifest record."""
+def tile_file(name: str, tile: int | None) -> str:
+    """A map's file name in UDIM tile `tile` (counted from 0): `normal_ts.png` -> `normal_ts.1001.png`,
+    the `<name>.<udim>.<ext>` that Mari, Substance and Blender read; `name` itself for None."""
+    if tile is None:
+        return name
+    stem, dot, ext = name.rpartition(".")
+    return f"{stem}.{FIRST_TILE + tile}{dot}{ext}"
+
+
+def write_orm(stage: Path, images: dict[str, NDArray[np.float32]], tile: int | None = None) -> dict[str, Any] | None:
+    """orm.png (of UDIM tile `tile`, see `tile_file`) from the padded maps, when
+    metallic-roughness and an occlusion are both baked; returns its manifest record."""
     occlusion, sources = occlusion_of(images)
     if occlusion is None or "metallic_roughness" not in images:
         return None
     orm = images["metallic_roughness"].copy()
     orm[..., 0] = occlusion
-    write_png8_linear(stage / "orm.png", orm)
+    write_png8_linear(stage / tile_file("orm.png", tile), orm)
     return {**ORM_RECORD, "occlusion": " x ".join(sources)}
 
 
-def glb_texture_files(stage: Path, normal_png: Path) -> dict[str, Path]:
-    """The written files low.glb embeds, by glTF slot: the first of each slot's files that the
-    bake wrote (the ORM texture serves two slots)."""
+def glb_texture_files(stage: Path, normal_png: Path, tile: int | None = None) -> dict[str, Path]:
+    """The written files low.glb embeds, by glTF slot: the first of each slot's files (of UDIM
+    tile `tile`) that the bake wrote (the ORM texture serves two slots)."""
     files = {"normal": normal_png}
     for slot, names in (
         ("base_color", ["base_color.png"]),
@@ -72,15 +84,15 @@ def glb_texture_files(stage: Path, normal_png: Path) -> dict[str, Path]:
         ("occlusion", ["orm.png", "ao.png", "occlusion.png"]),
         ("emissive", ["emissive.png"]),
     ):
-        found = next((stage / f for f in names if (stage / f).is_file()), None)
+        found = next((stage / tile_file(f, tile) for f in names if (stage / tile_file(f, tile)).is_file()), None)
         if found is not None:
             files[slot] = found
     return files
 
 
-def glb_textures(stage: Path, normal_png: Path) -> dict[str, bytes]:
+def glb_textures(stage: Path, normal_png: Path, tile: int | None = None) -> dict[str, bytes]:
     """`glb_texture_files`' bytes (the ORM texture is embedded once: equal bytes)."""
-    return {slot: path.read_bytes() for slot, path in glb_texture_files(stage, normal_png).items()}
+    return {slot: path.read_bytes() for slot, path in glb_texture_files(stage, normal_png, tile).items()}
 
 
 def alpha_mode(materials: tuple[Material, ...], has_alpha: bool) -> tuple[str, float]:
@@ -107,12 +119,22 @@ def has_mtl(maps: tuple[str, ...]) -> bool:
     return any(name in MTL_MAPS for name in maps)
 
 
-def write_mtl(stage: Path, maps: tuple[str, ...]) -> dict[str, Any]:
-    """low.mtl naming the baked maps an OBJ user expects (`has_mtl`); returns its manifest record."""
-    lines = ["# bake: the low-poly's baked maps (low.obj's material)", "newmtl baked"]
-    lines.append("Kd 1 1 1" if "base_color" in maps else "Kd 0.8 0.8 0.8")
-    for name, statements in MTL_MAPS.items():
-        if name in maps:
-            lines += statements
+def mtl_names(tiles: int) -> list[str]:
+    """low.mtl's material names: `baked`, or `baked_1001`, `baked_1002`, ... with UDIM tiles
+    (an MTL file has no UDIM: each tile is a material of its own, as in low.glb)."""
+    return ["baked"] if tiles == 1 else [f"baked_{FIRST_TILE + k}" for k in range(tiles)]
+
+
+def write_mtl(stage: Path, maps: tuple[str, ...], tiles: int = 1) -> dict[str, Any]:
+    """low.mtl naming the baked maps an OBJ user expects (`has_mtl`), a material per UDIM tile;
+    returns its manifest record."""
+    lines = ["# bake: the low-poly's baked maps (low.obj's material)"]
+    for k, material in enumerate(mtl_names(tiles)):
+        lines.append(f"newmtl {material}")
+        lines.append("Kd 1 1 1" if "base_color" in maps else "Kd 0.8 0.8 0.8")
+        for name, statements in MTL_MAPS.items():
+            if name in maps:
+                file = f"{name}.png"
+                lines += [s.replace(file, tile_file(file, None if tiles == 1 else k)) for s in statements]
     write_text(stage / MTL_NAME, "\n".join(lines) + "\n")
     return {"content": "low.obj's material: " + ", ".join(n for n in MTL_MAPS if n in maps)}

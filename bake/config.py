@@ -16,7 +16,7 @@ size = 2048
 ```
 
 Settings are the options of `bake run` and `bake maps` without their dashes: `faces`, `ratio`,
-`size`, `samples`, `padding`, `maps`, `max_front`, `max_back`, `flip_green`, `normal_bits`, `max_miss`,
+`size`, `tiles`, `samples`, `padding`, `maps`, `max_front`, `max_back`, `flip_green`, `normal_bits`, `max_miss`,
 `unwrap`, `fit`, `allow_tears`, `keep_backfaces`, `ao_rays`, `ao_distance`, `max_memory` (GB). `lod = true` makes the
 asset a chain of levels (`bake lod`, bake.lod) instead of one bake, with `bake lod`'s options:
 `lod_faces = [20000, 5000, 1000]` or `lod_levels = 4`, `lod_max_flip`, `screen_sizes`, `textures`
@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from bake.errors import ConfigError
-from bake.names import MAP_NAMES
+from bake.names import MAP_NAMES, MAX_TILES
 
 __all__ = ["SETTINGS", "LOD_FIELDS", "read_config", "config_out", "check_settings", "layer"]
 
@@ -119,6 +119,7 @@ SETTINGS: dict[str, tuple[str, Callable[[Any], Any]]] = {
     "normal_bits": ("normal_bits", _integer(8, 16, " bits")),
     "max_miss": ("max_miss_fraction", _real(lambda v: 0.0 <= v <= 1.0, "a fraction in [0, 1]")),
     "unwrap": ("unwrap", _boolean),
+    "tiles": ("tiles", _integer(1, MAX_TILES, " UDIM tiles")),
     "fit": ("fit", _boolean),
     "allow_tears": ("allow_tears", _boolean),
     "keep_backfaces": ("keep_backfaces", _boolean),

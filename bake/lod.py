@@ -297,6 +297,11 @@ def make_chain(
     from bake.metrics import deviation, gpu_bytes
 
     settings.check()
+    if settings.tiles > 1:
+        raise BakeError(
+            f"`tiles`: a chain bakes each level into one texture, found {settings.tiles} UDIM tiles "
+            "(tiles are for `bake run` and `bake maps`)"
+        )
     chosen = LodSettings(None if faces is None else tuple(faces), levels, max_flip, tuple(screen_sizes), textures, up)
     chosen.check()
     dense_path, out = Path(dense_path), Path(out)

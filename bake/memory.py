@@ -37,9 +37,10 @@ TEXEL_BYTES = 40
 SAMPLE_BYTES = 20
 
 
-def bake_bytes(faces: int, size_px: int, samples: int, *, simplify: bool) -> float:
-    """Peak memory of a bake of `faces` dense faces into `size_px` maps at `samples` per texel."""
-    texels = float(size_px) * size_px
+def bake_bytes(faces: int, size_px: int, samples: int, *, simplify: bool, tiles: int = 1) -> float:
+    """Peak memory of a bake of `faces` dense faces into `size_px` maps at `samples` per texel,
+    in `tiles` UDIM tiles (every tile's samples and maps are held to the write)."""
+    texels = float(size_px) * size_px * tiles
     extra = SIMPLIFY_BYTES if simplify else 0.0
     return BASE_BYTES + extra + faces * FACE_BYTES + texels * (TEXEL_BYTES + samples * SAMPLE_BYTES)
 
@@ -72,17 +73,19 @@ def check_fits(
     *,
     simplify: bool,
     max_memory_gb: float | None = None,
+    tiles: int = 1,
 ) -> None:
     """BakeError naming `name`, with the estimate, when the bake would not fit in memory, or
     in `max_memory_gb` where that is less."""
-    need = bake_bytes(faces, size_px, samples, simplify=simplify)
+    need = bake_bytes(faces, size_px, samples, simplify=simplify, tiles=tiles)
     have = available_bytes()
     what = "of memory available"
     if max_memory_gb is not None and (have is None or max_memory_gb * 1e9 < have):
         have, what = max_memory_gb * 1e9, "that `max_memory_gb` allows"
     if have is not None and need > have:
         raise BakeError(
-            f"{name}: this bake needs about {need / 1e9:.1f} GB ({faces:,} dense faces, {size_px} px maps, "
+            f"{name}: this bake needs about {need / 1e9:.1f} GB ({faces:,} dense faces, {size_px} px maps"
+            f"{f' in {tiles} tiles' if tiles > 1 else ''}, "
             f"{samples} samples per texel), more than the {have / 1e9:.1f} GB {what}: "
-            "lower `size_px` or `samples`, or bake on a machine with more memory"
+            f"lower `size_px`{', `tiles`' if tiles > 1 else ''} or `samples`, or bake on a machine with more memory"
         )

@@ -31,6 +31,10 @@ DEFAULT_MAPS = ("normal_ts", "normal_os", "height")
 # `ao`. Curvature, thickness, bent normals, positions and material IDs are asked for by name.
 APPEARANCE_MAPS = ("base_color", "metallic_roughness", "occlusion", "emissive")
 
+# UDIM tiles in one row, 1001 to 1010: tile k (from 0) holds u in [k, k + 1], v in [0, 1].
+MAX_TILES = 10
+FIRST_TILE = 1001
+
 # Relief techniques of the verification renderer (bake.render), plainest first.
 TECHNIQUES = ("vertex", "normal_os", "normal_ts", "bump", "parallax", "pom", "displace")
 

@@ -15,7 +15,10 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from bake.asset import MTL_NAME, alpha_mode, glb_textures, has_mtl, write_mtl, write_orm
+import numpy as np
+from numpy.typing import NDArray
+
+from bake.asset import MTL_NAME, alpha_mode, glb_textures, has_mtl, mtl_names, tile_file, write_mtl, write_orm
 from bake.errors import BakeError
 from bake.io import (
     check_output,
@@ -35,6 +38,7 @@ from bake.maps import (
     bake_maps,
     default_ao_distance,
     dilate,
+    join_tiles,
     kind_of,
     low_poly_tangents,
     measure_deviation,
@@ -44,7 +48,7 @@ from bake.maps.kind import EncodeOptions, Output
 from bake.material import Material, feeds
 from bake.memory import check_fits
 from bake.mesh import Mesh, Topology, with_smooth_normals
-from bake.names import APPEARANCE_MAPS, DEFAULT_MAPS, MAP_NAMES
+from bake.names import APPEARANCE_MAPS, DEFAULT_MAPS, FIRST_TILE, MAP_NAMES, MAX_TILES
 from bake.raycast import Scene, build_scene
 from bake.settings import BakeSettings, target_faces
 from bake.simplify import check_tears, fit_to_surface, simplify, target_notes, tears
@@ -173,6 +177,7 @@ def _check_memory(dense_path: Path, dense: Mesh, settings: BakeSettings, *, simp
         settings.samples,
         simplify=simplify,
         max_memory_gb=settings.max_memory_gb,
+        tiles=settings.tiles,
     )
 
 
@@ -183,6 +188,17 @@ def _gutter_notes(unwrapped: Unwrapped, settings: BakeSettings) -> list[str]:
         f"{unwrapped.charts:,} charts leave room for a {unwrapped.gutter_px:.1f} px gutter at {settings.size_px} px, "
         f"not the {settings.padding_px} px asked"
     ]
+
+
+def _atlas_record(unwrapped: Unwrapped) -> dict[str, Any]:
+    record: dict[str, Any] = {
+        "charts": unwrapped.charts,
+        "atlas_px": list(unwrapped.atlas_px),
+        "gutter_px": round(unwrapped.gutter_px, 3),
+    }
+    if unwrapped.tile_px:
+        record["tile_atlas_px"] = [list(px) for px in unwrapped.tile_px]
+    return record
 
 
 def run(
@@ -217,7 +233,11 @@ def run(
     shape = check_tears(dense_path, dense_shape, low, allow=settings.allow_tears)
     with clock.stage("unwrap"):
         unwrapped = unwrap(
-            low, size_px=settings.size_px, padding_px=settings.padding_px, name=f"{dense_path} (simplified)"
+            low,
+            size_px=settings.size_px,
+            padding_px=settings.padding_px,
+            name=f"{dense_path} (simplified)",
+            tiles=settings.tiles,
         )
     low_info = {
         "source": "simplified and unwrapped",
@@ -227,9 +247,7 @@ def run(
         "fit": None if fit is None else asdict(fit),
         "topology": asdict(shape),
         "tears": tears(dense_shape, shape),
-        "charts": unwrapped.charts,
-        "atlas_px": list(unwrapped.atlas_px),
-        "gutter_px": round(unwrapped.gutter_px, 3),
+        **_atlas_record(unwrapped),
     }
     return _bake_and_write(
         "run",
@@ -273,13 +291,13 @@ def bake_onto(
                 Mesh(low.positions, low.faces, normals=low.normals),
                 size_px=settings.size_px,
                 padding_px=settings.padding_px,
+                name=str(low_path),
+                tiles=settings.tiles,
             )
         low = unwrapped.mesh
         low_info: dict[str, Any] = {
             "source": f"{low_path}, unwrapped",
-            "charts": unwrapped.charts,
-            "atlas_px": list(unwrapped.atlas_px),
-            "gutter_px": round(unwrapped.gutter_px, 3),
+            **_atlas_record(unwrapped),
             "notes": _gutter_notes(unwrapped, settings),
         }
     else:
@@ -319,10 +337,19 @@ def _bake_and_write(
     low = with_smooth_normals(low)
     # One set of frames serves the bake and low.glb, so the two can never differ.
     tangents = low_poly_tangents(low) if "normal_ts" in settings.maps else None
+    tiles = settings.tiles
+    tile_faces = _tile_faces(low, tiles)
     with clock.stage("texels"):
-        samples = texel_samples(low, size_px=settings.size_px, samples=settings.samples)
-    if len(samples.face) == 0:
-        raise BakeError(f"{low_name}: no texel centre lies inside any UV face at {settings.size_px} px")
+        samples = [
+            texel_samples(low, size_px=settings.size_px, samples=settings.samples, faces=faces, tile=k)
+            for k, faces in enumerate(tile_faces)
+        ]
+    for k, (faces, one) in enumerate(zip(tile_faces, samples, strict=True)):
+        if faces is not None and len(faces) == 0:
+            raise BakeError(f"{low_name}: no face's uvs lie in UDIM tile {FIRST_TILE + k} (u from {k} to {k + 1})")
+        if len(one.face) == 0:
+            where = f"UDIM tile {FIRST_TILE + k}" if tiles > 1 else "any UV face"
+            raise BakeError(f"{low_name}: no texel centre lies inside {where} at {settings.size_px} px")
     if scene is None:
         with clock.stage("scene"):
             scene = build_scene(with_smooth_normals(dense))
@@ -338,25 +365,31 @@ def _bake_and_write(
     ao_distance = default_ao_distance(dense) if settings.ao_distance is None else settings.ao_distance
     start = time.perf_counter()
     with clock.stage("rays"):
-        maps = bake_maps(
-            scene,
-            low,
-            samples,
-            max_front=front,
-            max_back=back,
-            maps=settings.maps,
-            tangents=tangents,
-            max_miss_fraction=settings.max_miss_fraction,
-            retry_distance=None if deviation is None else deviation.retry_distance,
-            threads=settings.threads,
-            progress=clock.progress,
-            name=low_name,
-            keep_backfaces=settings.keep_backfaces,
-            ao_rays=settings.ao_rays,
-            ao_distance=ao_distance,
+        # Tile by tile: one tile's sums and images at a time while its rays are traced.
+        maps = join_tiles(
+            [
+                bake_maps(
+                    scene,
+                    low,
+                    one,
+                    max_front=front,
+                    max_back=back,
+                    maps=settings.maps,
+                    tangents=tangents,
+                    max_miss_fraction=settings.max_miss_fraction,
+                    retry_distance=None if deviation is None else deviation.retry_distance,
+                    threads=settings.threads,
+                    progress=clock.progress,
+                    name=low_name if tiles == 1 else f"{low_name}, UDIM tile {FIRST_TILE + k}",
+                    keep_backfaces=settings.keep_backfaces,
+                    ao_rays=settings.ao_rays,
+                    ao_distance=ao_distance,
+                )
+                for k, one in enumerate(samples)
+            ]
         )
     ray_seconds = time.perf_counter() - start
-    overlapping = samples.overlapping
+    overlapping = sum(one.overlapping for one in samples)
     # The samples and the Embree scene are done with: their memory serves the write stage.
     del samples, scene
     # Figures the kinds add to the manifest (the height map's range), from the unpadded maps.
@@ -371,12 +404,12 @@ def _bake_and_write(
         "maps": maps_record,
         "low_poly": {
             **low_info,
+            "notes": low_info["notes"] + _outside_notes(low, tiles, low_name),
             "faces": low.face_count,
             "vertices": low.vertex_count,
             "atlas_coverage": round(float(maps.in_atlas.mean()), 6),
             "overlapping_samples": overlapping,
-            # Texels exist only inside [0, 1]^2: a face outside it gets no map.
-            "faces_outside_unit_square": int(_outside_unit_square(low)),
+            **_tiles_record(low, maps, tile_faces),
         },
         "rays": {
             "max_front": front,
@@ -417,10 +450,67 @@ def _bake_and_write(
     return BakeResult(out=out, manifest=manifest, maps=maps, low=low)
 
 
-def _outside_unit_square(low: Mesh) -> int:
+def _centre_tile(low: Mesh, tiles: int | None = None) -> NDArray[np.int64]:
+    """(F,) the UDIM tile, counted from 0 (1001), that holds the centre of each face's uvs: the
+    tile it is baked into, drawn with and written in; with `tiles`, clipped to those tiles."""
+    assert low.uvs is not None
+    tile = np.floor(low.uvs[low.faces][..., 0].mean(axis=1)).astype(np.int64)
+    return tile if tiles is None else np.clip(tile, 0, tiles - 1)
+
+
+def _tile_of_faces(low: Mesh) -> NDArray[np.int64]:
+    """(F,) `_centre_tile`, or -1 for a face not wholly inside that tile's unit square."""
     assert low.uvs is not None
     uv = low.uvs[low.faces]
-    return int(((uv < 0.0) | (uv > 1.0)).any(axis=(1, 2)).sum())
+    tile = _centre_tile(low)
+    inside = ((uv[..., 0] >= tile[:, None]) & (uv[..., 0] <= tile[:, None] + 1)).all(axis=1)
+    inside &= ((uv[..., 1] >= 0.0) & (uv[..., 1] <= 1.0)).all(axis=1)
+    return np.where(inside, tile, -1)
+
+
+def _tile_faces(low: Mesh, tiles: int) -> list[NDArray[np.int64] | None]:
+    """The faces each tile's texture is baked from: all of them with one tile (None), else the
+    faces whose centre lies in the tile (`_tile_of_faces`)."""
+    if tiles == 1:
+        return [None]
+    tile = _centre_tile(low)
+    return [np.flatnonzero(tile == k) for k in range(tiles)]
+
+
+def _tiles_record(low: Mesh, maps: Maps, tile_faces: list[NDArray[np.int64] | None]) -> dict[str, Any]:
+    """The manifest's account of where the faces lie in the texture: texels exist only inside
+    [0, 1]^2 (or the tiles' squares), so a face outside gets no map."""
+    if len(tile_faces) == 1:
+        assert low.uvs is not None
+        uv = low.uvs[low.faces]
+        return {"faces_outside_unit_square": int(((uv < 0.0) | (uv > 1.0)).any(axis=(1, 2)).sum())}
+    tile = _tile_of_faces(low)
+    size = maps.size_px
+    return {
+        "faces_outside_tiles": int(((tile < 0) | (tile >= len(tile_faces))).sum()),
+        "tiles": [
+            {
+                "udim": FIRST_TILE + k,
+                "faces": int(len(faces)) if faces is not None else low.face_count,
+                "atlas_coverage": round(float(maps.in_atlas[:, k * size : (k + 1) * size].mean()), 6),
+            }
+            for k, faces in enumerate(tile_faces)
+        ],
+    }
+
+
+def _outside_notes(low: Mesh, tiles: int, low_name: str) -> list[str]:
+    """A note for faces that get no map, lying outside the texture's tiles; with the `tiles` that
+    would bake them, where their uvs lie in UDIM tiles further along."""
+    tile = _tile_of_faces(low)
+    outside = (tile < 0) | (tile >= tiles)
+    if not outside.any():
+        return []
+    where = "the unit square" if tiles == 1 else f"UDIM tiles {FIRST_TILE} to {FIRST_TILE + tiles - 1}"
+    note = f"{low_name}: {int(outside.sum()):,} faces lie outside {where} and get no map"
+    if ((tile >= tiles) & (tile < MAX_TILES)).any():
+        note += f"; their uvs reach UDIM tile {FIRST_TILE + int(tile.max())}: `tiles` {int(tile.max()) + 1} bakes them"
+    return [note]
 
 
 # What the manifest says of the files that are not maps.
@@ -429,6 +519,11 @@ LOW_GLB = {
     "content": "the low-poly as glTF 2.0: POSITION, NORMAL, TEXCOORD_0 (u, 1 - v), TANGENT (the bake's "
     "MikkTSpace tangents, w = bitangent sign), one PBR material embedding the baked maps (normalTexture, "
     "and where baked baseColorTexture, metallicRoughnessTexture, occlusionTexture, emissiveTexture)"
+}
+LOW_GLB_TILES = {
+    "content": LOW_GLB["content"].replace(
+        "one PBR material", "a primitive per UDIM tile, u moved into [0, 1], each with a PBR material"
+    )
 }
 
 
@@ -453,53 +548,108 @@ def _pad_and_write(
 ) -> dict[str, Any]:
     """Grow each map outward by the padding and write its files, maps in parallel, then the
     finished asset around them (bake.asset); returns the manifest's `outputs`, in the order
-    low.obj, low.mtl, low.glb, each kind's files, orm.png, manifest.json."""
-    pad = settings.padding_px
-    rings = padding_rings(maps.covered, pad)
-    options = EncodeOptions(flip_green=settings.flip_green, normal_bits=settings.normal_bits, materials=materials)
+    low.obj, low.mtl, low.glb, each kind's files, orm.png, manifest.json.
 
-    def pad_and_encode(name: str) -> list[Output]:
+    With UDIM tiles the maps lie side by side (`join_tiles`): each tile is padded apart, so no
+    tile's padding reads another's charts; each kind encodes all tiles at once, so the tiles of
+    a map share one encoding (the height map's range, say), and writes a file per tile
+    (`tile_file`)."""
+    pad, size, tiles = settings.padding_px, maps.size_px, settings.tiles
+    columns = [slice(k * size, (k + 1) * size) for k in range(tiles)]
+    rings = [padding_rings(np.ascontiguousarray(maps.covered[:, c]), pad) for c in columns]
+    options = EncodeOptions(flip_green=settings.flip_green, normal_bits=settings.normal_bits, materials=materials)
+    which: list[int | None] = [None] if tiles == 1 else list(range(tiles))
+
+    def pad_and_encode(name: str) -> list[tuple[int | None, Output]]:
         kind = kind_of(name)
-        image = dilate(maps.images[name], maps.covered, pad, renormalise=kind.unit, rings=rings, in_place=True)
-        written = kind.encode(image, maps.covered, options)
-        for output in written:
-            _write_output(stage, output)
+        image = maps.images[name]
+        for c, ring in zip(columns, rings, strict=True):
+            if tiles == 1:
+                dilate(image, maps.covered, pad, renormalise=kind.unit, rings=ring, in_place=True)
+            else:
+                part = np.ascontiguousarray(image[:, c])
+                covered = np.ascontiguousarray(maps.covered[:, c])
+                image[:, c] = dilate(part, covered, pad, renormalise=kind.unit, rings=ring, in_place=True)
+        written = []
+        for output in kind.encode(image, maps.covered, options):
+            for k, c in zip(which, columns, strict=True):
+                one = output
+                if k is not None:
+                    one = replace(output, name=tile_file(output.name, k), pixels=output.pixels[:, c])
+                _write_output(stage, one)
+                written.append((k, one))
         return written
 
     baked = tuple(maps.images)
     library = (MTL_NAME, "baked") if has_mtl(baked) else None
+    tile_of = None if tiles == 1 else (mtl_names(tiles), _centre_tile(low, tiles))
     with ThreadPoolExecutor(max(1, settings.threads)) as pool:
         jobs = [pool.submit(pad_and_encode, name) for name in maps.images]
         header = "bake low-poly: v, vt, vn in baked face order"
-        obj = pool.submit(write_obj, stage / "low.obj", low, header=header, material=library)
-        written = [output for job in jobs for output in job.result()]
+        if tiles > 1:
+            header += f"; uvs in UDIM tiles {FIRST_TILE} to {FIRST_TILE + tiles - 1}, a material per tile"
+        obj = pool.submit(write_obj, stage / "low.obj", low, header=header, material=library, face_material=tile_of)
+        written = [pair for job in jobs for pair in job.result()]
         obj.result()
     files: dict[str, Any] = {"low.obj": LOW_OBJ}
     if library is not None:
-        files[MTL_NAME] = write_mtl(stage, baked)
-    orm = write_orm(stage, maps.images)  # the images are padded now
+        files[MTL_NAME] = write_mtl(stage, baked, tiles)
+    # The images are padded now.
+    orm = [
+        (k, write_orm(stage, {n: i[:, c] for n, i in maps.images.items()}, k))
+        for k, c in zip(which, columns, strict=True)
+    ]
     if maps.normal_ts is not None and tangents is not None:
-        # The glTF embeds the normal map as written, so it follows the PNG; glTF's normal maps
-        # are +Y, so with flip_green it embeds the map as baked instead of the DirectX file.
-        from bake.io.gltf import write_glb
+        has_alpha = any(o.name == tile_file("base_color.png", k) and o.record["channels"] == "RGBA" for k, o in written)
+        mode, cutoff = alpha_mode(materials, has_alpha)
+        _write_glb(stage, low, tangents, maps, settings, which, columns, mode, cutoff)
+        files["low.glb"] = LOW_GLB if tiles == 1 else LOW_GLB_TILES
+    for k, one in written:
+        files[one.name] = one.record if k is None else {**one.record, "udim": FIRST_TILE + k}
+    for k, record in orm:
+        if record is not None:
+            files[tile_file("orm.png", k)] = record if k is None else {**record, "udim": FIRST_TILE + k}
+    files["manifest.json"] = {"content": "this file"}
+    return files
 
-        png = stage / "normal_ts.png"
+
+def _write_glb(
+    stage: Path,
+    low: Mesh,
+    tangents: CornerTangents,
+    maps: Maps,
+    settings: BakeSettings,
+    which: list[int | None],
+    columns: list[slice],
+    mode: str,
+    cutoff: float,
+) -> None:
+    """low.glb, embedding the files written: a primitive and material per UDIM tile where there
+    are tiles (glTF has none)."""
+    from bake.io.gltf import write_glb, write_tiled_glb
+
+    # The glTF embeds the normal map as written, so it follows the PNG; glTF's normal maps are
+    # +Y, so with flip_green it embeds the map as baked instead of the DirectX file.
+    textures = []
+    for k, c in zip(which, columns, strict=True):
+        png = stage / tile_file("normal_ts.png", k)
         if settings.flip_green:
-            png = stage / ".normal_ts_gl.png"
+            png = stage / tile_file(".normal_ts_gl.png", k)
+            assert maps.normal_ts is not None
+            image = maps.normal_ts[:, c]
             if settings.normal_bits == 8:
                 from bake.maps.normal_ts import quantise_8bit
 
-                write_png8_linear(png, quantise_8bit(maps.normal_ts))
+                write_png8_linear(png, quantise_8bit(image))
             else:
-                write_png16(png, maps.normal_ts, scale=0.5, offset=0.5)
-        has_alpha = any(o.name == "base_color.png" and o.record["channels"] == "RGBA" for o in written)
-        mode, cutoff = alpha_mode(materials, has_alpha)
-        write_glb(stage / "low.glb", low, tangents, glb_textures(stage, png), alpha_mode=mode, alpha_cutoff=cutoff)
+                write_png16(png, image, scale=0.5, offset=0.5)
+        textures.append(glb_textures(stage, png, k))
         if settings.flip_green:
             png.unlink()
-        files["low.glb"] = LOW_GLB
-    files.update({output.name: output.record for output in written})
-    if orm is not None:
-        files["orm.png"] = orm
-    files["manifest.json"] = {"content": "this file"}
-    return files
+    if which == [None]:
+        write_glb(stage / "low.glb", low, tangents, textures[0], alpha_mode=mode, alpha_cutoff=cutoff)
+    else:
+        tile = _centre_tile(low, len(which))
+        faces = [np.flatnonzero(tile == k) for k in range(len(which))]
+        parts = list(zip(faces, textures, strict=True))
+        write_tiled_glb(stage / "low.glb", low, tangents, parts, alpha_mode=mode, alpha_cutoff=cutoff)

@@ -30,6 +30,8 @@ pixel coordinates, texel centres at + 0.5, bilinear, clamped at the border.
 
 import json
 import math
+import os
+import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -41,7 +43,7 @@ from bake.errors import BakeError
 from bake.io import load_mesh
 from bake.maps import kind_of
 from bake.mesh import Mesh, diagonal, with_smooth_normals
-from bake.names import MAP_KINDS, MAP_NAMES, TECHNIQUES, UP_AXES
+from bake.names import FIRST_TILE, MAP_KINDS, MAP_NAMES, TECHNIQUES, UP_AXES
 from bake.raycast import Scene, build_scene, cast
 from bake.tangents import CornerTangents, mikktspace, pixel_frames
 
@@ -195,10 +197,11 @@ def _camera_rays(camera: Camera, per_side: int) -> tuple[NDArray[np.float64], ND
 
 
 def sample_bilinear(image: NDArray[np.floating], uv: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(P, C) bilinear lookups of an (S, S[, C]) image at (P, 2) uvs, clamped at the border."""
+    """(P, C) bilinear lookups of an (S, N * S[, C]) image at (P, 2) uvs, clamped at the border.
+    N > 1 is UDIM tiles side by side (`join_tiles`): u in [k, k + 1] is tile k's square."""
     img = image if image.ndim == 3 else image[:, :, None]
     h, w = img.shape[:2]
-    x = np.clip(uv[:, 0] * w - 0.5, 0.0, w - 1.0)
+    x = np.clip(uv[:, 0] * h - 0.5, 0.0, w - 1.0)
     y = np.clip((1.0 - uv[:, 1]) * h - 0.5, 0.0, h - 1.0)
     x0 = np.minimum(np.floor(x).astype(np.int64), w - 2) if w > 1 else np.zeros(len(x), np.int64)
     y0 = np.minimum(np.floor(y).astype(np.int64), h - 2) if h > 1 else np.zeros(len(y), np.int64)
@@ -680,8 +683,9 @@ def load_relief_maps(folder: str | Path) -> ReliefMaps:
         raise BakeError(f"{folder / 'low.obj'}: no texture coordinates")
 
     images = {}
+    tiles = int(manifest["settings"].get("tiles", 1))
     for name in MAP_NAMES:
-        image = kind_of(name).decode(folder, manifest)
+        image = _decode_tiles(folder, manifest, name, tiles)
         if image is not None:
             images[name] = image
     lo, hi = manifest.get("height_range") or (0.0, 0.0)
@@ -691,6 +695,25 @@ def load_relief_maps(folder: str | Path) -> ReliefMaps:
     assert low.normals is not None
     tangents = mikktspace(low.positions[f], low.normals[f], low.uvs[f])
     return ReliefMaps(low, tangents, images, (float(lo), float(hi)), box)
+
+
+def _decode_tiles(folder: Path, manifest: dict[str, Any], name: str, tiles: int) -> NDArray[np.float32] | None:
+    """Map `name` as baked, its UDIM tiles side by side: each tile's files (`NAME.1001.png`, ...)
+    are shown to the kind's `decode` under their plain names in a folder of links."""
+    kind = kind_of(name)
+    if tiles == 1:
+        return kind.decode(folder, manifest)
+    parts = []
+    for k in range(tiles):
+        with tempfile.TemporaryDirectory(prefix=".bake-tile.") as view:
+            for file in folder.glob(f"*.{FIRST_TILE + k}.*"):
+                stem, _, ext = file.name.rpartition(f".{FIRST_TILE + k}.")
+                os.symlink(file.resolve(), Path(view) / f"{stem}.{ext}")
+            part = kind.decode(Path(view), manifest)
+        if part is None:
+            return None
+        parts.append(part)
+    return np.concatenate(parts, axis=1)
 
 
 def with_low(maps: ReliefMaps, low: Mesh) -> ReliefMaps:

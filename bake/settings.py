@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bake.names import MAP_NAMES
+from bake.names import MAP_NAMES, MAX_TILES
 from bake.parallel import default_threads
 from bake.simplify import target_face_count
 from bake.texels import samples_per_side
@@ -32,6 +32,9 @@ class BakeSettings:
     flip_green: bool = False  # DirectX-style tangent-space maps (-Y)
     normal_bits: int = 16  # normal_ts.png's bits per channel: 16, or 8 (dithered) for delivery
     unwrap: bool = False  # bake_onto: make a new atlas even if the low-poly has uvs
+    # UDIM tiles 1001 to 1000 + tiles, one image per tile and map: the atlas is packed into them
+    # (bake.unwrap); a low-poly's own uvs are read as lying in them.
+    tiles: int = 1
     max_miss_fraction: float = 0.05
     fit: bool = True  # run: fit the simplified vertices to the dense surface (bake.simplify)
     allow_tears: bool = False  # run: keep a low-poly with more bodies or boundary edges than the dense mesh
@@ -47,6 +50,8 @@ class BakeSettings:
         if not 16 <= self.size_px <= 16384:
             raise ValueError(f"`size_px`: expected 16 to 16384 px, found {self.size_px}")
         samples_per_side(self.samples)
+        if not 1 <= self.tiles <= MAX_TILES:
+            raise ValueError(f"`tiles`: expected 1 to {MAX_TILES} UDIM tiles, found {self.tiles}")
         if not 0 <= self.padding_px <= 256:
             raise ValueError(f"`padding_px`: expected 0 to 256 px, found {self.padding_px}")
         unknown = [m for m in self.maps or () if m not in MAP_NAMES]

@@ -106,7 +106,9 @@ def _rasterise(xy: NDArray[np.float64], width: int, owner: NDArray[np.int32]) ->
     return overlaps
 
 
-def texel_samples(mesh: Mesh, *, size_px: int, samples: int = 1) -> TexelSamples:
+def texel_samples(
+    mesh: Mesh, *, size_px: int, samples: int = 1, faces: NDArray[np.int64] | None = None, tile: int = 0
+) -> TexelSamples:
     """Every (sub-)texel centre inside a UV face, as a point on that face, in texel order.
 
     Parameters
@@ -117,14 +119,20 @@ def texel_samples(mesh: Mesh, *, size_px: int, samples: int = 1) -> TexelSamples
         Side of the square texture.
     samples : int
         Samples per texel, a square number (1, 4, 9, ...).
+    faces : (F',) int, optional
+        Only these faces (ids into the mesh's faces, which the samples keep).
+    tile : int
+        The UDIM tile the texture is, counted from 0 (1001): texture coordinate u lands at
+        x = (u - tile) * size.
     """
     if mesh.uvs is None:
         raise ValueError("texel_samples needs a mesh with uvs")
     k = samples_per_side(samples)
     width = size_px * k
-    corner_uv = mesh.uvs[mesh.faces]  # (F, 3, 2)
+    chosen = mesh.faces if faces is None else mesh.faces[faces]
+    corner_uv = mesh.uvs[chosen]  # (F, 3, 2)
     xy = np.zeros_like(corner_uv)
-    xy[..., 0] = corner_uv[..., 0] * width
+    xy[..., 0] = (corner_uv[..., 0] - tile) * width
     xy[..., 1] = (1.0 - corner_uv[..., 1]) * width
     owner = np.full(width * width, -1, dtype=np.int32)
     overlaps = _rasterise(np.ascontiguousarray(xy), width, owner)
@@ -133,6 +141,8 @@ def texel_samples(mesh: Mesh, *, size_px: int, samples: int = 1) -> TexelSamples
     face = np.zeros(count, dtype=np.int64)
     barycentric = np.zeros((count, 3), dtype=np.float64)
     _gather(owner, np.ascontiguousarray(xy), size_px, k, texel, face, barycentric)
+    if faces is not None:
+        face = np.asarray(faces, dtype=np.int64)[face]
     return TexelSamples(size_px, k, texel, face, barycentric, int(overlaps))
 
 

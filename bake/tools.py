@@ -56,13 +56,19 @@ def simplify_file(
 
 
 def unwrap_file(
-    low_path: str | os.PathLike[str], out: str | os.PathLike[str], *, size_px: int = 2048, padding_px: int = 8
+    low_path: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    size_px: int = 2048,
+    padding_px: int = 8,
+    tiles: int = 1,
 ) -> dict[str, Any]:
-    """`bake unwrap`: write `low_path` with a new xatlas atlas as OBJ."""
+    """`bake unwrap`: write `low_path` with a new xatlas atlas as OBJ (in `tiles` UDIM tiles)."""
     out = check_file_output(out, (".obj",))
     low, _ = load_clean(Path(low_path))
-    result = unwrap(replace(low, uvs=None), size_px=size_px, padding_px=padding_px)
-    write_obj(out, result.mesh, header=f"bake unwrap: {result.charts} charts for {size_px} px")
+    result = unwrap(replace(low, uvs=None), size_px=size_px, padding_px=padding_px, name=str(low_path), tiles=tiles)
+    across = f" in {tiles} UDIM tiles" if tiles > 1 else ""
+    write_obj(out, result.mesh, header=f"bake unwrap: {result.charts} charts for {size_px} px{across}")
     return {"faces": result.mesh.face_count, "charts": result.charts}
 
 

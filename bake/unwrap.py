@@ -10,13 +10,14 @@ square, the atlas fills the texture's side, and the gutters stay at least
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import UVError
 from bake.mesh import Mesh, with_smooth_normals
+from bake.names import MAX_TILES
 
 __all__ = ["Unwrapped", "unwrap", "check_uvs"]
 
@@ -49,6 +50,7 @@ class Unwrapped:
     charts: int
     atlas_px: tuple[int, int]  # packed width and height in texels
     gutter_px: float  # the gutter kept between charts: `padding_px` unless too many charts left no room
+    tile_px: tuple[tuple[int, int], ...] = ()  # with tiles: each tile's packed width and height
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,7 +120,14 @@ def _pieces(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> list[ND
     up to SPLIT_FACES; beyond it, halves of halves along the longest axis of the face centres."""
     if len(faces) <= SPLIT_FACES:
         return [np.arange(len(faces))]
-    centres = positions[faces].mean(axis=1)
+    return _halves(positions[faces].mean(axis=1), math.ceil(len(faces) / PIECE_FACES))
+
+
+def _halves(
+    centres: NDArray[np.float64], count: int, weights: NDArray[np.float64] | None = None
+) -> list[NDArray[np.int64]]:
+    """`count` groups of face ids, each sorted: halves of halves along the longest axis of the
+    face centres, cut at equal face counts, or at equal sums of `weights` where given."""
     out: list[NDArray[np.int64]] = []
 
     def halve(ids: NDArray[np.int64], count: int) -> None:
@@ -128,11 +137,17 @@ def _pieces(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> list[ND
         spread = centres[ids].max(axis=0) - centres[ids].min(axis=0)
         order = ids[np.argsort(centres[ids, int(np.argmax(spread))], kind="stable")]
         first = count // 2
-        cut = round(len(order) * first / count)
+        if weights is None:
+            cut = round(len(order) * first / count)
+        else:
+            running = np.cumsum(weights[order])
+            cut = int(np.searchsorted(running, running[-1] * first / count))
+        # Every group keeps at least a face per group it is still to be cut into.
+        cut = min(max(cut, first), len(order) - (count - first))
         halve(order[:cut], first)
         halve(order[cut:], count - first)
 
-    halve(np.arange(len(faces)), math.ceil(len(faces) / PIECE_FACES))
+    halve(np.arange(len(centres)), count)
     return out
 
 
@@ -143,8 +158,8 @@ def _area(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> float:
     )
 
 
-def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4, name: str = "low-poly") -> Unwrapped:
-    """Charts and packing by xatlas into a square `size_px` texture.
+def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4, name: str = "low-poly", tiles: int = 1) -> Unwrapped:
+    """Charts and packing by xatlas into a square `size_px` texture, or into `tiles` of them.
 
     Parameters
     ----------
@@ -155,8 +170,84 @@ def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4, name: str = "low-po
         Side of the texture the atlas is packed for.
     padding_px : int
         Minimum gutter between charts, in texels.
+    tiles : int
+        UDIM tiles, 1 to MAX_TILES: tile k (0-based, UDIM 1001 + k) holds u in [k, k + 1],
+        v in [0, 1]. The mesh is cut into `tiles` parts of equal area (halves of halves along
+        the longest axis), each part packed into its own tile, and every tile's charts scaled
+        to the texel density of the sparsest tile, so a texel covers the same surface on all.
     """
     mesh = with_smooth_normals(mesh)
+    if not 1 <= tiles <= MAX_TILES:
+        raise ValueError(f"`tiles`: expected 1 to {MAX_TILES}, found {tiles}")
+    if tiles == 1:
+        done = _unwrap_one(mesh, size_px, padding_px)
+    else:
+        done = _unwrap_tiles(mesh, size_px, padding_px, tiles, name)
+    return replace(done, gutter_px=min(float(padding_px), done.gutter_px))
+
+
+def _unwrap_tiles(mesh: Mesh, size_px: int, padding_px: int, tiles: int, name: str) -> Unwrapped:
+    """`unwrap` into `tiles` UDIM tiles (see there). The faces come tile by tile, each tile's in
+    the order they had, so an OBJ writes one usemtl per tile."""
+    if mesh.face_count < tiles:
+        raise UVError(f"{name}: {mesh.face_count} faces cannot fill {tiles} tiles")
+    corners = mesh.positions[mesh.faces]
+    area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    parts = _halves(corners.mean(axis=1), tiles, weights=area)
+    done = []
+    for ids in parts:
+        used, local = np.unique(mesh.faces[ids], return_inverse=True)
+        assert mesh.normals is not None
+        part = Mesh(mesh.positions[used], local.reshape(-1, 3), normals=mesh.normals[used])
+        one = _unwrap_one(part, size_px, padding_px)
+        done.append((used, one))
+    # Texels per unit length of each tile (the square root of uv area over surface area): every
+    # tile is shrunk about uv (0, 0) to the least of them.
+    meshes = [one.mesh for *_, one in done]
+    density = [math.sqrt(_uv_area(m) / max(_area(m.positions, m.faces), 1e-300)) for m in meshes]
+    least = min(density)
+    faces = []
+    sources, uvs = [], []
+    offset = 0
+    for k, ((used, one), d) in enumerate(zip(done, density, strict=True)):
+        assert one.mesh.uvs is not None
+        uv = one.mesh.uvs * (least / d)
+        uv[:, 0] += k
+        uvs.append(uv)
+        sources.append(used[one.source_vertex])
+        faces.append(one.mesh.faces + offset)
+        offset += one.mesh.vertex_count
+    source = np.concatenate(sources)
+    out = Mesh(
+        positions=mesh.positions[source],
+        faces=np.concatenate(faces),
+        uvs=np.concatenate(uvs),
+        normals=None if mesh.normals is None else mesh.normals[source],
+    )
+    shrink = [least / d for d in density]
+    packed = [one for *_, one in done]
+    tile_px = tuple((round(p.atlas_px[0] * s), round(p.atlas_px[1] * s)) for p, s in zip(packed, shrink, strict=True))
+    gutter = min(p.gutter_px * s for p, s in zip(packed, shrink, strict=True))
+    return Unwrapped(
+        out,
+        source,
+        sum(p.charts for p in packed),
+        (max(w for w, _ in tile_px), max(h for _, h in tile_px)),
+        gutter,
+        tile_px,
+    )
+
+
+def _uv_area(mesh: Mesh) -> float:
+    assert mesh.uvs is not None
+    uv = mesh.uvs[mesh.faces]
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    return float(0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum())
+
+
+def _unwrap_one(mesh: Mesh, size_px: int, padding_px: int) -> Unwrapped:
+    """`unwrap` into one tile; `mesh` has its normals. The gutter is the one packed, even where
+    wider than asked."""
     area = _area(mesh.positions, mesh.faces)
     # Packing time grows with the atlas's texels: from HALF_PACK_PX up the charts are packed at
     # half the side and scaled up twice as far (see HALF_PACK_PX).
@@ -201,7 +292,7 @@ def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4, name: str = "low-po
         normals=None if mesh.normals is None else mesh.normals[source],
     )
     atlas_px = (min(size_px, round(packed.width * scale)), min(size_px, round(packed.height * scale)))
-    return Unwrapped(out, source, packed.charts, atlas_px, min(float(padding_px), gutter))
+    return Unwrapped(out, source, packed.charts, atlas_px, gutter)
 
 
 def check_uvs(mesh: Mesh, name: str) -> Mesh:

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from bake import __version__
 from bake.errors import BakeError, ConfigError
-from bake.names import APPEARANCE_MAPS, DEFAULT_MAPS, MAP_NAMES, TECHNIQUES, UP_AXES
+from bake.names import APPEARANCE_MAPS, DEFAULT_MAPS, MAP_NAMES, MAX_TILES, TECHNIQUES, UP_AXES
 
 if TYPE_CHECKING:
     from bake.settings import BakeSettings
@@ -49,6 +49,7 @@ _samples = _number(
     int, "a square number", lambda v: v >= 1 and math.isqrt(int(v)) ** 2 == v, "a square number (1, 4, 9, 16, ...)"
 )
 _padding = _number(int, "pixels", lambda v: 0 <= v <= 256, "0 to 256 px")
+_tiles = _number(int, "a whole number", lambda v: 1 <= v <= MAX_TILES, f"1 to {MAX_TILES} tiles")
 _distance = _number(float, "a distance", lambda v: math.isfinite(v) and v >= 0, "a finite distance >= 0")
 _fraction = _number(float, "a fraction", lambda v: 0.0 <= v <= 1.0, "a fraction in [0, 1]")
 _threads = _number(int, "a whole number", lambda v: v >= 1, "at least 1")
@@ -127,6 +128,12 @@ def _fit_option(parser: argparse.ArgumentParser) -> None:
 def _map_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="output folder (created; files in it are replaced)")
     parser.add_argument("--size", type=_size, default=2048, help="map side in pixels (default 2048)")
+    parser.add_argument(
+        "--tiles",
+        type=_tiles,
+        default=1,
+        help=f"UDIM tiles 1001 to 1000 + N (N at most {MAX_TILES}), one image per tile and map (default 1: no tiles)",
+    )
     parser.add_argument("--samples", type=_samples, default=4, help="samples per texel, a square number (default 4)")
     parser.add_argument(
         "--maps",
@@ -179,6 +186,7 @@ _BATCH_SETTINGS: list[tuple[tuple[str, ...], str, dict[str, Any]]] = [
     (("--no-fit",), "fit", dict(action="store_const", const=False, help="keep the simplifier's vertex positions")),
     (("--allow-tears",), "allow_tears", dict(action="store_const", const=True, help="keep torn low-polys")),
     (("--size",), "size_px", dict(type=_size, help="map side in pixels")),
+    (("--tiles",), "tiles", dict(type=_tiles, help="UDIM tiles per asset")),
     (("--samples",), "samples", dict(type=_samples, help="samples per texel, a square number")),
     (("--maps",), "maps", dict(type=_maps, help=f"maps to bake (of {','.join(MAP_NAMES)})")),
     (("--padding",), "padding_px", dict(type=_padding, help="gutter and dilation in pixels")),
@@ -298,6 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="output OBJ")
     p.add_argument("--size", type=_size, default=2048, help="atlas side in pixels (default 2048)")
     p.add_argument("--padding", type=_padding, default=8, help="gutter between charts in pixels (default 8)")
+    p.add_argument("--tiles", type=_tiles, default=1, help="pack into UDIM tiles 1001 to 1000 + N (default 1)")
 
     p = sub.add_parser("render", help="draw a mesh, or a bake's low-poly with a relief technique")
     p.add_argument("mesh", help="a mesh file, or a bake's output folder")
@@ -383,6 +392,7 @@ def _settings(args: argparse.Namespace) -> "BakeSettings":
 
     fields = dict(
         size_px=args.size,
+        tiles=args.tiles,
         samples=args.samples,
         maps=args.maps,
         padding_px=args.padding,
@@ -411,6 +421,7 @@ _FLAGS = {
     "ratio": "--ratio",
     "size_px": "--size",
     "padding_px": "--padding",
+    "tiles": "--tiles",
     "samples": "--samples",
     "maps": "--maps",
     "max_front": "--max-front",
@@ -538,7 +549,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 line += f", RMS to the dense surface {info['fit']['rms_before']:.4g} -> {info['fit']['rms_after']:.4g}"
             print(line)
         elif args.command == "unwrap":
-            info = unwrap_file(args.low, args.output, size_px=args.size, padding_px=args.padding)
+            info = unwrap_file(args.low, args.output, size_px=args.size, padding_px=args.padding, tiles=args.tiles)
             print(f"{args.output}: {info['faces']:,} faces, {info['charts']} charts")
         elif args.command == "batch":
             return _batch(args, args.command_parser)

@@ -25,9 +25,10 @@ from numpy.typing import NDArray
 
 from bake.io.files import atomic_path
 from bake.mesh import Mesh
+from bake.names import FIRST_TILE
 from bake.tangents import CornerTangents
 
-__all__ = ["write_glb", "write_lod_glb", "LodLevel", "glb_vertices"]
+__all__ = ["write_glb", "write_tiled_glb", "write_lod_glb", "LodLevel", "glb_vertices"]
 
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
 FLOAT, UNSIGNED_INT = 5126, 5125
@@ -127,6 +128,11 @@ class _Document:
 
     def mesh(self, mesh: Mesh, tangents: CornerTangents, *, name: str, material: int) -> int:
         """Add the low-poly's vertex data and indices and a one-primitive mesh; its index."""
+        self.meshes.append({"name": name, "primitives": [self.primitive(mesh, tangents, material)]})
+        return len(self.meshes) - 1
+
+    def primitive(self, mesh: Mesh, tangents: CornerTangents, material: int) -> dict[str, object]:
+        """Add a low-poly's vertex data and indices; its primitive, drawn in `material`."""
         assert mesh.uvs is not None and mesh.normals is not None
         source, faces, tangent = glb_vertices(mesh, tangents)
         positions = mesh.positions[source].astype(np.float32)
@@ -149,9 +155,7 @@ class _Document:
                 "type": "SCALAR",
             }
         )
-        primitive = {"attributes": attributes, "indices": len(self.accessors) - 1, "material": material}
-        self.meshes.append({"name": name, "primitives": [primitive]})
-        return len(self.meshes) - 1
+        return {"attributes": attributes, "indices": len(self.accessors) - 1, "material": material}
 
     def texture(self, data: bytes, name: str) -> dict[str, int]:
         """A texture reference to the PNG or KTX2 `data`, embedding it unless the same bytes already are."""
@@ -263,6 +267,37 @@ def write_glb(
     mesh_index = document.mesh(mesh, tangents, name=name, material=0)
     document.material(textures, name=f"{name}_baked", image_prefix="", alpha_mode=alpha_mode, alpha_cutoff=alpha_cutoff)
     document.write(path, [{"mesh": mesh_index, "name": name}], extensions_used=[])
+
+
+def write_tiled_glb(
+    path: str | os.PathLike[str],
+    mesh: Mesh,
+    tangents: CornerTangents,
+    tiles: list[tuple[NDArray[np.int64], dict[str, bytes]]],
+    *,
+    name: str = "low",
+    alpha_mode: str = "OPAQUE",
+    alpha_cutoff: float = 0.5,
+) -> None:
+    """`write_glb` for a low-poly whose uvs span UDIM tiles, which glTF does not have: one mesh
+    with a primitive per tile, each tile's faces (`tiles[k]`: face ids and write_glb's textures)
+    with u moved into [0, 1] and a material of its own, `<name>_baked_<1001 + k>`."""
+    document = _Document()
+    primitives = []
+    for k, (faces, textures) in enumerate(tiles):
+        assert mesh.uvs is not None
+        part = Mesh(mesh.positions, mesh.faces[faces], uvs=mesh.uvs - [float(k), 0.0], normals=mesh.normals)
+        corners = CornerTangents(tangents.tangent[faces], tangents.sign[faces])
+        primitives.append(document.primitive(part, corners, material=k))
+        document.material(
+            textures,
+            name=f"{name}_baked_{FIRST_TILE + k}",
+            image_prefix=f"{FIRST_TILE + k}_",
+            alpha_mode=alpha_mode,
+            alpha_cutoff=alpha_cutoff,
+        )
+    document.meshes.append({"name": name, "primitives": primitives})
+    document.write(path, [{"mesh": 0, "name": name}], extensions_used=[])
 
 
 def write_lod_glb(path: str | os.PathLike[str], levels: list[LodLevel], *, name: str = "lod") -> None:

@@ -337,10 +337,17 @@ MESH_SUFFIXES = tuple(READERS)
 
 
 def write_obj(
-    path: str | os.PathLike[str], mesh: Mesh, *, header: str = "", material: tuple[str, str] | None = None
+    path: str | os.PathLike[str],
+    mesh: Mesh,
+    *,
+    header: str = "",
+    material: tuple[str, str] | None = None,
+    face_material: tuple[list[str], NDArray[np.int64]] | None = None,
 ) -> None:
     """OBJ with v, vt (if uvs), vn (if normals) and f lines, one index per vertex; with
-    `material` (library file, material name), an mtllib line and the faces in that material.
+    `material` (library file, material name), an mtllib line and the faces in that material;
+    with `face_material` as well ((names, (F,) index into them)), each face in its own, a
+    usemtl line wherever the material changes.
 
     Coordinates are written with 17 significant digits so that float64 survives the
     round trip, and faces keep their order.
@@ -357,16 +364,25 @@ def write_obj(
             f.write("".join("vt %.17g %.17g\n" % tuple(t) for t in mesh.uvs.tolist()))
         if mesh.normals is not None:
             f.write("".join("vn %.17g %.17g %.17g\n" % tuple(n) for n in mesh.normals.tolist()))
-        one = (mesh.faces + 1).tolist()
-        if material is not None:
-            f.write(f"usemtl {material[1]}\n")
         if mesh.uvs is not None and mesh.normals is not None:
-            f.write("".join("f {0}/{0}/{0} {1}/{1}/{1} {2}/{2}/{2}\n".format(*t) for t in one))
+            line = "f {0}/{0}/{0} {1}/{1}/{1} {2}/{2}/{2}\n"
         elif mesh.uvs is not None:
-            f.write("".join("f {0}/{0} {1}/{1} {2}/{2}\n".format(*t) for t in one))
+            line = "f {0}/{0} {1}/{1} {2}/{2}\n"
         elif mesh.normals is not None:
-            f.write("".join("f {0}//{0} {1}//{1} {2}//{2}\n".format(*t) for t in one))
+            line = "f {0}//{0} {1}//{1} {2}//{2}\n"
         else:
-            f.write("".join("f {0} {1} {2}\n".format(*t) for t in one))
+            line = "f {0} {1} {2}\n"
+        runs = [(0, mesh.face_count, 0)]
+        if material is not None and face_material is not None:
+            index = np.asarray(face_material[1])
+            starts = np.flatnonzero(np.r_[True, index[1:] != index[:-1]]) if len(index) else np.zeros(0, int)
+            ends = np.r_[starts[1:], len(index)]
+            runs = [(int(a), int(b), int(index[a])) for a, b in zip(starts, ends, strict=True)]
+        for a, b, which in runs:
+            if material is not None:
+                name = material[1] if face_material is None else face_material[0][which]
+                f.write(f"usemtl {name}\n")
+            one = (mesh.faces[a:b] + 1).tolist()
+            f.write("".join(line.format(*t) for t in one))
 
     write_lines(path, write)

@@ -8,7 +8,7 @@
   `metallic_roughness.py`, `occlusion.py`, `emissive.py`, `material_id.py`);
 - `surface.py`: what the dense materials give at the hits (factor x texture by slot, and the
   dense mesh's own normal maps in its tangent frames);
-- `baking.py`: the driver (`bake_maps`, `measure_deviation`, `Maps`);
+- `baking.py`: the driver (`bake_maps`, `measure_deviation`, `Maps`, `join_tiles`);
 - `padding.py`: growing every map outward from its charts (`dilate`).
 
 A new map is one module here with its `KIND`, one line in `bake.names.MAP_KINDS`, and its tests.
@@ -19,6 +19,7 @@ from bake.maps.baking import (
     Maps,
     bake_maps,
     default_ao_distance,
+    join_tiles,
     kind_of,
     low_poly_tangents,
     measure_deviation,
@@ -30,6 +31,7 @@ from bake.names import MAP_NAMES
 __all__ = [
     "MAP_NAMES",
     "Maps",
+    "join_tiles",
     "Deviation",
     "measure_deviation",
     "bake_maps",

@@ -14,7 +14,7 @@ kind's fill and `covered` is False there; `dilate` (padding.py) then grows every
 
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from importlib import import_module
 from typing import Any
@@ -38,6 +38,7 @@ from bake.texels import TexelSamples
 
 __all__ = [
     "Maps",
+    "join_tiles",
     "Deviation",
     "measure_deviation",
     "bake_maps",
@@ -103,6 +104,33 @@ class Maps:
     @property
     def miss_fraction(self) -> float:
         return self.missed_samples / self.samples if self.samples else 0.0
+
+
+def join_tiles(tiles: Sequence[Maps]) -> Maps:
+    """The maps of UDIM tiles 1001, 1002, ... side by side: images (S, N * S), tile k in
+    columns k * S to (k + 1) * S; the counts summed. One tile is returned as it is."""
+    if len(tiles) == 1:
+        return tiles[0]
+    first = tiles[0]
+
+    def side_by_side(arrays: list[Any]) -> Any:
+        return np.concatenate(arrays, axis=1)
+
+    return Maps(
+        size_px=first.size_px,
+        covered=side_by_side([t.covered for t in tiles]),
+        in_atlas=side_by_side([t.in_atlas for t in tiles]),
+        images={name: side_by_side([t.images[name] for t in tiles]) for name in first.images},
+        hit_points=None if first.hit_points is None else side_by_side([t.hit_points for t in tiles]),
+        samples=sum(t.samples for t in tiles),
+        missed_samples=sum(t.missed_samples for t in tiles),
+        retried_samples=sum(t.retried_samples for t in tiles),
+        found_on_retry=sum(t.found_on_retry for t in tiles),
+        found_by_nearest=sum(t.found_by_nearest for t in tiles),
+        backface_only_texels=sum(t.backface_only_texels for t in tiles),
+        max_front=first.max_front,
+        max_back=first.max_back,
+    )
 
 
 def _slots(kinds: list[MapKind]) -> list[str]:
@@ -485,22 +513,31 @@ class _Nearest:
 
 
 def measure_deviation(
-    scene: Scene, low: Mesh, samples: TexelSamples, *, threads: int | None = None, keep_backfaces: bool = False
+    scene: Scene,
+    low: Mesh,
+    samples: TexelSamples | Sequence[TexelSamples],
+    *,
+    threads: int | None = None,
+    keep_backfaces: bool = False,
 ) -> Deviation:
-    """Trace every PILOT_STRIDE-th sample with no distance limit and summarise the distances.
+    """Trace every PILOT_STRIDE-th sample with no distance limit and summarise the distances;
+    of each texture's samples in turn where given several (UDIM tiles), so all share the limit.
 
     The derived limit is twice the largest nearest-hit distance (margin for the samples
     not traced), at most a tenth of the dense mesh's diagonal, at least 1e-4 of it;
     samples that miss within it are traced again up to a tenth of the diagonal.
     """
     low = with_smooth_normals(low)
-    pick = np.arange(0, len(samples.face), PILOT_STRIDE)
+    every = [samples] if isinstance(samples, TexelSamples) else list(samples)
+    face = np.concatenate([s.face[::PILOT_STRIDE] for s in every])
+    bary = np.concatenate([s.barycentric[::PILOT_STRIDE] for s in every])
+    pick = np.arange(len(face))
     diag = diagonal(scene.mesh)
     traced = _trace(
         scene,
         low,
-        samples.face[pick],
-        samples.barycentric[pick],
+        face,
+        bary,
         np.inf,
         np.inf,
         START_OFFSET * diag,
