@@ -195,6 +195,66 @@ def test_the_fast_obj_reader_takes_indented_lines_crlf_and_comments(tmp_path):
     assert mesh.faces.tolist() == [[0, 1, 2], [1, 3, 2]]
 
 
+@pytest.mark.parametrize("form", ["%.6f", "%.9g", "%g", "%.3e", "%+.4f", "%.0f", "%.15g", "%.17g"])
+def test_obj_numbers_round_as_numpys_parser_rounds_them(form):
+    from bake.io.obj import _fast_floats, _floats
+
+    rng = np.random.default_rng(1)
+    x = rng.normal(scale=10.0 ** rng.integers(-8, 8, 20_000), size=20_000)
+    text = (" ".join(form % v for v in x) + " ").encode()
+    expected = np.fromstring(text, dtype=np.float64, sep=" ")
+    got = _floats([np.frombuffer(text, np.uint8)], len(x), 1)
+    assert np.array_equal(got.reshape(-1).view(np.uint64), expected.view(np.uint64))
+    # Up to 15 digits within 1e+-22 take the fast path; 17 digits (bake's own low.obj) numpy's.
+    assert (_fast_floats([np.frombuffer(text, np.uint8)], len(x)) is None) == (form in ("%.15g", "%.17g"))
+
+
+@pytest.mark.parametrize(
+    "numbers, expected",
+    [
+        (b"-0.0 .5 5. 1E3 +2 ", [-0.0, 0.5, 5.0, 1000.0, 2.0]),
+        (b"1.0 nan 1e-30 ", [1.0, np.nan, 1e-30]),  # off the fast path, numpy's parse
+        (b"1.0 abc 2.0 ", None),
+        (b"1.0 - 2.0 ", None),
+        (b"1.0 1e 2.0 ", None),
+    ],
+)
+def test_obj_numbers_that_are_not_numbers_send_the_file_elsewhere(numbers, expected):
+    from bake.io.obj import _floats
+
+    got = _floats([np.frombuffer(numbers, np.uint8)], numbers.count(b" "), 1)
+    if expected is None:
+        assert got is None
+    else:
+        assert np.array_equal(got.reshape(-1), expected, equal_nan=True)
+        assert np.signbit(got[0, 0]) == np.signbit(expected[0])
+
+
+def test_an_obj_read_in_parts_is_the_obj_read_whole(monkeypatch):
+    from bake.io import obj
+
+    # Two objects with vertices, uvs, normals and faces after each, relative indices in the
+    # second, comments and blank lines: cut into parts of a few lines, wherever the cuts fall.
+    one = "# one\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nvn 0 0 1\n\nf 1/1/1 2/2/1 3/3/1\n"
+    two = "o two\nv 5 0 0\nv 6 0 0\nv 5 1 0\nv 6 1 0\nvt 0.5 0\nvt 1 0.5\nvt 0.5 1\nvn 0 1 0\n"
+    faces = "f -4/-3/-1 -3/-2/-1 -2/-1/-1\nf 5/4/2 7/5/2 6/6/2\n" * 3
+    data = (one + two + faces).encode()
+    whole = obj.read_plain_obj(data)
+    assert whole is not None
+    for part in (7, 16, 40, 64):
+        monkeypatch.setattr(obj, "_PART_BYTES", part)
+        monkeypatch.setattr(obj, "_SPAN_BYTES", part // 4)  # the numbers parsed in spans too
+        monkeypatch.setattr("bake.parallel.default_threads", lambda: 8)
+        assert len(obj._line_parts(np.frombuffer(data, np.uint8), 8)) > 1
+        split = obj.read_plain_obj(data)
+        assert split is not None
+        for a, b in zip(whole, split, strict=True):
+            assert (a is None and b is None) or np.array_equal(a, b)
+    # A broken line in a later part still sends the file to the line reader.
+    assert obj.read_plain_obj(data + b"f 1 2\n") is None
+    assert obj.read_plain_obj(data.replace(b"v 6 1 0", b"v 6 1 x")) is None
+
+
 def test_corner_keys_stay_distinct_past_the_int64_limit():
     # 4.2 million vertices, UVs and normals: the packed key (vi * nt + ti) * nn + ni wraps
     # around 2**64, and v = 0 and v = 2**20 (with the same vt and vn) would share one key.
