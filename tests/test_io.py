@@ -195,25 +195,49 @@ def test_the_fast_obj_reader_takes_indented_lines_crlf_and_comments(tmp_path):
     assert mesh.faces.tolist() == [[0, 1, 2], [1, 3, 2]]
 
 
-@pytest.mark.parametrize("form", ["%.6f", "%.9g", "%g", "%.3e", "%+.4f", "%.0f", "%.15g", "%.17g"])
+def _obj_numbers(form: str, count: int = 50_000) -> list[str]:
+    rng = np.random.default_rng(1)
+    if form == "doubles":  # any finite normal double, either sign, 17 digits
+        bits = rng.integers(0x0010000000000000, 0x7FEFFFFFFFFFFFFF, count, dtype=np.uint64)
+        return ["%.17g" % v for v in bits.view(np.float64) * np.where(rng.random(count) < 0.5, -1, 1)]
+    if form == "19 digits":  # the most Lemire's algorithm takes, any exponent it takes
+        m = rng.integers(10**18, 10**19 - 1, count, dtype=np.uint64).tolist()
+        return [f"{a}e{b}" for a, b in zip(m, rng.integers(-320, 290, count).tolist(), strict=True)]
+    if form == "halfway":  # midpoints between neighbouring doubles, and a 19th digit either side
+        from decimal import Decimal, getcontext
+
+        getcontext().prec = 60
+        out = []
+        for v in rng.normal(scale=10.0 ** rng.integers(-30, 30, count // 3), size=count // 3).tolist():
+            mantissa, exponent = f"{(Decimal(v) + Decimal(float(np.nextafter(v, np.inf)))) / 2:.18e}".split("e")
+            out += [f"{Decimal(mantissa) + d}e{exponent}" for d in (0, Decimal("1e-18"), Decimal("-1e-18"))]
+        return out
+    x = rng.normal(scale=10.0 ** rng.integers(-8, 8, count), size=count)
+    return [form % v for v in x]
+
+
+@pytest.mark.parametrize(
+    "form", ["%.6f", "%.9g", "%g", "%.3e", "%+.4f", "%.0f", "%.15g", "%.17g", "doubles", "19 digits", "halfway"]
+)
 def test_obj_numbers_round_as_numpys_parser_rounds_them(form):
     from bake.io.obj import _fast_floats, _floats
 
-    rng = np.random.default_rng(1)
-    x = rng.normal(scale=10.0 ** rng.integers(-8, 8, 20_000), size=20_000)
-    text = (" ".join(form % v for v in x) + " ").encode()
+    numbers = _obj_numbers(form)
+    text = (" ".join(numbers) + " ").encode()
     expected = np.fromstring(text, dtype=np.float64, sep=" ")
-    got = _floats([np.frombuffer(text, np.uint8)], len(x), 1)
+    # bake's own parse, not numpy's: every one of these forms takes it.
+    fast = _fast_floats([np.frombuffer(text, np.uint8)], len(numbers))
+    assert fast is not None
+    assert np.array_equal(fast.view(np.uint64), expected.view(np.uint64))
+    got = _floats([np.frombuffer(text, np.uint8)], len(numbers), 1)
     assert np.array_equal(got.reshape(-1).view(np.uint64), expected.view(np.uint64))
-    # Up to 15 digits within 1e+-22 take the fast path; 17 digits (bake's own low.obj) numpy's.
-    assert (_fast_floats([np.frombuffer(text, np.uint8)], len(x)) is None) == (form in ("%.15g", "%.17g"))
 
 
 @pytest.mark.parametrize(
     "numbers, expected",
     [
         (b"-0.0 .5 5. 1E3 +2 ", [-0.0, 0.5, 5.0, 1000.0, 2.0]),
-        (b"1.0 nan 1e-30 ", [1.0, np.nan, 1e-30]),  # off the fast path, numpy's parse
+        (b"1.0 nan 1e-310 12345678901234567890 ", [1.0, np.nan, 1e-310, 12345678901234567890.0]),  # numpy's parse
         (b"1.0 abc 2.0 ", None),
         (b"1.0 - 2.0 ", None),
         (b"1.0 1e 2.0 ", None),

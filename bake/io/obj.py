@@ -2,9 +2,10 @@
 
 trimesh reads a 300k-face OBJ in about 0.5 s, after 0.4 s of importing itself;
 this reader takes about 0.1 s. A numba pass sorts the lines and parses face
-indices; numbers are parsed on Clinger's fast path where they have up to 15 or
-so digits (`_parse_span`) and by numpy's C parser otherwise, so values round
-exactly as trimesh's do. It keeps what `trimesh.load(path, process=False)` keeps: face
+indices; numbers are parsed by Clinger's fast path or Lemire's algorithm where
+they have up to 19 significant digits (`_parse_span`) and by numpy's C parser
+otherwise, so values round exactly as trimesh's do. Both passes run on a thread
+per core, over parts of the file. It keeps what `trimesh.load(path, process=False)` keeps: face
 order, corner order, and one vertex per distinct (v, vt, vn) triple, in v
 order; a negative index counts back from its own line, as the OBJ spec says
 (trimesh counts back from the end of the file, which differs where objects
@@ -216,21 +217,117 @@ def _scan(
 _SPAN_BYTES = 1 << 22
 # Powers of ten that doubles hold exactly: the fast path's scales (`_parse_span`).
 _EXACT_POWERS = np.array([10.0**k for k in range(23)])
+
+
+def _powers_of_five() -> NDArray[np.uint64]:
+    """(651, 2) the 128-bit truncated, normalised 5**q for q in -342..308, high and low words:
+    the table of Lemire's number parsing (fast_float's script/table_generation.py), made
+    here with Python's exact integers."""
+    rows = []
+    for q in range(-342, 0):
+        power5 = 5**-q
+        z = power5.bit_length() - (1 if power5 & (power5 - 1) == 0 else 0)  # least z with 2**z >= 5**-q
+        c = 2 ** (z + 127) // power5 + 1 if q >= -27 else 2 ** (2 * z + 128) // power5 + 1
+        while c >= 1 << 128:
+            c //= 2
+        rows.append(c)
+    for q in range(0, 309):
+        power5 = 5**q
+        while power5 < 1 << 127:
+            power5 *= 2
+        while power5 >= 1 << 128:
+            power5 //= 2
+        rows.append(power5)
+    return np.array([[c >> 64, c & (2**64 - 1)] for c in rows], np.uint64)
+
+
+_POWERS_OF_FIVE = _powers_of_five()
+_U32 = np.uint64(0xFFFFFFFF)
+
+
+@numba.njit(nogil=True, cache=True)
+def _multiply(a: np.uint64, b: np.uint64) -> tuple[np.uint64, np.uint64]:
+    """(high, low) 64-bit words of the 128-bit product a * b."""
+    a_lo, a_hi = a & _U32, a >> np.uint64(32)
+    b_lo, b_hi = b & _U32, b >> np.uint64(32)
+    p0, p1, p2, p3 = a_lo * b_lo, a_lo * b_hi, a_hi * b_lo, a_hi * b_hi
+    mid = (p0 >> np.uint64(32)) + (p1 & _U32) + (p2 & _U32)
+    low = (p0 & _U32) | (mid << np.uint64(32))
+    high = p3 + (p1 >> np.uint64(32)) + (p2 >> np.uint64(32)) + (mid >> np.uint64(32))
+    return high, low
+
+
+@numba.njit(nogil=True, cache=True)
+def _eisel_lemire(w: np.uint64, q: int, powers: NDArray[np.uint64]) -> tuple[np.uint64, bool]:
+    """The bits of the double nearest w * 10**q (0 < w < 2**64), rounded to even, and whether
+    they are sure: Lemire, "Number Parsing at a Gigabyte per Second" (2021), as fast_float's
+    compute_float computes it for binary64. Not sure (the caller falls back): subnormal or
+    overflowing results, q outside -342..308, and the rare product it cannot decide."""
+    if q < -342 or q > 308:
+        return np.uint64(0), False
+    lz = 0
+    while (w << np.uint64(lz)) < np.uint64(1) << np.uint64(63):
+        lz += 1
+    w = w << np.uint64(lz)
+    row = q + 342
+    high, low = _multiply(w, powers[row, 0])
+    mask = np.uint64(0x1FF)  # the bits below the 55 kept: a product that may carry into them
+    if high & mask == mask:
+        second_high, _ = _multiply(w, powers[row, 1])
+        low += second_high
+        if second_high > low:
+            high += np.uint64(1)
+        if high & mask == mask and low == np.uint64(0xFFFFFFFFFFFFFFFF) and (q < -27 or q > 55):
+            return np.uint64(0), False
+    upper = int(high >> np.uint64(63))
+    shift = np.uint64(upper + 9)
+    mantissa = high >> shift
+    power2 = (((152170 + 65536) * q) >> 16) + 63 + upper - lz + 1023
+    if power2 <= 0:
+        return np.uint64(0), False
+    # Exactly halfway between two doubles (only possible for small q): round down to even.
+    if low <= np.uint64(1) and -4 <= q <= 23 and mantissa & np.uint64(3) == np.uint64(1):
+        if (mantissa << shift) == high:
+            mantissa &= ~np.uint64(1)
+    mantissa += mantissa & np.uint64(1)
+    mantissa >>= np.uint64(1)
+    if mantissa >= np.uint64(2) << np.uint64(52):
+        mantissa = np.uint64(1) << np.uint64(52)
+        power2 += 1
+    mantissa &= ~(np.uint64(1) << np.uint64(52))
+    if power2 >= 0x7FF:
+        return np.uint64(0), False
+    return mantissa | (np.uint64(power2) << np.uint64(52)), True
+
+
 # Spans of the numbers parsed on separate threads, at least this many bytes each.
 _SPAN_BYTES = 1 << 22
 
 
 @numba.njit(nogil=True, cache=True)
-def _parse_span(raw: NDArray[np.uint8], a: int, b: int, out: NDArray[np.float64], first: int) -> int:
+def _parse_span(
+    raw: NDArray[np.uint8],
+    a: int,
+    b: int,
+    out: NDArray[np.float64],
+    bits: NDArray[np.uint64],
+    first: int,
+    powers: NDArray[np.uint64],
+) -> int:
     """Parse the space-separated decimal numbers in raw[a:b] (each followed by one space, as
-    `_scan` copies them) into out[first:]; returns how many it could not, 0 when all were.
+    `_scan` copies them) into out[first:] (`bits`: the same memory as uint64); returns how many
+    it could not, 0 when all were.
 
-    Clinger's fast path (1990): a number whose digits, without the point, form an integer
-    w <= 2**53 and whose power of ten q has |q| <= 22 is w * 10**q (or w / 10**-q), one IEEE
-    operation on two exact doubles, so it rounds exactly as strtod (and np.fromstring) does.
-    Every other token (17 significant digits, `nan`, `1e-30`, anything not a number) counts as
-    not parsed: the caller parses the whole run with np.fromstring instead. Measured on 15M
-    numbers written `%.6f` (142 MB): 0.65 s on one thread, np.fromstring 3.5 s, bit for bit."""
+    A number's significant digits, without the point, form an integer w (up to 19 digits) and
+    its point and exponent a power of ten q. Clinger's fast path (1990): w <= 2**53 and
+    |q| <= 22 make w * 10**q (or w / 10**-q) one IEEE operation on two exact doubles, so it
+    rounds exactly as strtod (and np.fromstring) does. Other w and q take Lemire's algorithm
+    (`_eisel_lemire`), as exact. Every other token (20 digits or more, `nan`, subnormals,
+    anything not a number) counts as not parsed: the caller parses the whole run with
+    np.fromstring instead. Measured on one thread: 15M numbers written `%.6f` (142 MB) 0.65 s
+    where np.fromstring took 3.5 s; the 15M of a 10M-face OBJ written `%.17g` (305 MB) 1.2-1.7 s
+    where np.fromstring took 11.2 s; bit for bit (tests/test_io.py, and 8.6M numbers of every
+    form and exponent, near-halfway cases among them, in the session that wrote this)."""
     limit = np.uint64(1) << np.uint64(53)
     i = a
     k = first
@@ -240,20 +337,23 @@ def _parse_span(raw: NDArray[np.uint8], a: int, b: int, out: NDArray[np.float64]
         if raw[i] == 45 or raw[i] == 43:
             i += 1
         w = np.uint64(0)
-        digits = 0
+        digits = 0  # significant: leading zeros do not count
+        seen = False
         q = 0
         while i < b and 48 <= raw[i] <= 57:
             w = w * np.uint64(10) + np.uint64(raw[i] - 48)
-            digits += 1
+            digits += w != np.uint64(0)
+            seen = True
             i += 1
         if i < b and raw[i] == 46:
             i += 1
             while i < b and 48 <= raw[i] <= 57:
                 w = w * np.uint64(10) + np.uint64(raw[i] - 48)
-                digits += 1
+                digits += w != np.uint64(0)
+                seen = True
                 q -= 1
                 i += 1
-        fine = digits > 0
+        fine = seen
         if fine and i < b and (raw[i] == 101 or raw[i] == 69):  # e, E
             i += 1
             minus = i < b and raw[i] == 45
@@ -267,12 +367,18 @@ def _parse_span(raw: NDArray[np.uint8], a: int, b: int, out: NDArray[np.float64]
                 i += 1
             fine = e_digits > 0
             q += -e if minus else e
-        # Past 19 digits w may have wrapped; the check on w is then never reached.
-        fine = bool(fine and i < b and raw[i] == _SPACE and digits <= 19 and w <= limit and -22 <= q <= 22)
-        if fine:
+        # Past 19 digits w may have wrapped: such a number is not parsed here.
+        fine = bool(fine and i < b and raw[i] == _SPACE and digits <= 19)
+        sign = np.uint64(1) << np.uint64(63) if negative else np.uint64(0)
+        if fine and w == np.uint64(0):
+            bits[k] = sign  # +-0.0, whatever the exponent
+        elif fine and w <= limit and -22 <= q <= 22:
             value = float(w) * _EXACT_POWERS[q] if q >= 0 else float(w) / _EXACT_POWERS[-q]
             out[k] = -value if negative else value
-        else:
+        elif fine:
+            found, fine = _eisel_lemire(w, q, powers)
+            bits[k] = found | sign
+        if not fine:
             missed += 1
             while i < b and raw[i] != _SPACE:
                 i += 1
@@ -313,8 +419,9 @@ def _fast_floats(regions: list[NDArray[np.uint8]], total: int) -> NDArray[np.flo
     if firsts[-1] != total:
         return None
     out = np.zeros(total, np.float64)
+    bits = out.view(np.uint64)
     missed = run_spans(
-        lambda k, _: _parse_span(spans[k][0], spans[k][1], spans[k][2], out, int(firsts[k])),
+        lambda k, _: _parse_span(spans[k][0], spans[k][1], spans[k][2], out, bits, int(firsts[k]), _POWERS_OF_FIVE),
         [(k, k + 1) for k in range(len(spans))],
         threads=min(threads, len(spans)),
     )
