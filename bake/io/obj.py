@@ -48,10 +48,20 @@ def _next_line(data: NDArray[np.uint8], i: int) -> tuple[int, int, int]:
     return start, i, i + 1
 
 
-@numba.njit(cache=True)
 def lines_starting(data: NDArray[np.uint8], firsts: NDArray[np.uint8]) -> NDArray[np.int64]:
     """(L, 2) start and end (its newline) of each line whose first byte after blanks is one of
-    `firsts`; the start is the line's own, before its blanks."""
+    the three `firsts`; the start is the line's own, before its blanks. In parts of the file
+    on a thread each (`_line_parts`)."""
+    from bake.parallel import default_threads, run_spans
+
+    parts = _line_parts(data, default_threads())
+    found = run_spans(lambda a, b: _lines_starting(data[a:b], firsts) + a, parts, threads=len(parts))
+    return np.concatenate(found)
+
+
+@numba.njit(nogil=True, cache=True)
+def _lines_starting(data: NDArray[np.uint8], firsts: NDArray[np.uint8]) -> NDArray[np.int64]:
+    """`lines_starting` in one part."""
     n = data.shape[0]
     found = np.zeros((0, 2), np.int64)
     out = np.zeros((64, 2), np.int64)
@@ -473,10 +483,20 @@ def _line_parts(buffer: NDArray[np.uint8], threads: int) -> list[tuple[int, int]
 def _resolve(index: NDArray[np.int64], count: int) -> NDArray[np.int64] | None:
     """1-based OBJ indices (`_scan` has counted negative ones back from their line) to 0-based;
     None if any is out of range."""
-    out = index - 1
-    if out.size and (out.min() < 0 or out.max() >= count):
-        return None
-    return out
+    out = np.zeros(len(index), np.int64)
+    return out if _resolved(index, count, out) else None
+
+
+@numba.njit(nogil=True, cache=True)
+def _resolved(index: NDArray[np.int64], count: int, out: NDArray[np.int64]) -> bool:
+    """out = index - 1, and whether every one lies in [0, count): one pass where numpy's
+    subtraction, min and max took three (0.5 s for the 30M corners of 10M faces)."""
+    fine = True
+    for i in range(index.shape[0]):
+        value = index[i] - 1
+        out[i] = value
+        fine &= 0 <= value < count
+    return fine
 
 
 def corner_key(
