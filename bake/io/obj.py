@@ -5,9 +5,9 @@ this reader takes about 0.1 s. A numba pass sorts the lines and parses face
 indices; numbers are parsed by Clinger's fast path or Lemire's algorithm where
 they have up to 19 significant digits (`_parse_span`) and by numpy's C parser
 otherwise, so values round exactly as trimesh's do. Both passes run on a thread
-per core, over parts of the file. It keeps what `trimesh.load(path, process=False)` keeps: face
-order, corner order, and one vertex per distinct (v, vt, vn) triple, in v
-order; a negative index counts back from its own line, as the OBJ spec says
+per core, over parts of the file. It keeps what `trimesh.load(path,
+process=False)` keeps: face order, corner order, and one vertex per distinct
+(v, vt, vn) triple, in v order; a negative index counts back from its own line, as the OBJ spec says
 (trimesh counts back from the end of the file, which differs where objects
 follow one another, each with its faces after its vertices). Anything it does
 not handle returns None: `v` lines with colours or w, polygons, `l`/`p`
@@ -308,10 +308,6 @@ def _eisel_lemire(w: np.uint64, q: int, powers: NDArray[np.uint64]) -> tuple[np.
     if power2 >= 0x7FF:
         return np.uint64(0), False
     return mantissa | (np.uint64(power2) << np.uint64(52)), True
-
-
-# Spans of the numbers parsed on separate threads, at least this many bytes each.
-_SPAN_BYTES = 1 << 22
 
 
 @numba.njit(nogil=True, cache=True)
