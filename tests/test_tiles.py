@@ -175,6 +175,18 @@ def test_the_glb_has_a_primitive_and_material_per_tile(tiled_run):
     assert report["numErrors"] == 0 and report["numWarnings"] == 0, report["messages"]
 
 
+def test_directx_tiles_embed_the_same_opengl_maps_in_the_glb(tiled_run, torus_obj, tmp_path):
+    dx = tmp_path / "dx"
+    args = ["--out", dx, "--size", "128", "--samples", "1", "--padding", "2", "--quiet"]
+    assert _run("run", torus_obj, "--faces", "800", "--tiles", "3", "--flip-green", *args) == 0
+    # The files are DirectX (-Y green); low.glb embeds each tile's +Y map, as without the flag.
+    for t in TILES:
+        gl, directx = read_image(tiled_run / f"normal_ts.{t}.png"), read_image(dx / f"normal_ts.{t}.png")
+        assert np.array_equal(gl[..., [0, 2]], directx[..., [0, 2]]) and not np.array_equal(gl, directx)
+    assert (dx / "low.glb").read_bytes() == (tiled_run / "low.glb").read_bytes()
+    assert not [p for p in dx.iterdir() if p.name.startswith(".")]
+
+
 def test_baking_onto_the_tiled_low_poly_gives_the_same_maps(tiled_run, torus_obj, tmp_path, capsys):
     again = tmp_path / "again"
     args = ["--out", again, "--size", "128", "--samples", "1", "--padding", "2", "--quiet"]
