@@ -907,6 +907,45 @@ def unwrap_levels() -> None:
         unwrap_module.SPLIT_FACES = split
 
 
+def loading(faces: int = 10_000_000, rounds: int = 3) -> None:
+    """The bumpy torus of `faces` faces read as binary PLY and as OBJ written `%.6f` (as most
+    exporters write) and `%.17g` (as bake writes): the reader alone, and the load with its
+    checks and cleaning (`load_clean`, bake's load stage), best and worst of `rounds`."""
+    from bake.io import load_clean, write_obj
+    from bake.io.meshes import read_mesh
+
+    ply = torus_ply(faces)
+    files = [ply]
+    for form, name in (("%.6f", "6f"), ("%.17g", "17g")):
+        path = OUT / "scale" / f"torus-{faces // 1_000_000}m-{name}.obj"
+        if not path.exists():
+            mesh = read_mesh(ply)[0]
+            if form == "%.17g":
+                write_obj(path, mesh)
+            else:
+                with open(path, "w") as f:
+                    f.write("".join("v %.6f %.6f %.6f\n" % tuple(p) for p in mesh.positions.tolist()))
+                    f.write("".join("f %d %d %d\n" % tuple(t) for t in (mesh.faces + 1).tolist()))
+        files.append(path)
+    print(f"\nloading a {faces:,}-face torus: reader, and load with checks and cleaning (best-worst of {rounds})")
+    for path in files:
+        size = path.stat().st_size
+        read, load = [], []
+        for _ in range(rounds):
+            start = time.perf_counter()
+            read_mesh(path)
+            read.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            load_clean(path)
+            load.append(time.perf_counter() - start)
+        print(
+            f"  {path.name:26s} {size / 1e6:5.0f} MB: read {min(read):5.2f}-{max(read):5.2f} s "
+            f"({size / min(read) / 1e6:4.0f} MB/s), load {min(load):5.2f}-{max(load):5.2f} s "
+            f"({size / min(load) / 1e6:4.0f} MB/s)",
+            flush=True,
+        )
+
+
 def main() -> None:
     core_comparison()
     dense, low_uv = inputs()
@@ -916,6 +955,7 @@ def main() -> None:
     render_times(dense, ours_out)
     batch_throughput()
     scale_table()
+    loading()
     if SHARED.is_dir():
         render_fidelity()
         unwrap_levels()
@@ -960,6 +1000,8 @@ if __name__ == "__main__":
         appearance_speed(inputs()[1])
     elif sys.argv[1:] == ["unwrap"]:
         unwrap_levels()  # `bench.py unwrap`: the 50k-face levels' unwrap alone
+    elif sys.argv[1:] == ["loading"]:
+        loading()  # `bench.py loading`: the 10M-face torus read as PLY and as OBJ
     elif sys.argv[1:] == ["core"]:
         core_comparison()  # `bench.py core`: the 300k-face comparison with Blender alone
     elif sys.argv[1:2] == ["scale"]:
