@@ -84,7 +84,7 @@ def glb_texture_files(stage: Path, normal_png: Path, tile: int | None = None) ->
         ("occlusion", ["orm.png", "ao.png", "occlusion.png"]),
         ("emissive", ["emissive.png"]),
     ):
-        found = next((stage / tile_file(f, tile) for f in names if (stage / tile_file(f, tile)).is_file()), None)
+        found = next((path for path in (stage / tile_file(f, tile) for f in names) if path.is_file()), None)
         if found is not None:
             files[slot] = found
     return files

@@ -390,6 +390,7 @@ def _bake_and_write(
         )
     ray_seconds = time.perf_counter() - start
     overlapping = sum(one.overlapping for one in samples)
+    placed = _tile_of_faces(low)
     # The samples and the Embree scene are done with: their memory serves the write stage.
     del samples, scene
     # Figures the kinds add to the manifest (the height map's range), from the unpadded maps.
@@ -404,12 +405,12 @@ def _bake_and_write(
         "maps": maps_record,
         "low_poly": {
             **low_info,
-            "notes": low_info["notes"] + _outside_notes(low, tiles, low_name),
+            "notes": low_info["notes"] + _outside_notes(placed, tiles, low_name),
             "faces": low.face_count,
             "vertices": low.vertex_count,
             "atlas_coverage": round(float(maps.in_atlas.mean()), 6),
             "overlapping_samples": overlapping,
-            **_tiles_record(low, maps, tile_faces),
+            **_tiles_record(placed, maps, tile_faces),
         },
         "rays": {
             "max_front": front,
@@ -477,32 +478,31 @@ def _tile_faces(low: Mesh, tiles: int) -> list[NDArray[np.int64] | None]:
     return [np.flatnonzero(tile == k) for k in range(tiles)]
 
 
-def _tiles_record(low: Mesh, maps: Maps, tile_faces: list[NDArray[np.int64] | None]) -> dict[str, Any]:
-    """The manifest's account of where the faces lie in the texture: texels exist only inside
-    [0, 1]^2 (or the tiles' squares), so a face outside gets no map."""
-    if len(tile_faces) == 1:
-        assert low.uvs is not None
-        uv = low.uvs[low.faces]
-        return {"faces_outside_unit_square": int(((uv < 0.0) | (uv > 1.0)).any(axis=(1, 2)).sum())}
-    tile = _tile_of_faces(low)
-    size = maps.size_px
+def _tiles_record(placed: NDArray[np.int64], maps: Maps, tile_faces: list[NDArray[np.int64] | None]) -> dict[str, Any]:
+    """The manifest's account of where the faces lie in the texture (`placed`: `_tile_of_faces`):
+    texels exist only inside [0, 1]^2 (or the tiles' squares), so a face outside gets no map."""
+    tiles, size = len(tile_faces), maps.size_px
+    outside = int(((placed < 0) | (placed >= tiles)).sum())
+    if tiles == 1:
+        return {"faces_outside_unit_square": outside}
     return {
-        "faces_outside_tiles": int(((tile < 0) | (tile >= len(tile_faces))).sum()),
+        "faces_outside_tiles": outside,
         "tiles": [
             {
                 "udim": FIRST_TILE + k,
-                "faces": int(len(faces)) if faces is not None else low.face_count,
+                "faces": len(faces),
                 "atlas_coverage": round(float(maps.in_atlas[:, k * size : (k + 1) * size].mean()), 6),
             }
             for k, faces in enumerate(tile_faces)
+            if faces is not None
         ],
     }
 
 
-def _outside_notes(low: Mesh, tiles: int, low_name: str) -> list[str]:
-    """A note for faces that get no map, lying outside the texture's tiles; with the `tiles` that
-    would bake them, where their uvs lie in UDIM tiles further along."""
-    tile = _tile_of_faces(low)
+def _outside_notes(tile: NDArray[np.int64], tiles: int, low_name: str) -> list[str]:
+    """A note for faces that get no map, lying outside the texture's tiles (`tile`:
+    `_tile_of_faces`); with the `tiles` that would bake them, where their uvs lie in UDIM tiles
+    further along."""
     outside = (tile < 0) | (tile >= tiles)
     if not outside.any():
         return []
@@ -582,7 +582,9 @@ def _pad_and_write(
 
     baked = tuple(maps.images)
     library = (MTL_NAME, "baked") if has_mtl(baked) else None
-    tile_of = None if tiles == 1 else (mtl_names(tiles), _centre_tile(low, tiles))
+    # The tile each face is drawn with: its own, the outermost for faces beyond the tiles.
+    face_tile = None if tiles == 1 else _centre_tile(low, tiles)
+    tile_of = None if face_tile is None else (mtl_names(tiles), face_tile)
     with ThreadPoolExecutor(max(1, settings.threads)) as pool:
         jobs = [pool.submit(pad_and_encode, name) for name in maps.images]
         header = "bake low-poly: v, vt, vn in baked face order"
@@ -602,7 +604,7 @@ def _pad_and_write(
     if maps.normal_ts is not None and tangents is not None:
         has_alpha = any(o.name == tile_file("base_color.png", k) and o.record["channels"] == "RGBA" for k, o in written)
         mode, cutoff = alpha_mode(materials, has_alpha)
-        _write_glb(stage, low, tangents, maps, settings, which, columns, mode, cutoff)
+        _write_glb(stage, low, tangents, maps, settings, face_tile, columns, mode, cutoff)
         files["low.glb"] = LOW_GLB if tiles == 1 else LOW_GLB_TILES
     for k, one in written:
         files[one.name] = one.record if k is None else {**one.record, "udim": FIRST_TILE + k}
@@ -619,13 +621,14 @@ def _write_glb(
     tangents: CornerTangents,
     maps: Maps,
     settings: BakeSettings,
-    which: list[int | None],
+    face_tile: NDArray[np.int64] | None,
     columns: list[slice],
     mode: str,
     cutoff: float,
 ) -> None:
-    """low.glb, embedding the files written: a primitive and material per UDIM tile where there
-    are tiles (glTF has none)."""
+    """low.glb, embedding the files written: with UDIM tiles (glTF has none), a primitive and
+    material per tile, drawing the faces `face_tile` puts in it."""
+    which: list[int | None] = [None] if face_tile is None else list(range(len(columns)))
     from bake.io.gltf import write_glb, write_tiled_glb
 
     # The glTF embeds the normal map as written, so it follows the PNG; glTF's normal maps are
@@ -646,10 +649,8 @@ def _write_glb(
         textures.append(glb_textures(stage, png, k))
         if settings.flip_green:
             png.unlink()
-    if which == [None]:
+    if face_tile is None:
         write_glb(stage / "low.glb", low, tangents, textures[0], alpha_mode=mode, alpha_cutoff=cutoff)
     else:
-        tile = _centre_tile(low, len(which))
-        faces = [np.flatnonzero(tile == k) for k in range(len(which))]
-        parts = list(zip(faces, textures, strict=True))
+        parts = [(np.flatnonzero(face_tile == k), t) for k, t in enumerate(textures)]
         write_tiled_glb(stage / "low.glb", low, tangents, parts, alpha_mode=mode, alpha_cutoff=cutoff)

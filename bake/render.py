@@ -682,12 +682,7 @@ def load_relief_maps(folder: str | Path) -> ReliefMaps:
     if low.uvs is None:
         raise BakeError(f"{folder / 'low.obj'}: no texture coordinates")
 
-    images = {}
-    tiles = int(manifest["settings"].get("tiles", 1))
-    for name in MAP_NAMES:
-        image = _decode_tiles(folder, manifest, name, tiles)
-        if image is not None:
-            images[name] = image
+    images = _decode_tiles(folder, manifest, int(manifest["settings"].get("tiles", 1)))
     lo, hi = manifest.get("height_range") or (0.0, 0.0)
     bounds = manifest["inputs"]["dense"].get("bounds")
     box = (np.array(bounds[0]), np.array(bounds[1])) if bounds else (low.positions.min(0), low.positions.max(0))
@@ -697,23 +692,27 @@ def load_relief_maps(folder: str | Path) -> ReliefMaps:
     return ReliefMaps(low, tangents, images, (float(lo), float(hi)), box)
 
 
-def _decode_tiles(folder: Path, manifest: dict[str, Any], name: str, tiles: int) -> NDArray[np.float32] | None:
-    """Map `name` as baked, its UDIM tiles side by side: each tile's files (`NAME.1001.png`, ...)
-    are shown to the kind's `decode` under their plain names in a folder of links."""
-    kind = kind_of(name)
+def _decode_tiles(folder: Path, manifest: dict[str, Any], tiles: int) -> dict[str, NDArray[np.float32]]:
+    """The maps the folder has, as baked, by kind name; with UDIM tiles, each map's tiles side by
+    side: each tile's files (`NAME.1001.png`, ...) are shown to the kinds' `decode` under their
+    plain names in a folder of links, one per tile."""
     if tiles == 1:
-        return kind.decode(folder, manifest)
-    parts = []
+        found = {name: kind_of(name).decode(folder, manifest) for name in MAP_NAMES}
+        return {name: image for name, image in found.items() if image is not None}
+    parts: dict[str, list[NDArray[np.float32]]] = {name: [] for name in MAP_NAMES}
+    missing: set[str] = set()
     for k in range(tiles):
         with tempfile.TemporaryDirectory(prefix=".bake-tile.") as view:
             for file in folder.glob(f"*.{FIRST_TILE + k}.*"):
                 stem, _, ext = file.name.rpartition(f".{FIRST_TILE + k}.")
                 os.symlink(file.resolve(), Path(view) / f"{stem}.{ext}")
-            part = kind.decode(Path(view), manifest)
-        if part is None:
-            return None
-        parts.append(part)
-    return np.concatenate(parts, axis=1)
+            for name in MAP_NAMES:
+                image = kind_of(name).decode(Path(view), manifest)
+                if image is None:
+                    missing.add(name)
+                else:
+                    parts[name].append(image)
+    return {name: np.concatenate(tiled, axis=1) for name, tiled in parts.items() if name not in missing}
 
 
 def with_low(maps: ReliefMaps, low: Mesh) -> ReliefMaps:

@@ -151,11 +151,13 @@ def _halves(
     return out
 
 
-def _area(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> float:
+def _face_areas(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:
     corners = positions[faces]
-    return float(
-        0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1).sum()
-    )
+    return 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+
+
+def _area(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> float:
+    return float(_face_areas(positions, faces).sum())
 
 
 def unwrap(mesh: Mesh, *, size_px: int, padding_px: int = 4, name: str = "low-poly", tiles: int = 1) -> Unwrapped:
@@ -191,27 +193,28 @@ def _unwrap_tiles(mesh: Mesh, size_px: int, padding_px: int, tiles: int, name: s
     the order they had, so an OBJ writes one usemtl per tile."""
     if mesh.face_count < tiles:
         raise UVError(f"{name}: {mesh.face_count} faces cannot fill {tiles} tiles")
-    corners = mesh.positions[mesh.faces]
-    area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
-    parts = _halves(corners.mean(axis=1), tiles, weights=area)
-    done = []
+    centres = mesh.positions[mesh.faces].mean(axis=1)
+    parts = _halves(centres, tiles, weights=_face_areas(mesh.positions, mesh.faces))
+    assert mesh.normals is not None
+    kept, packed = [], []
     for ids in parts:
         used, local = np.unique(mesh.faces[ids], return_inverse=True)
-        assert mesh.normals is not None
-        part = Mesh(mesh.positions[used], local.reshape(-1, 3), normals=mesh.normals[used])
-        one = _unwrap_one(part, size_px, padding_px)
-        done.append((used, one))
+        kept.append(used)
+        packed.append(
+            _unwrap_one(
+                Mesh(mesh.positions[used], local.reshape(-1, 3), normals=mesh.normals[used]), size_px, padding_px
+            )
+        )
     # Texels per unit length of each tile (the square root of uv area over surface area): every
     # tile is shrunk about uv (0, 0) to the least of them.
-    meshes = [one.mesh for *_, one in done]
-    density = [math.sqrt(_uv_area(m) / max(_area(m.positions, m.faces), 1e-300)) for m in meshes]
-    least = min(density)
+    density = [math.sqrt(_uv_area(p.mesh) / max(_area(p.mesh.positions, p.mesh.faces), 1e-300)) for p in packed]
+    shrink = [min(density) / d for d in density]
     faces = []
     sources, uvs = [], []
     offset = 0
-    for k, ((used, one), d) in enumerate(zip(done, density, strict=True)):
+    for k, (used, one, s) in enumerate(zip(kept, packed, shrink, strict=True)):
         assert one.mesh.uvs is not None
-        uv = one.mesh.uvs * (least / d)
+        uv = one.mesh.uvs * s
         uv[:, 0] += k
         uvs.append(uv)
         sources.append(used[one.source_vertex])
@@ -222,10 +225,8 @@ def _unwrap_tiles(mesh: Mesh, size_px: int, padding_px: int, tiles: int, name: s
         positions=mesh.positions[source],
         faces=np.concatenate(faces),
         uvs=np.concatenate(uvs),
-        normals=None if mesh.normals is None else mesh.normals[source],
+        normals=mesh.normals[source],
     )
-    shrink = [least / d for d in density]
-    packed = [one for *_, one in done]
     tile_px = tuple((round(p.atlas_px[0] * s), round(p.atlas_px[1] * s)) for p, s in zip(packed, shrink, strict=True))
     gutter = min(p.gutter_px * s for p, s in zip(packed, shrink, strict=True))
     return Unwrapped(
