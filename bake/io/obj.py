@@ -236,7 +236,7 @@ def _powers_of_five() -> NDArray[np.uint64]:
     rows = []
     for q in range(-342, 0):
         power5 = 5**-q
-        z = power5.bit_length() - (1 if power5 & (power5 - 1) == 0 else 0)  # least z with 2**z >= 5**-q
+        z = power5.bit_length()  # least z with 2**z >= 5**-q (never a power of two)
         c = 2 ** (z + 127) // power5 + 1 if q >= -27 else 2 ** (2 * z + 128) // power5 + 1
         while c >= 1 << 128:
             c //= 2
@@ -412,15 +412,7 @@ def _fast_floats(regions: list[NDArray[np.uint8]], total: int) -> NDArray[np.flo
     for raw in regions:
         if len(raw) and raw[-1] != _SPACE:
             return None
-        cuts = [0]
-        for t in range(1, threads):
-            at = max(cuts[-1], len(raw) * t // threads)
-            while at < len(raw) and raw[at - 1] != _SPACE:
-                at += 1
-            if at - cuts[-1] >= _SPAN_BYTES and len(raw) - at >= _SPAN_BYTES:
-                cuts.append(at)
-        cuts.append(len(raw))
-        spans += [(raw, a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=False)]
+        spans += [(raw, a, b) for a, b in _parts(raw, threads, _SPACE, _SPAN_BYTES)]
     firsts = np.cumsum([0] + [_spaces(raw, a, b) for raw, a, b in spans])
     if firsts[-1] != total:
         return None
@@ -461,16 +453,21 @@ _PART_BYTES = 1 << 24
 
 
 def _line_parts(buffer: NDArray[np.uint8], threads: int) -> list[tuple[int, int]]:
-    """[0, len) in up to `threads` spans of whole lines (each after a newline), of at least
-    _PART_BYTES each."""
+    """[0, len) in up to `threads` spans of whole lines, of at least _PART_BYTES each."""
+    return _parts(buffer, threads, _LF, _PART_BYTES)
+
+
+def _parts(buffer: NDArray[np.uint8], threads: int, after: int, least: int) -> list[tuple[int, int]]:
+    """[0, len) in up to `threads` spans of about equal size, each cut just after an `after`
+    byte (a newline, a space) and of at least `least` bytes."""
     cuts = [0]
     for t in range(1, threads):
         at = max(cuts[-1], len(buffer) * t // threads)
-        found = np.flatnonzero(buffer[at : at + (1 << 20)] == _LF)
+        found = np.flatnonzero(buffer[at : at + (1 << 20)] == after)
         if not found.size:
             break
         at += int(found[0]) + 1
-        if at - cuts[-1] >= _PART_BYTES and len(buffer) - at >= _PART_BYTES:
+        if at - cuts[-1] >= least and len(buffer) - at >= least:
             cuts.append(at)
     cuts.append(len(buffer))
     return list(zip(cuts[:-1], cuts[1:], strict=False))

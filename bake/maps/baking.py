@@ -531,7 +531,6 @@ def measure_deviation(
     every = [samples] if isinstance(samples, TexelSamples) else list(samples)
     face = np.concatenate([s.face[::PILOT_STRIDE] for s in every])
     bary = np.concatenate([s.barycentric[::PILOT_STRIDE] for s in every])
-    pick = np.arange(len(face))
     diag = diagonal(scene.mesh)
     traced = _trace(
         scene,
@@ -551,7 +550,7 @@ def measure_deviation(
     largest = float(d.max()) if d.size else 0.0
     limit = float(np.clip(2.0 * largest, 1e-4 * diag, 0.1 * diag))
     return Deviation(
-        samples=int(len(pick)),
+        samples=len(face),
         missed=int((~hit).sum()),
         front_max=float(front.max()) if front.size else 0.0,
         back_max=float(back.max()) if back.size else 0.0,
