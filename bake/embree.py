@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from bake.errors import BakeError
 from bake.nearest import closest_on_corners
 
-__all__ = ["EmbreeScene", "library_path"]
+__all__ = ["EmbreeScene", "intersect_call", "intersect_one", "library_path", "ray_words"]
 
 # Enum values of Embree 4's API.
 _GEOMETRY_TRIANGLE = 0
@@ -209,6 +209,10 @@ class EmbreeScene:
             return prim
         return {"u": u, "v": v, "Ng": ng, "tfar": tfar, "primID": prim, "geomID": geom}
 
+    def kernel(self) -> tuple[Any, int]:
+        """The ray query and the scene's handle, for numba loops that call `intersect_one`."""
+        return self._api.intersect, self._scene
+
     def closest(
         self, points: ArrayLike, positions: NDArray[np.float64], faces: NDArray[np.int64]
     ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
@@ -236,6 +240,11 @@ class EmbreeScene:
             distance,
         )
         return face, weights, distance
+
+
+def intersect_call() -> Any:
+    """The ray query numba loops are given (`EmbreeScene.kernel`), without a scene."""
+    return _api().intersect
 
 
 def _slop(vertices: NDArray[np.float32]) -> float:
@@ -329,7 +338,7 @@ def _closest(
 
 
 @numba.njit(nogil=True, cache=True)
-def _ray_words() -> tuple[NDArray[np.float32], NDArray[np.uint32]]:
+def ray_words() -> tuple[NDArray[np.float32], NDArray[np.uint32]]:
     """A 16-byte aligned RTCRayHit, as float32 words and the same words as uint32."""
     buffer = np.zeros(_WORDS + 4, np.float32)
     skip = ((16 - buffer.ctypes.data % 16) % 16) // 4
@@ -362,7 +371,7 @@ def _intersect(
     v: NDArray[np.float32],
     ng: NDArray[np.float32],
 ) -> None:
-    f, w = _ray_words()
+    f, w = ray_words()
     address = f.ctypes.data
     for i in range(o.shape[0]):
         _load_ray(f, w, o, d, i, tfar[i])
@@ -379,6 +388,29 @@ def _intersect(
             ng[i, 0], ng[i, 1], ng[i, 2] = 0.0, 0.0, 0.0
 
 
+@numba.njit(nogil=True, cache=True, inline="always")
+def intersect_one(
+    call: Any,
+    scene: int,
+    f: NDArray[np.float32],
+    w: NDArray[np.uint32],
+    o: tuple[float, float, float],
+    d: tuple[float, float, float],
+    far: float,
+) -> tuple[int, float, float, float, float, float, float]:
+    """One ray, for numba loops that trace as they go (`EmbreeScene.kernel`; `f` and `w` from
+    `ray_words()`): primID (-1 at a miss), tfar, u, v and Ng, as `run` answers them."""
+    f[0], f[1], f[2], f[3] = o[0], o[1], o[2], 0.0
+    f[4], f[5], f[6], f[7] = d[0], d[1], d[2], 0.0
+    f[8] = far
+    w[9], w[10], w[11] = _INVALID, 0, 0
+    w[17], w[18], w[19] = _INVALID, _INVALID, _INVALID
+    call(scene, f.ctypes.data, 0)
+    if w[18] == _INVALID:
+        return -1, f[8], np.float32(0.0), np.float32(0.0), np.float32(0.0), np.float32(0.0), np.float32(0.0)
+    return np.int32(w[17]), f[8], f[15], f[16], f[12], f[13], f[14]
+
+
 @numba.njit(nogil=True, cache=True)
 def _occluded(
     call: Any,
@@ -388,7 +420,7 @@ def _occluded(
     tfar: NDArray[np.float32],
     blocked: NDArray[np.int32],
 ) -> None:
-    f, w = _ray_words()
+    f, w = ray_words()
     address = f.ctypes.data
     for i in range(o.shape[0]):
         _load_ray(f, w, o, d, i, tfar[i])

@@ -89,35 +89,67 @@ def inputs() -> tuple[Path, Path]:
     return dense, low_uv
 
 
-def raw_embree_rate(dense: Path, low_uv: Path) -> float:
-    """Rays per second of bare EmbreeScene.run on the bake's own forward rays, on every core."""
+def raw_embree_rate(dense: Path, low_uv: Path, front: float, back: float) -> tuple[float, float]:
+    """Rays per second of bare EmbreeScene.run, on every core, in chunks of the bake's size and
+    median of 3 rounds: (the bake's own two rays per sample, the one in front to `front` and
+    the one behind to `back` or to the hit in front, as the bake cuts it; the forward rays
+    alone, each to 0.05, as measured before)."""
     from concurrent.futures import ThreadPoolExecutor
 
     from bake.io import load_mesh
-    from bake.maps.baking import _surface_rays
-    from bake.mesh import with_smooth_normals
-    from bake.parallel import default_threads
+    from bake.maps.baking import CHUNK, START_OFFSET, _surface_rays
+    from bake.mesh import diagonal, with_smooth_normals
+    from bake.parallel import default_threads, even_spans
     from bake.raycast import build_scene
     from bake.texels import texel_samples
 
     low = with_smooth_normals(load_mesh(low_uv))
-    scene = build_scene(load_mesh(dense))
+    mesh = load_mesh(dense)
+    scene = build_scene(mesh)
     s = texel_samples(low, size_px=2048)
     r = len(s.face)
+    offset = START_OFFSET * diagonal(mesh)
     point, normal = np.zeros((r, 3)), np.zeros((r, 3))
-    rays = [np.zeros((r, 3), np.float32) for _ in range(4)]
+    ahead_o, behind_o, ahead_d, behind_d = (np.zeros((r, 3), np.float32) for _ in range(4))
     _surface_rays(
-        low.positions, low.normals, low.faces, s.face, s.barycentric, scene.centre, 1e-5, point, normal, *rays
+        low.positions,
+        low.normals,
+        low.faces,
+        s.face,
+        s.barycentric,
+        scene.centre,
+        offset,
+        point,
+        normal,
+        ahead_o,
+        behind_o,
+        ahead_d,
+        behind_d,
     )
-    dists = np.full(r, 0.05, np.float32)
-    chunks = np.array_split(np.arange(r), 64)
-    best = 0.0
-    for _ in range(3):
-        start = time.perf_counter()
-        with ThreadPoolExecutor(default_threads()) as pool:
-            list(pool.map(lambda c: scene.embree.run(rays[0][c], rays[2][c], dists=dists[c], output=1), chunks))
-        best = max(best, r / (time.perf_counter() - start))
-    return best
+    spans = even_spans(r, CHUNK)
+    step = np.float32(offset)
+
+    def both(a: int, b: int) -> None:
+        ahead = scene.embree.run(ahead_o[a:b], ahead_d[a:b], dists=np.float32(front + offset), output=1)
+        limit = np.full(b - a, back + offset, np.float32)
+        found = ahead["primID"] >= 0
+        nearer = np.abs(ahead["tfar"][found] - step) + step
+        limit[found] = np.minimum(limit[found], nearer * np.float32(1.0 + 1e-6))
+        scene.embree.run(behind_o[a:b], behind_d[a:b], dists=limit, output=1)
+
+    def forward(a: int, b: int) -> None:
+        scene.embree.run(ahead_o[a:b], ahead_d[a:b], dists=np.float32(0.05), output=1)
+
+    rates = []
+    for work, rays in ((both, 2 * r), (forward, r)):
+        seconds = []
+        for _ in range(3):
+            start = time.perf_counter()
+            with ThreadPoolExecutor(default_threads()) as pool:
+                list(pool.map(work, *zip(*spans, strict=True)))
+            seconds.append(time.perf_counter() - start)
+        rates.append(rays / statistics.median(seconds))
+    return rates[0], rates[1]
 
 
 def raw_occlusion_rate(dense: Path, low_uv: Path, distance: float, rays: int = 16) -> float:
@@ -393,10 +425,10 @@ def appearance_speed(low_uv: Path) -> None:
     wait_for_quiet()
     raw_ao = raw_occlusion_rate(dense, low_uv, distance, AO_RAYS)
     wait_for_quiet()
-    raw = raw_embree_rate(dense, low_uv)
+    raw, _ = raw_embree_rate(dense, low_uv, front, back)
     print(
         f"  raw Embree, all cores: {raw_ao / 1e6:.2f} M/s occluded queries on bake's own AO rays, "
-        f"{raw / 1e6:.2f} M/s closest-hit queries on its forward rays (raw_embree_rate)"
+        f"{raw / 1e6:.2f} M/s closest-hit queries on its two rays per sample (raw_embree_rate)"
     )
 
 
@@ -825,11 +857,12 @@ def core_comparison() -> None:
     ]
     ours: list[float] = []
     theirs: dict[str, list[float]] = {"images": [], "npy": []}
-    stages = []
+    stages, rates = [], []
     for i in range(ROUNDS):
         seconds, _ = timed(*ours_cmd)
         ours.append(seconds)
         stages.append(json.loads((ours_out / "manifest.json").read_text())["seconds"])
+        rates.append(json.loads((ours_out / "manifest.json").read_text())["rays"]["rays_per_second"])
         line = f"round {i + 1}: bake {ours[-1]:.2f} s"
         if peer is not None:
             for save in theirs:
@@ -855,11 +888,12 @@ def core_comparison() -> None:
         "  bake stages (median s): "
         + ", ".join(f"{k} {statistics.median(s[k] for s in stages):.2f}" for k in stages[0])
     )
-    rate = manifest["rays"]["rays_per_second"]
-    raw = raw_embree_rate(dense, low_uv)
+    rate = statistics.median(rates)
+    raw, forward = raw_embree_rate(dense, low_uv, front, back)
     print(
-        f"  rays/s in the bake {rate / 1e6:.2f} M (two rays per sample, shading included); "
-        f"raw Embree on the same rays {raw / 1e6:.2f} M"
+        f"  rays/s in the bake {rate / 1e6:.2f} M (two rays per sample, shading included, median); "
+        f"bare Embree on the same rays {raw / 1e6:.2f} M ({100 * rate / raw:.0f} %); "
+        f"on the forward rays alone, each to 0.05: {forward / 1e6:.2f} M"
     )
 
     big = OUT / "bake-4096"

@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake.appearance import load_textures
+from bake.embree import intersect_call, intersect_one, ray_words
 from bake.errors import MissError
 from bake.maps.kind import Chunk, MapKind, SampleOptions
 from bake.maps.surface import dense_frames, shading_normals
@@ -208,6 +209,37 @@ def low_poly_tangents(low: Mesh) -> CornerTangents:
     return mikktspace(low.positions[f], low.normals[f], low.uvs[f])
 
 
+@numba.njit(nogil=True, cache=True, inline="always")
+def _sample_point(
+    positions: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    f: int,
+    w0: float,
+    w1: float,
+    w2: float,
+) -> tuple[float, float, float, float, float, float]:
+    """The sample at barycentrics (w0, w1, w2) of low-poly face `f`, and its unit interpolated
+    normal (the face normal where the corner normals cancel): (px, py, pz, nx, ny, nz)."""
+    a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+    nx = w0 * normals[a, 0] + w1 * normals[b, 0] + w2 * normals[c, 0]
+    ny = w0 * normals[a, 1] + w1 * normals[b, 1] + w2 * normals[c, 1]
+    nz = w0 * normals[a, 2] + w1 * normals[b, 2] + w2 * normals[c, 2]
+    length = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if length < 1e-12:
+        # Opposite corner normals cancel: use the face normal.
+        e1 = (positions[b, 0] - positions[a, 0], positions[b, 1] - positions[a, 1], positions[b, 2] - positions[a, 2])
+        e2 = (positions[c, 0] - positions[a, 0], positions[c, 1] - positions[a, 1], positions[c, 2] - positions[a, 2])
+        nx = e1[1] * e2[2] - e1[2] * e2[1]
+        ny = e1[2] * e2[0] - e1[0] * e2[2]
+        nz = e1[0] * e2[1] - e1[1] * e2[0]
+        length = max(math.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
+    px = w0 * positions[a, 0] + w1 * positions[b, 0] + w2 * positions[c, 0]
+    py = w0 * positions[a, 1] + w1 * positions[b, 1] + w2 * positions[c, 1]
+    pz = w0 * positions[a, 2] + w1 * positions[b, 2] + w2 * positions[c, 2]
+    return px, py, pz, nx / length, ny / length, nz / length
+
+
 @numba.njit(nogil=True, cache=True)
 def _surface_rays(
     positions: NDArray[np.float64],
@@ -224,70 +256,129 @@ def _surface_rays(
     ahead_dir: NDArray[np.float32],
     behind_dir: NDArray[np.float32],
 ) -> None:
-    """Sample points, unit interpolated normals, and both rays (float32, centred for Embree)."""
+    """Sample points, unit interpolated normals, and both rays (float32, centred for Embree),
+    as `_trace_samples` makes them: for the bench's bare-Embree figures."""
     for i in range(face.shape[0]):
-        f = face[i]
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        w0, w1, w2 = bary[i, 0], bary[i, 1], bary[i, 2]
-        nx = w0 * normals[a, 0] + w1 * normals[b, 0] + w2 * normals[c, 0]
-        ny = w0 * normals[a, 1] + w1 * normals[b, 1] + w2 * normals[c, 1]
-        nz = w0 * normals[a, 2] + w1 * normals[b, 2] + w2 * normals[c, 2]
-        length = math.sqrt(nx * nx + ny * ny + nz * nz)
-        if length < 1e-12:
-            # Opposite corner normals cancel: use the face normal.
-            e1 = positions[b] - positions[a]
-            e2 = positions[c] - positions[a]
-            nx = e1[1] * e2[2] - e1[2] * e2[1]
-            ny = e1[2] * e2[0] - e1[0] * e2[2]
-            nz = e1[0] * e2[1] - e1[1] * e2[0]
-            length = max(math.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
-        nx, ny, nz = nx / length, ny / length, nz / length
-        for k, nk in ((0, nx), (1, ny), (2, nz)):
-            pk = w0 * positions[a, k] + w1 * positions[b, k] + w2 * positions[c, k]
-            point[i, k] = pk
-            normal[i, k] = nk
+        sample = _sample_point(positions, normals, faces, face[i], bary[i, 0], bary[i, 1], bary[i, 2])
+        for k in range(3):
+            pk, nk = sample[k], sample[3 + k]
+            point[i, k], normal[i, k] = pk, nk
             ahead_origin[i, k] = pk - nk * offset - centre[k]
             behind_origin[i, k] = pk + nk * offset - centre[k]
             ahead_dir[i, k] = nk
             behind_dir[i, k] = -nk
 
 
+# A ray that hits only back faces is continued past each at most this many times.
+BACKFACE_CONTINUATIONS = 16
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _front_facing_hit(
+    call: Any,
+    scene: int,
+    f: NDArray[np.float32],
+    w: NDArray[np.uint32],
+    o: tuple[np.float32, np.float32, np.float32],
+    d: tuple[np.float32, np.float32, np.float32],
+    limit: np.float32,
+    normal: tuple[float, float, float],
+    skip_backfaces: bool,
+    step: np.float32,
+) -> tuple[int, np.float32, np.float32, np.float32, bool]:
+    """Embree's nearest hit along one ray: primID (-1 for none), distance, u, v, and whether a
+    back face was skipped. With `skip_backfaces`, a hit on a dense face whose geometric normal
+    (Embree's Ng, outward for faces wound counter-clockwise) points against the sample's normal
+    (the far side of a thin part, reached through it) is passed: the ray goes on from `step`
+    beyond it, up to BACKFACE_CONTINUATIONS times, and a ray left with only back faces misses."""
+    prim, t, u, v, gx, gy, gz = intersect_one(call, scene, f, w, o, d, limit)
+    skipped = False
+    if not skip_backfaces:
+        return prim, t, u, v, skipped
+    for attempt in range(BACKFACE_CONTINUATIONS + 1):
+        if prim < 0 or gx * normal[0] + gy * normal[1] + gz * normal[2] > 0.0:
+            break
+        skipped = True
+        travelled = np.float32(t + step)
+        left = np.float32(limit - travelled)
+        prim = -1
+        if attempt == BACKFACE_CONTINUATIONS or not left > 0:
+            break
+        # Float32 steps, as numpy takes them: origin + (direction * travelled).
+        on = (
+            np.float32(o[0] + np.float32(d[0] * travelled)),
+            np.float32(o[1] + np.float32(d[1] * travelled)),
+            np.float32(o[2] + np.float32(d[2] * travelled)),
+        )
+        prim, t_on, u, v, gx, gy, gz = intersect_one(call, scene, f, w, on, d, left)
+        if prim >= 0:
+            t = np.float32(travelled + t_on)
+    return prim, t, u, v, skipped
+
+
 @numba.njit(nogil=True, cache=True)
-def _nearest(
-    ahead_prim: NDArray[np.int32],
-    ahead_t: NDArray[np.float32],
-    ahead_u: NDArray[np.float32],
-    ahead_v: NDArray[np.float32],
-    behind_prim: NDArray[np.int32],
-    behind_t: NDArray[np.float32],
-    behind_u: NDArray[np.float32],
-    behind_v: NDArray[np.float32],
-    offset: float,
+def _trace_samples(
+    call: Any,
+    scene: int,
+    positions: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    faces: NDArray[np.int64],
     face: NDArray[np.int64],
+    bary: NDArray[np.float64],
+    centre: NDArray[np.float64],
+    offset: float,
+    front: np.float32,
+    back: np.float32,
+    skip_backfaces: bool,
+    point: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    hit: NDArray[np.int64],
     signed: NDArray[np.float64],
     uv: NDArray[np.float64],
+    backface_only: NDArray[np.bool_],
 ) -> int:
-    """The hit nearest the sample of the two rays; returns the number of samples with none."""
+    """Both rays of each sample, traced as they are made (no arrays of rays or of Embree's
+    answers), the nearest hit kept: `hit` (-1 for none), `signed` (positive outward) and the
+    hit's barycentrics `uv`. Each ray starts `offset` behind the sample along its line; the ray
+    behind is cut at the distance of the hit in front, shorter rays tracing faster. Returns how
+    many samples found nothing."""
+    f, w = ray_words()
+    step = np.float32(offset)
+    nudge = np.float32(1.0 + 1e-6)
     missed = 0
     for i in range(face.shape[0]):
-        da = (ahead_t[i] - offset) if ahead_prim[i] >= 0 else np.inf
-        db = (behind_t[i] - offset) if behind_prim[i] >= 0 else np.inf
-        if ahead_prim[i] < 0 and behind_prim[i] < 0:
-            face[i] = -1
-            signed[i] = 0.0
-            uv[i, 0] = 0.0
-            uv[i, 1] = 0.0
+        px, py, pz, nx, ny, nz = _sample_point(positions, normals, faces, face[i], bary[i, 0], bary[i, 1], bary[i, 2])
+        point[i, 0], point[i, 1], point[i, 2] = px, py, pz
+        normal[i, 0], normal[i, 1], normal[i, 2] = nx, ny, nz
+        n = (nx, ny, nz)
+        d = (np.float32(nx), np.float32(ny), np.float32(nz))
+        o = (
+            np.float32(px - nx * offset - centre[0]),
+            np.float32(py - ny * offset - centre[1]),
+            np.float32(pz - nz * offset - centre[2]),
+        )
+        ahead, ta, ua, va, skipped_ahead = _front_facing_hit(call, scene, f, w, o, d, front, n, skip_backfaces, step)
+        limit = back
+        if ahead >= 0:
+            limit = min(limit, np.float32(np.float32(abs(np.float32(ta - step)) + step) * nudge))
+        o = (
+            np.float32(px + nx * offset - centre[0]),
+            np.float32(py + ny * offset - centre[1]),
+            np.float32(pz + nz * offset - centre[2]),
+        )
+        d = (-d[0], -d[1], -d[2])
+        behind, tb, ub, vb, skipped_behind = _front_facing_hit(call, scene, f, w, o, d, limit, n, skip_backfaces, step)
+        da = (ta - offset) if ahead >= 0 else np.inf
+        db = (tb - offset) if behind >= 0 else np.inf
+        backface_only[i] = False
+        if ahead < 0 and behind < 0:
+            hit[i], signed[i], uv[i, 0], uv[i, 1] = -1, 0.0, 0.0, 0.0
+            backface_only[i] = skipped_ahead or skipped_behind
             missed += 1
         elif abs(da) <= abs(db):
-            face[i] = ahead_prim[i]
-            signed[i] = da
-            uv[i, 0] = ahead_u[i]
-            uv[i, 1] = ahead_v[i]
+            hit[i], signed[i], uv[i, 0], uv[i, 1] = ahead, da, ua, va
         else:
-            face[i] = behind_prim[i]
-            signed[i] = -db
-            uv[i, 0] = behind_u[i]
-            uv[i, 1] = behind_v[i]
+            hit[i], signed[i], uv[i, 0], uv[i, 1] = behind, -db, ub, vb
     return missed
 
 
@@ -298,77 +389,6 @@ AO_DISTANCE = 0.1
 def default_ao_distance(dense: Mesh) -> float:
     """How far a surface still occludes for the `ao` map unless told: AO_DISTANCE of the diagonal."""
     return AO_DISTANCE * diagonal(dense)
-
-
-# A ray that hits only back faces is continued past each at most this many times.
-BACKFACE_CONTINUATIONS = 16
-
-
-@numba.njit(nogil=True, cache=True)
-def _facing_away(
-    prim: NDArray[np.int32], ng: NDArray[np.float32], normal: NDArray[np.float64], away: NDArray[np.bool_]
-) -> int:
-    """Mark hits whose dense face's geometric normal (Embree's Ng, outward for faces wound
-    counter-clockwise) points against the sample's normal: the far side of a thin part,
-    reached through it. Returns how many."""
-    count = 0
-    for i in range(prim.shape[0]):
-        away[i] = False
-        if prim[i] >= 0 and ng[i, 0] * normal[i, 0] + ng[i, 1] * normal[i, 1] + ng[i, 2] * normal[i, 2] <= 0.0:
-            away[i] = True
-            count += 1
-    return count
-
-
-def _cast_front_facing(
-    scene: Scene,
-    origin: NDArray[np.float32],
-    direction: NDArray[np.float32],
-    limit: NDArray[np.float32],
-    normal: NDArray[np.float64],
-    skip_backfaces: bool,
-    step: float,
-) -> tuple[dict[str, NDArray[Any]], NDArray[np.bool_]]:
-    """Embree's nearest hit of each ray, past the hits on back faces with `skip_backfaces` (each
-    continued from just beyond the face). Returns the hits and which rays skipped a back face
-    (a ray left with only back faces is a miss)."""
-    # EmbreeScene.run writes each ray's hit distance into `dists`: give it a copy, the limits
-    # are needed again for the rays that go on.
-    hit = scene.embree.run(origin, direction, dists=limit.copy() if skip_backfaces else limit, output=1)
-    skipped = np.zeros(len(limit), np.bool_)
-    if not skip_backfaces:
-        return hit, skipped
-    away = np.zeros(len(limit), np.bool_)
-    if not _facing_away(hit["primID"], hit["Ng"], normal, away):
-        return hit, skipped
-    pending = np.arange(len(limit))
-    travelled = np.zeros(len(limit), np.float32)  # where each pending ray now starts, along it
-    for attempt in range(BACKFACE_CONTINUATIONS + 1):
-        if attempt and not _facing_away(
-            hit["primID"][pending], hit["Ng"][pending], normal[pending], away[: len(pending)]
-        ):
-            break
-        pending = pending[away[: len(pending)]]
-        skipped[pending] = True
-        travelled[pending] = hit["tfar"][pending] + np.float32(step)
-        left = limit[pending] - travelled[pending]
-        hit["primID"][pending] = -1
-        if attempt == BACKFACE_CONTINUATIONS:
-            break
-        pending = pending[left > 0]
-        if not len(pending):
-            break
-        again = scene.embree.run(
-            np.ascontiguousarray(origin[pending] + direction[pending] * travelled[pending, None]),
-            np.ascontiguousarray(direction[pending]),
-            dists=np.ascontiguousarray(limit[pending] - travelled[pending]),
-            output=1,
-        )
-        found = again["primID"] >= 0
-        hit["primID"][pending] = again["primID"]
-        hit["tfar"][pending] = np.where(found, travelled[pending] + again["tfar"], hit["tfar"][pending])
-        hit["u"][pending], hit["v"][pending], hit["Ng"][pending] = again["u"], again["v"], again["Ng"]
-    return hit, skipped
 
 
 @dataclass(frozen=True, slots=True)
@@ -412,38 +432,34 @@ def _trace(
     r = face.shape[0]
     point = np.zeros((r, 3), np.float64)
     normal = np.zeros((r, 3), np.float64)
-    rays = [np.zeros((r, 3), np.float32) for _ in range(4)]
-    _surface_rays(low.positions, low.normals, low.faces, face, bary, scene.centre, offset, point, normal, *rays)
-    top = float(np.finfo(np.float32).max)
-    ahead, skipped_ahead = _cast_front_facing(
-        scene, rays[0], rays[2], np.full(r, min(front + offset, top), np.float32), normal, skip_backfaces, offset
-    )
-    # A hit behind wins only if nearer than the hit in front: shorter rays trace faster.
-    behind_limit = np.full(r, min(back + offset, top), np.float32)
-    found = ahead["primID"] >= 0
-    nearer = np.abs(ahead["tfar"][found] - np.float32(offset)) + np.float32(offset)
-    behind_limit[found] = np.minimum(behind_limit[found], nearer * np.float32(1.0 + 1e-6))
-    behind, skipped_behind = _cast_front_facing(scene, rays[1], rays[3], behind_limit, normal, skip_backfaces, offset)
     hit = np.zeros(r, np.int64)
     signed = np.zeros(r, np.float64)
     uv = np.zeros((r, 2), np.float64)
-    missed = _nearest(
-        ahead["primID"],
-        ahead["tfar"],
-        ahead["u"],
-        ahead["v"],
-        behind["primID"],
-        behind["tfar"],
-        behind["u"],
-        behind["v"],
+    backface_only = np.zeros(r, np.bool_)
+    top = float(np.finfo(np.float32).max)
+    call, handle = scene.embree.kernel()
+    missed = _trace_samples(
+        call,
+        handle,
+        low.positions,
+        low.normals,
+        low.faces,
+        face,
+        bary,
+        scene.centre,
         offset,
+        np.float32(min(front + offset, top)),
+        np.float32(min(back + offset, top)),
+        skip_backfaces,
+        point,
+        normal,
         hit,
         signed,
         uv,
+        backface_only,
     )
     if retry is not None and retry <= max(front, back):
         retry = None  # nothing farther to look
-    backface_only = (hit < 0) & (skipped_ahead | skipped_behind)
     found_again = 0
     if missed and retry is not None:
         # A derived limit is an estimate; a sample beyond it gets one more, longer try.
@@ -772,9 +788,28 @@ def warm_up() -> None:
         normal,
         *rays,
     )
-    prim, t32 = np.full(r, -1, np.int32), np.zeros(r, np.float32)
-    face, signed, uv = np.zeros(r, np.int64), np.zeros(r), np.zeros((r, 2))
-    _nearest(prim, t32, t32, t32, prim, t32, t32, t32, 1e-5, face, signed, uv)
+    face, signed, uv = np.full(r, -1, np.int64), np.zeros(r), np.zeros((r, 2))
+    # With no samples, so without a scene: nothing is traced.
+    _trace_samples(
+        intersect_call(),
+        0,
+        mesh.positions,
+        mesh.normals,
+        mesh.faces,
+        np.zeros(0, np.int64),
+        np.zeros((0, 3)),
+        np.zeros(3),
+        1e-5,
+        np.float32(1.0),
+        np.float32(1.0),
+        True,
+        point,
+        normal,
+        face,
+        signed,
+        uv,
+        np.zeros(r, np.bool_),
+    )
     chunk = Chunk(
         samples.texel,
         samples.face,
