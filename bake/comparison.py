@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from bake.errors import BakeError
 from bake.io import atomic_path, check_output, load_mesh, staging, write_png8_display, write_png8_srgb, write_text
-from bake.mesh import topology, with_smooth_normals
+from bake.mesh import bounds, topology, with_smooth_normals
 from bake.metrics import deviation, flip_map, gpu_bytes, image_error
 from bake.pipeline import run
 from bake.raycast import build_scene
@@ -75,7 +75,7 @@ def compare_levels(
     `report_level(level, done, total)` is called as each level is measured (progress)."""
     dense_path, out = Path(dense_path), check_output(out, REPORT_MARKER)
     dense = with_smooth_normals(load_mesh(dense_path))
-    lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
+    lo, hi = bounds(dense.positions)
     views = views_around(settings.views)
     report: dict[str, Any] = {
         "schema": REPORT_SCHEMA,

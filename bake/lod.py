@@ -38,7 +38,7 @@ import numpy as np
 
 from bake.errors import BakeError
 from bake.io import load_mesh, sha256, staging, write_text
-from bake.mesh import Mesh, with_smooth_normals
+from bake.mesh import Mesh, bounds, diagonal, with_smooth_normals
 from bake.metrics import image_error
 from bake.settings import BakeSettings
 
@@ -115,7 +115,7 @@ class _Measure:
     def _views(self, size: int) -> list[tuple[Any, list[Any]]]:
         from bake.render import frame, light_for_view, light_from, views_around
 
-        lo, hi = self.dense.positions.min(axis=0), self.dense.positions.max(axis=0)
+        lo, hi = bounds(self.dense.positions)
         out = []
         for az, el in views_around(self.views):
             camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=size, up=self.up)
@@ -350,7 +350,7 @@ def make_chain(
                     "flip_mean": {str(s): round(measure.flip(count, s), 6) for s in sizes},
                     "hausdorff": distances["hausdorff"],
                     "rms": distances["rms"],
-                    "hausdorff_px_at_switch": round(distances["hausdorff"] / _extent(dense) * switch, 4),
+                    "hausdorff_px_at_switch": round(distances["hausdorff"] / diagonal(dense) * switch, 4),
                     "texture_bytes": sum(p.stat().st_size for p in folder.glob("*.png")),
                     "folder": folder.name,
                     # With --normal-bits 8: the delivered normal map's angle to the baked one.
@@ -523,8 +523,3 @@ figure{{display:inline-block;margin:6px}}img{{max-width:680px}}</style></head><b
 <h2>Each level at its switch size</h2>{renders}
 </body></html>
 """
-
-
-def _extent(mesh: Mesh) -> float:
-    """The framed extent of the mesh: its bounding box's diagonal, what a screen size spans."""
-    return float(np.linalg.norm(mesh.positions.max(axis=0) - mesh.positions.min(axis=0)))

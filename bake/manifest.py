@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 from bake import __version__
 from bake.io import sha256
-from bake.mesh import Cleaning, Mesh, topology
+from bake.mesh import Cleaning, Mesh, bounds, topology
 
 if TYPE_CHECKING:
     from bake.settings import BakeSettings
@@ -61,7 +61,7 @@ def input_record(path: Path, mesh: Mesh, cleaning: Cleaning) -> dict[str, Any]:
         "has_normals": mesh.normals is not None,
         "topology": asdict(topology(mesh)),
         # Renders of the dense mesh and of the low-poly frame the same box, so cameras match.
-        "bounds": [mesh.positions.min(axis=0).tolist(), mesh.positions.max(axis=0).tolist()],
+        "bounds": [side.tolist() for side in bounds(mesh.positions)],
     }
 
 

@@ -14,7 +14,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.mesh import Mesh
+from bake.mesh import Mesh, bounds
 from bake.parallel import default_threads, even_spans, run_spans
 
 __all__ = ["Closest", "SurfaceGrid", "closest_points", "closest_on_corners"]
@@ -209,8 +209,9 @@ class SurfaceGrid:
     def __init__(self, mesh: Mesh, *, margin: float = 0.0) -> None:
         self.triangles = np.ascontiguousarray(mesh.positions[mesh.faces], dtype=np.float64)
         corners = self.triangles.reshape(-1, 3)
-        self.lo = corners.min(axis=0) - margin
-        extent = np.maximum(corners.max(axis=0) + margin - self.lo, 1e-12)
+        lo, hi = bounds(corners)
+        self.lo = lo - margin
+        extent = np.maximum(hi + margin - self.lo, 1e-12)
         # About eight cells per triangle, at most 2^21 cells (a quarter faster than two,
         # measured on 200k points against 1.7k and 20k faces).
         cells = min(max(8 * mesh.face_count, 1), 1 << 21)
@@ -243,7 +244,8 @@ class SurfaceGrid:
 def closest_points(points: NDArray[np.float64], mesh: Mesh, *, threads: int | None = None) -> Closest:
     """Exact nearest point of `mesh`'s surface to each of `points` (P, 3)."""
     points = np.asarray(points, dtype=np.float64)
-    lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
+    lo, hi = bounds(mesh.positions)
+    near, far = bounds(points)
     # Grow the grid to cover the points too: a point outside it searches ring after ring.
-    margin = float(max(np.max(lo - points.min(axis=0)), np.max(points.max(axis=0) - hi), 0.0))
+    margin = float(max(np.max(lo - near), np.max(far - hi), 0.0))
     return SurfaceGrid(mesh, margin=margin).closest(points, threads=threads)

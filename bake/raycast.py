@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from bake.mesh import Mesh
+from bake.mesh import Mesh, bounds
 from bake.nearest import Closest
 from bake.parallel import default_threads, even_spans, run_spans
 
@@ -46,7 +46,7 @@ def build_scene(mesh: Mesh) -> Scene:
     """Embree scene of `mesh`, built once and shared by every query."""
     from bake.embree import EmbreeScene
 
-    lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
+    lo, hi = bounds(mesh.positions)
     centre = 0.5 * (lo + hi)
     scene = EmbreeScene(mesh.positions, mesh.faces, offset=centre)
     return Scene(mesh=mesh, centre=centre, embree=scene)

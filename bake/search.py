@@ -17,7 +17,7 @@ import numpy as np
 from bake.errors import BakeError
 from bake.io import load_mesh, staging, write_text
 from bake.manifest import manifest_text
-from bake.mesh import Mesh, with_smooth_normals
+from bake.mesh import Mesh, bounds, with_smooth_normals
 from bake.metrics import image_error
 from bake.pipeline import run
 from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief, views_around
@@ -55,7 +55,7 @@ def level_error(
     result = run(dense_path, folder, replace(settings, faces=faces, ratio=None))
     maps = load_relief_maps(folder)
     dense = with_smooth_normals(load_mesh(dense_path)) if dense is None else dense
-    lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
+    lo, hi = bounds(dense.positions)
     flips = []
     for az, el in views_around(views):
         camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=render_px, up=up)

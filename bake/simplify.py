@@ -34,6 +34,7 @@ from bake.mesh import (
     Mesh,
     Topology,
     bodies,
+    bounds,
     clean,
     edge_uses,
     face_normals,
@@ -306,7 +307,8 @@ def _in_pieces(
     intermediate = max(PREPASS_FACES, PREPASS_PER_TARGET * budget)
     if len(faces) < PREPASS_FROM_FACES or 3 * intermediate > len(faces):
         return positions, faces
-    axis = int(np.argmax(positions.max(axis=0) - positions.min(axis=0)))
+    lo, hi = bounds(positions)
+    axis = int(np.argmax(hi - lo))
     centre = positions[faces[:, 0], axis] + positions[faces[:, 1], axis] + positions[faces[:, 2], axis]
     count = -(-len(faces) // PIECE_FACES)
     # Slabs of about equal face counts between quantiles of the faces' centres (a partition,

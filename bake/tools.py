@@ -12,7 +12,7 @@ from typing import Any
 
 from bake.errors import BakeError
 from bake.io import check_file_output, load_clean, load_mesh, write_obj
-from bake.mesh import topology, with_smooth_normals
+from bake.mesh import bounds, topology, with_smooth_normals
 from bake.settings import target_faces
 from bake.simplify import check_tears, simplify, target_notes
 from bake.unwrap import check_uvs, unwrap
@@ -131,7 +131,7 @@ def render_file(
         return write_sheet(out, reference.rgb, reference.mask, panels, title=title, reference_label=label)
     if technique == "vertex" and not mesh_path.is_dir():
         mesh = load_mesh(mesh_path)
-        lo, hi = relief.bounds if relief is not None else (mesh.positions.min(axis=0), mesh.positions.max(axis=0))
+        lo, hi = relief.bounds if relief is not None else bounds(mesh.positions)
         camera = frame(lo, hi, azimuth_deg=view[0], elevation_deg=view[1], size_px=size_px, up=up)
         image = render(mesh, camera, lights, samples=samples, shadows=shadows)
     else:
