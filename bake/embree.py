@@ -4,9 +4,10 @@ embreex's `TriangleMesh` copies the vertices and indices with Python-level index
 the GIL (7.5 s for 10M faces, where Embree's own BVH build is 2.3 s on 2 cores). Here the
 scene is made through Embree's C API (ctypes, on the libembree4 that embreex's wheel ships)
 with `rtcSetSharedGeometryBuffer`: Embree reads the float32 vertex and int32 index arrays in
-place. Rays are traced by numba loops that call `rtcIntersect1` / `rtcOccluded1` through the
-library's function pointers, passed in as arguments (so the compiled loops can be cached: the
-addresses differ from process to process), with the GIL released.
+place. Rays are traced by numba loops that call `rtcIntersect1` (a ray at a time) and
+`rtcOccluded16` (packets) through the library's function pointers, passed in as arguments (so
+the compiled loops can be cached: the addresses differ from process to process), with the GIL
+released.
 
 `EmbreeScene.run` answers as embreex's does (the same dict of u, v, Ng, tfar, primID, geomID,
 or for OCCLUDED 0 where blocked and -1 where not), except that `dists` is never written to.
@@ -48,6 +49,7 @@ _INVALID = 0xFFFFFFFF
 # flags 11), then RTCHit (Ng 12-14, u 15, v 16, primID 17, geomID 18, instID 19, and an
 # instPrimID in builds with instance arrays). 32 words cover both; it must be 16-byte aligned.
 _WORDS = 32
+PACKET = 16  # occlusion rays per rtcOccluded16 call
 
 
 def library_path() -> Path:
@@ -100,10 +102,10 @@ class _Api:
             function = getattr(lib, name)
             function.restype, function.argtypes = restype, argtypes
             setattr(self, name, function)
-        # The two ray queries, as numba calls them: (scene, RTCRayHit* or RTCRay*, args = 0).
-        query = ctypes.CFUNCTYPE(None, u64, u64, u64)
-        self.intersect = query(_address(lib.rtcIntersect1))
-        self.occluded = query(_address(lib.rtcOccluded1))
+        # The ray queries, as numba calls them: rtcIntersect1(scene, RTCRayHit*, args = 0), and
+        self.intersect = ctypes.CFUNCTYPE(None, u64, u64, u64)(_address(lib.rtcIntersect1))
+        # rtcOccluded16(valid*, scene, RTCRay16*, args = 0)
+        self.occluded = ctypes.CFUNCTYPE(None, u64, u64, u64, u64)(_address(lib.rtcOccluded16))
         # rtcPointQuery(scene, RTCPointQuery*, RTCPointQueryContext*, callback, userPtr) -> bool
         self.point_query = ctypes.CFUNCTYPE(ctypes.c_bool, u64, u64, u64, u64, u64)(_address(lib.rtcPointQuery))
         self.lib = lib
@@ -420,10 +422,32 @@ def _occluded(
     tfar: NDArray[np.float32],
     blocked: NDArray[np.int32],
 ) -> None:
-    f, w = ray_words()
-    address = f.ctypes.data
-    for i in range(o.shape[0]):
-        _load_ray(f, w, o, d, i, tfar[i])
-        call(scene, address, 0)
-        # Embree marks an occluded ray by setting its tfar to -inf.
-        blocked[i] = 0 if f[8] < 0.0 else -1
+    """rtcOccluded16 on each PACKET consecutive rays (the last packet masked where it runs
+    short). The AO kinds lay out each hit's rays together, from one origin: a packet of them
+    traverses the BVH far more cheaply than its rays one by one (16 AO rays of a 300k-face
+    torus: 13.6 M rays/s against 7.4 M/s with rtcOccluded1, 11.0 M/s in packets of 8, on 2
+    cores with AVX-512; the same answers ray for ray)."""
+    # An aligned RTCRay16, structure of arrays: org xyz, tnear, dir xyz, time, tfar, mask, id,
+    # flags, PACKET words each; and the valid mask, -1 per live ray.
+    buffer = np.zeros(12 * PACKET + 16, np.float32)
+    skip = ((64 - buffer.ctypes.data % 64) % 64) // 4
+    f = buffer[skip : skip + 12 * PACKET]
+    w = f.view(np.uint32)
+    live = np.zeros(2 * PACKET, np.int32)
+    shift = ((64 - live.ctypes.data % 64) % 64) // 4
+    valid = live[shift : shift + PACKET]
+    one_direction = d.shape[0] == 1
+    for start in range(0, o.shape[0], PACKET):
+        count = min(PACKET, o.shape[0] - start)
+        for k in range(PACKET):
+            valid[k] = -1 if k < count else 0
+            i = start + k if k < count else start
+            j = 0 if one_direction else i
+            f[k], f[PACKET + k], f[2 * PACKET + k], f[3 * PACKET + k] = o[i, 0], o[i, 1], o[i, 2], 0.0
+            f[4 * PACKET + k], f[5 * PACKET + k], f[6 * PACKET + k] = d[j, 0], d[j, 1], d[j, 2]
+            f[7 * PACKET + k], f[8 * PACKET + k] = 0.0, tfar[i]
+            w[9 * PACKET + k], w[10 * PACKET + k], w[11 * PACKET + k] = _INVALID, 0, 0
+        call(valid.ctypes.data, scene, f.ctypes.data, 0)
+        for k in range(count):
+            # Embree marks an occluded ray by setting its tfar to -inf.
+            blocked[start + k] = 0 if f[8 * PACKET + k] < 0.0 else -1
