@@ -78,16 +78,31 @@ def cone_rays(
     Hammersley set, rotated per sample by a hash of its index: the kinds that share these rays
     (ao, bent_normal, thickness) agree ray for ray, for any chunking or thread count."""
     side = -1.0 if inward else 1.0
+    # The Hammersley set before its rotation, the same for every sample.
+    first = np.array([(r + 0.5) / rays for r in range(rays)])
+    # Its angles as cosines and sines: a sample's rotation of the angle by 2 pi shift2 is then
+    # a product, not a cosine and a sine per ray (a third of this loop's time).
+    turn = np.array([2.0 * math.pi * _radical_inverse(r) for r in range(rays)])
+    cos_turn, sin_turn = np.cos(turn), np.sin(turn)
     for j in range(picked.shape[0]):
         i = picked[j]
         g = hit_face[i]
         u, v = hit_uv[i, 0], hit_uv[i, 1]
         a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
-        e1 = positions[b] - positions[a]
-        e2 = positions[c] - positions[a]
-        gx = e1[1] * e2[2] - e1[2] * e2[1]
-        gy = e1[2] * e2[0] - e1[0] * e2[2]
-        gz = e1[0] * e2[1] - e1[1] * e2[0]
+        # Edges as scalars: two small arrays per hit were a fifth of this loop's time.
+        e1x, e1y, e1z = (
+            positions[b, 0] - positions[a, 0],
+            positions[b, 1] - positions[a, 1],
+            positions[b, 2] - positions[a, 2],
+        )
+        e2x, e2y, e2z = (
+            positions[c, 0] - positions[a, 0],
+            positions[c, 1] - positions[a, 1],
+            positions[c, 2] - positions[a, 2],
+        )
+        gx = e1y * e2z - e1z * e2y
+        gy = e1z * e2x - e1x * e2z
+        gz = e1x * e2y - e1y * e2x
         nx, ny, nz = dense_normal_at(g, u, v, faces, normals)
         length = max(math.sqrt(gx * gx + gy * gy + gz * gz), 1e-300)
         if gx * nx + gy * ny + gz * nz < 0.0:
@@ -106,19 +121,17 @@ def cone_rays(
         py = w * positions[a, 1] + u * positions[b, 1] + v * positions[c, 1] + gy * lift - centre[1]
         pz = w * positions[a, 2] + u * positions[b, 2] + v * positions[c, 2] + gz * lift - centre[2]
         shift1 = _hash01(first_sample + i, 1)
-        shift2 = _hash01(first_sample + i, 2)
+        spin = 2.0 * math.pi * _hash01(first_sample + i, 2)
+        cos_spin, sin_spin = math.cos(spin), math.sin(spin)
         for r in range(rays):
-            s1 = (r + 0.5) / rays + shift1
-            s2 = _radical_inverse(r) + shift2
+            s1 = first[r] + shift1
             s1 -= math.floor(s1)
-            s2 -= math.floor(s2)
             # The cosine-weighted disc, shrunk to the cone's: sin^2 of the angle to the axis is
-            # uniform in [0, sin_cone^2].
+            # uniform in [0, sin_cone^2]; the angle about the axis is the set's, turned by spin.
             radius = sin_cone * math.sqrt(s1)
-            phi = 2.0 * math.pi * s2
             x, y, z = (
-                radius * math.cos(phi),
-                radius * math.sin(phi),
+                radius * (cos_turn[r] * cos_spin - sin_turn[r] * sin_spin),
+                radius * (sin_turn[r] * cos_spin + cos_turn[r] * sin_spin),
                 math.sqrt(max(0.0, 1.0 - sin_cone * sin_cone * s1)),
             )
             dx = x * tx + y * bx + z * mx
