@@ -159,9 +159,9 @@ def raw_occlusion_rate(dense: Path, low_uv: Path, distance: float, rays: int = 1
     from concurrent.futures import ThreadPoolExecutor
 
     from bake.io import load_mesh
-    from bake.maps.ao import BATCH, OFFSET, _occlusion_rays
+    from bake.maps.ao import BATCH, OFFSET, cone_rays
     from bake.maps.baking import _surface_rays
-    from bake.mesh import with_smooth_normals
+    from bake.mesh import diagonal, with_smooth_normals
     from bake.parallel import default_threads, even_spans
     from bake.raycast import build_scene
     from bake.texels import texel_samples
@@ -199,8 +199,7 @@ def raw_occlusion_rate(dense: Path, low_uv: Path, distance: float, rays: int = 1
     face, uv = face[hit], uv[hit]
     origin = np.zeros((len(face) * rays, 3), np.float32)
     direction = np.zeros((len(face) * rays, 3), np.float32)
-    diagonal = float(np.linalg.norm(mesh.positions.max(axis=0) - mesh.positions.min(axis=0)))
-    _occlusion_rays(
+    cone_rays(
         np.arange(len(face)),
         0,
         face,
@@ -209,10 +208,13 @@ def raw_occlusion_rate(dense: Path, low_uv: Path, distance: float, rays: int = 1
         mesh.faces,
         mesh.normals,
         scene.centre,
-        OFFSET * diagonal,
+        OFFSET * diagonal(mesh),
         rays,
+        False,
+        1.0,
         origin,
         direction,
+        np.zeros(len(origin)),
     )
     limit = np.full(len(origin), distance, np.float32)
     spans = even_spans(len(origin), BATCH * rays)
