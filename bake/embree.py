@@ -23,6 +23,7 @@ layouts and enum values below.
 """
 
 import ctypes
+import functools
 import math
 from pathlib import Path
 from typing import Any
@@ -231,7 +232,7 @@ class EmbreeScene:
         _closest(
             self._api.point_query,
             self._scene,
-            _nearest_face.address,
+            _nearest_face_callback().address,
             points,
             self._offset,
             positions,
@@ -272,7 +273,6 @@ def _pointer(typingctx: Any, address: Any) -> Any:
 _USER_WORDS = 12
 
 
-@numba.cfunc(numba.types.boolean(numba.types.voidptr), nopython=True, cache=True)
 def _nearest_face(arguments: Any) -> bool:
     """Embree's point query callback, for each face whose bounds reach the query sphere:
     measures the face in float64 and shrinks the sphere to the best distance so far."""
@@ -300,6 +300,14 @@ def _nearest_face(arguments: Any) -> bool:
         query[4] = np.float32(math.sqrt(d2) + user[8])
         return True
     return False
+
+
+@functools.cache
+def _nearest_face_callback() -> Any:
+    """`_nearest_face` compiled as a C callback on first use, and kept (its address must stay
+    valid): a cfunc is made as its module is imported, which was 60 ms of every bake's start-up
+    (from numba's cache), where most bakes never ask for a nearest point."""
+    return numba.cfunc(numba.types.boolean(numba.types.voidptr), nopython=True, cache=True)(_nearest_face)
 
 
 @numba.njit(nogil=True, cache=True)
