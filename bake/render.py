@@ -36,15 +36,18 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake.embree import intersect_one, ray_words
 from bake.errors import BakeError
 from bake.io import load_mesh
 from bake.maps import kind_of
 from bake.mesh import Mesh, diagonal, with_smooth_normals
 from bake.names import FIRST_TILE, MAP_KINDS, MAP_NAMES, TECHNIQUES, UP_AXES
-from bake.raycast import Scene, build_scene, cast
+from bake.parallel import default_threads, even_spans, run_spans
+from bake.raycast import THREAD_CHUNK, Scene, build_scene, cast
 from bake.tangents import CornerTangents, mikktspace, pixel_frames
 
 __all__ = [
@@ -233,23 +236,122 @@ class _Surface:
     back: NDArray[np.bool_]  # (P,) the face is seen from behind (through a hole): light both sides
 
 
+@numba.njit(nogil=True, cache=True)
+def _trace_camera(
+    call: Any,
+    handle: int,
+    eye: NDArray[np.float64],
+    forward: NDArray[np.float64],
+    right: NDArray[np.float64],
+    up: NDArray[np.float64],
+    tan_half_fov: float,
+    size: int,
+    per_side: int,
+    start: int,
+    stop: int,
+    face: NDArray[np.int64],
+    u: NDArray[np.float64],
+    v: NDArray[np.float64],
+) -> None:
+    """Samples [start, stop) of `_camera_rays`, each made and traced as it comes (the eye given
+    less the scene's centre): the dense face hit (-1 for none) and its barycentrics, as `cast`
+    answers them, without (R, 3) arrays of rays and their float64 temporaries."""
+    f, w = ray_words()
+    o = (np.float32(eye[0]), np.float32(eye[1]), np.float32(eye[2]))
+    far = np.float32(np.finfo(np.float32).max)
+    k = per_side
+    for i in range(start, stop):
+        q = i % k
+        p = (i // k) % k
+        col = (i // (k * k)) % size
+        row = i // (k * k * size)
+        # The arithmetic of `_camera_rays`, step for step, so the rays are the same.
+        x = (2.0 * (col + (q + 0.5) / k) / size - 1.0) * tan_half_fov
+        y = (1.0 - 2.0 * (row + (p + 0.5) / k) / size) * tan_half_fov
+        dx = forward[0] + x * right[0] + y * up[0]
+        dy = forward[1] + x * right[1] + y * up[1]
+        dz = forward[2] + x * right[2] + y * up[2]
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        d = (np.float32(dx / length), np.float32(dy / length), np.float32(dz / length))
+        prim, _, hu, hv, _, _, _ = intersect_one(call, handle, f, w, o, d, far)
+        face[i] = prim
+        u[i] = hu if prim >= 0 else 0.0
+        v[i] = hv if prim >= 0 else 0.0
+
+
+@numba.njit(nogil=True, cache=True)
+def _surface_at(
+    hit_face: NDArray[np.int64],
+    hit_u: NDArray[np.float64],
+    hit_v: NDArray[np.float64],
+    positions: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    normals: NDArray[np.float64],
+    eye: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    position: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    view: NDArray[np.float64],
+    back: NDArray[np.bool_],
+) -> None:
+    """The G-buffer of each hit (`_Surface`'s rows), in the order of numpy's sums over corners."""
+    for j in range(hit_face.shape[0]):
+        g = hit_face[j]
+        a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
+        w0, w1, w2 = 1.0 - hit_u[j] - hit_v[j], hit_u[j], hit_v[j]
+        weights[j, 0], weights[j, 1], weights[j, 2] = w0, w1, w2
+        for t in range(3):
+            position[j, t] = positions[a, t] * w0 + positions[b, t] * w1 + positions[c, t] * w2
+            normal[j, t] = normals[a, t] * w0 + normals[b, t] * w1 + normals[c, t] * w2
+        vx, vy, vz = eye[0] - position[j, 0], eye[1] - position[j, 1], eye[2] - position[j, 2]
+        length = max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-300)
+        view[j, 0], view[j, 1], view[j, 2] = vx / length, vy / length, vz / length
+        e1x, e1y, e1z = (
+            positions[b, 0] - positions[a, 0],
+            positions[b, 1] - positions[a, 1],
+            positions[b, 2] - positions[a, 2],
+        )
+        e2x, e2y, e2z = (
+            positions[c, 0] - positions[a, 0],
+            positions[c, 1] - positions[a, 1],
+            positions[c, 2] - positions[a, 2],
+        )
+        nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+        back[j] = nx * view[j, 0] + ny * view[j, 1] + nz * view[j, 2] < 0
+
+
 def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> tuple[_Surface, int]:
-    origins, directions = _camera_rays(camera, per_side)
-    hits = cast(scene, origins, directions)
-    index = np.flatnonzero(hits.face >= 0)
-    face = hits.face[index]
-    u, v = hits.barycentric[index, 0], hits.barycentric[index, 1]
-    weights = np.stack([1.0 - u - v, u, v], axis=1)
-    corners = mesh.faces[face]
-    position = (mesh.positions[corners] * weights[:, :, None]).sum(axis=1)
+    """The camera's rays traced and the G-buffer of their hits, in numba on every core: the
+    numpy version (rays as (R, 3) float64 arrays, `cast`, sums over corners) took 100 s of the
+    armadillo's 228 s LOD chain, three quarters of it in numpy's temporaries."""
     assert mesh.normals is not None
-    normal = (mesh.normals[corners] * weights[:, :, None]).sum(axis=1)
-    view = _unit(camera.eye - position)
-    # A back face seen through a hole is lit as its front side. The test is on the face's own
-    # normal: near a silhouette the smooth normal may face away while the face does not.
-    p = mesh.positions[corners]
-    back = _dot(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), view) < 0
-    return _Surface(index, face, weights, position, view, normal, back), len(directions)
+    total = camera.size_px * camera.size_px * per_side * per_side
+    face = np.zeros(total, np.int64)
+    u, v = np.zeros(total), np.zeros(total)
+    call, handle = scene.embree.kernel()
+    eye = np.asarray(camera.eye, np.float64) - scene.centre
+    args = (camera.forward, camera.right, camera.up, float(camera.tan_half_fov), camera.size_px, per_side)
+    run_spans(
+        lambda a, b: _trace_camera(call, handle, eye, *args, a, b, face, u, v),
+        even_spans(total, THREAD_CHUNK),
+        threads=default_threads(),
+    )
+    index = np.flatnonzero(face >= 0)
+    hits = len(index)
+    weights, position, normal, view = (np.zeros((hits, 3)) for _ in range(4))
+    back = np.zeros(hits, np.bool_)
+    hit_face, hit_u, hit_v = face[index], u[index], v[index]
+    eye_world = np.asarray(camera.eye, np.float64)
+    arrays = (weights, position, normal, view, back)
+    run_spans(
+        lambda a, b: _surface_at(
+            hit_face[a:b], hit_u[a:b], hit_v[a:b], mesh.positions, mesh.faces, mesh.normals, eye_world,
+            *(x[a:b] for x in arrays),
+        ),
+        even_spans(hits, THREAD_CHUNK),
+        threads=default_threads(),
+    )  # fmt: skip
+    return _Surface(index, hit_face, weights, position, view, normal, back), total
 
 
 def _blinn_phong(
