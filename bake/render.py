@@ -48,7 +48,7 @@ from bake.mesh import Mesh, diagonal, with_smooth_normals
 from bake.names import FIRST_TILE, MAP_KINDS, MAP_NAMES, TECHNIQUES, UP_AXES
 from bake.parallel import default_threads, even_spans, run_spans
 from bake.raycast import THREAD_CHUNK, Scene, build_scene, cast
-from bake.tangents import CornerTangents, mikktspace, pixel_frames
+from bake.tangents import CornerTangents, frame_at, mikktspace
 
 __all__ = [
     "TECHNIQUES",
@@ -518,24 +518,62 @@ class _Frame:
     pv: NDArray[np.float64]  # (P, 3) dP/dv of the face
 
 
+@numba.njit(nogil=True, cache=True)
+def _frame_rows(
+    face: NDArray[np.int64],
+    weights: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    positions: NDArray[np.float64],
+    uvs: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    corner_tangent: NDArray[np.float64],
+    corner_sign: NDArray[np.float64],
+    uv: NDArray[np.float64],
+    tangent: NDArray[np.float64],
+    bitangent: NDArray[np.float64],
+    pu: NDArray[np.float64],
+    pv: NDArray[np.float64],
+) -> None:
+    """`_Frame`'s rows: the uv, the MikkTSpace frame (`frame_at`) and dP/du, dP/dv from
+    [e1 e2] = [Pu Pv] [duv1 duv2], in the order of numpy's sums over corners."""
+    for j in range(face.shape[0]):
+        f = face[j]
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        w0, w1, w2 = weights[j, 0], weights[j, 1], weights[j, 2]
+        uv[j, 0] = uvs[a, 0] * w0 + uvs[b, 0] * w1 + uvs[c, 0] * w2
+        uv[j, 1] = uvs[a, 1] * w0 + uvs[b, 1] * w1 + uvs[c, 1] * w2
+        frame = frame_at(corner_tangent, corner_sign, f, weights[j], normal[j, 0], normal[j, 1], normal[j, 2])
+        d1u, d1v = uvs[b, 0] - uvs[a, 0], uvs[b, 1] - uvs[a, 1]
+        d2u, d2v = uvs[c, 0] - uvs[a, 0], uvs[c, 1] - uvs[a, 1]
+        det = d1u * d2v - d1v * d2u
+        if not abs(det) > 1e-300:
+            det = 1e-300
+        for k in range(3):
+            tangent[j, k], bitangent[j, k] = frame[k], frame[3 + k]
+            e1, e2 = positions[b, k] - positions[a, k], positions[c, k] - positions[a, k]
+            pu[j, k] = (e1 * d2v - e2 * d1v) / det
+            pv[j, k] = (e2 * d1u - e1 * d2u) / det
+
+
 def _texture_frame(low: Mesh, tangents: CornerTangents, surface: _Surface) -> _Frame:
+    """The low-poly's texture frame at each hit, in numba on every core (in numpy, its (P, 3, 3)
+    gathers were 30 s of the armadillo's LOD chain)."""
     assert low.uvs is not None
-    w = surface.weights[:, :, None]
-    f = surface.face
-    corners = low.faces[f]
-    uv = (low.uvs[corners] * w).sum(axis=1)
-    n = surface.normal
-    t, b = pixel_frames(tangents, f, surface.weights, n)
-    # dP/du, dP/dv from [e1 e2] = [Pu Pv] [duv1 duv2].
-    p = low.positions[corners]
-    q = low.uvs[corners]
-    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-    d1, d2 = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]
-    det = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
-    det = np.where(np.abs(det) > 1e-300, det, 1e-300)
-    pu = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) / det[:, None]
-    pv = (e2 * d1[:, 0:1] - e1 * d2[:, 0:1]) / det[:, None]
-    return _Frame(uv, t, b, n, pu, pv)
+    hits = len(surface.face)
+    uv = np.zeros((hits, 2))
+    tangent, bitangent, pu, pv = (np.zeros((hits, 3)) for _ in range(4))
+    corner_tangent = np.ascontiguousarray(tangents.tangent, dtype=np.float64)
+    corner_sign = np.ascontiguousarray(tangents.sign, dtype=np.float64)
+    rows = (uv, tangent, bitangent, pu, pv)
+    run_spans(
+        lambda a, b: _frame_rows(
+            surface.face[a:b], surface.weights[a:b], surface.normal[a:b], low.positions, low.uvs, low.faces,
+            corner_tangent, corner_sign, *(x[a:b] for x in rows),
+        ),
+        even_spans(hits, THREAD_CHUNK),
+        threads=default_threads(),
+    )  # fmt: skip
+    return _Frame(uv, tangent, bitangent, surface.normal, pu, pv)
 
 
 def _tangent_offset_to_uv(frame_: _Frame, offset: NDArray[np.float64]) -> NDArray[np.float64]:

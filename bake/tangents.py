@@ -57,7 +57,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from bake.errors import MeshError, UVError
 
-__all__ = ["CornerTangents", "mikktspace", "frame_at", "pixel_frames"]
+__all__ = ["CornerTangents", "mikktspace", "frame_at"]
 
 # Blender's "not zero" test is |x| > FLT_MIN, the smallest normal float32.
 _FLT_MIN = np.float32(np.finfo(np.float32).tiny)
@@ -455,38 +455,3 @@ def frame_at(
         s += w * corner_sign[f, corner]
     sign = -1.0 if s < 0.0 else 1.0
     return tx, ty, tz, sign * (ny * tz - nz * ty), sign * (nz * tx - nx * tz), sign * (nx * ty - ny * tx)
-
-
-@numba.njit(nogil=True, cache=True)
-def _frames(
-    corner_tangent: NDArray[np.float64],
-    corner_sign: NDArray[np.float64],
-    face: NDArray[np.int64],
-    bary: NDArray[np.float64],
-    normal: NDArray[np.float64],
-    tangent: NDArray[np.float64],
-    bitangent: NDArray[np.float64],
-) -> None:
-    for i in range(face.shape[0]):
-        frame = frame_at(corner_tangent, corner_sign, face[i], bary[i], normal[i, 0], normal[i, 1], normal[i, 2])
-        for k in range(3):
-            tangent[i, k] = frame[k]
-            bitangent[i, k] = frame[3 + k]
-
-
-def pixel_frames(
-    tangents: CornerTangents, face: NDArray[np.int64], bary: NDArray[np.float64], normal: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(P, 3) tangents and bitangents (`frame_at`) at P points: faces, (P, 3) corner weights,
-    (P, 3) normals."""
-    tangent, bitangent = np.zeros((len(face), 3)), np.zeros((len(face), 3))
-    _frames(
-        np.ascontiguousarray(tangents.tangent, dtype=np.float64),
-        np.ascontiguousarray(tangents.sign, dtype=np.float64),
-        np.ascontiguousarray(face, dtype=np.int64),
-        np.ascontiguousarray(bary, dtype=np.float64),
-        np.ascontiguousarray(normal, dtype=np.float64),
-        tangent,
-        bitangent,
-    )
-    return tangent, bitangent
