@@ -199,20 +199,37 @@ def _camera_rays(camera: Camera, per_side: int) -> tuple[NDArray[np.float64], ND
     return np.broadcast_to(camera.eye, d.shape), d
 
 
+@numba.njit(nogil=True, cache=True)
+def _bilinear(image: NDArray[Any], uv: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+    """`sample_bilinear`'s lookups, the arithmetic of its numpy version step for step."""
+    h, w, channels = image.shape
+    for i in range(uv.shape[0]):
+        x = min(max(uv[i, 0] * h - 0.5, 0.0), w - 1.0)
+        y = min(max((1.0 - uv[i, 1]) * h - 0.5, 0.0), h - 1.0)
+        if math.isnan(x) or math.isnan(y):  # no texel to read: NaN, not an index out of range
+            out[i, :] = math.nan
+            continue
+        x0 = min(int(math.floor(x)), w - 2) if w > 1 else 0
+        y0 = min(int(math.floor(y)), h - 2) if h > 1 else 0
+        fx, fy = x - x0, y - y0
+        x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
+        for c in range(channels):
+            top = image[y0, x0, c] * (1 - fx) + image[y0, x1, c] * fx
+            bottom = image[y1, x0, c] * (1 - fx) + image[y1, x1, c] * fx
+            out[i, c] = top * (1 - fy) + bottom * fy
+
+
 def sample_bilinear(image: NDArray[np.floating], uv: NDArray[np.float64]) -> NDArray[np.float64]:
     """(P, C) bilinear lookups of an (S, N * S[, C]) image at (P, 2) uvs, clamped at the border.
-    N > 1 is UDIM tiles side by side (`join_tiles`): u in [k, k + 1] is tile k's square."""
+    N > 1 is UDIM tiles side by side (`join_tiles`): u in [k, k + 1] is tile k's square. In
+    numba on every core: numpy's gathers were 15 s of the armadillo's LOD chain."""
     img = image if image.ndim == 3 else image[:, :, None]
-    h, w = img.shape[:2]
-    x = np.clip(uv[:, 0] * h - 0.5, 0.0, w - 1.0)
-    y = np.clip((1.0 - uv[:, 1]) * h - 0.5, 0.0, h - 1.0)
-    x0 = np.minimum(np.floor(x).astype(np.int64), w - 2) if w > 1 else np.zeros(len(x), np.int64)
-    y0 = np.minimum(np.floor(y).astype(np.int64), h - 2) if h > 1 else np.zeros(len(y), np.int64)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
-    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
-    bottom = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
-    return np.asarray(top * (1 - fy) + bottom * fy, dtype=np.float64)
+    uv = np.ascontiguousarray(uv, dtype=np.float64)
+    out = np.zeros((len(uv), img.shape[2]))
+    run_spans(
+        lambda a, b: _bilinear(img, uv[a:b], out[a:b]), even_spans(len(uv), THREAD_CHUNK), threads=default_threads()
+    )
+    return out
 
 
 def _unit(v: NDArray[np.float64]) -> NDArray[np.float64]:
