@@ -618,22 +618,53 @@ def _normal_ts(
     albedo: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     n_ts = sample_bilinear(_need(maps, "normal_ts"), fr.uv)
-    # M = [T B N]; the bake stored normalize(M^-1 n), so n is along M n_ts. Dot products with
-    # L and H are taken in tangent space: n . L = n_ts . (M^T L) / |M n_ts|.
-    length = np.linalg.norm(fr.tangent * n_ts[:, 0:1] + fr.bitangent * n_ts[:, 1:2] + fr.normal * n_ts[:, 2:3], axis=1)
-    # A back face is lit as its front side, as in _shade_world.
-    length = np.maximum(length, 1e-300) * np.where(surface.back, -1.0, 1.0)
+    directions = np.ascontiguousarray([light.direction for light in lights], dtype=np.float64).reshape(-1, 3)
+    nl, nh = np.zeros((len(lights), len(n_ts))), np.zeros((len(lights), len(n_ts)))
+    rows = (fr.tangent, fr.bitangent, fr.normal, surface.back, surface.view)
+    run_spans(
+        lambda a, b: _tangent_cosines(n_ts[a:b], *(x[a:b] for x in rows), directions, nl[:, a:b], nh[:, a:b]),
+        even_spans(len(n_ts), THREAD_CHUNK),
+        threads=default_threads(),
+    )
+    return _blinn_phong(list(nl), list(nh), lights, shadow, albedo)
 
-    def to_tangent(v: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.stack([_dot(fr.tangent, v), _dot(fr.bitangent, v), _dot(fr.normal, v)], axis=1)
 
-    nl, nh = [], []
-    for light in lights:
-        l_ts = to_tangent(np.broadcast_to(light.direction, surface.view.shape))
-        h_ts = to_tangent(_unit(surface.view + light.direction))
-        nl.append(_dot(n_ts, l_ts) / length)
-        nh.append(_dot(n_ts, h_ts) / length)
-    return _blinn_phong(nl, nh, lights, shadow, albedo)
+@numba.njit(nogil=True, cache=True)
+def _tangent_cosines(
+    n_ts: NDArray[np.float64],
+    tangent: NDArray[np.float64],
+    bitangent: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    back: NDArray[np.bool_],
+    view: NDArray[np.float64],
+    directions: NDArray[np.float64],
+    nl: NDArray[np.float64],
+    nh: NDArray[np.float64],
+) -> None:
+    """n . L and n . H per light of the tangent-space map's normals (`_normal_ts`), in numba:
+    the numpy version's (P, 3) temporaries were most of its time."""
+    for j in range(n_ts.shape[0]):
+        n0, n1, n2 = n_ts[j, 0], n_ts[j, 1], n_ts[j, 2]
+        # M = [T B N]; the bake stored normalize(M^-1 n), so n is along M n_ts. Dot products
+        # with L and H are taken in tangent space: n . L = n_ts . (M^T L) / |M n_ts|.
+        mx = tangent[j, 0] * n0 + bitangent[j, 0] * n1 + normal[j, 0] * n2
+        my = tangent[j, 1] * n0 + bitangent[j, 1] * n1 + normal[j, 1] * n2
+        mz = tangent[j, 2] * n0 + bitangent[j, 2] * n1 + normal[j, 2] * n2
+        # A back face is lit as its front side, as in _shade_world.
+        length = max(math.sqrt(mx * mx + my * my + mz * mz), 1e-300) * (-1.0 if back[j] else 1.0)
+        for k in range(directions.shape[0]):
+            lx, ly, lz = directions[k, 0], directions[k, 1], directions[k, 2]
+            hx, hy, hz = view[j, 0] + lx, view[j, 1] + ly, view[j, 2] + lz
+            h_length = max(math.sqrt(hx * hx + hy * hy + hz * hz), 1e-300)
+            hx, hy, hz = hx / h_length, hy / h_length, hz / h_length
+            l_t = tangent[j, 0] * lx + tangent[j, 1] * ly + tangent[j, 2] * lz
+            l_b = bitangent[j, 0] * lx + bitangent[j, 1] * ly + bitangent[j, 2] * lz
+            l_n = normal[j, 0] * lx + normal[j, 1] * ly + normal[j, 2] * lz
+            h_t = tangent[j, 0] * hx + tangent[j, 1] * hy + tangent[j, 2] * hz
+            h_b = bitangent[j, 0] * hx + bitangent[j, 1] * hy + bitangent[j, 2] * hz
+            h_n = normal[j, 0] * hx + normal[j, 1] * hy + normal[j, 2] * hz
+            nl[k, j] = (n0 * l_t + n1 * l_b + n2 * l_n) / length
+            nh[k, j] = (n0 * h_t + n1 * h_b + n2 * h_n) / length
 
 
 def _bump_normal(maps: ReliefMaps, fr: _Frame, uv: NDArray[np.float64]) -> NDArray[np.float64]:
