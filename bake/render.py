@@ -337,7 +337,7 @@ def _surface_at(
         back[j] = nx * view[j, 0] + ny * view[j, 1] + nz * view[j, 2] < 0
 
 
-def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> tuple[_Surface, int]:
+def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> _Surface:
     """The camera's rays traced and the G-buffer of their hits, in numba on every core: the
     numpy version (rays as (R, 3) float64 arrays, `cast`, sums over corners) took 100 s of the
     armadillo's 228 s LOD chain, three quarters of it in numpy's temporaries."""
@@ -368,7 +368,7 @@ def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> tuple[_
         even_spans(hits, THREAD_CHUNK),
         threads=default_threads(),
     )  # fmt: skip
-    return _Surface(index, hit_face, weights, position, view, normal, back), total
+    return _Surface(index, hit_face, weights, position, view, normal, back)
 
 
 def _blinn_phong(
@@ -420,21 +420,44 @@ def _shadow_rays(scene: Scene, surface: _Surface, lights: list[Light], diag: flo
     return out
 
 
-def _resolve(values: NDArray[np.float64], surface: _Surface, total: int, camera: Camera, per_side: int) -> Render:
+@numba.njit(nogil=True, cache=True)
+def _pixel_means(
+    index: NDArray[np.int64],
+    values: NDArray[np.float64],
+    kk: int,
+    rgb: NDArray[np.float32],
+    mask: NDArray[np.bool_],
+) -> None:
+    """Each pixel's mean of its kk samples' values clipped to [0, 1] ((P, C), at the samples
+    `index` lists in order; a miss counts 0), summed in sample order (numpy's order up to 8
+    samples per pixel; beyond, numpy sums pairwise, within an ulp of this), into (S * S, 3)
+    `rgb`, a grey value (C = 1) in all three; `mask` where a sample hit."""
+    channels = values.shape[1]
+    acc = np.zeros(channels)
+    j = 0
+    for pixel in range(rgb.shape[0]):
+        for q in range(kk):
+            hit = j < index.shape[0] and index[j] == pixel * kk + q
+            for c in range(channels):
+                v = min(max(values[j, c], 0.0), 1.0) if hit else 0.0
+                acc[c] = v if q == 0 else acc[c] + v
+            if hit:
+                mask[pixel] = True
+                j += 1
+        for c in range(3):
+            rgb[pixel, c] = np.float32(acc[min(c, channels - 1)] / kk)
+
+
+def _resolve(values: NDArray[np.float64], surface: _Surface, camera: Camera, per_side: int) -> Render:
     """Average the samples of each pixel (grey (P,) or colour (P, 3)); pixels whose samples
-    missed are black."""
+    missed are black. In numba: numpy's full-size arrays of every sample were 10 s of the
+    armadillo's LOD chain."""
     s, kk = camera.size_px, per_side * per_side
-    hit = np.zeros(total)
-    hit[surface.index] = 1.0
-    mask = hit.reshape(s, s, kk).max(axis=2) > 0
-    if values.ndim == 1:
-        grey = np.zeros(total)
-        grey[surface.index] = np.clip(values, 0.0, 1.0)
-        grey = grey.reshape(s, s, kk).mean(axis=2)
-        return Render(rgb=np.repeat(grey[:, :, None], 3, axis=2).astype(np.float32), mask=mask)
-    colour = np.zeros((total, 3))
-    colour[surface.index] = np.clip(values, 0.0, 1.0)
-    return Render(rgb=colour.reshape(s, s, kk, 3).mean(axis=2).astype(np.float32), mask=mask)
+    rgb = np.zeros((s * s, 3), np.float32)
+    mask = np.zeros(s * s, np.bool_)
+    table = np.ascontiguousarray(values.reshape(len(values), -1), dtype=np.float64)
+    _pixel_means(np.ascontiguousarray(surface.index, dtype=np.int64), table, kk, rgb, mask)
+    return Render(rgb=rgb.reshape(s, s, 3), mask=mask.reshape(s, s))
 
 
 def render(
@@ -451,11 +474,11 @@ def render(
     mesh = with_smooth_normals(mesh)
     scene = build_scene(mesh) if scene is None else scene
     k = _per_side(samples)
-    surface, total = _gbuffer(scene, mesh, camera, k)
+    surface = _gbuffer(scene, mesh, camera, k)
     shadow = _shadow_rays(scene, surface, lights, diagonal(mesh)) if shadows else None
     albedo = surface_colour(mesh, surface.face, surface.weights)
     normal = _normal_mapped(mesh, surface)
-    return _resolve(_shade_world(normal, surface, lights, shadow, albedo), surface, total, camera, k)
+    return _resolve(_shade_world(normal, surface, lights, shadow, albedo), surface, camera, k)
 
 
 def _normal_mapped(mesh: Mesh, surface: _Surface) -> NDArray[np.float64]:
@@ -756,7 +779,7 @@ def render_relief(
     if technique == "displace":
         mesh, source_face, source_weights = displaced_mesh(maps, camera)
         scene = build_scene(mesh)
-        surface, total = _gbuffer(scene, mesh, camera, k)
+        surface = _gbuffer(scene, mesh, camera, k)
         # Shade with the normal map read at the uv the tessellated point came from.
         w = (source_weights[surface.face] * surface.weights[:, :, None]).sum(axis=1)
         assert low.uvs is not None
@@ -764,9 +787,9 @@ def render_relief(
         normal = sample_bilinear(_need(maps, "normal_os"), uv)
         shadow = _shadow_rays(scene, surface, lights, diagonal(mesh)) if shadows else None
         albedo = _baked_colour(maps, uv)
-        return _resolve(_shade_world(normal, surface, lights, shadow, albedo), surface, total, camera, k)
+        return _resolve(_shade_world(normal, surface, lights, shadow, albedo), surface, camera, k)
     scene = build_scene(low)
-    surface, total = _gbuffer(scene, low, camera, k)
+    surface = _gbuffer(scene, low, camera, k)
     shadow = _shadow_rays(scene, surface, lights, diagonal(low)) if shadows else None
     if technique == "vertex":
         # With a baked colour: the colour at each vertex only, interpolated, as a level of detail
@@ -776,7 +799,7 @@ def render_relief(
             at_vertices = sample_bilinear(maps.base_color, low.uvs)[:, :3]
             albedo = (at_vertices[low.faces[surface.face]] * surface.weights[:, :, None]).sum(axis=1)
         values = _shade_world(surface.normal, surface, lights, shadow, albedo)
-        return _resolve(values, surface, total, camera, k)
+        return _resolve(values, surface, camera, k)
     fr = _texture_frame(low, maps.tangents, surface)
     if technique == "normal_os":
         albedo = _baked_colour(maps, fr.uv)
@@ -795,7 +818,7 @@ def render_relief(
             self_shadow = [a * b for a, b in zip(self_shadow, shadow, strict=True)]
         albedo = _baked_colour(maps, uv)
         values = _shade_world(sample_bilinear(_need(maps, "normal_os"), uv), surface, lights, self_shadow, albedo)
-    return _resolve(values, surface, total, camera, k)
+    return _resolve(values, surface, camera, k)
 
 
 def _baked_colour(maps: ReliefMaps, uv: NDArray[np.float64]) -> NDArray[np.float64] | None:
