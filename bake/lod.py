@@ -37,8 +37,8 @@ from typing import Any
 import numpy as np
 
 from bake.errors import BakeError
-from bake.io import load_mesh, sha256, staging, write_text
-from bake.mesh import Mesh, bounds, diagonal, with_smooth_normals
+from bake.io import load_clean, load_mesh, sha256, staging, write_text
+from bake.mesh import Cleaning, Mesh, bounds, diagonal, with_smooth_normals
 from bake.metrics import image_error
 from bake.settings import BakeSettings
 
@@ -108,6 +108,7 @@ class _Measure:
     references: dict[int, list[Any]] = field(default_factory=dict)
     flips: dict[tuple[int, int], float] = field(default_factory=dict)  # (faces, size) -> mean FLIP
     folders: dict[tuple[int, int, tuple[str, ...]], Path] = field(default_factory=dict)  # (faces, px, maps) -> bake
+    loaded: tuple[Mesh, Cleaning] | None = None  # the dense mesh as the bakes read it, once
     shipped_maps: tuple[str, ...] = ()
     measured_maps: tuple[str, ...] = ()
     report: Report | None = None
@@ -143,7 +144,9 @@ class _Measure:
             # All maps: as the user asked (None: bake run's default set, recorded so in the manifest).
             asked = self.settings.maps if every_map else maps
             settings = replace(self.settings, faces=faces, ratio=None, size_px=texture_px, maps=asked)
-            run(self.dense_path, folder, settings)
+            if self.loaded is None:
+                self.loaded = load_clean(self.dense_path)
+            run(self.dense_path, folder, settings, loaded=self.loaded)
             self.folders[key] = folder
         return self.folders[key]
 

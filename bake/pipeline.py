@@ -47,7 +47,7 @@ from bake.maps import (
 from bake.maps.kind import EncodeOptions, Output
 from bake.material import Material, feeds
 from bake.memory import check_fits
-from bake.mesh import Mesh, Topology, with_smooth_normals
+from bake.mesh import Cleaning, Mesh, Topology, with_smooth_normals
 from bake.names import APPEARANCE_MAPS, DEFAULT_MAPS, FIRST_TILE, MAP_NAMES, MAX_TILES
 from bake.raycast import Scene, build_scene
 from bake.settings import BakeSettings, target_faces
@@ -206,14 +206,18 @@ def run(
     out: str | os.PathLike[str],
     settings: BakeSettings,
     progress: Progress | None = None,
+    *,
+    loaded: tuple[Mesh, Cleaning] | None = None,
 ) -> BakeResult:
-    """Load, simplify, unwrap and bake `dense_path` into `out`."""
+    """Load, simplify, unwrap and bake `dense_path` into `out`. `loaded`: the dense mesh as
+    `load_clean(dense_path)` gives it, where the caller has it already (`bake lod` bakes a
+    candidate level at a time from one dense mesh)."""
     settings.check()
     check_output(out)
     clock = _Clock(progress)
     dense_path = Path(dense_path)
     with clock.stage("load"):
-        dense, cleaning = load_clean(dense_path)
+        dense, cleaning = load_clean(dense_path) if loaded is None else loaded
     _check_memory(dense_path, dense, settings, simplify=True)
     maps, maps_record = resolve_maps(dense_path, dense, settings.maps)
     # The input's record holds its checksum and topology (bodies, boundary edges): timed apart.
