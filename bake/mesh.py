@@ -24,6 +24,7 @@ __all__ = [
     "Cleaning",
     "validate",
     "bounds",
+    "face_cross",
     "clean",
     "weld_by_position",
     "first_equal",
@@ -264,6 +265,24 @@ def validate(mesh: Mesh, name: str) -> Mesh:
         face_material=face_material,
         materials=mesh.materials,
     )
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def face_cross(positions: NDArray[np.float64], a: int, b: int, c: int) -> tuple[float, float, float]:
+    """(p_b - p_a) x (p_c - p_a) of the face (a, b, c), as scalars for numba loops: its normal
+    times twice its area. Inlined, so no arrays are made per face (two small edge arrays per
+    hit were a fifth of the AO rays' loop)."""
+    e1x, e1y, e1z = (
+        positions[b, 0] - positions[a, 0],
+        positions[b, 1] - positions[a, 1],
+        positions[b, 2] - positions[a, 2],
+    )
+    e2x, e2y, e2z = (
+        positions[c, 0] - positions[a, 0],
+        positions[c, 1] - positions[a, 1],
+        positions[c, 2] - positions[a, 2],
+    )
+    return e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
 
 
 def bounds(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

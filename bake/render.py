@@ -44,7 +44,7 @@ from bake.embree import intersect_one, ray_words
 from bake.errors import BakeError
 from bake.io import load_mesh
 from bake.maps import kind_of
-from bake.mesh import Mesh, diagonal, with_smooth_normals
+from bake.mesh import Mesh, diagonal, face_cross, with_smooth_normals
 from bake.names import FIRST_TILE, MAP_KINDS, MAP_NAMES, TECHNIQUES, UP_AXES
 from bake.parallel import default_threads, even_spans, run_spans
 from bake.raycast import THREAD_CHUNK, Scene, build_scene, cast
@@ -323,17 +323,7 @@ def _surface_at(
         vx, vy, vz = eye[0] - position[j, 0], eye[1] - position[j, 1], eye[2] - position[j, 2]
         length = max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-300)
         view[j, 0], view[j, 1], view[j, 2] = vx / length, vy / length, vz / length
-        e1x, e1y, e1z = (
-            positions[b, 0] - positions[a, 0],
-            positions[b, 1] - positions[a, 1],
-            positions[b, 2] - positions[a, 2],
-        )
-        e2x, e2y, e2z = (
-            positions[c, 0] - positions[a, 0],
-            positions[c, 1] - positions[a, 1],
-            positions[c, 2] - positions[a, 2],
-        )
-        nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+        nx, ny, nz = face_cross(positions, a, b, c)
         back[j] = nx * view[j, 0] + ny * view[j, 1] + nz * view[j, 2] < 0
 
 

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, dense_normal_at
 from bake.maps.unit import read_scalar
+from bake.mesh import face_cross
 
 ENCODING = "16-bit linear grey, 1 = open, 0 = occluded: unoccluded fraction of cosine-weighted directions"
 # Origins leave the dense surface by this fraction of its diagonal along the face normal.
@@ -89,20 +90,7 @@ def cone_rays(
         g = hit_face[i]
         u, v = hit_uv[i, 0], hit_uv[i, 1]
         a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
-        # Edges as scalars: two small arrays per hit were a fifth of this loop's time.
-        e1x, e1y, e1z = (
-            positions[b, 0] - positions[a, 0],
-            positions[b, 1] - positions[a, 1],
-            positions[b, 2] - positions[a, 2],
-        )
-        e2x, e2y, e2z = (
-            positions[c, 0] - positions[a, 0],
-            positions[c, 1] - positions[a, 1],
-            positions[c, 2] - positions[a, 2],
-        )
-        gx = e1y * e2z - e1z * e2y
-        gy = e1z * e2x - e1x * e2z
-        gz = e1x * e2y - e1y * e2x
+        gx, gy, gz = face_cross(positions, a, b, c)
         nx, ny, nz = dense_normal_at(g, u, v, faces, normals)
         length = max(math.sqrt(gx * gx + gy * gy + gz * gz), 1e-300)
         if gx * nx + gy * ny + gz * nz < 0.0:

@@ -30,7 +30,7 @@ from bake.maps.kind import Chunk, MapKind, SampleOptions
 from bake.maps.surface import dense_frames, shading_normals
 from bake.maps.surface import warm_up as surface_warm_up
 from bake.material import TEXTURE_SLOTS
-from bake.mesh import Mesh, diagonal, edge_uses, welded, with_smooth_normals
+from bake.mesh import Mesh, diagonal, edge_uses, face_cross, welded, with_smooth_normals
 from bake.names import DEFAULT_MAPS, MAP_KINDS, MAP_NAMES
 from bake.parallel import default_threads, run_spans
 from bake.raycast import Scene, closest
@@ -228,11 +228,7 @@ def _sample_point(
     length = math.sqrt(nx * nx + ny * ny + nz * nz)
     if length < 1e-12:
         # Opposite corner normals cancel: use the face normal.
-        e1 = (positions[b, 0] - positions[a, 0], positions[b, 1] - positions[a, 1], positions[b, 2] - positions[a, 2])
-        e2 = (positions[c, 0] - positions[a, 0], positions[c, 1] - positions[a, 1], positions[c, 2] - positions[a, 2])
-        nx = e1[1] * e2[2] - e1[2] * e2[1]
-        ny = e1[2] * e2[0] - e1[0] * e2[2]
-        nz = e1[0] * e2[1] - e1[1] * e2[0]
+        nx, ny, nz = face_cross(positions, a, b, c)
         length = max(math.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
     px = w0 * positions[a, 0] + w1 * positions[b, 0] + w2 * positions[c, 0]
     py = w0 * positions[a, 1] + w1 * positions[b, 1] + w2 * positions[c, 1]
