@@ -61,9 +61,9 @@ def _write_image(path: Path, pixels: NDArray[np.generic], fmt: Any, attributes: 
 # PNG: zlib streams from ISA-L at level 1, scanlines with the Sub filter. For a 2048 px 16-bit
 # normal map that is 0.04 s of deflate against 0.47 s for zlib at level 1 (and OpenImageIO's
 # libpng), and 5% fewer bytes; an 8-bit RGB colour map took 0.63-0.93 s through OpenImageIO
-# (zlib level 6) and takes 0.1 s. The image is encoded, filtered and compressed a band of rows
-# at a time, so no full-size copy of it is made: fresh memory is slow to touch on some virtual
-# machines, and an 8192 px colour map's float64 encoding alone was 1.6 GB.
+# (zlib level 6) and takes 0.22-0.40 s (`_deflate_bands`). The image is encoded, filtered and
+# compressed a band of rows at a time, so no full-size copy of it is made: fresh memory is slow
+# to touch on some virtual machines, and an 8192 px colour map's float64 encoding alone was 1.6 GB.
 PNG_LEVEL = 1
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PNG_GAMMA_LINEAR = 100_000  # gAMA is 1 / gamma * 100000: 1.0, linear samples
@@ -178,11 +178,14 @@ def _deflate_bands(rows: Callable[[int, int], NDArray[np.uint8]], height: int, s
     each by a compressor of its own ended by a full flush, as pigz does (so the bytes do not
     depend on the threads), joined in order with the stream's header and Adler-32. A 2048 px RGB
     colour map: 0.6 s of deflate on one core."""
+    from collections import deque
     from concurrent.futures import ThreadPoolExecutor
+    from itertools import islice
 
     from bake.parallel import default_threads
 
     tops = list(range(0, height, strip))
+    threads = max(1, min(default_threads(), len(tops)))
 
     def deflate(k: int) -> tuple[NDArray[np.uint8], bytes]:
         band = rows(tops[k], min(tops[k] + strip, height))
@@ -193,8 +196,15 @@ def _deflate_bands(rows: Callable[[int, int], NDArray[np.uint8]], height: int, s
 
     check = zlib.adler32(b"")
     yield ZLIB_HEADER
-    with ThreadPoolExecutor(max(1, min(default_threads(), len(tops)))) as pool:
-        for band, compressed in pool.map(deflate, range(len(tops))):
+    with ThreadPoolExecutor(threads) as pool:
+        # At most two bands per thread in flight: the image is never held whole.
+        waiting = iter(range(len(tops)))
+        ahead = deque(pool.submit(deflate, k) for k in islice(waiting, 2 * threads))
+        while ahead:
+            band, compressed = ahead.popleft().result()
+            following = next(waiting, None)
+            if following is not None:
+                ahead.append(pool.submit(deflate, following))
             check = zlib.adler32(memoryview(band).cast("B"), check)
             yield compressed
     yield struct.pack(">I", check)
