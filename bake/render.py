@@ -183,25 +183,10 @@ def light_for_view(azimuth_deg: float, elevation_deg: float) -> tuple[float, flo
     return azimuth_deg + 40.0, min(elevation_deg + 25.0, 89.0)
 
 
-def _camera_rays(camera: Camera, per_side: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(S*S*k*k, 3) origins and unit directions: pixel by pixel, the k*k samples of a pixel together."""
-    s, k = camera.size_px, per_side
-    sub = (np.arange(k) + 0.5) / k
-    px = (np.arange(s)[:, None] + sub[None, :]).ravel()  # (S*k,)
-    x = (2.0 * px / s - 1.0) * camera.tan_half_fov
-    y = (1.0 - 2.0 * px / s) * camera.tan_half_fov
-    # Axes: pixel row, pixel column, sample row, sample column.
-    xx = x.reshape(s, k)[None, :, None, :]
-    yy = y.reshape(s, k)[:, None, :, None]
-    d = camera.forward[None, None, None, None, :] + xx[..., None] * camera.right + yy[..., None] * camera.up
-    d = np.broadcast_to(d, (s, s, k, k, 3)).reshape(-1, 3)
-    d = d / np.linalg.norm(d, axis=1, keepdims=True)
-    return np.broadcast_to(camera.eye, d.shape), d
-
-
 @numba.njit(nogil=True, cache=True)
 def _bilinear(image: NDArray[Any], uv: NDArray[np.float64], out: NDArray[np.float64]) -> None:
-    """`sample_bilinear`'s lookups, the arithmetic of its numpy version step for step."""
+    """`sample_bilinear`'s lookups: the 2 x 2 texels about each uv (clamped at the border),
+    weighted by their distances, into (P, C) `out`."""
     h, w, channels = image.shape
     for i in range(uv.shape[0]):
         x = min(max(uv[i, 0] * h - 0.5, 0.0), w - 1.0)
@@ -270,9 +255,11 @@ def _trace_camera(
     u: NDArray[np.float64],
     v: NDArray[np.float64],
 ) -> None:
-    """Samples [start, stop) of `_camera_rays`, each made and traced as it comes (the eye given
-    less the scene's centre): the dense face hit (-1 for none) and its barycentrics, as `cast`
-    answers them, without (R, 3) arrays of rays and their float64 temporaries."""
+    """Samples [start, stop) of the camera's S * S * k * k rays (pixel by pixel, row by row, the
+    k * k samples of a pixel together, each at its sub-pixel centre), each made and traced as
+    it comes (the eye given less the scene's centre): the mesh face hit (-1 for none) and its
+    barycentrics, as `cast` answers them, without (R, 3) arrays of rays and their float64
+    temporaries."""
     f, w = ray_words()
     o = (np.float32(eye[0]), np.float32(eye[1]), np.float32(eye[2]))
     far = np.float32(np.finfo(np.float32).max)
@@ -282,7 +269,7 @@ def _trace_camera(
         p = (i // k) % k
         col = (i // (k * k)) % size
         row = i // (k * k * size)
-        # The arithmetic of `_camera_rays`, step for step, so the rays are the same.
+        # The sample's place on the image plane at unit distance, (2 (column + sub) / S - 1) tan(fov / 2).
         x = (2.0 * (col + (q + 0.5) / k) / size - 1.0) * tan_half_fov
         y = (1.0 - 2.0 * (row + (p + 0.5) / k) / size) * tan_half_fov
         dx = forward[0] + x * right[0] + y * up[0]
