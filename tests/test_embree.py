@@ -64,6 +64,17 @@ def test_occlusion_is_embreexs(torus):
         assert 0 < (got == 0).sum() < len(origins) or limit == 5.0
 
 
+def test_occlusion_packets_answer_every_ray_of_a_short_tail(torus):
+    # Rays go to Embree 16 at a time: a count that is no multiple of 16 leaves a masked tail.
+    mesh, origins, directions = torus
+    ours = EmbreeScene(mesh.positions, mesh.faces)
+    limits = np.random.default_rng(8).uniform(0.01, 3.0, len(origins)).astype(np.float32)
+    for count in (1, 15, 16, 17, 37):
+        got = ours.run(origins[:count], directions[:count], dists=limits[:count], query="OCCLUDED")
+        hit = ours.run(origins[:count], directions[:count], dists=limits[:count], output=1)
+        assert np.array_equal(got == 0, hit["primID"] >= 0), count
+
+
 def test_one_direction_serves_every_ray():
     plane = shapes.plane(cells=4)
     scene = EmbreeScene(plane.positions, plane.faces)

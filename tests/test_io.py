@@ -55,6 +55,69 @@ def test_png16_holds_every_rounded_value_across_strips(tmp_path, channels):
     assert (tmp_path / "a.png").read_bytes() == data
 
 
+def _png_samples(path):
+    """An 8-bit PNG's samples decoded here, by zlib and the PNG filters, not by OpenImageIO:
+    (H, W, C) uint8, with its chunk names; every chunk's CRC and the stream's Adler-32 checked."""
+    import struct
+    import zlib
+
+    data, at, idat, names = path.read_bytes(), 8, b"", []
+    while at < len(data):
+        (length,) = struct.unpack(">I", data[at : at + 4])
+        kind, body = data[at + 4 : at + 8], data[at + 8 : at + 8 + length]
+        assert struct.unpack(">I", data[at + 8 + length : at + 12 + length])[0] == zlib.crc32(kind + body)
+        names.append(kind.decode())
+        if kind == b"IHDR":
+            width, height, depth, colour = struct.unpack(">IIBB", body[:10])
+        elif kind == b"IDAT":
+            idat += body
+        at += 12 + length
+    assert depth == 8
+    channels = {0: 1, 4: 2, 2: 3, 6: 4}[colour]
+    raw = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(height, 1 + width * channels)
+    rows = np.zeros((height, width * channels), np.int64)
+    for y in range(height):
+        line, above = raw[y, 1:].astype(np.int64), rows[y - 1] if y else np.zeros(width * channels, np.int64)
+        assert raw[y, 0] in (1, 2)  # Sub or Up: what bake writes
+        if raw[y, 0] == 2:
+            rows[y] = (line + above) & 255
+        else:
+            for i in range(width * channels):
+                rows[y, i] = (line[i] + (rows[y, i - channels] if i >= channels else 0)) & 255
+    return rows.reshape(height, width, channels).astype(np.uint8), names
+
+
+def test_png8_colour_holds_straight_alpha_across_bands(tmp_path):
+    # 1,000 rows of 700 RGBA pixels: several bands, each deflated apart; alpha well below 1, where
+    # a premultiplying writer or reader changes the colour.
+    from bake.io import to_srgb, write_png8_colour
+
+    rng = np.random.default_rng(5)
+    img = rng.uniform(-0.1, 1.1, (1000, 700, 4)).astype(np.float32)
+    write_png8_colour(tmp_path / "c.png", img)
+    linear = img.astype(np.float64)
+    expected = np.concatenate([to_srgb(linear[..., :3]), np.clip(linear[..., 3:], 0.0, 1.0)], axis=-1)
+    expected = np.rint(np.clip(expected, 0.0, 1.0) * 255.0).astype(np.uint8)
+    samples, names = _png_samples(tmp_path / "c.png")
+    assert np.array_equal(samples, expected)
+    assert names[:4] == ["IHDR", "sRGB", "gAMA", "cHRM"] and names[-1] == "IEND"
+    # OpenImageIO reads the same straight values.
+    assert np.array_equal(np.rint(read_image(tmp_path / "c.png") * 255.0).astype(np.uint8), expected)
+    data = (tmp_path / "c.png").read_bytes()
+    write_png8_colour(tmp_path / "c.png", img)
+    assert (tmp_path / "c.png").read_bytes() == data
+
+
+def test_png8_linear_is_tagged_linear_and_clipped(tmp_path):
+    from bake.io import write_png8_linear
+
+    img = np.linspace(-0.5, 1.5, 3 * 5 * 2).reshape(3, 5, 2)
+    write_png8_linear(tmp_path / "l.png", img)
+    samples, names = _png_samples(tmp_path / "l.png")
+    assert np.array_equal(samples, np.rint(np.clip(img, 0.0, 1.0) * 255.0).astype(np.uint8))
+    assert names[:2] == ["IHDR", "gAMA"] and "sRGB" not in names and names[-1] == "IEND"
+
+
 def test_images_round_trip_with_row_zero_on_top(tmp_path):
     img = np.zeros((4, 6, 3), np.float32)
     img[0, :, 0] = 1.0  # top row red
