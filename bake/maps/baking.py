@@ -23,6 +23,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake._malloc import sparse_zeros
 from bake.appearance import load_textures
 from bake.embree import intersect_call, intersect_one, ray_words
 from bake.errors import MissError
@@ -642,16 +643,16 @@ def bake_maps(
 
     # Full-size results in float32; each chunk sums its own texels in float64. Texels with no
     # hit are filled after the rays: the workers touch the pages first, in parallel.
-    images = {k.name: np.zeros((texels, k.channels), np.float32) for k in kinds}
+    images = {k.name: sparse_zeros((texels, k.channels), np.float32) for k in kinds}
     points = np.zeros((texels if keep_hit_points else 0, 3), np.float64)
-    hits_per_texel = np.zeros(texels, np.int32)
+    hits_per_texel = sparse_zeros(texels, np.int32)
     fills = {k.name: np.asarray(k.fill, np.float64) for k in kinds}
 
     retried: list[int] = []
     found_on_retry: list[int] = []
     found_by_nearest: list[int] = []
     nearest = None if retry_distance is None else _Nearest(scene, max(max_front, max_back))
-    backface_only = np.zeros(texels, np.bool_)  # texels with a sample that met only back faces
+    backface_only = sparse_zeros(texels, np.bool_)  # texels with a sample that met only back faces
 
     def work(a: int, b: int) -> None:
         face, bary = samples.face[a:b], samples.barycentric[a:b]
