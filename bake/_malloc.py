@@ -56,7 +56,7 @@ def sparse_zeros(shape: int | tuple[int, ...], dtype: DTypeLike) -> NDArray[Any]
     pages are advised out of transparent huge pages, which numpy asks for on large arrays.
     A first write to a huge page zeroes all 2 MB of it; a small page costs only what is
     written. The 300k-face torus's ray stage at 2048 px (half its texels covered): 0.46-0.50 s
-    against 0.54-0.64 s, alternating runs."""
+    against 0.57-0.65 s, alternating runs."""
     array = np.zeros(shape, dtype)
     madvise = _madvise()
     if madvise is None or array.nbytes < (4 << 20):
