@@ -432,7 +432,7 @@ def _resolve(values: NDArray[np.float64], surface: _Surface, camera: Camera, per
     s, kk = camera.size_px, per_side * per_side
     rgb = np.zeros((s * s, 3), np.float32)
     mask = np.zeros(s * s, np.bool_)
-    table = np.ascontiguousarray(values.reshape(len(values), -1), dtype=np.float64)
+    table = np.ascontiguousarray(values[:, None] if values.ndim == 1 else values, dtype=np.float64)
     _pixel_means(np.ascontiguousarray(surface.index, dtype=np.int64), table, kk, rgb, mask)
     return Render(rgb=rgb.reshape(s, s, 3), mask=mask.reshape(s, s))
 

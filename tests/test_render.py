@@ -121,6 +121,17 @@ def test_renders_are_deterministic(torus):
     assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.mask, b.mask)
 
 
+def test_a_view_that_misses_the_mesh_is_black_with_an_empty_mask(torus):
+    dense, maps = torus
+    lo, hi = maps.bounds
+    # A box far from the mesh on the camera's side: the camera, between the two, faces away from it.
+    away = -100.0 * np.array([np.cos(np.radians(30.0)), np.sin(np.radians(30.0)), 0.0])
+    camera = frame(lo + away, hi + away, azimuth_deg=30.0, elevation_deg=0.0, size_px=48, up="z")
+    lights = [light_from(70.0, 50.0, up="z")]
+    for r in [render(dense, camera, lights), *(render_relief(maps, t, camera, lights) for t in TECHNIQUES)]:
+        assert r.rgb.shape == (48, 48, 3) and not r.mask.any() and not r.rgb.any()
+
+
 @pytest.fixture(scope="module")
 def bumpy_plane():
     """A bumpy plane baked onto a flat one: the maps hold all the relief."""
