@@ -644,7 +644,7 @@ def bake_maps(
     # Full-size results in float32; each chunk sums its own texels in float64. Texels with no
     # hit are filled after the rays: the workers touch the pages first, in parallel.
     images = {k.name: sparse_zeros((texels, k.channels), np.float32) for k in kinds}
-    points = np.zeros((texels if keep_hit_points else 0, 3), np.float64)
+    points = sparse_zeros((texels if keep_hit_points else 0, 3), np.float64)
     hits_per_texel = sparse_zeros(texels, np.int32)
     fills = {k.name: np.asarray(k.fill, np.float64) for k in kinds}
 
