@@ -2,7 +2,8 @@
 the dense normal that meet no dense surface within `ao_distance` (1 = open, 0 = closed in).
 
 The first kind that traces rays of its own. Per hit, `ao_rays` occlusion rays (Embree's
-rtcOccluded, which stops at the first hit) leave the dense surface, set off along the face's
+rtcOccluded, which stops at the first hit; a hit's rays lie together, so they go to Embree as
+packets from one origin, bake.embree) leave the dense surface, set off along the face's
 geometric normal (turned to the smooth normal's side) by OFFSET of the diagonal; a direction
 below the face's plane (the smooth normal tilts past it) is mirrored above it (`cone_rays`).
 Directions are a Hammersley set, stratified and low-discrepancy, mapped to the cosine-weighted
