@@ -32,6 +32,7 @@ import json
 import math
 import os
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -204,6 +205,12 @@ def _bilinear(image: NDArray[Any], uv: NDArray[np.float64], out: NDArray[np.floa
             out[i, c] = top * (1 - fy) + bottom * fy
 
 
+def _on_every_core(count: int, work: Callable[[int, int], None]) -> None:
+    """`work(a, b)` over [0, count) in spans, on every core: the numba kernels below write rows
+    a to b of their outputs and release the GIL."""
+    run_spans(work, even_spans(count, THREAD_CHUNK), threads=default_threads())
+
+
 def sample_bilinear(image: NDArray[np.floating], uv: NDArray[np.float64]) -> NDArray[np.float64]:
     """(P, C) bilinear lookups of an (S, N * S[, C]) image at (P, 2) uvs, clamped at the border.
     N > 1 is UDIM tiles side by side (`join_tiles`): u in [k, k + 1] is tile k's square. In
@@ -211,9 +218,7 @@ def sample_bilinear(image: NDArray[np.floating], uv: NDArray[np.float64]) -> NDA
     img = image if image.ndim == 3 else image[:, :, None]
     uv = np.ascontiguousarray(uv, dtype=np.float64)
     out = np.zeros((len(uv), img.shape[2]))
-    run_spans(
-        lambda a, b: _bilinear(img, uv[a:b], out[a:b]), even_spans(len(uv), THREAD_CHUNK), threads=default_threads()
-    )
+    _on_every_core(len(uv), lambda a, b: _bilinear(img, uv[a:b], out[a:b]))
     return out
 
 
@@ -310,6 +315,8 @@ def _surface_at(
         vx, vy, vz = eye[0] - position[j, 0], eye[1] - position[j, 1], eye[2] - position[j, 2]
         length = max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-300)
         view[j, 0], view[j, 1], view[j, 2] = vx / length, vy / length, vz / length
+        # A back face seen through a hole is lit as its front side. The test is on the face's
+        # own normal: near a silhouette the smooth normal may face away while the face does not.
         nx, ny, nz = face_cross(positions, a, b, c)
         back[j] = nx * view[j, 0] + ny * view[j, 1] + nz * view[j, 2] < 0
 
@@ -325,11 +332,7 @@ def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> _Surfac
     call, handle = scene.embree.kernel()
     eye = np.asarray(camera.eye, np.float64) - scene.centre
     args = (camera.forward, camera.right, camera.up, float(camera.tan_half_fov), camera.size_px, per_side)
-    run_spans(
-        lambda a, b: _trace_camera(call, handle, eye, *args, a, b, face, u, v),
-        even_spans(total, THREAD_CHUNK),
-        threads=default_threads(),
-    )
+    _on_every_core(total, lambda a, b: _trace_camera(call, handle, eye, *args, a, b, face, u, v))
     index = np.flatnonzero(face >= 0)
     hits = len(index)
     weights, position, normal, view = (np.zeros((hits, 3)) for _ in range(4))
@@ -337,13 +340,12 @@ def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> _Surfac
     hit_face, hit_u, hit_v = face[index], u[index], v[index]
     eye_world = np.asarray(camera.eye, np.float64)
     arrays = (weights, position, normal, view, back)
-    run_spans(
+    _on_every_core(
+        hits,
         lambda a, b: _surface_at(
             hit_face[a:b], hit_u[a:b], hit_v[a:b], mesh.positions, mesh.faces, mesh.normals, eye_world,
             *(x[a:b] for x in arrays),
         ),
-        even_spans(hits, THREAD_CHUNK),
-        threads=default_threads(),
     )  # fmt: skip
     return _Surface(index, hit_face, weights, position, view, normal, back)
 
@@ -582,13 +584,12 @@ def _texture_frame(low: Mesh, tangents: CornerTangents, surface: _Surface) -> _F
     corner_tangent = np.ascontiguousarray(tangents.tangent, dtype=np.float64)
     corner_sign = np.ascontiguousarray(tangents.sign, dtype=np.float64)
     rows = (uv, tangent, bitangent, pu, pv)
-    run_spans(
+    _on_every_core(
+        hits,
         lambda a, b: _frame_rows(
             surface.face[a:b], surface.weights[a:b], surface.normal[a:b], low.positions, low.uvs, low.faces,
             corner_tangent, corner_sign, *(x[a:b] for x in rows),
         ),
-        even_spans(hits, THREAD_CHUNK),
-        threads=default_threads(),
     )  # fmt: skip
     return _Frame(uv, tangent, bitangent, surface.normal, pu, pv)
 
@@ -621,10 +622,9 @@ def _normal_ts(
     directions = np.ascontiguousarray([light.direction for light in lights], dtype=np.float64).reshape(-1, 3)
     nl, nh = np.zeros((len(lights), len(n_ts))), np.zeros((len(lights), len(n_ts)))
     rows = (fr.tangent, fr.bitangent, fr.normal, surface.back, surface.view)
-    run_spans(
+    _on_every_core(
+        len(n_ts),
         lambda a, b: _tangent_cosines(n_ts[a:b], *(x[a:b] for x in rows), directions, nl[:, a:b], nh[:, a:b]),
-        even_spans(len(n_ts), THREAD_CHUNK),
-        threads=default_threads(),
     )
     return _blinn_phong(list(nl), list(nh), lights, shadow, albedo)
 
