@@ -103,9 +103,9 @@ class _Api:
             function = getattr(lib, name)
             function.restype, function.argtypes = restype, argtypes
             setattr(self, name, function)
-        # The ray queries, as numba calls them: rtcIntersect1(scene, RTCRayHit*, args = 0), and
+        # The ray queries, as numba calls them: rtcIntersect1(scene, RTCRayHit*, args = 0) and
+        # rtcOccluded16(valid*, scene, RTCRay16*, args = 0).
         self.intersect = ctypes.CFUNCTYPE(None, u64, u64, u64)(_address(lib.rtcIntersect1))
-        # rtcOccluded16(valid*, scene, RTCRay16*, args = 0)
         self.occluded = ctypes.CFUNCTYPE(None, u64, u64, u64, u64)(_address(lib.rtcOccluded16))
         # rtcPointQuery(scene, RTCPointQuery*, RTCPointQueryContext*, callback, userPtr) -> bool
         self.point_query = ctypes.CFUNCTYPE(ctypes.c_bool, u64, u64, u64, u64, u64)(_address(lib.rtcPointQuery))
@@ -356,48 +356,6 @@ def ray_words() -> tuple[NDArray[np.float32], NDArray[np.uint32]]:
     return words, words.view(np.uint32)
 
 
-@numba.njit(nogil=True, cache=True)
-def _load_ray(
-    f: NDArray[np.float32], w: NDArray[np.uint32], o: NDArray[np.float32], d: NDArray[np.float32], i: int, far: float
-) -> None:
-    j = i if d.shape[0] > 1 else 0
-    f[0], f[1], f[2], f[3] = o[i, 0], o[i, 1], o[i, 2], 0.0
-    f[4], f[5], f[6], f[7] = d[j, 0], d[j, 1], d[j, 2], 0.0
-    f[8] = far
-    w[9], w[10], w[11] = _INVALID, 0, 0
-    w[17], w[18], w[19] = _INVALID, _INVALID, _INVALID
-
-
-@numba.njit(nogil=True, cache=True)
-def _intersect(
-    call: Any,
-    scene: int,
-    o: NDArray[np.float32],
-    d: NDArray[np.float32],
-    tfar: NDArray[np.float32],
-    prim: NDArray[np.int32],
-    geom: NDArray[np.int32],
-    u: NDArray[np.float32],
-    v: NDArray[np.float32],
-    ng: NDArray[np.float32],
-) -> None:
-    f, w = ray_words()
-    address = f.ctypes.data
-    for i in range(o.shape[0]):
-        _load_ray(f, w, o, d, i, tfar[i])
-        call(scene, address, 0)
-        found = w[18] != _INVALID
-        prim[i] = np.int32(w[17]) if found else -1
-        geom[i] = np.int32(w[18]) if found else -1
-        tfar[i] = f[8]
-        if found:
-            u[i], v[i] = f[15], f[16]
-            ng[i, 0], ng[i, 1], ng[i, 2] = f[12], f[13], f[14]
-        else:  # Embree leaves them as they were: zeros, as a miss is nothing
-            u[i], v[i] = 0.0, 0.0
-            ng[i, 0], ng[i, 1], ng[i, 2] = 0.0, 0.0, 0.0
-
-
 @numba.njit(nogil=True, cache=True, inline="always")
 def intersect_one(
     call: Any,
@@ -419,6 +377,30 @@ def intersect_one(
     if w[18] == _INVALID:
         return -1, f[8], np.float32(0.0), np.float32(0.0), np.float32(0.0), np.float32(0.0), np.float32(0.0)
     return np.int32(w[17]), f[8], f[15], f[16], f[12], f[13], f[14]
+
+
+@numba.njit(nogil=True, cache=True)
+def _intersect(
+    call: Any,
+    scene: int,
+    o: NDArray[np.float32],
+    d: NDArray[np.float32],
+    tfar: NDArray[np.float32],
+    prim: NDArray[np.int32],
+    geom: NDArray[np.int32],
+    u: NDArray[np.float32],
+    v: NDArray[np.float32],
+    ng: NDArray[np.float32],
+) -> None:
+    f, w = ray_words()
+    one_direction = d.shape[0] == 1
+    for i in range(o.shape[0]):
+        j = 0 if one_direction else i
+        hit, tfar[i], u[i], v[i], ng[i, 0], ng[i, 1], ng[i, 2] = intersect_one(
+            call, scene, f, w, (o[i, 0], o[i, 1], o[i, 2]), (d[j, 0], d[j, 1], d[j, 2]), tfar[i]
+        )
+        prim[i] = hit
+        geom[i] = 0 if hit >= 0 else -1  # the scene's one geometry is geomID 0
 
 
 @numba.njit(nogil=True, cache=True)
