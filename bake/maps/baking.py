@@ -772,19 +772,6 @@ def warm_up() -> None:
     samples = texel_samples(mesh, size_px=8)
     r = len(samples.face)
     point, normal = np.zeros((r, 3)), np.zeros((r, 3))
-    rays = [np.zeros((r, 3), np.float32) for _ in range(4)]
-    _surface_rays(
-        mesh.positions,
-        mesh.normals,
-        mesh.faces,
-        samples.face,
-        samples.barycentric,
-        np.zeros(3),
-        1e-5,
-        point,
-        normal,
-        *rays,
-    )
     face, signed, uv = np.full(r, -1, np.int64), np.zeros(r), np.zeros((r, 2))
     # With no samples, so without a scene: nothing is traced.
     _trace_samples(
