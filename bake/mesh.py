@@ -194,7 +194,8 @@ def validate(mesh: Mesh, name: str) -> Mesh:
             f"{positions[first].tolist()}); ray tracing works in 32-bit floats, whose products of such "
             "coordinates overflow: scale the mesh down"
         )
-    extent = float(np.subtract(*bounds(positions)[::-1]).max()) if positions.size else 0.0
+    lo, hi = bounds(positions) if positions.size else (np.zeros(3), np.zeros(3))
+    extent = float((hi - lo).max())
     if 0 < extent < MIN_EXTENT:
         raise MeshError(
             f"{name}: the mesh spans only {extent:.3g}; below {MIN_EXTENT:.0e} the ray tracer's 32-bit float "
