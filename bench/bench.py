@@ -863,8 +863,9 @@ def core_comparison() -> None:
     for i in range(ROUNDS):
         seconds, _ = timed(*ours_cmd)
         ours.append(seconds)
-        stages.append(json.loads((ours_out / "manifest.json").read_text())["seconds"])
-        rates.append(json.loads((ours_out / "manifest.json").read_text())["rays"]["rays_per_second"])
+        manifest = json.loads((ours_out / "manifest.json").read_text())
+        stages.append(manifest["seconds"])
+        rates.append(manifest["rays"]["rays_per_second"])
         line = f"round {i + 1}: bake {ours[-1]:.2f} s"
         if peer is not None:
             for save in theirs:
