@@ -365,9 +365,9 @@ def intersect_one(
     o: tuple[float, float, float],
     d: tuple[float, float, float],
     far: float,
-) -> tuple[int, float, float, float, float, float, float]:
+) -> tuple[Any, ...]:
     """One ray, for numba loops that trace as they go (`EmbreeScene.kernel`; `f` and `w` from
-    `ray_words()`): primID (-1 at a miss), tfar, u, v and Ng, as `run` answers them."""
+    `ray_words()`): primID (-1 at a miss), tfar, u, v and Ng (float32), as `run` answers them."""
     f[0], f[1], f[2], f[3] = o[0], o[1], o[2], 0.0
     f[4], f[5], f[6], f[7] = d[0], d[1], d[2], 0.0
     f[8] = far

@@ -61,6 +61,8 @@ PIXEL_SAMPLES = 4
 TEXELS_PER_PIXEL = 4
 # The smallest texture a level gets.
 SMALLEST_TEXTURE = 64
+# Folders whose decoded maps a chain keeps: at 2048 px a normal and a base colour map take 117 MB.
+DECODED_FOLDERS = 4
 
 Report = Callable[[str], None]
 
@@ -106,8 +108,11 @@ class _Measure:
     views: int = 3
     textures: str = "png"  # ktx2: levels are measured with the textures compressed, as lod.glb ships them
     references: dict[int, list[Any]] = field(default_factory=dict)
-    flips: dict[tuple[int, int], float] = field(default_factory=dict)  # (faces, size) -> mean FLIP
+    flips: dict[tuple[int, int, int], float] = field(default_factory=dict)  # (faces, maps px, size) -> mean FLIP
     folders: dict[tuple[int, int, tuple[str, ...]], Path] = field(default_factory=dict)  # (faces, px, maps) -> bake
+    # The maps the renders read, by folder, the latest few: the search measures a 2048 px
+    # candidate at up to three screen sizes, and reading its normal map back took 0.3 s each time.
+    decoded: dict[Path, Any] = field(default_factory=dict)
     loaded: tuple[Mesh, Cleaning] | None = None  # the dense mesh as the bakes read it, once
     shipped_maps: tuple[str, ...] = ()
     measured_maps: tuple[str, ...] = ()
@@ -150,35 +155,49 @@ class _Measure:
             self.folders[key] = folder
         return self.folders[key]
 
-    def flip(self, faces: int, size: int) -> float:
-        """Mean FLIP of the level of `faces` at screen size `size` (its maps at that size)."""
+    def flip(self, faces: int, size: int, texture_px: int | None = None) -> float:
+        """Mean FLIP of the level of `faces` at screen size `size`, its maps at `texture_px`
+        (by default the size's own, `texture_size`: what the search compares)."""
         from bake.raycast import build_scene
-        from bake.render import load_relief_maps, render, render_relief
+        from bake.render import render, render_relief
 
-        if (faces, size) in self.flips:
-            return self.flips[(faces, size)]
+        texture_px = texture_size(size, self.settings.size_px) if texture_px is None else texture_px
+        key = (faces, texture_px, size)
+        if key in self.flips:
+            return self.flips[key]
         try:
-            folder = self.bake(faces, texture_size(size, self.settings.size_px))
+            folder = self.bake(faces, texture_px)
         except BakeError as exc:  # too coarse to bake at all
             if self.report is not None:
                 self.report(f"{faces:,} faces: not baked ({exc})")
-            self.flips[(faces, size)] = math.inf
+            self.flips[key] = math.inf
             return math.inf
         if size not in self.references:
             scene = build_scene(self.dense)  # one for the size's views, not one each
             self.references[size] = [
                 render(self.dense, c, lights, samples=PIXEL_SAMPLES, scene=scene) for c, lights in self._views(size)
             ]
-        maps = self.as_shipped(folder, load_relief_maps(folder))
+        maps = self.rendered_maps(folder)
         errors = []
         for (camera, lights), ref in zip(self._views(size), self.references[size], strict=True):
             r = render_relief(maps, "normal_ts", camera, lights, samples=PIXEL_SAMPLES)
             errors.append(image_error(ref.rgb, r.rgb, ref.mask | r.mask).flip_mean)
         value = float(np.mean(errors))
-        self.flips[(faces, size)] = value
+        self.flips[key] = value
         if self.report is not None:
             self.report(f"{faces:,} faces at {size} px: mean FLIP {value:.4f}")
         return value
+
+    def rendered_maps(self, folder: Path) -> Any:
+        """The folder's maps that the renders read (normal and base colour), as shipped; the
+        last DECODED_FOLDERS folders' are kept."""
+        from bake.render import load_relief_maps
+
+        if folder not in self.decoded:
+            if len(self.decoded) >= DECODED_FOLDERS:
+                del self.decoded[next(iter(self.decoded))]  # the oldest
+            self.decoded[folder] = self.as_shipped(folder, load_relief_maps(folder, self.measured_maps))
+        return self.decoded[folder]
 
     def normal_png(self, folder: Path) -> Path:
         """The tangent-space normal map as glTF takes it (+Y): the bake's own, or with
@@ -191,7 +210,7 @@ class _Measure:
         png = self.work / f"{folder.name}-normal_ts.png"
         if not png.is_file():
             png.parent.mkdir(parents=True, exist_ok=True)
-            write_png16(png, load_relief_maps(folder).normal_ts, scale=0.5, offset=0.5)
+            write_png16(png, load_relief_maps(folder, ["normal_ts"]).normal_ts, scale=0.5, offset=0.5)
         return png
 
     def as_shipped(self, folder: Path, maps: Any) -> Any:
@@ -251,8 +270,8 @@ def _search(measure: _Measure, sizes: list[int], bound: float, ladder: list[int]
     Sizes are taken smallest first; at each, the counts at or below the largest count that failed
     at a smaller size are not tried (as in `_shown`). The smaller size's answer is tried first,
     then the halving ladder's rungs above it climbed to the first that passes (error falls with
-    the face count, so the rungs above that one are not baked), then bisection down towards the
-    largest count known to fail."""
+    the face count, so the rungs above that one are not baked), then the bracket between the
+    largest count known to fail and the smallest that passes is closed (`_between`)."""
     found: dict[int, int] = {}
     failing, previous = 0, None
     for size in sorted(sizes):
@@ -264,7 +283,13 @@ def _search(measure: _Measure, sizes: list[int], bound: float, ladder: list[int]
             continue
         low = max([failing, *(f for f in tried if f < high)])
         while low and high > low * LOD_RESOLUTION and high - low > 1:
-            middle = int(round(math.sqrt(low * high)))
+            middle = _between(
+                low,
+                high,
+                measure.flips.get((low, texture_size(size, measure.settings.size_px), size)),
+                measure.flip(high, size),
+                bound,
+            )
             if middle in (low, high):
                 break
             if measure.flip(middle, size) <= bound:
@@ -274,6 +299,21 @@ def _search(measure: _Measure, sizes: list[int], bound: float, ladder: list[int]
         found[size] = previous = high
         failing = low
     return found
+
+
+def _between(low: int, high: int, low_error: float | None, high_error: float, bound: float) -> int:
+    """The count to try between a failing `low` and a passing `high`: where the error, taken as
+    linear in the log of the faces between the two, meets `bound` (the middle of the logs where
+    `low`'s error is not known or not above `high`'s), kept a factor sqrt(LOD_RESOLUTION) from
+    either end, so that every try shrinks the bracket by that much at least and one try closes
+    a bracket within LOD_RESOLUTION squared. Against halving the bracket's logs, the armadillo's
+    chain at the default sizes took N measurements instead of M."""
+    margin = math.sqrt(LOD_RESOLUTION)
+    first, last = low * margin, high / margin
+    if first >= last or low_error is None or not math.isfinite(low_error) or low_error <= high_error:
+        return int(round(math.sqrt(low * high)))
+    at = (low_error - bound) / (low_error - high_error)
+    return int(round(min(max(low * (high / low) ** at, first), last)))
 
 
 def make_chain(
@@ -350,7 +390,8 @@ def make_chain(
                     "switch_px": switch,
                     "screen_coverage": None,  # set below, once the last level is known
                     "texture_px": texture_px,
-                    "flip_mean": {str(s): round(measure.flip(count, s), 6) for s in sizes},
+                    # The level as shipped, its own maps, at every size (bakes nothing new).
+                    "flip_mean": {str(s): round(measure.flip(count, s, texture_px), 6) for s in sizes},
                     "hausdorff": distances["hausdorff"],
                     "rms": distances["rms"],
                     "hausdorff_px_at_switch": round(distances["hausdorff"] / diagonal(dense) * switch, 4),
@@ -439,16 +480,16 @@ def _switch_renders(measure: _Measure, stage: Path, records: list[dict[str, Any]
     """images/level-<faces>.png: the dense mesh and the level side by side at its switch size,
     first view, as `lod` measured them."""
     from bake.io import write_png8_srgb
-    from bake.render import load_relief_maps, render_relief
+    from bake.render import render_relief
 
     (stage / "images").mkdir(exist_ok=True)
     for level in records:
-        size = level["switch_px"]
-        measure.flip(level["target_faces"], size)  # the dense renders at that size, cached
+        size, faces, texture_px = level["switch_px"], level["target_faces"], level["texture_px"]
+        measure.flip(faces, size, texture_px)  # the dense renders at that size, cached
         camera, lights = measure._views(size)[0]
         ref = measure.references[size][0]
-        folder = stage / level["folder"]
-        maps = measure.as_shipped(folder, load_relief_maps(folder))
+        # The level's maps as its bake folder had them when measured (the same normal map).
+        maps = measure.rendered_maps(measure.bake(faces, texture_px))
         low = render_relief(maps, "normal_ts", camera, lights, samples=PIXEL_SAMPLES)
         write_png8_srgb(stage / "images" / f"{level['folder']}.png", np.concatenate([ref.rgb, low.rgb], axis=1))
 

@@ -32,7 +32,7 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -45,7 +45,7 @@ from bake.embree import intersect_one, ray_words
 from bake.errors import BakeError
 from bake.io import load_mesh
 from bake.maps import kind_of
-from bake.mesh import Mesh, diagonal, face_cross, with_smooth_normals
+from bake.mesh import Mesh, bounds, diagonal, face_cross, with_smooth_normals
 from bake.names import FIRST_TILE, MAP_KINDS, MAP_NAMES, TECHNIQUES, UP_AXES
 from bake.parallel import default_threads, even_spans, run_spans
 from bake.raycast import THREAD_CHUNK, Scene, build_scene, cast
@@ -256,15 +256,17 @@ def _trace_camera(
     per_side: int,
     start: int,
     stop: int,
-    face: NDArray[np.int64],
-    u: NDArray[np.float64],
-    v: NDArray[np.float64],
+    half: NDArray[np.float64],
+    face: NDArray[np.int32],
+    u: NDArray[np.float32],
+    v: NDArray[np.float32],
 ) -> None:
     """Samples [start, stop) of the camera's S * S * k * k rays (pixel by pixel, row by row, the
     k * k samples of a pixel together, each at its sub-pixel centre), each made and traced as
     it comes (the eye given less the scene's centre): the mesh face hit (-1 for none) and its
     barycentrics, as `cast` answers them, without (R, 3) arrays of rays and their float64
-    temporaries."""
+    temporaries. A ray that misses the box [-half, half] about the scene's centre (a margin
+    wider than the mesh's) is not handed to Embree: it cannot hit."""
     f, w = ray_words()
     o = (np.float32(eye[0]), np.float32(eye[1]), np.float32(eye[2]))
     far = np.float32(np.finfo(np.float32).max)
@@ -282,10 +284,28 @@ def _trace_camera(
         dz = forward[2] + x * right[2] + y * up[2]
         length = math.sqrt(dx * dx + dy * dy + dz * dz)
         d = (np.float32(dx / length), np.float32(dy / length), np.float32(dz / length))
+        if not _meets_box(o, d, half):
+            face[i], u[i], v[i] = -1, 0.0, 0.0
+            continue
         prim, _, hu, hv, _, _, _ = intersect_one(call, handle, f, w, o, d, far)
         face[i] = prim
         u[i] = hu if prim >= 0 else 0.0
         v[i] = hv if prim >= 0 else 0.0
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _meets_box(o: tuple[float, float, float], d: tuple[float, float, float], half: NDArray[np.float64]) -> bool:
+    """Whether the ray from `o` along `d` (t >= 0) meets the box [-half, half] (slabs)."""
+    near, far = 0.0, np.inf
+    for t in range(3):
+        origin, direction = float(o[t]), float(d[t])
+        if direction == 0.0:
+            if abs(origin) > half[t]:
+                return False
+            continue
+        a, b = (-half[t] - origin) / direction, (half[t] - origin) / direction
+        near, far = max(near, min(a, b)), min(far, max(a, b))
+    return near <= far
 
 
 @numba.njit(nogil=True, cache=True)
@@ -327,17 +347,25 @@ def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> _Surfac
     armadillo's 228 s LOD chain, three quarters of it in numpy's temporaries."""
     assert mesh.normals is not None
     total = camera.size_px * camera.size_px * per_side * per_side
-    face = np.zeros(total, np.int64)
-    u, v = np.zeros(total), np.zeros(total)
+    # Embree's own widths (int32 faces, float32 barycentrics): at 2048 px and 4 samples, 200 MB
+    # to write instead of 400.
+    face = np.zeros(total, np.int32)
+    u, v = np.zeros(total, np.float32), np.zeros(total, np.float32)
     call, handle = scene.embree.kernel()
     eye = np.asarray(camera.eye, np.float64) - scene.centre
     args = (camera.forward, camera.right, camera.up, float(camera.tan_half_fov), camera.size_px, per_side)
-    _on_every_core(total, lambda a, b: _trace_camera(call, handle, eye, *args, a, b, face, u, v))
+    lo, hi = bounds(scene.mesh.positions)
+    # The scene's box about the scene's centre with a margin far wider than float32's rounding:
+    # on the armadillo at 2048 px, 60 % of the rays miss it and no longer reach Embree.
+    half = np.maximum(np.abs(lo - scene.centre), np.abs(hi - scene.centre)) * (1 + 1e-3) + 1e-6 * float(
+        np.abs(hi - lo).max()
+    )
+    _on_every_core(total, lambda a, b: _trace_camera(call, handle, eye, *args, a, b, half, face, u, v))
     index = np.flatnonzero(face >= 0)
     hits = len(index)
     weights, position, normal, view = (np.zeros((hits, 3)) for _ in range(4))
     back = np.zeros(hits, np.bool_)
-    hit_face, hit_u, hit_v = face[index], u[index], v[index]
+    hit_face, hit_u, hit_v = face[index].astype(np.int64), u[index].astype(np.float64), v[index].astype(np.float64)
     eye_world = np.asarray(camera.eye, np.float64)
     arrays = (weights, position, normal, view, back)
     _on_every_core(
@@ -858,8 +886,10 @@ def displaced_mesh(
     return mesh, source, weights
 
 
-def load_relief_maps(folder: str | Path) -> ReliefMaps:
-    """Read a bake's output folder: manifest.json, low.obj and whichever maps it has."""
+def load_relief_maps(folder: str | Path, names: Iterable[str] | None = None) -> ReliefMaps:
+    """Read a bake's output folder: manifest.json, low.obj and whichever maps it has (of `names`
+    only, where given: a 2048 px folder's normal map alone decodes in a quarter of the time of all
+    its maps)."""
     folder = Path(folder)
     manifest_path = folder / "manifest.json"
     if not manifest_path.is_file():
@@ -870,31 +900,34 @@ def load_relief_maps(folder: str | Path) -> ReliefMaps:
     if low.uvs is None:
         raise BakeError(f"{folder / 'low.obj'}: no texture coordinates")
 
-    images = _decode_tiles(folder, manifest, int(manifest["settings"].get("tiles", 1)))
+    wanted = MAP_NAMES if names is None else tuple(n for n in MAP_NAMES if n in set(names))
+    images = _decode_tiles(folder, manifest, int(manifest["settings"].get("tiles", 1)), wanted)
     lo, hi = manifest.get("height_range") or (0.0, 0.0)
-    bounds = manifest["inputs"]["dense"].get("bounds")
-    box = (np.array(bounds[0]), np.array(bounds[1])) if bounds else (low.positions.min(0), low.positions.max(0))
+    dense_box = manifest["inputs"]["dense"].get("bounds")
+    box = (np.array(dense_box[0]), np.array(dense_box[1])) if dense_box else bounds(low.positions)
     f = low.faces
     assert low.normals is not None
     tangents = mikktspace(low.positions[f], low.normals[f], low.uvs[f])
     return ReliefMaps(low, tangents, images, (float(lo), float(hi)), box)
 
 
-def _decode_tiles(folder: Path, manifest: dict[str, Any], tiles: int) -> dict[str, NDArray[np.float32]]:
-    """The maps the folder has, as baked, by kind name; with UDIM tiles, each map's tiles side by
+def _decode_tiles(
+    folder: Path, manifest: dict[str, Any], tiles: int, names: tuple[str, ...]
+) -> dict[str, NDArray[np.float32]]:
+    """The maps of `names` the folder has, as baked, by kind name; with UDIM tiles, each map's tiles side by
     side: each tile's files (`NAME.1001.png`, ...) are shown to the kinds' `decode` under their
     plain names in a folder of links, one per tile."""
     if tiles == 1:
-        found = {name: kind_of(name).decode(folder, manifest) for name in MAP_NAMES}
+        found = {name: kind_of(name).decode(folder, manifest) for name in names}
         return {name: image for name, image in found.items() if image is not None}
-    parts: dict[str, list[NDArray[np.float32]]] = {name: [] for name in MAP_NAMES}
+    parts: dict[str, list[NDArray[np.float32]]] = {name: [] for name in names}
     missing: set[str] = set()
     for k in range(tiles):
         with tempfile.TemporaryDirectory(prefix=".bake-tile.") as view:
             for file in folder.glob(f"*.{FIRST_TILE + k}.*"):
                 stem, _, ext = file.name.rpartition(f".{FIRST_TILE + k}.")
                 os.symlink(file.resolve(), Path(view) / f"{stem}.{ext}")
-            for name in MAP_NAMES:
+            for name in names:
                 image = kind_of(name).decode(Path(view), manifest)
                 if image is None:
                     missing.add(name)

@@ -162,7 +162,7 @@ def _write_png(
 
             stream = isal_zlib.compressobj(PNG_LEVEL)
             for top in range(0, height, strip):
-                compressed = stream.compress(memoryview(rows(top, min(top + strip, height))).cast("B"))
+                compressed = stream.compress(rows(top, min(top + strip, height)).data.cast("B"))
                 if compressed:
                     _write_png_chunk(out, b"IDAT", compressed)
             _write_png_chunk(out, b"IDAT", stream.flush())
@@ -191,7 +191,7 @@ def _deflate_bands(rows: Callable[[int, int], NDArray[np.uint8]], height: int, s
         band = rows(tops[k], min(tops[k] + strip, height))
         compressor = zlib.compressobj(PNG8_LEVEL, zlib.DEFLATED, -15)
         last = k == len(tops) - 1
-        data = compressor.compress(memoryview(band).cast("B"))
+        data = compressor.compress(band.data.cast("B"))
         return band, data + compressor.flush(zlib.Z_FINISH if last else zlib.Z_FULL_FLUSH)
 
     check = zlib.adler32(b"")
@@ -205,7 +205,7 @@ def _deflate_bands(rows: Callable[[int, int], NDArray[np.uint8]], height: int, s
             following = next(waiting, None)
             if following is not None:
                 ahead.append(pool.submit(deflate, following))
-            check = zlib.adler32(memoryview(band).cast("B"), check)
+            check = zlib.adler32(band.data.cast("B"), check)
             yield compressed
     yield struct.pack(">I", check)
 
