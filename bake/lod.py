@@ -307,8 +307,9 @@ def _between(low: int, high: int, low_error: float | None, high_error: float, bo
     `low`'s error is not known or not above `high`'s), kept a factor sqrt(LOD_RESOLUTION) from
     either end, so that every try shrinks the bracket by that much at least and one try closes
     a bracket within LOD_RESOLUTION squared. Against halving the bracket's logs, the search of
-    the armadillo's chain at the default sizes took 23 measurements instead of 27, and found
-    levels as few or fewer faces at every size."""
+    the armadillo's chain at the default sizes took 23 measurements instead of 27 and found
+    5,405, 4,752, 4,100, 3,029 and 2,702 faces where bisection found 5,405, 4,746, 4,168, 3,214
+    and 2,702."""
     margin = math.sqrt(LOD_RESOLUTION)
     first, last = low * margin, high / margin
     if first >= last or low_error is None or not math.isfinite(low_error) or low_error <= high_error:
