@@ -30,6 +30,7 @@ normal and base colour maps it ships: UASTC KTX2, transcoded to BC7 and decoded.
 import json
 import math
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -137,23 +138,32 @@ class _Measure:
         # 2048 px the default set's ao alone took longer than the normal map.
         self.measured_maps = ("normal_ts", *(["base_color"] if "base_color" in self.shipped_maps else []))
 
-    def bake(self, faces: int, texture_px: int, *, every_map: bool = False) -> Path:
-        """The level of `faces` baked with `texture_px` maps (once): the maps its renders read,
-        or with `every_map` all that `bake run` would bake."""
+    def bake(self, faces: int, texture_px: int) -> Path:
+        """The level of `faces` baked with `texture_px` maps, the maps its renders read (once)."""
         from bake.pipeline import run
 
-        maps = self.shipped_maps if every_map else self.measured_maps
-        key = (faces, texture_px, maps)
+        key = (faces, texture_px, self.measured_maps)
         if key not in self.folders:
             folder = self.work / f"level-{faces}-{texture_px}-{len(self.folders)}"
-            # All maps: as the user asked (None: bake run's default set, recorded so in the manifest).
-            asked = self.settings.maps if every_map else maps
-            settings = replace(self.settings, faces=faces, ratio=None, size_px=texture_px, maps=asked)
+            settings = replace(self.settings, faces=faces, ratio=None, size_px=texture_px, maps=self.measured_maps)
             if self.loaded is None:
                 self.loaded = load_clean(self.dense_path)
             run(self.dense_path, folder, settings, loaded=self.loaded)
             self.folders[key] = folder
         return self.folders[key]
+
+    def bake_shipped(self, faces: int, texture_px: int) -> Path:
+        """The level of `faces` baked with `texture_px` maps and every map `bake run` would bake,
+        where that is more than the measured bake has, in a folder of its own. Safe on a thread
+        beside the measurements: it reads the loaded dense mesh, and writes nothing they read."""
+        from bake.pipeline import run
+
+        folder = self.work / f"level-{faces}-{texture_px}-shipped"
+        # All maps: as the user asked (None: bake run's default set, recorded so in the manifest).
+        settings = replace(self.settings, faces=faces, ratio=None, size_px=texture_px)
+        assert self.loaded is not None  # the measured bakes loaded it
+        run(self.dense_path, folder, settings, loaded=self.loaded)
+        return folder
 
     def flip(self, faces: int, size: int, texture_px: int | None = None) -> float:
         """Mean FLIP of the level of `faces` at screen size `size`, its maps at `texture_px`
@@ -364,22 +374,44 @@ def make_chain(
             chain = sorted(set(_search(measure, sizes, max_flip, ladder).values()), reverse=True)
         shown = _shown(chain, measure.flip, sizes, max_flip)
         baseline = _shown(ladder, measure.flip, sizes, max_flip) if faces is None and levels is None else None
+        kept = _kept(chain, shown, sizes, settings.size_px)
+        # Each kept level is baked again with every map (ao and the like, which no render reads)
+        # on a thread of its own, while this one measures the levels as they ship from their
+        # measured bakes (the same low-poly, atlas and normal map): mean FLIP at every size, the
+        # distance to the dense mesh and the render at the switch size. The two overlap where
+        # either leaves a core idle (Python between kernels, xatlas, PNG codecs).
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="bake-lod") as pool:
+            more = measure.shipped_maps != measure.measured_maps
+            shipped = [pool.submit(measure.bake_shipped, count, px) if more else None for count, _, px in kept]
+            flips, distances = {}, {}
+            (stage / "images").mkdir()
+            try:
+                for count, at, texture_px in kept:
+                    flips[count] = {str(s): round(measure.flip(count, s, texture_px), 6) for s in sizes}
+                    measured = measure.bake(count, texture_px)
+                    low = with_smooth_normals(
+                        replace(load_mesh(measured / "low.obj"), face_material=None, materials=())
+                    )
+                    distances[count] = deviation(dense, low)
+                    switch_png = stage / "images" / f"level-{count}.png"
+                    _switch_render(measure, count, min(at) if at else sizes[0], texture_px, switch_png)
+            except BaseException:  # the chain is not written: the bakes not yet begun are not begun
+                for future in shipped:
+                    if future is not None:
+                        future.cancel()
+                raise
+            baked = [
+                measure.bake(count, px) if f is None else f.result()
+                for (count, _, px), f in zip(kept, shipped, strict=True)
+            ]
         records = []
         lod_levels = []
-        for i, count in enumerate(chain):
-            at = [s for s in sizes if shown[s] == count]
-            if not at and i:  # never the coarsest within the bound anywhere: not worth shipping
-                continue
-            top = max(at) if at else sizes[0]
-            texture_px = texture_size(top, settings.size_px)
-            baked = measure.bake(count, texture_px, every_map=True)
+        for (count, at, texture_px), made in zip(kept, baked, strict=True):
             folder = stage / f"level-{count}"
-            baked.rename(folder)
+            made.rename(folder)
             measure.folders[(count, texture_px, measure.shipped_maps)] = folder
             manifest = json.loads((folder / "manifest.json").read_text())
-            low = load_mesh(folder / "low.obj")
-            low = with_smooth_normals(replace(low, face_material=None, materials=()))
-            distances = deviation(dense, low)
+            low = with_smooth_normals(replace(load_mesh(folder / "low.obj"), face_material=None, materials=()))
             switch = min(at) if at else sizes[0]
             records.append(
                 {
@@ -393,10 +425,10 @@ def make_chain(
                     "screen_coverage": None,  # set below, once the last level is known
                     "texture_px": texture_px,
                     # The level as shipped, its own maps, at every size (bakes nothing new).
-                    "flip_mean": {str(s): round(measure.flip(count, s, texture_px), 6) for s in sizes},
-                    "hausdorff": distances["hausdorff"],
-                    "rms": distances["rms"],
-                    "hausdorff_px_at_switch": round(distances["hausdorff"] / diagonal(dense) * switch, 4),
+                    "flip_mean": flips[count],
+                    "hausdorff": distances[count]["hausdorff"],
+                    "rms": distances[count]["rms"],
+                    "hausdorff_px_at_switch": round(distances[count]["hausdorff"] / diagonal(dense) * switch, 4),
                     "texture_bytes": sum(p.stat().st_size for p in folder.glob("*.png")),
                     "folder": folder.name,
                     # With --normal-bits 8: the delivered normal map's angle to the baked one.
@@ -451,7 +483,6 @@ def make_chain(
         if baseline is not None:
             record["halving_chain_triangles_shown"] = {str(s): baseline[s] for s in sizes}
         write_text(stage / "lod.json", json.dumps(record, indent=2, sort_keys=False) + "\n")
-        _switch_renders(measure, stage, records)
         _plot(stage / "flip.png", record)
         write_text(stage / "index.html", _page(record, stage))
         import shutil
@@ -478,22 +509,29 @@ def _compressed(folder: Path, files: dict[str, Path]) -> dict[str, Path]:
     return out
 
 
-def _switch_renders(measure: _Measure, stage: Path, records: list[dict[str, Any]]) -> None:
-    """images/level-<faces>.png: the dense mesh and the level side by side at its switch size,
-    first view, as `lod` measured them."""
+def _kept(chain: list[int], shown: dict[int, int], sizes: list[int], most_px: int) -> list[tuple[int, list[int], int]]:
+    """The levels worth shipping, finest first: (faces, the sizes it is shown at, its maps' px).
+    A level never the coarsest within the bound anywhere is dropped, but for the finest."""
+    kept = []
+    for i, count in enumerate(chain):
+        at = [s for s in sizes if shown[s] == count]
+        if at or not i:
+            kept.append((count, at, texture_size(max(at) if at else sizes[0], most_px)))
+    return kept
+
+
+def _switch_render(measure: _Measure, faces: int, size: int, texture_px: int, path: Path) -> None:
+    """The dense mesh and the level side by side at its switch size, first view, as `lod`
+    measured them (index.html's images/level-<faces>.png)."""
     from bake.io import write_png8_srgb
     from bake.render import render_relief
 
-    (stage / "images").mkdir(exist_ok=True)
-    for level in records:
-        size, faces, texture_px = level["switch_px"], level["target_faces"], level["texture_px"]
-        measure.flip(faces, size, texture_px)  # the dense renders at that size, cached
-        camera, lights = measure._views(size)[0]
-        ref = measure.references[size][0]
-        # The level's maps as its bake folder had them when measured (the same normal map).
-        maps = measure.rendered_maps(measure.bake(faces, texture_px))
-        low = render_relief(maps, "normal_ts", camera, lights, samples=PIXEL_SAMPLES)
-        write_png8_srgb(stage / "images" / f"{level['folder']}.png", np.concatenate([ref.rgb, low.rgb], axis=1))
+    measure.flip(faces, size, texture_px)  # the dense renders at that size, cached
+    camera, lights = measure._views(size)[0]
+    ref = measure.references[size][0]
+    maps = measure.rendered_maps(measure.bake(faces, texture_px))
+    low = render_relief(maps, "normal_ts", camera, lights, samples=PIXEL_SAMPLES)
+    write_png8_srgb(path, np.concatenate([ref.rgb, low.rgb], axis=1))
 
 
 def _plot(path: Path, record: dict[str, Any]) -> None:

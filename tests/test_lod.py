@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import khronos_issues
+from conftest import khronos_issues, shared_mesh
 
 from bake.cli.main import main
 from bake.io import load_mesh, write_obj
@@ -36,17 +36,17 @@ def chain(tmp_path_factory) -> tuple[Path, Path, dict]:
     return dense, out, json.loads((out / "lod.json").read_text())
 
 
-def _flip(dense, folder: Path, size: int, normals=None) -> float:
-    """Mean FLIP of a level's normal-mapped renders against the dense mesh's: 3 views about +Z,
-    4 samples a pixel, as bake lod measures, drawn here again (with `normals` for its map)."""
+def _flip(dense, folder: Path, size: int, normals=None, up: str = "z") -> float:
+    """Mean FLIP of a level's normal-mapped renders against the dense mesh's: 3 views about
+    `up`, 4 samples a pixel, as bake lod measures, drawn here again (with `normals` for its map)."""
     maps = load_relief_maps(folder)
     if normals is not None:
         maps = replace(maps, images={**maps.images, "normal_ts": normals})
     lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
     errors = []
     for az, el in views_around(3):
-        camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=size, up="z")
-        lights = [light_from(*light_for_view(az, el), up="z")]
+        camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=size, up=up)
+        lights = [light_from(*light_for_view(az, el), up=up)]
         ref = render(dense, camera, lights, samples=4)
         low = render_relief(maps, "normal_ts", camera, lights, samples=4)
         errors.append(image_error(ref.rgb, low.rgb, ref.mask | low.mask).flip_mean)
@@ -80,6 +80,29 @@ def test_the_chain_draws_no_more_than_halving_and_fewer_at_most_sizes(chain):
     print("screen px: chain / halving target faces", {s: (ours[s], halving[s]) for s in SIZES})
     assert all(ours[s] <= halving[s] for s in SIZES)
     assert sum(ours[s] < halving[s] for s in SIZES) * 2 > len(SIZES)
+
+
+def test_the_armadillo_chain_at_the_default_sizes_meets_the_lod_issues_numbers(tmp_path):
+    """`bake lod armadillo.obj --max-flip 0.05`, every default: at least three levels, each
+    within the bound at every size it is shown at (renders made here), no more triangles than the
+    halving chain at any size and fewer at most. The suite's slowest test (about 2.5 minutes)."""
+    path = shared_mesh("armadillo.obj")
+    out = tmp_path / "lod"
+    assert main(["lod", str(path), "--out", str(out), "--max-flip", "0.05", "--quiet"]) == 0
+    record = json.loads((out / "lod.json").read_text())
+    dense = with_smooth_normals(load_mesh(path))
+    levels = record["levels"]
+    assert len(levels) >= 3 and record["screen_sizes"] == [2048, 1024, 512, 256, 128]
+    for level in levels:
+        for size in level["shown_at_px"]:
+            flip = _flip(dense, out / level["folder"], size, up="y")
+            print(f"{level['faces']:,} faces at {size} px: mean FLIP {flip:.4f}")
+            assert flip <= 0.05
+    sizes = record["screen_sizes"]
+    ours, halving = record["triangles_shown"], record["halving_chain_triangles_shown"]
+    print("screen px: chain / halving target faces", {s: (ours[str(s)], halving[str(s)]) for s in sizes})
+    assert all(ours[str(s)] <= halving[str(s)] for s in sizes)
+    assert sum(ours[str(s)] < halving[str(s)] for s in sizes) * 2 > len(sizes)
 
 
 def test_lod_glb_carries_the_chain_with_each_levels_own_frames(chain):
