@@ -379,10 +379,14 @@ def make_chain(
         # on a thread of its own, while this one measures the levels as they ship from their
         # measured bakes (the same low-poly, atlas and normal map): mean FLIP at every size, the
         # distance to the dense mesh and the render at the switch size. The two overlap where
-        # either leaves a core idle (Python between kernels, xatlas, PNG codecs).
+        # either leaves a core idle (Python between kernels, xatlas, PNG codecs): on the armadillo
+        # at the default sizes, 138.7 s against 143.2 s one after the other (the means of two
+        # alternating runs, within this machine's noise), the peak memory 2.3 GB instead of
+        # 1.75. Under `max_memory_gb`, which bounds one bake, they run one at a time.
+        more = measure.shipped_maps != measure.measured_maps
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="bake-lod") as pool:
-            more = measure.shipped_maps != measure.measured_maps
-            shipped = [pool.submit(measure.bake_shipped, count, px) if more else None for count, _, px in kept]
+            overlap = more and settings.max_memory_gb is None
+            shipped = [pool.submit(measure.bake_shipped, count, px) if overlap else None for count, _, px in kept]
             flips, distances = {}, {}
             (stage / "images").mkdir()
             try:
@@ -401,7 +405,7 @@ def make_chain(
                         future.cancel()
                 raise
             baked = [
-                measure.bake(count, px) if f is None else f.result()
+                f.result() if f is not None else measure.bake_shipped(count, px) if more else measure.bake(count, px)
                 for (count, _, px), f in zip(kept, shipped, strict=True)
             ]
         records = []
