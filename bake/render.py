@@ -356,7 +356,8 @@ def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> _Surfac
     args = (camera.forward, camera.right, camera.up, float(camera.tan_half_fov), camera.size_px, per_side)
     lo, hi = bounds(scene.mesh.positions)
     # The scene's box about the scene's centre with a margin far wider than float32's rounding:
-    # on the armadillo at 2048 px, 60 % of the rays miss it and no longer reach Embree.
+    # on the armadillo's views 42-48 % of the rays miss it and no longer reach Embree (its dense
+    # render at 2048 px and 4 samples: 0.87 s instead of 1.00).
     half = np.maximum(np.abs(lo - scene.centre), np.abs(hi - scene.centre)) * (1 + 1e-3) + 1e-6 * float(
         np.abs(hi - lo).max()
     )
