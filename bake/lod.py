@@ -30,7 +30,6 @@ normal and base colour maps it ships: UASTC KTX2, transcoded to BC7 and decoded.
 import json
 import math
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -154,8 +153,7 @@ class _Measure:
 
     def bake_shipped(self, faces: int, texture_px: int) -> Path:
         """The level of `faces` baked with `texture_px` maps and every map `bake run` would bake,
-        where that is more than the measured bake has, in a folder of its own. Safe on a thread
-        beside the measurements: it reads the loaded dense mesh, and writes nothing they read."""
+        where that is more than the measured bake has, in a folder of its own."""
         from bake.pipeline import run
 
         folder = self.work / f"level-{faces}-{texture_px}-shipped"
@@ -375,39 +373,23 @@ def make_chain(
         shown = _shown(chain, measure.flip, sizes, max_flip)
         baseline = _shown(ladder, measure.flip, sizes, max_flip) if faces is None and levels is None else None
         kept = _kept(chain, shown, sizes, settings.size_px)
-        # Each kept level is baked again with every map (ao and the like, which no render reads)
-        # on a thread of its own, while this one measures the levels as they ship from their
-        # measured bakes (the same low-poly, atlas and normal map): mean FLIP at every size, the
-        # distance to the dense mesh and the render at the switch size. The two overlap where
-        # either leaves a core idle (Python between kernels, xatlas, PNG codecs): on the armadillo
-        # at the default sizes, 138.7 s against 143.2 s one after the other (the means of two
-        # alternating runs, within this machine's noise), the peak memory 2.3 GB instead of
-        # 1.75. Under `max_memory_gb`, which bounds one bake, they run one at a time.
+        # Each kept level as it ships, measured from its measured bake (the same low-poly, atlas
+        # and normal map): mean FLIP at every size, the distance to the dense mesh, the render at
+        # its switch size; then baked again with every map (ao and the like, which no render
+        # reads). The two were tried side by side on two threads: 138.7 s against 143.2 s on the
+        # armadillo (within this machine's noise), 2.3 GB at the peak instead of 1.75, and
+        # fast-simplification's process-wide state then needs its lock (bake.simplify).
+        flips, distances = {}, {}
+        (stage / "images").mkdir()
+        for count, at, texture_px in kept:
+            flips[count] = {str(s): round(measure.flip(count, s, texture_px), 6) for s in sizes}
+            measured = measure.bake(count, texture_px)
+            low = with_smooth_normals(replace(load_mesh(measured / "low.obj"), face_material=None, materials=()))
+            distances[count] = deviation(dense, low)
+            switch_png = stage / "images" / f"level-{count}.png"
+            _switch_render(measure, count, min(at) if at else sizes[0], texture_px, switch_png)
         more = measure.shipped_maps != measure.measured_maps
-        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="bake-lod") as pool:
-            overlap = more and settings.max_memory_gb is None
-            shipped = [pool.submit(measure.bake_shipped, count, px) if overlap else None for count, _, px in kept]
-            flips, distances = {}, {}
-            (stage / "images").mkdir()
-            try:
-                for count, at, texture_px in kept:
-                    flips[count] = {str(s): round(measure.flip(count, s, texture_px), 6) for s in sizes}
-                    measured = measure.bake(count, texture_px)
-                    low = with_smooth_normals(
-                        replace(load_mesh(measured / "low.obj"), face_material=None, materials=())
-                    )
-                    distances[count] = deviation(dense, low)
-                    switch_png = stage / "images" / f"level-{count}.png"
-                    _switch_render(measure, count, min(at) if at else sizes[0], texture_px, switch_png)
-            except BaseException:  # the chain is not written: the bakes not yet begun are not begun
-                for future in shipped:
-                    if future is not None:
-                        future.cancel()
-                raise
-            baked = [
-                f.result() if f is not None else measure.bake_shipped(count, px) if more else measure.bake(count, px)
-                for (count, _, px), f in zip(kept, shipped, strict=True)
-            ]
+        baked = [measure.bake_shipped(count, px) if more else measure.bake(count, px) for count, _, px in kept]
         records = []
         lod_levels = []
         for (count, at, texture_px), made in zip(kept, baked, strict=True):

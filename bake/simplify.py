@@ -20,6 +20,7 @@ any face it would turn over or whose corner normals it would turn away from the 
 casts its rays along those normals.
 """
 
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -245,10 +246,25 @@ def _budgets(counts: NDArray[np.int64], least: NDArray[np.int64], target: int) -
     return budget
 
 
+# fast-simplification keeps the mesh it works on in process-wide C++ vectors, and its
+# `simplify` loads, collapses and returns it in separate calls, between which Python may switch
+# threads: two threads simplifying at once read each other's meshes (bake lod, with a level's
+# bake on a second thread, once shipped a 1,498-face level measured as the 1,500-face one).
+# One collapse at a time per process; processes (batch, _in_pieces) have their own.
+_COLLAPSE_LOCK = threading.Lock()
+
+
 def _collapse(
     positions: NDArray[np.float64], faces: NDArray[np.int64], target: int, aggressiveness: float
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """One body collapsed to about `target` faces with fast-simplification, its fins removed."""
+    with _COLLAPSE_LOCK:
+        return _collapse_held(positions, faces, target, aggressiveness)
+
+
+def _collapse_held(
+    positions: NDArray[np.float64], faces: NDArray[np.int64], target: int, aggressiveness: float
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     import fast_simplification
 
     if target >= len(faces):
@@ -340,13 +356,16 @@ def _run_pieces(count: int, workers: int) -> list[tuple[NDArray[np.float64], NDA
     pool that a fork would break (bake._forksafe), else one after another."""
     from bake import _forksafe
 
-    if workers <= 1 or _forksafe.started():
-        return [_piece(i) for i in range(count)]
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    # Held throughout (the forked workers' copies are never taken): no other thread's collapse
+    # is half-way through fast-simplification's state, here or at the fork.
+    with _COLLAPSE_LOCK:
+        if workers <= 1 or _forksafe.started():
+            return [_piece(i) for i in range(count)]
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
 
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
-        return list(pool.map(_piece, range(count)))
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+            return list(pool.map(_piece, range(count)))
 
 
 def _piece(index: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:

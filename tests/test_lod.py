@@ -73,17 +73,6 @@ def test_every_level_meets_the_bound_wherever_it_is_shown(chain):
         assert level["texture_px"] == min(512, max(64, 4 * max(level["shown_at_px"])))
 
 
-def test_the_chain_is_the_same_bytes_with_its_bakes_overlapped_or_one_at_a_time(chain, tmp_path):
-    # Under --max-memory each level's every-map bake waits for the measurements instead of
-    # running beside them.
-    dense, out, _ = chain
-    args = ["--max-flip", str(BOUND), "--screen-sizes", ",".join(map(str, SIZES)), "--size", "512", "--samples", "1"]
-    args += ["--maps", "normal_ts,normal_os,height", "--up", "z", "--quiet", "--max-memory", "100"]
-    assert main(["lod", str(dense), "--out", str(tmp_path / "lod"), *args]) == 0
-    for name in ("lod.glb", "lod.json"):
-        assert (tmp_path / "lod" / name).read_bytes() == (out / name).read_bytes(), name
-
-
 def test_the_chain_draws_no_more_than_halving_and_fewer_at_most_sizes(chain):
     _, _, record = chain
     ours = {int(s): f for s, f in record["triangles_shown"].items()}

@@ -164,3 +164,17 @@ def test_pieces_of_an_open_surface_keep_its_border(monkeypatch):
     assert after.boundary_edges == before.boundary_edges  # border vertices never move or go
     lo, hi = p.min(axis=0), p.max(axis=0)
     assert np.allclose(lo[:2], plane.positions.min(axis=0)[:2]) and np.allclose(hi[:2], plane.positions.max(axis=0)[:2])
+
+
+def test_simplify_on_several_threads_at_once_gives_each_thread_its_own_mesh():
+    # fast-simplification's mesh lives in process-wide state between its calls; bake's lock
+    # keeps concurrent simplifications (a pipeline on threads, the Python API) from mixing.
+    from concurrent.futures import ThreadPoolExecutor
+
+    meshes = [shapes.bumpy_torus(faces=n) for n in (12_000, 16_000, 20_000, 24_000)]
+    alone = [simplify(m, target_faces=800, fit=False).mesh for m in meshes]
+    with ThreadPoolExecutor(4) as pool:
+        for _ in range(3):
+            together = list(pool.map(lambda m: simplify(m, target_faces=800, fit=False).mesh, meshes))
+            for a, b in zip(alone, together, strict=True):
+                assert np.array_equal(a.faces, b.faces) and np.array_equal(a.positions, b.positions)
