@@ -40,6 +40,7 @@ class Scene:
     mesh: Mesh
     centre: NDArray[np.float64]  # (3,) subtracted before the float32 cast
     embree: "EmbreeScene"  # Embree on shared buffers (bake.embree)
+    half: NDArray[np.float64]  # (3,) the mesh's box about `centre`: [centre - half, centre + half]
 
 
 def build_scene(mesh: Mesh) -> Scene:
@@ -49,7 +50,7 @@ def build_scene(mesh: Mesh) -> Scene:
     lo, hi = bounds(mesh.positions)
     centre = 0.5 * (lo + hi)
     scene = EmbreeScene(mesh.positions, mesh.faces, offset=centre)
-    return Scene(mesh=mesh, centre=centre, embree=scene)
+    return Scene(mesh=mesh, centre=centre, embree=scene, half=np.maximum(np.abs(lo - centre), np.abs(hi - centre)))
 
 
 def _run(

@@ -354,13 +354,10 @@ def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> _Surfac
     call, handle = scene.embree.kernel()
     eye = np.asarray(camera.eye, np.float64) - scene.centre
     args = (camera.forward, camera.right, camera.up, float(camera.tan_half_fov), camera.size_px, per_side)
-    lo, hi = bounds(scene.mesh.positions)
-    # The scene's box about the scene's centre with a margin far wider than float32's rounding:
-    # on the armadillo's views 42-48 % of the rays miss it and no longer reach Embree (its dense
-    # render at 2048 px and 4 samples: 0.87 s instead of 1.00).
-    half = np.maximum(np.abs(lo - scene.centre), np.abs(hi - scene.centre)) * (1 + 1e-3) + 1e-6 * float(
-        np.abs(hi - lo).max()
-    )
+    # The scene's box with a margin far wider than float32's rounding: on the armadillo's views
+    # 42-48 % of the rays miss it and no longer reach Embree (its dense render at 2048 px and 4
+    # samples: 0.87 s instead of 1.00).
+    half = scene.half * (1 + 1e-3) + 2e-6 * float(scene.half.max())
     _on_every_core(total, lambda a, b: _trace_camera(call, handle, eye, *args, a, b, half, face, u, v))
     index = np.flatnonzero(face >= 0)
     hits = len(index)
