@@ -137,31 +137,23 @@ class _Measure:
         # 2048 px the default set's ao alone took longer than the normal map.
         self.measured_maps = ("normal_ts", *(["base_color"] if "base_color" in self.shipped_maps else []))
 
-    def bake(self, faces: int, texture_px: int) -> Path:
-        """The level of `faces` baked with `texture_px` maps, the maps its renders read (once)."""
+    def bake(self, faces: int, texture_px: int, *, every_map: bool = False) -> Path:
+        """The level of `faces` baked with `texture_px` maps (once): the maps its renders read,
+        or with `every_map` all that `bake run` would bake."""
         from bake.pipeline import run
 
-        key = (faces, texture_px, self.measured_maps)
+        maps = self.shipped_maps if every_map else self.measured_maps
+        key = (faces, texture_px, maps)
         if key not in self.folders:
             folder = self.work / f"level-{faces}-{texture_px}-{len(self.folders)}"
-            settings = replace(self.settings, faces=faces, ratio=None, size_px=texture_px, maps=self.measured_maps)
+            # All maps: as the user asked (None: bake run's default set, recorded so in the manifest).
+            asked = self.settings.maps if every_map else maps
+            settings = replace(self.settings, faces=faces, ratio=None, size_px=texture_px, maps=asked)
             if self.loaded is None:
                 self.loaded = load_clean(self.dense_path)
             run(self.dense_path, folder, settings, loaded=self.loaded)
             self.folders[key] = folder
         return self.folders[key]
-
-    def bake_shipped(self, faces: int, texture_px: int) -> Path:
-        """The level of `faces` baked with `texture_px` maps and every map `bake run` would bake,
-        where that is more than the measured bake has, in a folder of its own."""
-        from bake.pipeline import run
-
-        folder = self.work / f"level-{faces}-{texture_px}-shipped"
-        # All maps: as the user asked (None: bake run's default set, recorded so in the manifest).
-        settings = replace(self.settings, faces=faces, ratio=None, size_px=texture_px)
-        assert self.loaded is not None  # the measured bakes loaded it
-        run(self.dense_path, folder, settings, loaded=self.loaded)
-        return folder
 
     def flip(self, faces: int, size: int, texture_px: int | None = None) -> float:
         """Mean FLIP of the level of `faces` at screen size `size`, its maps at `texture_px`
@@ -372,33 +364,29 @@ def make_chain(
             chain = sorted(set(_search(measure, sizes, max_flip, ladder).values()), reverse=True)
         shown = _shown(chain, measure.flip, sizes, max_flip)
         baseline = _shown(ladder, measure.flip, sizes, max_flip) if faces is None and levels is None else None
-        kept = _kept(chain, shown, sizes, settings.size_px)
-        # Each kept level as it ships, measured from its measured bake (the same low-poly, atlas
-        # and normal map): mean FLIP at every size, the distance to the dense mesh, the render at
-        # its switch size; then baked again with every map (ao and the like, which no render
-        # reads). The two were tried side by side on two threads: 138.7 s against 143.2 s on the
-        # armadillo (within this machine's noise), 2.3 GB at the peak instead of 1.75, and
-        # fast-simplification's process-wide state then needs its lock (bake.simplify).
-        flips, distances = {}, {}
         (stage / "images").mkdir()
-        for count, at, texture_px in kept:
-            flips[count] = {str(s): round(measure.flip(count, s, texture_px), 6) for s in sizes}
-            measured = measure.bake(count, texture_px)
-            low = with_smooth_normals(replace(load_mesh(measured / "low.obj"), face_material=None, materials=()))
-            distances[count] = deviation(dense, low)
-            switch_png = stage / "images" / f"level-{count}.png"
-            _switch_render(measure, count, min(at) if at else sizes[0], texture_px, switch_png)
-        more = measure.shipped_maps != measure.measured_maps
-        baked = [measure.bake_shipped(count, px) if more else measure.bake(count, px) for count, _, px in kept]
         records = []
         lod_levels = []
-        for (count, at, texture_px), made in zip(kept, baked, strict=True):
+        for i, count in enumerate(chain):
+            at = [s for s in sizes if shown[s] == count]
+            if not at and i:  # never the coarsest within the bound anywhere: not worth shipping
+                continue
+            texture_px = texture_size(max(at) if at else sizes[0], settings.size_px)
+            switch = min(at) if at else sizes[0]
+            # The level as shipped, from its measured bake (the same low-poly, atlas and normal
+            # map): its FLIP at every size and its render at the switch size; then baked again
+            # with every map (ao and the like, which no render reads). The every-map bakes were
+            # tried on a thread beside the measurements: 138.7 s against 143.2 s on the armadillo
+            # (within this machine's noise), 2.3 GB at the peak instead of 1.75.
+            flips = {str(s): round(measure.flip(count, s, texture_px), 6) for s in sizes}
+            _switch_render(measure, count, switch, texture_px, stage / "images" / f"level-{count}.png")
+            baked = measure.bake(count, texture_px, every_map=True)
             folder = stage / f"level-{count}"
-            made.rename(folder)
+            baked.rename(folder)
             measure.folders[(count, texture_px, measure.shipped_maps)] = folder
             manifest = json.loads((folder / "manifest.json").read_text())
             low = with_smooth_normals(replace(load_mesh(folder / "low.obj"), face_material=None, materials=()))
-            switch = min(at) if at else sizes[0]
+            distances = deviation(dense, low)
             records.append(
                 {
                     "faces": low.face_count,
@@ -410,11 +398,10 @@ def make_chain(
                     "switch_px": switch,
                     "screen_coverage": None,  # set below, once the last level is known
                     "texture_px": texture_px,
-                    # The level as shipped, its own maps, at every size (bakes nothing new).
-                    "flip_mean": flips[count],
-                    "hausdorff": distances[count]["hausdorff"],
-                    "rms": distances[count]["rms"],
-                    "hausdorff_px_at_switch": round(distances[count]["hausdorff"] / diagonal(dense) * switch, 4),
+                    "flip_mean": flips,
+                    "hausdorff": distances["hausdorff"],
+                    "rms": distances["rms"],
+                    "hausdorff_px_at_switch": round(distances["hausdorff"] / diagonal(dense) * switch, 4),
                     "texture_bytes": sum(p.stat().st_size for p in folder.glob("*.png")),
                     "folder": folder.name,
                     # With --normal-bits 8: the delivered normal map's angle to the baked one.
@@ -493,17 +480,6 @@ def _compressed(folder: Path, files: dict[str, Path]) -> dict[str, Path]:
             encode(png, ktx2, kind=KTX2_KINDS.get(slot, "data"))
         out[slot] = ktx2
     return out
-
-
-def _kept(chain: list[int], shown: dict[int, int], sizes: list[int], most_px: int) -> list[tuple[int, list[int], int]]:
-    """The levels worth shipping, finest first: (faces, the sizes it is shown at, its maps' px).
-    A level never the coarsest within the bound anywhere is dropped, but for the finest."""
-    kept = []
-    for i, count in enumerate(chain):
-        at = [s for s in sizes if shown[s] == count]
-        if at or not i:
-            kept.append((count, at, texture_size(max(at) if at else sizes[0], most_px)))
-    return kept
 
 
 def _switch_render(measure: _Measure, faces: int, size: int, texture_px: int, path: Path) -> None:
