@@ -250,7 +250,7 @@ def _budgets(counts: NDArray[np.int64], least: NDArray[np.int64], target: int) -
 # `simplify` loads, collapses and returns it in separate calls, between which Python may switch
 # threads: two threads simplifying at once read each other's meshes (bake lod, with a level's
 # bake on a second thread, once shipped a 1,498-face level measured as the 1,500-face one).
-# One collapse at a time per process; processes (batch, _in_pieces) have their own.
+# One call at a time per process; processes (batch, _in_pieces) have their own.
 _COLLAPSE_LOCK = threading.Lock()
 
 
@@ -258,13 +258,6 @@ def _collapse(
     positions: NDArray[np.float64], faces: NDArray[np.int64], target: int, aggressiveness: float
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """One body collapsed to about `target` faces with fast-simplification, its fins removed."""
-    with _COLLAPSE_LOCK:
-        return _collapse_held(positions, faces, target, aggressiveness)
-
-
-def _collapse_held(
-    positions: NDArray[np.float64], faces: NDArray[np.int64], target: int, aggressiveness: float
-) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     import fast_simplification
 
     if target >= len(faces):
@@ -276,9 +269,10 @@ def _collapse_held(
         # A careful pass first; where it stops short of the target (it can, at low agg), a pass
         # at the library's default finishes the job.
         for agg in (aggressiveness, max(aggressiveness, FINISHING_AGGRESSIVENESS)):
-            points, triangles = fast_simplification.simplify(
-                np.asarray(points, np.float64), np.asarray(triangles, np.int32), target_count=int(ask), agg=agg
-            )
+            with _COLLAPSE_LOCK:
+                points, triangles = fast_simplification.simplify(
+                    np.asarray(points, np.float64), np.asarray(triangles, np.int32), target_count=int(ask), agg=agg
+                )
             if len(triangles) <= ask * TARGET_TOLERANCE:
                 break
         triangles = _drop_fins(np.asarray(triangles, np.int64))
