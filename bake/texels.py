@@ -22,8 +22,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake.mesh import Mesh
+from bake.parallel import default_threads, even_spans, run_spans
 
 __all__ = ["TexelSamples", "texel_samples", "samples_per_side"]
+
+# Texel rows gathered by one thread at a time.
+ROWS_PER_BAND = 64
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,9 +59,10 @@ def _edge(ax: float, ay: float, bx: float, by: float, px: float, py: float) -> f
     return (bx - ax) * (py - ay) - (by - ay) * (px - ax)
 
 
-@numba.njit(cache=True)
-def _rasterise(xy: NDArray[np.float64], width: int, owner: NDArray[np.int32]) -> int:
-    """Write the face index of each covered sub-texel into owner (-1 elsewhere)."""
+@numba.njit(nogil=True, cache=True)
+def _rasterise(xy: NDArray[np.float64], width: int, owner: NDArray[np.int32], first_row: int, end_row: int) -> int:
+    """Write the face index of each covered sub-texel of sub-texel rows [first_row, end_row)
+    into owner (-1 elsewhere); returns the samples claimed twice there."""
     overlaps = 0
     for f in range(xy.shape[0]):
         x0, y0 = xy[f, 0, 0], xy[f, 0, 1]
@@ -69,8 +74,8 @@ def _rasterise(xy: NDArray[np.float64], width: int, owner: NDArray[np.int32]) ->
         orient = 1.0 if area > 0 else -1.0
         lo_x = max(int(math.floor(min(x0, x1, x2) - 0.5)), 0)
         hi_x = min(int(math.ceil(max(x0, x1, x2) - 0.5)), width - 1)
-        lo_y = max(int(math.floor(min(y0, y1, y2) - 0.5)), 0)
-        hi_y = min(int(math.ceil(max(y0, y1, y2) - 0.5)), width - 1)
+        lo_y = max(int(math.floor(min(y0, y1, y2) - 0.5)), first_row)
+        hi_y = min(int(math.ceil(max(y0, y1, y2) - 0.5)), end_row - 1)
         for py in range(lo_y, hi_y + 1):
             cy = py + 0.5
             for px in range(lo_x, hi_x + 1):
@@ -135,31 +140,61 @@ def texel_samples(
     xy[..., 0] = (corner_uv[..., 0] - tile) * width
     xy[..., 1] = (1.0 - corner_uv[..., 1]) * width
     owner = np.full(width * width, -1, dtype=np.int32)
-    overlaps = _rasterise(np.ascontiguousarray(xy), width, owner)
-    count = int(np.count_nonzero(owner >= 0))
+    flat = np.ascontiguousarray(xy)
+    # Bands of rows on a thread each, every band visiting the faces in order: the first face
+    # still keeps a sample two claim. 0.13 s of 0.22 on one thread for 5,000 faces at 2048 px.
+    bands = even_spans(size_px, ROWS_PER_BAND)
+    threads = default_threads()
+    overlaps = sum(run_spans(lambda a, b: _rasterise(flat, width, owner, a * k, b * k), bands, threads=threads))
+    # Each band of texel rows is gathered on its own thread, from where the rows before it end.
+    per_row = np.zeros(size_px, dtype=np.int64)
+    run_spans(lambda a, b: _row_counts(owner, width, k, a, b, per_row), bands, threads=threads)
+    first = np.concatenate([[0], np.cumsum(per_row)])
+    count = int(first[-1])
     texel = np.zeros(count, dtype=np.int64)
     face = np.zeros(count, dtype=np.int64)
     barycentric = np.zeros((count, 3), dtype=np.float64)
-    _gather(owner, np.ascontiguousarray(xy), size_px, k, texel, face, barycentric)
+    run_spans(
+        lambda a, b: _gather(owner, flat, size_px, k, a, b, int(first[a]), texel, face, barycentric),
+        bands,
+        threads=threads,
+    )
     if faces is not None:
         face = np.asarray(faces, dtype=np.int64)[face]
     return TexelSamples(size_px, k, texel, face, barycentric, int(overlaps))
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
+def _row_counts(
+    owner: NDArray[np.int32], width: int, k: int, first_row: int, end_row: int, out: NDArray[np.int64]
+) -> None:
+    """Covered sub-texels of each texel row in [first_row, end_row)."""
+    for row in range(first_row, end_row):
+        n = 0
+        for i in range(row * k * width, (row + 1) * k * width):
+            if owner[i] >= 0:
+                n += 1
+        out[row] = n
+
+
+@numba.njit(nogil=True, cache=True)
 def _gather(
     owner: NDArray[np.int32],
     xy: NDArray[np.float64],
     size_px: int,
     k: int,
+    first_row: int,
+    end_row: int,
+    start: int,
     texel: NDArray[np.int64],
     face: NDArray[np.int64],
     barycentric: NDArray[np.float64],
 ) -> None:
-    """Collect the covered sub-texels in texel order, with barycentrics of their centres."""
+    """Collect the covered sub-texels of texel rows [first_row, end_row) in texel order, with
+    barycentrics of their centres, from index `start` of the outputs on."""
     width = size_px * k
-    n = 0
-    for row in range(size_px):
+    n = start
+    for row in range(first_row, end_row):
         for col in range(size_px):
             for j in range(k):
                 for i in range(k):
