@@ -36,7 +36,17 @@ from numpy.typing import ArrayLike, NDArray
 from bake.errors import BakeError
 from bake.nearest import closest_on_corners
 
-__all__ = ["EmbreeScene", "intersect_call", "intersect_one", "library_path", "ray_words"]
+__all__ = [
+    "EmbreeScene",
+    "intersect_call",
+    "intersect_one",
+    "intersect_packet",
+    "library_path",
+    "packet_hit",
+    "packet_words",
+    "ray_words",
+    "set_packet_ray",
+]
 
 # Enum values of Embree 4's API.
 _GEOMETRY_TRIANGLE = 0
@@ -107,6 +117,8 @@ class _Api:
         # rtcOccluded16(valid*, scene, RTCRay16*, args = 0).
         self.intersect = ctypes.CFUNCTYPE(None, u64, u64, u64)(_address(lib.rtcIntersect1))
         self.occluded = ctypes.CFUNCTYPE(None, u64, u64, u64, u64)(_address(lib.rtcOccluded16))
+        # rtcIntersect16(valid*, scene, RTCRayHit16*, args = 0).
+        self.intersect16 = ctypes.CFUNCTYPE(None, u64, u64, u64, u64)(_address(lib.rtcIntersect16))
         # rtcPointQuery(scene, RTCPointQuery*, RTCPointQueryContext*, callback, userPtr) -> bool
         self.point_query = ctypes.CFUNCTYPE(ctypes.c_bool, u64, u64, u64, u64, u64)(_address(lib.rtcPointQuery))
         self.lib = lib
@@ -215,6 +227,10 @@ class EmbreeScene:
     def kernel(self) -> tuple[Any, int]:
         """The ray query and the scene's handle, for numba loops that call `intersect_one`."""
         return self._api.intersect, self._scene
+
+    def packet_kernel(self) -> tuple[Any, int]:
+        """The packet query and the scene's handle, for numba loops that call `intersect_packet`."""
+        return self._api.intersect16, self._scene
 
     def closest(
         self, points: ArrayLike, positions: NDArray[np.float64], faces: NDArray[np.int64]
@@ -377,6 +393,57 @@ def intersect_one(
     if w[18] == _INVALID:
         return -1, f[8], np.float32(0.0), np.float32(0.0), np.float32(0.0), np.float32(0.0), np.float32(0.0)
     return np.int32(w[17]), f[8], f[15], f[16], f[12], f[13], f[14]
+
+
+# RTCRayHit16 as float32 words, structure of arrays, PACKET words each: RTCRay16 (org xyz 0-2,
+# tnear 3, dir xyz 4-6, time 7, tfar 8, mask 9, id 10, flags 11), then RTCHit16 (Ng xyz 12-14,
+# u 15, v 16, primID 17, geomID 18, instID 19, and instPrimID 20 in builds with instance
+# arrays); 64-byte aligned.
+_PACKET_FIELDS = 21
+
+
+@numba.njit(nogil=True, cache=True)
+def packet_words() -> tuple[NDArray[np.float32], NDArray[np.uint32], NDArray[np.int32]]:
+    """A 64-byte aligned RTCRayHit16, as float32 words and the same words as uint32, and an
+    aligned valid mask of PACKET lanes (-1 live, 0 not), for `intersect_packet`."""
+    buffer = np.zeros(_PACKET_FIELDS * PACKET + 16, np.float32)
+    skip = ((64 - buffer.ctypes.data % 64) % 64) // 4
+    words = buffer[skip : skip + _PACKET_FIELDS * PACKET]
+    live = np.zeros(2 * PACKET, np.int32)
+    shift = ((64 - live.ctypes.data % 64) % 64) // 4
+    return words, words.view(np.uint32), live[shift : shift + PACKET]
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def set_packet_ray(
+    f: NDArray[np.float32],
+    w: NDArray[np.uint32],
+    k: int,
+    o: tuple[float, float, float],
+    d: tuple[float, float, float],
+    far: float,
+) -> None:
+    """Lane `k` of the packet (`packet_words`): the ray from `o` along `d` to `far`, no hit yet."""
+    f[k], f[PACKET + k], f[2 * PACKET + k], f[3 * PACKET + k] = o[0], o[1], o[2], 0.0
+    f[4 * PACKET + k], f[5 * PACKET + k], f[6 * PACKET + k], f[7 * PACKET + k] = d[0], d[1], d[2], 0.0
+    f[8 * PACKET + k] = far
+    w[9 * PACKET + k], w[10 * PACKET + k], w[11 * PACKET + k] = _INVALID, 0, 0
+    w[17 * PACKET + k], w[18 * PACKET + k], w[19 * PACKET + k] = _INVALID, _INVALID, _INVALID
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def intersect_packet(call: Any, scene: int, f: NDArray[np.float32], valid: NDArray[np.int32]) -> None:
+    """rtcIntersect16 on the packet's live lanes (`packet_kernel`); lane k's primID is then
+    packet_hit(f, w, k)."""
+    call(valid.ctypes.data, scene, f.ctypes.data, 0)
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def packet_hit(f: NDArray[np.float32], w: NDArray[np.uint32], k: int) -> tuple[Any, ...]:
+    """Lane k's answer after `intersect_packet`: primID (-1 at a miss), tfar, u, v."""
+    if w[18 * PACKET + k] == _INVALID:
+        return -1, f[8 * PACKET + k], np.float32(0.0), np.float32(0.0)
+    return np.int32(w[17 * PACKET + k]), f[8 * PACKET + k], f[15 * PACKET + k], f[16 * PACKET + k]
 
 
 @numba.njit(nogil=True, cache=True)

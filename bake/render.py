@@ -41,7 +41,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.embree import intersect_one, ray_words
+from bake.embree import PACKET, intersect_one, intersect_packet, packet_hit, packet_words, ray_words, set_packet_ray
 from bake.errors import BakeError
 from bake.io import load_mesh
 from bake.maps import kind_of
@@ -266,7 +266,8 @@ def _trace_camera(
     it comes (the eye given less the scene's centre): the mesh face hit (-1 for none) and its
     barycentrics, as `cast` answers them, without (R, 3) arrays of rays and their float64
     temporaries. A ray that misses the box [-half, half] about the scene's centre (a margin
-    wider than the mesh's) is not handed to Embree: it cannot hit."""
+    wider than the mesh's) is not handed to Embree: it cannot hit. A ray at a time: the
+    reference `_trace_camera_packets` is tested against."""
     f, w = ray_words()
     o = (np.float32(eye[0]), np.float32(eye[1]), np.float32(eye[2]))
     far = np.float32(np.finfo(np.float32).max)
@@ -291,6 +292,70 @@ def _trace_camera(
         face[i] = prim
         u[i] = hu if prim >= 0 else 0.0
         v[i] = hv if prim >= 0 else 0.0
+
+
+@numba.njit(nogil=True, cache=True)
+def _trace_camera_packets(
+    call: Any,
+    handle: int,
+    eye: NDArray[np.float64],
+    forward: NDArray[np.float64],
+    right: NDArray[np.float64],
+    up: NDArray[np.float64],
+    tan_half_fov: float,
+    size: int,
+    per_side: int,
+    start: int,
+    stop: int,
+    half: NDArray[np.float64],
+    face: NDArray[np.int32],
+    u: NDArray[np.float32],
+    v: NDArray[np.float32],
+) -> None:
+    """Samples [start, stop) of the camera's S * S * k * k rays (pixel by pixel, row by row, the
+    k * k samples of a pixel together, each at its sub-pixel centre), each made and traced as
+    it comes (the eye given less the scene's centre): the mesh face hit (-1 for none) and its
+    barycentrics, as `cast` answers them, without (R, 3) arrays of rays and their float64
+    temporaries. A ray that misses the box [-half, half] about the scene's centre (a margin
+    wider than the mesh's) is not handed to Embree: it cannot hit. Rays go to Embree PACKET
+    at a time (rtcIntersect16): neighbouring samples of a row of pixels."""
+    f, w, valid = packet_words()
+    o = (np.float32(eye[0]), np.float32(eye[1]), np.float32(eye[2]))
+    far = np.float32(np.finfo(np.float32).max)
+    k = per_side
+    for first in range(start, stop, PACKET):
+        count = min(PACKET, stop - first)
+        live = 0
+        for lane in range(PACKET):
+            valid[lane] = 0
+            if lane >= count:
+                continue
+            i = first + lane
+            q = i % k
+            p = (i // k) % k
+            col = (i // (k * k)) % size
+            row = i // (k * k * size)
+            # The sample's place on the image plane at unit distance, (2 (column + sub) / S - 1) tan(fov / 2).
+            x = (2.0 * (col + (q + 0.5) / k) / size - 1.0) * tan_half_fov
+            y = (1.0 - 2.0 * (row + (p + 0.5) / k) / size) * tan_half_fov
+            dx = forward[0] + x * right[0] + y * up[0]
+            dy = forward[1] + x * right[1] + y * up[1]
+            dz = forward[2] + x * right[2] + y * up[2]
+            length = math.sqrt(dx * dx + dy * dy + dz * dz)
+            d = (np.float32(dx / length), np.float32(dy / length), np.float32(dz / length))
+            face[i], u[i], v[i] = -1, 0.0, 0.0
+            if _meets_box(o, d, half):
+                set_packet_ray(f, w, lane, o, d, far)
+                valid[lane] = -1
+                live += 1
+        if live == 0:
+            continue
+        intersect_packet(call, handle, f, valid)
+        for lane in range(count):
+            if valid[lane]:
+                prim, _, hu, hv = packet_hit(f, w, lane)
+                if prim >= 0:
+                    face[first + lane], u[first + lane], v[first + lane] = prim, hu, hv
 
 
 @numba.njit(nogil=True, cache=True, inline="always")
@@ -351,14 +416,17 @@ def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> _Surfac
     # to write instead of 400.
     face = np.zeros(total, np.int32)
     u, v = np.zeros(total, np.float32), np.zeros(total, np.float32)
-    call, handle = scene.embree.kernel()
+    call, handle = scene.embree.packet_kernel()
     eye = np.asarray(camera.eye, np.float64) - scene.centre
     args = (camera.forward, camera.right, camera.up, float(camera.tan_half_fov), camera.size_px, per_side)
     # The scene's box with a margin far wider than float32's rounding: on the armadillo's views
     # 42-48 % of the rays miss it and no longer reach Embree (its dense render at 2048 px and 4
     # samples: 0.87 s instead of 1.00).
     half = scene.half * (1 + 1e-3) + 2e-6 * float(scene.half.max())
-    _on_every_core(total, lambda a, b: _trace_camera(call, handle, eye, *args, a, b, half, face, u, v))
+    # In packets of 16 neighbouring samples: the armadillo's dense render at 2048 px and 4 samples
+    # 0.67-0.70 s against 0.78-0.89 s a ray at a time (`_trace_camera`, alternating runs), the
+    # hits the same (tests).
+    _on_every_core(total, lambda a, b: _trace_camera_packets(call, handle, eye, *args, a, b, half, face, u, v))
     index = np.flatnonzero(face >= 0)
     hits = len(index)
     weights, position, normal, view = (np.zeros((hits, 3)) for _ in range(4))

@@ -121,6 +121,32 @@ def test_renders_are_deterministic(torus):
     assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.mask, b.mask)
 
 
+def test_camera_rays_in_packets_hit_what_they_hit_one_at_a_time(torus):
+    from bake.render import _trace_camera, _trace_camera_packets
+
+    dense, maps = torus
+    for mesh in (dense, maps.low):
+        scene = build_scene(with_smooth_normals(mesh))
+        camera, _ = _views(maps, 20.0)
+        eye = np.asarray(camera.eye, np.float64) - scene.centre
+        args = (camera.forward, camera.right, camera.up, float(camera.tan_half_fov), camera.size_px, 2)
+        half = scene.half * (1 + 1e-3)
+        total = camera.size_px**2 * 4
+        answers = []
+        for trace, kernel in (
+            (_trace_camera, scene.embree.kernel),
+            (_trace_camera_packets, scene.embree.packet_kernel),
+        ):
+            face, u, v = np.zeros(total, np.int32), np.zeros(total, np.float32), np.zeros(total, np.float32)
+            # A span that does not end on a whole packet, as the last one of a render may not.
+            for a, b in ((0, 1000), (1000, total - 7), (total - 7, total)):
+                trace(*kernel(), eye, *args, a, b, half, face, u, v)
+            answers.append((face, u, v))
+        assert (answers[0][0] >= 0).mean() > 0.1
+        for one, packet in zip(*answers, strict=True):
+            assert np.array_equal(one, packet)
+
+
 def test_a_view_that_misses_the_mesh_is_black_with_an_empty_mask(torus):
     dense, maps = torus
     lo, hi = maps.bounds
