@@ -1,7 +1,7 @@
 """How far a simplification is from the dense mesh: image error between renders and the
 geometric distance between the two surfaces, and what a level costs a GPU.
 
-Image error: FLIP (Andersson et al. 2020, flip-evaluator) and PSNR over a mask. Renders are
+Image error: FLIP (Andersson et al. 2020; bake.flip, flip-evaluator's numbers) and PSNR over a mask. Renders are
 linear RGB in [0, 1]; FLIP's LDR mode is given them as linear (inputsRGB=False).
 
 Geometric deviation: two-sided, from surface samples and exact point-to-surface distances
@@ -30,23 +30,16 @@ class ImageError:
 
 
 def flip_map(reference: NDArray[np.floating], test: NDArray[np.floating]) -> NDArray[np.float32]:
-    """(H, W) per-pixel FLIP error of `test` against `reference`, both (H, W, 3) linear RGB."""
-    import flip_evaluator
+    """(H, W) per-pixel FLIP error of `test` against `reference`, both (H, W, 3) linear RGB:
+    flip-evaluator's LDR-FLIP to the last bit, 13-14x faster (bake.flip)."""
+    from bake.flip import flip_error
 
-    error = flip_evaluator.evaluate(
-        np.ascontiguousarray(reference, dtype=np.float32),
-        np.ascontiguousarray(test, dtype=np.float32),
-        "LDR",
-        inputsRGB=False,
-        applyMagma=False,
-        computeMeanError=False,
-    )[0]
-    return np.asarray(error, dtype=np.float32).reshape(reference.shape[:2])
+    return flip_error(reference, test)
 
 
-# FLIP's widest filter at its default 67 pixels per degree reaches 9 px (the feature filters,
-# 3 sigma of 0.041 * 67 px): beyond this margin around the mask, a pixel's error cannot change a
-# masked one's, so FLIP runs on the mask's box and the margin only. The error over the mask is
+# FLIP's widest filter at its default 67 pixels per degree reaches 10 px (the colour filters;
+# the feature filters reach 9): beyond this margin around the mask, a pixel's error cannot
+# change a masked one's, so FLIP runs on the mask's box and the margin only. The error over the mask is
 # the same to the last bit as over the whole frame (tested); the armadillo covers 15 % of its
 # 2048 px frame, whose FLIP took 7.9 s whole and 2.3 s cropped (front view).
 FLIP_MARGIN_PX = 32
