@@ -42,6 +42,7 @@ __all__ = [
     "intersect_one",
     "intersect_packet",
     "library_path",
+    "packet_call",
     "packet_hit",
     "packet_words",
     "ray_words",
@@ -266,6 +267,11 @@ def intersect_call() -> Any:
     return _api().intersect
 
 
+def packet_call() -> Any:
+    """The packet query numba loops are given (`EmbreeScene.packet_kernel`), without a scene."""
+    return _api().intersect16
+
+
 def _slop(vertices: NDArray[np.float32]) -> float:
     """How far Embree's float32 bounds may lie inside the float64 faces: a few float32 steps
     of the scene's largest coordinate."""
@@ -440,10 +446,20 @@ def intersect_packet(call: Any, scene: int, f: NDArray[np.float32], valid: NDArr
 
 @numba.njit(nogil=True, cache=True, inline="always")
 def packet_hit(f: NDArray[np.float32], w: NDArray[np.uint32], k: int) -> tuple[Any, ...]:
-    """Lane k's answer after `intersect_packet`: primID (-1 at a miss), tfar, u, v."""
+    """Lane k's answer after `intersect_packet`, as `intersect_one` gives it: primID (-1 at a
+    miss), tfar, u, v and Ng (float32)."""
     if w[18 * PACKET + k] == _INVALID:
-        return -1, f[8 * PACKET + k], np.float32(0.0), np.float32(0.0)
-    return np.int32(w[17 * PACKET + k]), f[8 * PACKET + k], f[15 * PACKET + k], f[16 * PACKET + k]
+        zero = np.float32(0.0)
+        return -1, f[8 * PACKET + k], zero, zero, zero, zero, zero
+    return (
+        np.int32(w[17 * PACKET + k]),
+        f[8 * PACKET + k],
+        f[15 * PACKET + k],
+        f[16 * PACKET + k],
+        f[12 * PACKET + k],
+        f[13 * PACKET + k],
+        f[14 * PACKET + k],
+    )
 
 
 @numba.njit(nogil=True, cache=True)

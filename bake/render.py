@@ -353,7 +353,7 @@ def _trace_camera_packets(
         intersect_packet(call, handle, f, valid)
         for lane in range(count):
             if valid[lane]:
-                prim, _, hu, hv = packet_hit(f, w, lane)
+                prim, _, hu, hv, _, _, _ = packet_hit(f, w, lane)
                 if prim >= 0:
                     face[first + lane], u[first + lane], v[first + lane] = prim, hu, hv
 

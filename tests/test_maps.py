@@ -252,6 +252,37 @@ def test_back_facing_hits_are_skipped_unless_kept():
     assert skipped.backface_only_texels == 0
 
 
+def test_rays_in_packets_answer_as_rays_one_at_a_time():
+    # The bake traces each PACKET neighbouring samples' rays together (rtcIntersect16), and a ray
+    # that meets a back face goes on alone: the same answers as the samples traced one by one.
+    from bake.maps.baking import _trace_samples, _trace_samples_packets
+
+    dense, low = _thin_part_scene()
+    torus = shapes.bumpy_torus(faces=20_000)
+    torus_low = unwrap(simplify(torus, target_faces=500).mesh, size_px=128).mesh
+    for dense_mesh, low_mesh, skip in ((dense, low, True), (dense, low, False), (torus, torus_low, True)):
+        low_mesh = with_smooth_normals(low_mesh)
+        scene = build_scene(with_smooth_normals(dense_mesh))
+        samples = texel_samples(low_mesh, size_px=64, samples=4)
+        r = len(samples.face) - 5  # not a whole number of packets
+        answers = []
+        for trace, calls in (
+            (_trace_samples, (scene.embree.kernel()[0],)),
+            (_trace_samples_packets, (scene.embree.kernel()[0], scene.embree.packet_kernel()[0])),
+        ):
+            out = (np.zeros((r, 3)), np.zeros((r, 3)), np.zeros(r, np.int64), np.zeros(r), np.zeros((r, 2)))
+            backface_only = np.zeros(r, np.bool_)
+            missed = trace(
+                *calls, scene.embree.kernel()[1], low_mesh.positions, low_mesh.normals, low_mesh.faces,
+                samples.face[:r], samples.barycentric[:r], scene.centre, 1e-4, np.float32(0.05), np.float32(0.05),
+                skip, *out, backface_only,
+            )  # fmt: skip
+            answers.append((missed, *out, backface_only))
+        assert (answers[0][3] >= 0).mean() > 0.9
+        for one, packet in zip(*answers, strict=True):
+            assert np.array_equal(one, packet)
+
+
 def test_texels_that_meet_only_back_faces_are_counted():
     import trimesh
 

@@ -25,7 +25,17 @@ from numpy.typing import NDArray
 
 from bake._malloc import sparse_zeros
 from bake.appearance import load_textures
-from bake.embree import intersect_call, intersect_one, ray_words
+from bake.embree import (
+    PACKET,
+    intersect_call,
+    intersect_one,
+    intersect_packet,
+    packet_call,
+    packet_hit,
+    packet_words,
+    ray_words,
+    set_packet_ray,
+)
 from bake.errors import MissError
 from bake.maps.kind import Chunk, MapKind, SampleOptions
 from bake.maps.surface import dense_frames, shading_normals
@@ -289,6 +299,31 @@ def _front_facing_hit(
     (the far side of a thin part, reached through it) is passed: the ray goes on from `step`
     beyond it, up to BACKFACE_CONTINUATIONS times, and a ray left with only back faces misses."""
     prim, t, u, v, gx, gy, gz = intersect_one(call, scene, f, w, o, d, limit)
+    return _past_back_faces(call, scene, f, w, o, d, limit, normal, skip_backfaces, step, prim, t, u, v, gx, gy, gz)
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _past_back_faces(
+    call: Any,
+    scene: int,
+    f: NDArray[np.float32],
+    w: NDArray[np.uint32],
+    o: tuple[np.float32, np.float32, np.float32],
+    d: tuple[np.float32, np.float32, np.float32],
+    limit: np.float32,
+    normal: tuple[float, float, float],
+    skip_backfaces: bool,
+    step: np.float32,
+    prim: Any,
+    t: Any,
+    u: Any,
+    v: Any,
+    gx: Any,
+    gy: Any,
+    gz: Any,
+) -> tuple[int, np.float32, np.float32, np.float32, bool]:
+    """`_front_facing_hit` from the ray's first answer (prim, t, u, v, Ng) on: past each back
+    face, a ray at a time (`f`, `w`: `ray_words()`)."""
     skipped = False
     if not skip_backfaces:
         return prim, t, u, v, skipped
@@ -334,7 +369,8 @@ def _trace_samples(
     uv: NDArray[np.float64],
     backface_only: NDArray[np.bool_],
 ) -> int:
-    """Both rays of each sample, traced as they are made (no arrays of rays or of Embree's
+    """Both rays of each sample, a ray at a time (the reference `_trace_samples_packets`, which
+    the bake uses, is tested against), traced as they are made (no arrays of rays or of Embree's
     answers), the nearest hit kept: `hit` (-1 for none), `signed` (positive outward) and the
     hit's barycentrics `uv`. Each ray starts `offset` behind the sample along its line; the ray
     behind is cut at the distance of the hit in front, shorter rays tracing faster. Returns how
@@ -376,6 +412,122 @@ def _trace_samples(
             hit[i], signed[i], uv[i, 0], uv[i, 1] = ahead, da, ua, va
         else:
             hit[i], signed[i], uv[i, 0], uv[i, 1] = behind, -db, ub, vb
+    return missed
+
+
+@numba.njit(nogil=True, cache=True)
+def _trace_samples_packets(
+    call: Any,
+    call16: Any,
+    scene: int,
+    positions: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    face: NDArray[np.int64],
+    bary: NDArray[np.float64],
+    centre: NDArray[np.float64],
+    offset: float,
+    front: np.float32,
+    back: np.float32,
+    skip_backfaces: bool,
+    point: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    hit: NDArray[np.int64],
+    signed: NDArray[np.float64],
+    uv: NDArray[np.float64],
+    backface_only: NDArray[np.bool_],
+) -> int:
+    """`_trace_samples`, the same rays and answers, the rays of PACKET neighbouring samples at a
+    time (rtcIntersect16, `call16`): their rays in front together, then those behind, each cut at
+    its own sample's hit in front; a ray that meets a back face goes on past it alone (`call`).
+    The 300k-face torus onto 3k faces at 2048 px, 1 sample: rays 0.50 s against 0.56-0.58 s one
+    at a time (alternating runs); the armadillo onto 4,752 faces at 2048 px, 4 samples: 1.37
+    against 1.44-1.54 s; the maps the same to the byte."""
+    f, w = ray_words()
+    pf, pw, valid = packet_words()
+    step = np.float32(offset)
+    nudge = np.float32(1.0 + 1e-6)
+    missed = 0
+    ahead = np.zeros(PACKET, np.int64)
+    behind = np.zeros(PACKET, np.int64)
+    ta, ua, va = np.zeros(PACKET, np.float32), np.zeros(PACKET, np.float32), np.zeros(PACKET, np.float32)
+    tb, ub, vb = np.zeros(PACKET, np.float32), np.zeros(PACKET, np.float32), np.zeros(PACKET, np.float32)
+    skipped_ahead = np.zeros(PACKET, np.bool_)
+    skipped_behind = np.zeros(PACKET, np.bool_)
+    limits = np.zeros(PACKET, np.float32)
+    for first in range(0, face.shape[0], PACKET):
+        count = min(PACKET, face.shape[0] - first)
+        for lane in range(PACKET):
+            valid[lane] = -1 if lane < count else 0
+        for lane in range(count):
+            i = first + lane
+            px, py, pz, nx, ny, nz = _sample_point(
+                positions, normals, faces, face[i], bary[i, 0], bary[i, 1], bary[i, 2]
+            )
+            point[i, 0], point[i, 1], point[i, 2] = px, py, pz
+            normal[i, 0], normal[i, 1], normal[i, 2] = nx, ny, nz
+            d = (np.float32(nx), np.float32(ny), np.float32(nz))
+            o = (
+                np.float32(px - nx * offset - centre[0]),
+                np.float32(py - ny * offset - centre[1]),
+                np.float32(pz - nz * offset - centre[2]),
+            )
+            set_packet_ray(pf, pw, lane, o, d, front)
+        intersect_packet(call16, scene, pf, valid)
+        for lane in range(count):
+            i = first + lane
+            px, py, pz = point[i, 0], point[i, 1], point[i, 2]
+            nx, ny, nz = normal[i, 0], normal[i, 1], normal[i, 2]
+            d = (np.float32(nx), np.float32(ny), np.float32(nz))
+            o = (
+                np.float32(px - nx * offset - centre[0]),
+                np.float32(py - ny * offset - centre[1]),
+                np.float32(pz - nz * offset - centre[2]),
+            )
+            prim, t, u, v, gx, gy, gz = packet_hit(pf, pw, lane)
+            ahead[lane], ta[lane], ua[lane], va[lane], skipped_ahead[lane] = _past_back_faces(
+                call, scene, f, w, o, d, front, (nx, ny, nz), skip_backfaces, step, prim, t, u, v, gx, gy, gz
+            )
+            limit = back
+            if ahead[lane] >= 0:
+                limit = min(limit, np.float32(np.float32(abs(np.float32(ta[lane] - step)) + step) * nudge))
+            limits[lane] = limit
+        for lane in range(count):
+            i = first + lane
+            px, py, pz = point[i, 0], point[i, 1], point[i, 2]
+            nx, ny, nz = normal[i, 0], normal[i, 1], normal[i, 2]
+            o = (
+                np.float32(px + nx * offset - centre[0]),
+                np.float32(py + ny * offset - centre[1]),
+                np.float32(pz + nz * offset - centre[2]),
+            )
+            set_packet_ray(pf, pw, lane, o, (-np.float32(nx), -np.float32(ny), -np.float32(nz)), limits[lane])
+        intersect_packet(call16, scene, pf, valid)
+        for lane in range(count):
+            i = first + lane
+            px, py, pz = point[i, 0], point[i, 1], point[i, 2]
+            nx, ny, nz = normal[i, 0], normal[i, 1], normal[i, 2]
+            o = (
+                np.float32(px + nx * offset - centre[0]),
+                np.float32(py + ny * offset - centre[1]),
+                np.float32(pz + nz * offset - centre[2]),
+            )
+            d = (-np.float32(nx), -np.float32(ny), -np.float32(nz))
+            prim, t, u, v, gx, gy, gz = packet_hit(pf, pw, lane)
+            behind[lane], tb[lane], ub[lane], vb[lane], skipped_behind[lane] = _past_back_faces(
+                call, scene, f, w, o, d, limits[lane], (nx, ny, nz), skip_backfaces, step, prim, t, u, v, gx, gy, gz
+            )
+            da = (ta[lane] - offset) if ahead[lane] >= 0 else np.inf
+            db = (tb[lane] - offset) if behind[lane] >= 0 else np.inf
+            backface_only[i] = False
+            if ahead[lane] < 0 and behind[lane] < 0:
+                hit[i], signed[i], uv[i, 0], uv[i, 1] = -1, 0.0, 0.0, 0.0
+                backface_only[i] = skipped_ahead[lane] or skipped_behind[lane]
+                missed += 1
+            elif abs(da) <= abs(db):
+                hit[i], signed[i], uv[i, 0], uv[i, 1] = ahead[lane], da, ua[lane], va[lane]
+            else:
+                hit[i], signed[i], uv[i, 0], uv[i, 1] = behind[lane], -db, ub[lane], vb[lane]
     return missed
 
 
@@ -435,8 +587,10 @@ def _trace(
     backface_only = np.zeros(r, np.bool_)
     top = float(np.finfo(np.float32).max)
     call, handle = scene.embree.kernel()
-    missed = _trace_samples(
+    call16, _ = scene.embree.packet_kernel()
+    missed = _trace_samples_packets(
         call,
+        call16,
         handle,
         low.positions,
         low.normals,
@@ -774,8 +928,9 @@ def warm_up() -> None:
     point, normal = np.zeros((r, 3)), np.zeros((r, 3))
     face, signed, uv = np.full(r, -1, np.int64), np.zeros(r), np.zeros((r, 2))
     # With no samples, so without a scene: nothing is traced.
-    _trace_samples(
+    _trace_samples_packets(
         intersect_call(),
+        packet_call(),
         0,
         mesh.positions,
         mesh.normals,
