@@ -248,20 +248,53 @@ def halving_ladder(total: int, smallest: int = SMALLEST) -> list[int]:
     return counts
 
 
-def _shown(levels: list[int], flips: Callable[[int, int], float], sizes: list[int], bound: float) -> dict[int, int]:
+def _shown(
+    levels: list[int],
+    flips: Callable[[int, int], float],
+    sizes: list[int],
+    bound: float,
+    *,
+    bisect_first: bool = False,
+) -> dict[int, int]:
     """Screen size -> the coarsest of `levels` within `bound` there (the finest where none is).
 
     Sizes are taken smallest first, and a level coarser than the one a smaller size shows is not
     tried: a level's error grows with the screen size (more of what it lost is resolved). The
-    assumption can only cost triangles, never the bound: every level is measured where it is shown."""
+    assumption can only cost triangles, never the bound: every level is measured where it is shown.
+    Levels are tried coarsest first; with `bisect_first`, at the smallest size they are bisected
+    (`_coarsest_passing`), as `_search` bisects the halving ladder there: the halving chain is
+    measured where the search measured it."""
     shown: dict[int, int] = {}
     finest_first = sorted(levels, reverse=True)
     start = len(finest_first) - 1
-    for size in sorted(sizes):
-        tried = range(start, -1, -1)
-        start = next((i for i in tried if flips(finest_first[i], size) <= bound), 0)
+    for n, size in enumerate(sorted(sizes)):
+
+        def within(faces: int, size: int = size) -> bool:
+            return flips(faces, size) <= bound
+
+        if bisect_first and n == 0:
+            start = max(0, _coarsest_passing(finest_first, start, within)[0])
+        else:
+            start = next((i for i in range(start, -1, -1) if within(finest_first[i])), 0)
         shown[size] = finest_first[start]
     return shown
+
+
+def _coarsest_passing(finest_first: list[int], last: int, passes: Callable[[int], bool]) -> tuple[int, int | None]:
+    """The index of the coarsest of finest_first[0 .. last] that `passes` (-1 where none does),
+    by bisection: the error falls with the face count, so those that pass are the finest ones.
+    Also the index of the finest one found failing (None where none was tried).
+    Against trying them coarsest first, the armadillo's chain at the default sizes measured 3
+    rungs at 128 px instead of 7: 20 bakes and 35 measurements in all instead of 24 and 39, the
+    same lod.json."""
+    passing, failing = -1, last + 1  # those up to `passing` pass, those from `failing` on fail
+    while failing - passing > 1:
+        middle = (passing + failing) // 2
+        if passes(finest_first[middle]):
+            passing = middle
+        else:
+            failing = middle
+    return passing, (failing if failing <= last else None)
 
 
 def _search(measure: _Measure, sizes: list[int], bound: float, ladder: list[int]) -> dict[int, int]:
@@ -270,14 +303,24 @@ def _search(measure: _Measure, sizes: list[int], bound: float, ladder: list[int]
     Sizes are taken smallest first; at each, the counts at or below the largest count that failed
     at a smaller size are not tried (as in `_shown`). The smaller size's answer is tried first,
     then the halving ladder's rungs above it climbed to the first that passes (error falls with
-    the face count, so the rungs above that one are not baked), then the bracket between the
+    the face count, so the rungs above that one are not baked; at the first size, the rungs
+    bisected, as `_shown` does), then the bracket between the
     largest count known to fail and the smallest that passes is closed (`_between`)."""
     found: dict[int, int] = {}
     failing, previous = 0, None
     for size in sorted(sizes):
-        tried = [previous] if previous else []
-        tried += [f for f in reversed(ladder) if f > max(previous or 0, failing)]
-        high = next((f for f in tried if measure.flip(f, size) <= bound), None)
+
+        def within(faces: int, size: int = size) -> bool:
+            return measure.flip(faces, size) <= bound
+
+        high: int | None
+        if previous is None:  # the first size: the rungs bisected (`_coarsest_passing`)
+            index, above = _coarsest_passing(ladder, len(ladder) - 1, within)
+            high = ladder[index] if index >= 0 else None
+            tried = [] if above is None else [ladder[above]]
+        else:
+            tried = [previous] + [f for f in reversed(ladder) if f > max(previous, failing)]
+            high = next((f for f in tried if within(f)), None)
         if high is None:  # nothing within the bound: the dense mesh's own count
             found[size] = previous = ladder[0]
             continue
@@ -363,7 +406,8 @@ def make_chain(
         else:
             chain = sorted(set(_search(measure, sizes, max_flip, ladder).values()), reverse=True)
         shown = _shown(chain, measure.flip, sizes, max_flip)
-        baseline = _shown(ladder, measure.flip, sizes, max_flip) if faces is None and levels is None else None
+        given = faces is not None or levels is not None
+        baseline = None if given else _shown(ladder, measure.flip, sizes, max_flip, bisect_first=True)
         (stage / "images").mkdir()
         records = []
         lod_levels = []
