@@ -522,18 +522,21 @@ def appearance_figures() -> None:
         maps = load_relief_maps(folder / path.stem)
         dense = with_smooth_normals(load_mesh(path))
         lo, hi = dense.positions.min(axis=0), dense.positions.max(axis=0)
-        baked, vertex = [], []
+        # normal_ts is what a glTF viewer draws; the others read the same maps (height too).
+        errors: dict[str, list[float]] = {t: [] for t in ("normal_ts", "vertex", "parallax", "pom", "displace")}
         for az, el in views_around(3):
             camera = frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=384)
             lights = [light_from(*light_for_view(az, el))]
             ref = render(dense, camera, lights)
-            for technique, into in (("normal_ts", baked), ("vertex", vertex)):
+            for technique, into in errors.items():
                 r = render_relief(maps, technique, camera, lights)
                 into.append(image_error(ref.rgb, r.rgb, ref.mask | r.mask).flip_mean)
-        b, v = float(np.mean(baked)), float(np.mean(vertex))
+        b, v = float(np.mean(errors["normal_ts"])), float(np.mean(errors["vertex"]))
         print(
             f"  {path.name:28s} {maps.low.face_count:5,} faces: baked maps {b:.4f}, colours at the vertices "
-            f"{v:.4f}: {v / b:.2f}x closer"
+            f"{v:.4f}: {v / b:.2f}x closer (per view {', '.join(f'{x:.3f}' for x in errors['normal_ts'])} "
+            f"against {', '.join(f'{x:.3f}' for x in errors['vertex'])}); the same maps drawn with "
+            + ", ".join(f"{t} {v / float(np.mean(errors[t])):.2f}x" for t in ("parallax", "pom", "displace"))
         )
 
 
