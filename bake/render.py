@@ -20,7 +20,7 @@ directional lights, optional shadow rays. The techniques, one function each:
   texture coordinate moved by height times the tangential view vector, every map read there;
 - `pom`: parallax occlusion mapping (Tatarchuk 2006): a linear march through the height field
   along the view ray, 8 to 50 steps by view angle, a linear refinement between the last two
-  steps, and self-shadowing by a second march toward the light;
+  steps, and with `shadows` self-shadowing by a second march toward the light;
 - `displace`: the low-poly tessellated to about a pixel per edge, its vertices moved along
   the normal by the height map, traced again and shaded with the object-space normal map.
 
@@ -934,11 +934,15 @@ def render_relief(
         albedo = _baked_colour(maps, uv)
         values = _shade_world(sample_bilinear(_need(maps, "normal_os"), uv), surface, lights, shadow, albedo)
     else:
+        # The height field's self-shadowing is a shadow like any other: drawn with `shadows` only,
+        # as the dense mesh's own (against the unshadowed dense render, spot's POM at 2 % of its
+        # faces was 2.96x closer than its vertex colours with it, 3.70x without).
         uv, self_shadow = _pom(maps, fr, surface, lights)
         if shadow is not None:
             self_shadow = [a * b for a, b in zip(self_shadow, shadow, strict=True)]
         albedo = _baked_colour(maps, uv)
-        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), uv), surface, lights, self_shadow, albedo)
+        normal = sample_bilinear(_need(maps, "normal_os"), uv)
+        values = _shade_world(normal, surface, lights, self_shadow if shadows else None, albedo)
     return _resolve(values, surface, camera, k)
 
 
