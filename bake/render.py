@@ -243,6 +243,32 @@ class _Surface:
     back: NDArray[np.bool_]  # (P,) the face is seen from behind (through a hole): light both sides
 
 
+@numba.njit(nogil=True, cache=True, inline="always")
+def _camera_direction(
+    i: int,
+    forward: NDArray[np.float64],
+    right: NDArray[np.float64],
+    up: NDArray[np.float64],
+    tan_half_fov: float,
+    size: int,
+    k: int,
+) -> tuple[np.float32, np.float32, np.float32]:
+    """The unit direction (float32) of camera sample i: pixel by pixel, row by row, the k * k
+    samples of a pixel together, each at its sub-pixel centre."""
+    q = i % k
+    p = (i // k) % k
+    col = (i // (k * k)) % size
+    row = i // (k * k * size)
+    # The sample's place on the image plane at unit distance, (2 (column + sub) / S - 1) tan(fov / 2).
+    x = (2.0 * (col + (q + 0.5) / k) / size - 1.0) * tan_half_fov
+    y = (1.0 - 2.0 * (row + (p + 0.5) / k) / size) * tan_half_fov
+    dx = forward[0] + x * right[0] + y * up[0]
+    dy = forward[1] + x * right[1] + y * up[1]
+    dz = forward[2] + x * right[2] + y * up[2]
+    length = math.sqrt(dx * dx + dy * dy + dz * dz)
+    return np.float32(dx / length), np.float32(dy / length), np.float32(dz / length)
+
+
 @numba.njit(nogil=True, cache=True)
 def _trace_camera(
     call: Any,
@@ -261,30 +287,13 @@ def _trace_camera(
     u: NDArray[np.float32],
     v: NDArray[np.float32],
 ) -> None:
-    """Samples [start, stop) of the camera's S * S * k * k rays (pixel by pixel, row by row, the
-    k * k samples of a pixel together, each at its sub-pixel centre), each made and traced as
-    it comes (the eye given less the scene's centre): the mesh face hit (-1 for none) and its
-    barycentrics, as `cast` answers them, without (R, 3) arrays of rays and their float64
-    temporaries. A ray that misses the box [-half, half] about the scene's centre (a margin
-    wider than the mesh's) is not handed to Embree: it cannot hit. A ray at a time: the
-    reference `_trace_camera_packets` is tested against."""
+    """`_trace_camera_packets` a ray at a time: the reference it is tested against."""
     f, w = ray_words()
     o = (np.float32(eye[0]), np.float32(eye[1]), np.float32(eye[2]))
     far = np.float32(np.finfo(np.float32).max)
     k = per_side
     for i in range(start, stop):
-        q = i % k
-        p = (i // k) % k
-        col = (i // (k * k)) % size
-        row = i // (k * k * size)
-        # The sample's place on the image plane at unit distance, (2 (column + sub) / S - 1) tan(fov / 2).
-        x = (2.0 * (col + (q + 0.5) / k) / size - 1.0) * tan_half_fov
-        y = (1.0 - 2.0 * (row + (p + 0.5) / k) / size) * tan_half_fov
-        dx = forward[0] + x * right[0] + y * up[0]
-        dy = forward[1] + x * right[1] + y * up[1]
-        dz = forward[2] + x * right[2] + y * up[2]
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
-        d = (np.float32(dx / length), np.float32(dy / length), np.float32(dz / length))
+        d = _camera_direction(i, forward, right, up, tan_half_fov, size, k)
         if not _meets_box(o, d, half):
             face[i], u[i], v[i] = -1, 0.0, 0.0
             continue
@@ -331,18 +340,7 @@ def _trace_camera_packets(
             if lane >= count:
                 continue
             i = first + lane
-            q = i % k
-            p = (i // k) % k
-            col = (i // (k * k)) % size
-            row = i // (k * k * size)
-            # The sample's place on the image plane at unit distance, (2 (column + sub) / S - 1) tan(fov / 2).
-            x = (2.0 * (col + (q + 0.5) / k) / size - 1.0) * tan_half_fov
-            y = (1.0 - 2.0 * (row + (p + 0.5) / k) / size) * tan_half_fov
-            dx = forward[0] + x * right[0] + y * up[0]
-            dy = forward[1] + x * right[1] + y * up[1]
-            dz = forward[2] + x * right[2] + y * up[2]
-            length = math.sqrt(dx * dx + dy * dy + dz * dz)
-            d = (np.float32(dx / length), np.float32(dy / length), np.float32(dz / length))
+            d = _camera_direction(i, forward, right, up, tan_half_fov, size, k)
             face[i], u[i], v[i] = -1, 0.0, 0.0
             if _meets_box(o, d, half):
                 set_packet_ray(f, w, lane, o, d, far)

@@ -348,6 +348,27 @@ def _past_back_faces(
     return prim, t, u, v, skipped
 
 
+@numba.njit(nogil=True, cache=True, inline="always")
+def _sample_ray(
+    px: float, py: float, pz: float, nx: float, ny: float, nz: float, offset: float, behind: bool, centre: Any
+) -> tuple[tuple[np.float32, np.float32, np.float32], tuple[np.float32, np.float32, np.float32]]:
+    """A sample's ray (float32, centred for Embree) from `offset` behind the sample along its
+    line: the ray in front along the normal, or with `behind` the ray behind, against it."""
+    if behind:
+        o = (
+            np.float32(px + nx * offset - centre[0]),
+            np.float32(py + ny * offset - centre[1]),
+            np.float32(pz + nz * offset - centre[2]),
+        )
+        return o, (-np.float32(nx), -np.float32(ny), -np.float32(nz))
+    o = (
+        np.float32(px - nx * offset - centre[0]),
+        np.float32(py - ny * offset - centre[1]),
+        np.float32(pz - nz * offset - centre[2]),
+    )
+    return o, (np.float32(nx), np.float32(ny), np.float32(nz))
+
+
 @numba.njit(nogil=True, cache=True)
 def _trace_samples(
     call: Any,
@@ -384,22 +405,12 @@ def _trace_samples(
         point[i, 0], point[i, 1], point[i, 2] = px, py, pz
         normal[i, 0], normal[i, 1], normal[i, 2] = nx, ny, nz
         n = (nx, ny, nz)
-        d = (np.float32(nx), np.float32(ny), np.float32(nz))
-        o = (
-            np.float32(px - nx * offset - centre[0]),
-            np.float32(py - ny * offset - centre[1]),
-            np.float32(pz - nz * offset - centre[2]),
-        )
+        o, d = _sample_ray(px, py, pz, nx, ny, nz, offset, False, centre)
         ahead, ta, ua, va, skipped_ahead = _front_facing_hit(call, scene, f, w, o, d, front, n, skip_backfaces, step)
         limit = back
         if ahead >= 0:
             limit = min(limit, np.float32(np.float32(abs(np.float32(ta - step)) + step) * nudge))
-        o = (
-            np.float32(px + nx * offset - centre[0]),
-            np.float32(py + ny * offset - centre[1]),
-            np.float32(pz + nz * offset - centre[2]),
-        )
-        d = (-d[0], -d[1], -d[2])
+        o, d = _sample_ray(px, py, pz, nx, ny, nz, offset, True, centre)
         behind, tb, ub, vb, skipped_behind = _front_facing_hit(call, scene, f, w, o, d, limit, n, skip_backfaces, step)
         da = (ta - offset) if ahead >= 0 else np.inf
         db = (tb - offset) if behind >= 0 else np.inf
@@ -466,24 +477,14 @@ def _trace_samples_packets(
             )
             point[i, 0], point[i, 1], point[i, 2] = px, py, pz
             normal[i, 0], normal[i, 1], normal[i, 2] = nx, ny, nz
-            d = (np.float32(nx), np.float32(ny), np.float32(nz))
-            o = (
-                np.float32(px - nx * offset - centre[0]),
-                np.float32(py - ny * offset - centre[1]),
-                np.float32(pz - nz * offset - centre[2]),
-            )
+            o, d = _sample_ray(px, py, pz, nx, ny, nz, offset, False, centre)
             set_packet_ray(pf, pw, lane, o, d, front)
         intersect_packet(call16, scene, pf, valid)
         for lane in range(count):
             i = first + lane
             px, py, pz = point[i, 0], point[i, 1], point[i, 2]
             nx, ny, nz = normal[i, 0], normal[i, 1], normal[i, 2]
-            d = (np.float32(nx), np.float32(ny), np.float32(nz))
-            o = (
-                np.float32(px - nx * offset - centre[0]),
-                np.float32(py - ny * offset - centre[1]),
-                np.float32(pz - nz * offset - centre[2]),
-            )
+            o, d = _sample_ray(px, py, pz, nx, ny, nz, offset, False, centre)
             prim, t, u, v, gx, gy, gz = packet_hit(pf, pw, lane)
             ahead[lane], ta[lane], ua[lane], va[lane], skipped_ahead[lane] = _past_back_faces(
                 call, scene, f, w, o, d, front, (nx, ny, nz), skip_backfaces, step, prim, t, u, v, gx, gy, gz
@@ -496,23 +497,14 @@ def _trace_samples_packets(
             i = first + lane
             px, py, pz = point[i, 0], point[i, 1], point[i, 2]
             nx, ny, nz = normal[i, 0], normal[i, 1], normal[i, 2]
-            o = (
-                np.float32(px + nx * offset - centre[0]),
-                np.float32(py + ny * offset - centre[1]),
-                np.float32(pz + nz * offset - centre[2]),
-            )
-            set_packet_ray(pf, pw, lane, o, (-np.float32(nx), -np.float32(ny), -np.float32(nz)), limits[lane])
+            o, d = _sample_ray(px, py, pz, nx, ny, nz, offset, True, centre)
+            set_packet_ray(pf, pw, lane, o, d, limits[lane])
         intersect_packet(call16, scene, pf, valid)
         for lane in range(count):
             i = first + lane
             px, py, pz = point[i, 0], point[i, 1], point[i, 2]
             nx, ny, nz = normal[i, 0], normal[i, 1], normal[i, 2]
-            o = (
-                np.float32(px + nx * offset - centre[0]),
-                np.float32(py + ny * offset - centre[1]),
-                np.float32(pz + nz * offset - centre[2]),
-            )
-            d = (-np.float32(nx), -np.float32(ny), -np.float32(nz))
+            o, d = _sample_ray(px, py, pz, nx, ny, nz, offset, True, centre)
             prim, t, u, v, gx, gy, gz = packet_hit(pf, pw, lane)
             behind[lane], tb[lane], ub[lane], vb[lane], skipped_behind[lane] = _past_back_faces(
                 call, scene, f, w, o, d, limits[lane], (nx, ny, nz), skip_backfaces, step, prim, t, u, v, gx, gy, gz
