@@ -412,18 +412,38 @@ def _trace_samples(
             limit = min(limit, np.float32(np.float32(abs(np.float32(ta - step)) + step) * nudge))
         o, d = _sample_ray(px, py, pz, nx, ny, nz, offset, True, centre)
         behind, tb, ub, vb, skipped_behind = _front_facing_hit(call, scene, f, w, o, d, limit, n, skip_backfaces, step)
-        da = (ta - offset) if ahead >= 0 else np.inf
-        db = (tb - offset) if behind >= 0 else np.inf
-        backface_only[i] = False
-        if ahead < 0 and behind < 0:
-            hit[i], signed[i], uv[i, 0], uv[i, 1] = -1, 0.0, 0.0, 0.0
-            backface_only[i] = skipped_ahead or skipped_behind
-            missed += 1
-        elif abs(da) <= abs(db):
-            hit[i], signed[i], uv[i, 0], uv[i, 1] = ahead, da, ua, va
-        else:
-            hit[i], signed[i], uv[i, 0], uv[i, 1] = behind, -db, ub, vb
+        missed += _keep_nearer(
+            i, offset, (ahead, ta, ua, va, skipped_ahead), (behind, tb, ub, vb, skipped_behind),
+            hit, signed, uv, backface_only,
+        )  # fmt: skip
     return missed
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _keep_nearer(
+    i: int,
+    offset: float,
+    ahead: tuple[Any, Any, Any, Any, bool],
+    behind: tuple[Any, Any, Any, Any, bool],
+    hit: NDArray[np.int64],
+    signed: NDArray[np.float64],
+    uv: NDArray[np.float64],
+    backface_only: NDArray[np.bool_],
+) -> int:
+    """Sample i's answer from its ray in front and its ray behind (each primID, distance, u, v,
+    back face skipped): the nearer hit, signed positive outward; 1 where neither hit, else 0."""
+    da = (ahead[1] - offset) if ahead[0] >= 0 else np.inf
+    db = (behind[1] - offset) if behind[0] >= 0 else np.inf
+    backface_only[i] = False
+    if ahead[0] < 0 and behind[0] < 0:
+        hit[i], signed[i], uv[i, 0], uv[i, 1] = -1, 0.0, 0.0, 0.0
+        backface_only[i] = ahead[4] or behind[4]
+        return 1
+    if abs(da) <= abs(db):
+        hit[i], signed[i], uv[i, 0], uv[i, 1] = ahead[0], da, ahead[2], ahead[3]
+    else:
+        hit[i], signed[i], uv[i, 0], uv[i, 1] = behind[0], -db, behind[2], behind[3]
+    return 0
 
 
 @numba.njit(nogil=True, cache=True)
@@ -509,17 +529,10 @@ def _trace_samples_packets(
             behind[lane], tb[lane], ub[lane], vb[lane], skipped_behind[lane] = _past_back_faces(
                 call, scene, f, w, o, d, limits[lane], (nx, ny, nz), skip_backfaces, step, prim, t, u, v, gx, gy, gz
             )
-            da = (ta[lane] - offset) if ahead[lane] >= 0 else np.inf
-            db = (tb[lane] - offset) if behind[lane] >= 0 else np.inf
-            backface_only[i] = False
-            if ahead[lane] < 0 and behind[lane] < 0:
-                hit[i], signed[i], uv[i, 0], uv[i, 1] = -1, 0.0, 0.0, 0.0
-                backface_only[i] = skipped_ahead[lane] or skipped_behind[lane]
-                missed += 1
-            elif abs(da) <= abs(db):
-                hit[i], signed[i], uv[i, 0], uv[i, 1] = ahead[lane], da, ua[lane], va[lane]
-            else:
-                hit[i], signed[i], uv[i, 0], uv[i, 1] = behind[lane], -db, ub[lane], vb[lane]
+            missed += _keep_nearer(
+                i, offset, (ahead[lane], ta[lane], ua[lane], va[lane], skipped_ahead[lane]),
+                (behind[lane], tb[lane], ub[lane], vb[lane], skipped_behind[lane]), hit, signed, uv, backface_only,
+            )  # fmt: skip
     return missed
 
 
