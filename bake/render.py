@@ -450,59 +450,18 @@ def _blinn_phong(
     albedo: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """(P,) grey level from the cosines of each light (lists in light order), with the grey
-    ALBEDO; or (P, 3) linear colour with a (P, 3) `albedo` (the surface's base colour). In
-    numba on every core, the numpy expression's arithmetic in its order: renders identical to
-    the numpy version's, whose pow differs in the last bit at 0.02 % of the values (its SIMD
-    loop). 7.5M hits (the armadillo at 2048 px, 4 samples), one light: grey 0.142 -> 0.062 s,
-    colour 0.251 -> 0.104 s."""
-    nl, nh = np.ascontiguousarray(n_dot_l, np.float64), np.ascontiguousarray(n_dot_h, np.float64)
-    count = nl.shape[1]
-    intensity = np.array([light.intensity for light in lights], np.float64)
-    lit = np.ones((len(lights), 0)) if shadow is None else np.ascontiguousarray(shadow, np.float64)
-    colour = np.zeros((0, 3)) if albedo is None else np.ascontiguousarray(albedo, np.float64)
-    out = np.zeros(count) if albedo is None else np.zeros((count, 3))
-    rows = out.reshape(count, 1 if albedo is None else 3)
-    _on_every_core(
-        count,
-        lambda a, b: _shade_rows(
-            nl[:, a:b], nh[:, a:b], intensity, lit[:, a:b], colour[a:b], ALBEDO, AMBIENT, SPECULAR, SHININESS, rows[a:b]
-        ),
-    )
-    return out
-
-
-@numba.njit(nogil=True, cache=True)
-def _shade_rows(
-    nl: NDArray[np.float64],
-    nh: NDArray[np.float64],
-    intensity: NDArray[np.float64],
-    shadow: NDArray[np.float64],
-    albedo: NDArray[np.float64],
-    grey: float,
-    ambient: float,
-    specular: float,
-    shininess: float,
-    out: NDArray[np.float64],
-) -> None:
-    """`_blinn_phong`'s rows: `shadow` (L, P) or (L, 0) for none, `albedo` (P, 3) or (0, 3)
-    for the grey `grey`; `out` (P, 1) grey or (P, 3)."""
-    channels = out.shape[1]
-    for j in range(nl.shape[1]):
-        for c in range(channels):
-            diffuse = albedo[j, c] if albedo.shape[0] else grey
-            value = 0.0 + ambient * diffuse
-            for k in range(nl.shape[0]):
-                # np.maximum(x, 0.0): x where x >= 0 or x is NaN.
-                lit = nl[k, j] if nl[k, j] >= 0.0 or math.isnan(nl[k, j]) else 0.0
-                spec = 0.0
-                if lit > 0:
-                    half = nh[k, j] if nh[k, j] >= 0.0 or math.isnan(nh[k, j]) else 0.0
-                    spec = half**shininess
-                term = intensity[k] * (diffuse * lit + specular * spec)
-                if shadow.shape[1]:
-                    term = term * shadow[k, j]
-                value = value + term
-            out[j, c] = value
+    ALBEDO; or (P, 3) linear colour with a (P, 3) `albedo` (the surface's base colour)."""
+    # Grey: (P,) levels; colour: (3, P) while the lights add up, then (P, 3).
+    diffuse: float | NDArray[np.float64] = ALBEDO if albedo is None else np.asarray(albedo).T
+    value = np.zeros(n_dot_l[0].shape) + AMBIENT * diffuse
+    for i, light in enumerate(lights):
+        lit = np.maximum(n_dot_l[i], 0.0)
+        spec = np.where(lit > 0, np.maximum(n_dot_h[i], 0.0) ** SHININESS, 0.0)
+        term = light.intensity * (diffuse * lit + SPECULAR * spec)
+        if shadow is not None:
+            term = term * shadow[i]
+        value = value + term
+    return value if albedo is None else np.ascontiguousarray(value.T)
 
 
 def _shade_world(
