@@ -421,9 +421,9 @@ def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> _Surfac
     # 42-48 % of the rays miss it and no longer reach Embree (its dense render at 2048 px and 4
     # samples: 0.87 s instead of 1.00).
     half = scene.half * (1 + 1e-3) + 2e-6 * float(scene.half.max())
-    # In packets of 16 neighbouring samples: the armadillo's dense render at 2048 px and 4 samples
-    # 0.67-0.70 s against 0.78-0.89 s a ray at a time (`_trace_camera`, alternating runs), the
-    # hits the same (tests).
+    # In packets of 16 neighbouring samples: the armadillo's dense view at 2048 px and 4 samples
+    # traced in 0.372-0.383 s against 0.453-0.463 s a ray at a time (`_trace_camera`), the whole
+    # render 0.633-0.656 s against 0.712-0.724 s (one process, alternating); the hits the same.
     _on_every_core(total, lambda a, b: _trace_camera_packets(call, handle, eye, *args, a, b, half, face, u, v))
     index = np.flatnonzero(face >= 0)
     hits = len(index)
@@ -531,8 +531,9 @@ def _resolve(values: NDArray[np.float64], surface: _Surface, camera: Camera, per
     mask = np.zeros(s * s, np.bool_)
     table = np.ascontiguousarray(values[:, None] if values.ndim == 1 else values, dtype=np.float64)
     index = np.ascontiguousarray(surface.index, dtype=np.int64)
-    # Spans of pixels on every core, each from its first sample's row (2048 px, 4 samples, 45 %
-    # of them hits: 0.108 s on one core, 0.057 s on two).
+    # Spans of pixels on every core, each from its first sample's row (the armadillo's dense
+    # render at 2048 px, 4 samples: 0.643-0.655 s against 0.678-0.686 s on one core, alternating
+    # in one process).
     _on_every_core(
         s * s,
         lambda a, b: _pixel_means(index, table, kk, rgb, mask, a, b, int(np.searchsorted(index, a * kk))),

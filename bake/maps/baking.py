@@ -471,9 +471,9 @@ def _trace_samples_packets(
     """`_trace_samples`, the same rays and answers, the rays of PACKET neighbouring samples at a
     time (rtcIntersect16, `call16`): their rays in front together, then those behind, each cut at
     its own sample's hit in front; a ray that meets a back face goes on past it alone (`call`).
-    The 300k-face torus onto 3k faces at 2048 px, 1 sample: rays 0.50 s against 0.56-0.58 s one
-    at a time (alternating runs); the armadillo onto 4,752 faces at 2048 px, 4 samples: 1.37
-    against 1.44-1.54 s; the maps the same to the byte."""
+    In one process, alternating 8 rounds on both cores: the armadillo onto 4,752 faces at 2048
+    px, 4 samples (8.7M samples), 1.25-1.29 s against 1.35-1.38 s a ray at a time; the 300k-face
+    torus onto 3k faces at 1 sample, 0.355 s against 0.377 s. The maps the same to the byte."""
     f, w = ray_words()
     pf, pw, valid = packet_words()
     step = np.float32(offset)
