@@ -450,18 +450,61 @@ def _blinn_phong(
     albedo: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """(P,) grey level from the cosines of each light (lists in light order), with the grey
-    ALBEDO; or (P, 3) linear colour with a (P, 3) `albedo` (the surface's base colour)."""
-    # Grey: (P,) levels; colour: (3, P) while the lights add up, then (P, 3).
-    diffuse: float | NDArray[np.float64] = ALBEDO if albedo is None else np.asarray(albedo).T
-    value = np.zeros(n_dot_l[0].shape) + AMBIENT * diffuse
+    ALBEDO; or (P, 3) linear colour with a (P, 3) `albedo` (the surface's base colour). In
+    numba on every core, a pass per light over the output, numpy's arithmetic in its order
+    (its pow differs from numpy's SIMD pow in the last bit at about 0.03 % of the values, the
+    float32 renders the same). Alternating in one process, the armadillo at 2048 px and 4
+    samples: a level's normal_ts render 0.535-0.598 s against 0.697-0.770 s with numpy, the
+    dense render 0.598-0.609 s against 0.604-0.625 s. (A first version, its light terms
+    stacked into new (L, P) arrays, was slower than numpy inside a render.)"""
+    count = len(n_dot_l[0]) if lights else (len(albedo) if albedo is not None else 0)
+    out = np.zeros(count) if albedo is None else np.zeros((count, 3))
+    rows = out.reshape(count, 1 if albedo is None else 3)
+    colour = np.zeros((0, 3)) if albedo is None else np.ascontiguousarray(albedo, np.float64)
+    none = np.zeros(0)
+    if not lights:
+        rows[:] = 0.0 + AMBIENT * (ALBEDO if albedo is None else colour)
     for i, light in enumerate(lights):
-        lit = np.maximum(n_dot_l[i], 0.0)
-        spec = np.where(lit > 0, np.maximum(n_dot_h[i], 0.0) ** SHININESS, 0.0)
-        term = light.intensity * (diffuse * lit + SPECULAR * spec)
-        if shadow is not None:
-            term = term * shadow[i]
-        value = value + term
-    return value if albedo is None else np.ascontiguousarray(value.T)
+        nl, nh = np.ascontiguousarray(n_dot_l[i], np.float64), np.ascontiguousarray(n_dot_h[i], np.float64)
+        lit = none if shadow is None else np.ascontiguousarray(shadow[i], np.float64)
+        args = (float(light.intensity), ALBEDO, AMBIENT, SPECULAR, SHININESS, i == 0)
+
+        def rows_of(a: int, b: int, nl: Any = nl, nh: Any = nh, lit: Any = lit, args: Any = args) -> None:
+            _light_rows(nl[a:b], nh[a:b], lit[a:b], colour[a:b], *args, rows[a:b])
+
+        _on_every_core(count, rows_of)
+    return out
+
+
+@numba.njit(nogil=True, cache=True)
+def _light_rows(
+    nl: NDArray[np.float64],
+    nh: NDArray[np.float64],
+    shadow: NDArray[np.float64],
+    albedo: NDArray[np.float64],
+    intensity: float,
+    grey: float,
+    ambient: float,
+    specular: float,
+    shininess: float,
+    first: bool,
+    out: NDArray[np.float64],
+) -> None:
+    """One light's Blinn-Phong term added to `out` (P, 1) grey or (P, 3), which the first light
+    starts at the ambient term; `shadow` (P,) or empty for none, `albedo` (P, 3) or empty for
+    the grey `grey`. np.maximum(x, 0): x where x >= 0 or x is NaN."""
+    for j in range(nl.shape[0]):
+        lit = nl[j] if nl[j] >= 0.0 or math.isnan(nl[j]) else 0.0
+        spec = 0.0
+        if lit > 0:
+            half = nh[j] if nh[j] >= 0.0 or math.isnan(nh[j]) else 0.0
+            spec = half**shininess
+        for c in range(out.shape[1]):
+            diffuse = albedo[j, c] if albedo.shape[0] else grey
+            term = intensity * (diffuse * lit + specular * spec)
+            if shadow.shape[0]:
+                term = term * shadow[j]
+            out[j, c] = (0.0 + ambient * diffuse if first else out[j, c]) + term
 
 
 def _shade_world(
