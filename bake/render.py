@@ -846,7 +846,8 @@ def _parallax_uv(maps: ReliefMaps, fr: _Frame, surface: _Surface) -> NDArray[np.
 def _pom(
     maps: ReliefMaps, fr: _Frame, surface: _Surface, lights: list[Light]
 ) -> tuple[NDArray[np.float64], list[NDArray[np.float64]]]:
-    """uv where the view ray meets the height field, and a 0..1 light factor per light."""
+    """uv where the view ray meets the height field, and a 0..1 light factor per light (none
+    for an empty `lights`: no self-shadowing)."""
     height = _need(maps, "height")
     lo, hi = maps.height_range
     n = _unit(fr.normal)
@@ -938,7 +939,7 @@ def render_relief(
         # The height field's self-shadowing is a shadow like any other: drawn with `shadows` only,
         # as the dense mesh's own (against the unshadowed dense render, spot's POM at 2 % of its
         # faces was 2.96x closer than its vertex colours with it, 3.70x without).
-        uv, self_shadow = _pom(maps, fr, surface, lights)
+        uv, self_shadow = _pom(maps, fr, surface, lights if shadows else [])
         if shadow is not None:
             self_shadow = [a * b for a, b in zip(self_shadow, shadow, strict=True)]
         albedo = _baked_colour(maps, uv)
