@@ -500,15 +500,7 @@ def _occluded(
     traverses the BVH far more cheaply than its rays one by one (16 AO rays of a 300k-face
     torus: 13.6 M rays/s against 7.4 M/s with rtcOccluded1, 11.0 M/s in packets of 8, on 2
     cores with AVX-512; the same answers ray for ray)."""
-    # An aligned RTCRay16, structure of arrays: org xyz, tnear, dir xyz, time, tfar, mask, id,
-    # flags, PACKET words each; and the valid mask, -1 per live ray.
-    buffer = np.zeros(12 * PACKET + 16, np.float32)
-    skip = ((64 - buffer.ctypes.data % 64) % 64) // 4
-    f = buffer[skip : skip + 12 * PACKET]
-    w = f.view(np.uint32)
-    live = np.zeros(2 * PACKET, np.int32)
-    shift = ((64 - live.ctypes.data % 64) % 64) // 4
-    valid = live[shift : shift + PACKET]
+    f, w, valid = packet_words()  # an RTCRayHit16 buffer: its RTCRay16 part is the packet
     one_direction = d.shape[0] == 1
     for start in range(0, o.shape[0], PACKET):
         count = min(PACKET, o.shape[0] - start)
@@ -516,10 +508,7 @@ def _occluded(
             valid[k] = -1 if k < count else 0
             i = start + k if k < count else start
             j = 0 if one_direction else i
-            f[k], f[PACKET + k], f[2 * PACKET + k], f[3 * PACKET + k] = o[i, 0], o[i, 1], o[i, 2], 0.0
-            f[4 * PACKET + k], f[5 * PACKET + k], f[6 * PACKET + k] = d[j, 0], d[j, 1], d[j, 2]
-            f[7 * PACKET + k], f[8 * PACKET + k] = 0.0, tfar[i]
-            w[9 * PACKET + k], w[10 * PACKET + k], w[11 * PACKET + k] = _INVALID, 0, 0
+            set_packet_ray(f, w, k, (o[i, 0], o[i, 1], o[i, 2]), (d[j, 0], d[j, 1], d[j, 2]), tfar[i])
         call(valid.ctypes.data, scene, f.ctypes.data, 0)
         for k in range(count):
             # Embree marks an occluded ray by setting its tfar to -inf.

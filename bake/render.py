@@ -457,13 +457,11 @@ def _blinn_phong(
     samples: a level's normal_ts render 0.535-0.598 s against 0.697-0.770 s with numpy, the
     dense render 0.598-0.609 s against 0.604-0.625 s. (A first version, its light terms
     stacked into new (L, P) arrays, was slower than numpy inside a render.)"""
-    count = len(n_dot_l[0]) if lights else (len(albedo) if albedo is not None else 0)
+    count = len(n_dot_l[0])
     out = np.zeros(count) if albedo is None else np.zeros((count, 3))
     rows = out.reshape(count, 1 if albedo is None else 3)
     colour = np.zeros((0, 3)) if albedo is None else np.ascontiguousarray(albedo, np.float64)
     none = np.zeros(0)
-    if not lights:
-        rows[:] = 0.0 + AMBIENT * (ALBEDO if albedo is None else colour)
     for i, light in enumerate(lights):
         nl, nh = np.ascontiguousarray(n_dot_l[i], np.float64), np.ascontiguousarray(n_dot_h[i], np.float64)
         lit = none if shadow is None else np.ascontiguousarray(shadow[i], np.float64)
@@ -939,12 +937,11 @@ def render_relief(
         # The height field's self-shadowing is a shadow like any other: drawn with `shadows` only,
         # as the dense mesh's own (against the unshadowed dense render, spot's POM at 2 % of its
         # faces was 2.96x closer than its vertex colours with it, 3.70x without).
-        uv, self_shadow = _pom(maps, fr, surface, lights if shadows else [])
+        uv, self_shadow = _pom(maps, fr, surface, lights if shadow is not None else [])
         if shadow is not None:
-            self_shadow = [a * b for a, b in zip(self_shadow, shadow, strict=True)]
+            shadow = [a * b for a, b in zip(self_shadow, shadow, strict=True)]
         albedo = _baked_colour(maps, uv)
-        normal = sample_bilinear(_need(maps, "normal_os"), uv)
-        values = _shade_world(normal, surface, lights, self_shadow if shadows else None, albedo)
+        values = _shade_world(sample_bilinear(_need(maps, "normal_os"), uv), surface, lights, shadow, albedo)
     return _resolve(values, surface, camera, k)
 
 
