@@ -1,8 +1,8 @@
 """How far a simplification is from the dense mesh: image error between renders and the
 geometric distance between the two surfaces, and what a level costs a GPU.
 
-Image error: FLIP (Andersson et al. 2020; bake.flip, flip-evaluator's numbers) and PSNR over a mask. Renders are
-linear RGB in [0, 1]; FLIP's LDR mode is given them as linear (inputsRGB=False).
+Image error: FLIP (Andersson et al. 2020; bake.flip, flip-evaluator's numbers) and PSNR over a
+mask. Renders are linear RGB in [0, 1]; FLIP's LDR mode takes them as linear (inputsRGB=False).
 
 Geometric deviation: two-sided, from surface samples and exact point-to-surface distances
 (Hausdorff and RMS, object units and fraction of the dense diagonal).
@@ -39,9 +39,9 @@ def flip_map(reference: NDArray[np.floating], test: NDArray[np.floating]) -> NDA
 
 # FLIP's widest filter at its default 67 pixels per degree reaches 10 px (the colour filters;
 # the feature filters reach 9): beyond this margin around the mask, a pixel's error cannot
-# change a masked one's, so FLIP runs on the mask's box and the margin only. The error over the mask is
-# the same to the last bit as over the whole frame (tested); the armadillo covers 15 % of its
-# 2048 px frame, whose FLIP took 7.9 s whole and 2.3 s cropped (front view).
+# change a masked one's, so FLIP runs on the mask's box and the margin only. The error over the
+# mask is the same to the last bit as over the whole frame (tested); the armadillo covers 15 %
+# of its 2048 px frame, whose FLIP (flip-evaluator's) took 7.9 s whole and 2.3 s cropped.
 FLIP_MARGIN_PX = 32
 
 
