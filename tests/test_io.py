@@ -279,21 +279,26 @@ def _obj_numbers(form: str, count: int = 50_000) -> list[str]:
     return [form % v for v in x]
 
 
+def _vertex_lines(numbers: list[str]) -> bytes:
+    """An OBJ with `numbers` as its vertices' coordinates, three a line (zeros pad the last)."""
+    padded = numbers + ["0"] * (-len(numbers) % 3)
+    lines = [f"v {' '.join(padded[i : i + 3])}" for i in range(0, len(padded), 3)]
+    return ("\n".join(lines) + "\nf 1 1 1\n").encode()
+
+
 @pytest.mark.parametrize(
     "form", ["%.6f", "%.9g", "%g", "%.3e", "%+.4f", "%.0f", "%.15g", "%.17g", "doubles", "19 digits", "halfway"]
 )
-def test_obj_numbers_round_as_numpys_parser_rounds_them(form):
-    from bake.io.obj import _fast_floats, _floats
+def test_obj_numbers_round_as_numpys_parser_rounds_them(form, monkeypatch):
+    from bake.io import obj
 
     numbers = _obj_numbers(form)
-    text = (" ".join(numbers) + " ").encode()
-    expected = np.fromstring(text, dtype=np.float64, sep=" ")
+    expected = np.fromstring((" ".join(numbers) + " ").encode(), dtype=np.float64, sep=" ")
     # bake's own parse, not numpy's: every one of these forms takes it.
-    fast = _fast_floats([np.frombuffer(text, np.uint8)], len(numbers))
-    assert fast is not None
-    assert np.array_equal(fast.view(np.uint64), expected.view(np.uint64))
-    got = _floats([np.frombuffer(text, np.uint8)], len(numbers), 1)
-    assert np.array_equal(got.reshape(-1).view(np.uint64), expected.view(np.uint64))
+    monkeypatch.setattr(obj, "_numpy_numbers", lambda tokens: pytest.fail(f"numpy parsed {tokens[:3]}"))
+    got = obj.read_plain_obj(_vertex_lines(numbers))
+    assert got is not None
+    assert np.array_equal(got[0].reshape(-1)[: len(numbers)].view(np.uint64), expected.view(np.uint64))
 
 
 @pytest.mark.parametrize(
@@ -304,42 +309,54 @@ def test_obj_numbers_round_as_numpys_parser_rounds_them(form):
         (b"1.0 abc 2.0 ", None),
         (b"1.0 - 2.0 ", None),
         (b"1.0 1e 2.0 ", None),
+        (b"1.0 2.0#3 4.0 ", None),
     ],
 )
 def test_obj_numbers_that_are_not_numbers_send_the_file_elsewhere(numbers, expected):
-    from bake.io.obj import _floats
+    from bake.io.obj import read_plain_obj
 
-    got = _floats([np.frombuffer(numbers, np.uint8)], numbers.count(b" "), 1)
+    got = read_plain_obj(_vertex_lines(numbers.decode().split()))
     if expected is None:
         assert got is None
     else:
-        assert np.array_equal(got.reshape(-1), expected, equal_nan=True)
-        assert np.signbit(got[0, 0]) == np.signbit(expected[0])
+        values = got[0].reshape(-1)[: len(expected)]
+        assert np.array_equal(values, expected, equal_nan=True)
+        assert np.signbit(values[0]) == np.signbit(expected[0])
 
 
-def test_an_obj_read_in_parts_is_the_obj_read_whole(monkeypatch):
+def test_an_obj_read_in_parts_is_the_obj_read_whole(monkeypatch, tmp_path):
     from bake.io import obj
 
     # Two objects with vertices, uvs, normals and faces after each, relative indices in the
-    # second, comments and blank lines: cut into parts of a few lines, wherever the cuts fall.
+    # second, comments and blank lines: cut into runs and parts of a few lines, wherever the
+    # cuts fall, and read from the file a run at a time.
     one = "# one\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nvn 0 0 1\n\nf 1/1/1 2/2/1 3/3/1\n"
     two = "o two\nv 5 0 0\nv 6 0 0\nv 5 1 0\nv 6 1 0\nvt 0.5 0\nvt 1 0.5\nvt 0.5 1\nvn 0 1 0\n"
     faces = "f -4/-3/-1 -3/-2/-1 -2/-1/-1\nf 5/4/2 7/5/2 6/6/2\n" * 3
     data = (one + two + faces).encode()
+    path = tmp_path / "parts.obj"
+    path.write_bytes(data)
     whole = obj.read_plain_obj(data)
     assert whole is not None
-    for part in (7, 16, 40, 64):
+    for part, run in ((7, 1 << 20), (16, 64), (40, 24), (64, 100), (1 << 20, 8)):
         monkeypatch.setattr(obj, "_PART_BYTES", part)
-        monkeypatch.setattr(obj, "_SPAN_BYTES", part // 4)  # the numbers parsed in spans too
+        monkeypatch.setattr(obj, "_RUN_BYTES", run)  # 8 bytes: shorter than a line, the buffer grows
         monkeypatch.setattr("bake.parallel.default_threads", lambda: 8)
-        assert len(obj._line_parts(np.frombuffer(data, np.uint8), 8)) > 1
-        split = obj.read_plain_obj(data)
-        assert split is not None
-        for a, b in zip(whole, split, strict=True):
-            assert (a is None and b is None) or np.array_equal(a, b)
+        runs = [r.tobytes() for r in obj._runs(path)]
+        assert b"".join(runs) == data and all(r.endswith(b"\n") for r in runs)
+        assert len(runs) > 1 or len(obj._line_parts(np.frombuffer(data, np.uint8), 8)) > 1
+        survey = obj.survey_obj(path)
+        assert survey.named == [b"o two\n"[:-1]]
+        for split in (obj.read_plain_obj(data), obj.read_plain_obj(path), obj.read_plain_obj(path, survey)):
+            assert split is not None
+            for a, b in zip(whole, split, strict=True):
+                assert (a is None and b is None) or np.array_equal(a, b)
     # A broken line in a later part still sends the file to the line reader.
     assert obj.read_plain_obj(data + b"f 1 2\n") is None
     assert obj.read_plain_obj(data.replace(b"v 6 1 0", b"v 6 1 x")) is None
+    # And so does a file that is not the file the survey counted.
+    path.write_bytes(data + b"v 1 2 3\n")
+    assert obj.read_plain_obj(path, survey) is None
 
 
 def test_corner_keys_stay_distinct_past_the_int64_limit():

@@ -12,7 +12,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,6 +26,8 @@ from bake.material import Material
 from bake.mesh import Cleaning, Mesh, clean, validate
 
 __all__ = ["READERS", "MESH_SUFFIXES", "load_mesh", "read_mesh", "load_clean", "write_obj"]
+
+T = TypeVar("T")
 
 
 def load_mesh(path: str | os.PathLike[str]) -> Mesh:
@@ -62,17 +64,21 @@ def load_clean(path: Path) -> tuple[Mesh, Cleaning]:
 
 
 def _read_bytes(path: Path) -> bytes:
+    return _reading(path, path.read_bytes)
+
+
+def _reading(path: Path, read: Callable[[], T]) -> T:
+    """read(), an OSError answered as a MeshError naming the file."""
     try:
-        return path.read_bytes()
+        return read()
     except OSError as exc:
         raise MeshError(f"{path}: cannot read the file: {exc.strerror or one_line(exc)}") from None
 
 
 # `o NAME`, `g NAME` and `mtllib FILE` lines: the regex is tried only on lines that start
-# with o, g or m (found by numba: 0.4 s for a 570 MB file, where the regex over all of it
-# took 4.3 s).
+# with o, g or m (found by the fast reader's first pass: 0.4 s for a 570 MB file, where the
+# regex over all of it took 4.3 s).
 _OBJ_NAMES = re.compile(rb"[ \t]*(o|g|mtllib)[ \t]+([^\r\n#]*)")
-_NAME_FIRSTS = np.frombuffer(b"ogm", np.uint8)
 
 
 def _read_obj(path: Path) -> tuple[Mesh, list[str]]:
@@ -80,12 +86,13 @@ def _read_obj(path: Path) -> tuple[Mesh, list[str]]:
     reader (obj.py), which keeps each face's `usemtl`. Libraries are read (bake.appearance:
     Kd, d, map_Kd) when they lie inside the file's folder; one outside it is never opened."""
     from bake.io.mtl import read_mtl
-    from bake.io.obj import lines_starting, read_obj_lines, read_plain_obj
+    from bake.io.obj import read_obj_lines, read_plain_obj, survey_obj
 
-    data = _read_bytes(path)
+    # The file is read a run of lines at a time, never whole, unless the line reader needs it.
+    survey = _reading(path, lambda: survey_obj(path, b"ogm"))
     objects: dict[bytes, list[str]] = {b"o": [], b"g": [], b"mtllib": []}
-    for start, end in lines_starting(np.frombuffer(data, np.uint8), _NAME_FIRSTS):
-        named = _OBJ_NAMES.match(data, int(start), int(end))
+    for line in survey.named:
+        named = _OBJ_NAMES.match(line)
         if named is not None:
             key, value = named.groups()
             objects[key].append(value.decode("utf-8", errors="replace").strip() or "(unnamed)")
@@ -101,11 +108,11 @@ def _read_obj(path: Path) -> tuple[Mesh, list[str]]:
             found, more = read_mtl(target, path.parent, f"{path}: mtllib {name!r}")
             library.update(found)
             notes.extend(more)
-    plain = None if library else read_plain_obj(data)
+    plain = None if library else _reading(path, lambda: read_plain_obj(path, survey))
     colors = face_material = None
     materials: tuple[Material, ...] = ()
     if plain is None:
-        lines = read_obj_lines(data, str(path))
+        lines = read_obj_lines(_read_bytes(path), str(path))
         positions, faces, uvs, normals, colors = lines.positions, lines.faces, lines.uvs, lines.normals, lines.colors
         notes.extend(lines.notes)
         if library and lines.material_names:

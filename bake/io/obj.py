@@ -1,34 +1,48 @@
 """A fast reader for plain Wavefront OBJ files (v, vt, vn and f lines).
 
 trimesh reads a 300k-face OBJ in about 0.5 s, after 0.4 s of importing itself;
-this reader takes about 0.1 s. A numba pass sorts the lines and parses face
-indices; numbers are parsed by Clinger's fast path or Lemire's algorithm where
-they have up to 19 significant digits (`_parse_span`) and by numpy's C parser
-otherwise, so values round exactly as trimesh's do. Both passes run on a thread
-per core, over parts of the file. It keeps what `trimesh.load(path,
-process=False)` keeps: face order, corner order, and one vertex per distinct
-(v, vt, vn) triple, in v order; a negative index counts back from its own line, as the OBJ spec says
-(trimesh counts back from the end of the file, which differs where objects
-follow one another, each with its faces after its vertices). Anything it does
-not handle returns None: `v` lines with colours or w, polygons, `l`/`p`
-elements, corners with and without vt in one file, out-of-range indices,
-anything that is not a number. `read_obj_lines` reads those files line by
-line, and names the line of anything wrong in them.
+this reader takes about 0.1 s. The file is read twice, a run of whole lines at a
+time into one buffer (`_runs`), never whole: a first pass (`survey_obj`) counts
+what each part of it holds, so every array is made once at its final size; a
+second parses it straight into them. Each run is cut into parts on a thread per
+core; numba parses face indices and numbers, by Clinger's fast path or Lemire's
+algorithm where they have up to 19 significant digits (`_decimal`, `_double`) and by
+numpy's C parser otherwise, so values round exactly as trimesh's do. It keeps
+what `trimesh.load(path, process=False)` keeps: face order, corner order, and
+one vertex per distinct (v, vt, vn) triple, in v order; a negative index counts
+back from its own line, as the OBJ spec says (trimesh counts back from the end
+of the file, which differs where objects follow one another, each with its
+faces after its vertices). Anything it does not handle returns None: `v` lines
+with colours or w, polygons, `l`/`p` elements, corners with and without vt in
+one file, out-of-range indices, anything that is not a number.
+`read_obj_lines` reads those files line by line, and names the line of
+anything wrong in them.
 """
 
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 from bake.errors import MeshError
 from bake.io.images import from_srgb
 
-__all__ = ["read_plain_obj", "read_obj_lines", "ObjLines", "corner_key", "lines_starting"]
+__all__ = ["read_plain_obj", "survey_obj", "ObjSurvey", "read_obj_lines", "ObjLines", "corner_key"]
 
-_SPACE, _TAB, _CR, _LF, _HASH = 32, 9, 13, 10, 35
+_SPACE, _TAB, _CR, _LF, _HASH, _SLASH = 32, 9, 13, 10, 35, 47
+# What a file is read in: runs of whole lines of about this many bytes, one buffer reused.
+_RUN_BYTES = 1 << 25
+# Parts of a run scanned on separate threads, at least this many bytes each.
+_PART_BYTES = 1 << 22
+# `_sizes`'s counts of one part: f lines, v, vt and vn lines, f lines with a slash.
+_FACES, _SLASHED = 0, 4
 
 
 @numba.njit(cache=True)
@@ -48,81 +62,158 @@ def _next_line(data: NDArray[np.uint8], i: int) -> tuple[int, int, int]:
     return start, i, i + 1
 
 
-def lines_starting(data: NDArray[np.uint8], firsts: NDArray[np.uint8]) -> NDArray[np.int64]:
-    """(L, 2) start and end (its newline) of each line whose first byte after blanks is one of
-    the three `firsts`; the start is the line's own, before its blanks. In parts of the file
-    on a thread each (`_line_parts`)."""
+Source = bytes | bytearray | memoryview | Path
+
+
+def _runs(source: Source) -> Iterator[NDArray[np.uint8]]:
+    """The file (or the bytes) in runs of whole lines, each of about _RUN_BYTES: views of one
+    buffer, valid until the next is asked for. A 570 MB file is never held whole; reading it
+    twice from the page cache costs about 0.1 s."""
+    if not isinstance(source, Path):
+        yield np.frombuffer(source, np.uint8)
+        return
+    buffer = np.zeros(_RUN_BYTES, np.uint8)
+    kept = 0
+    with open(source, "rb", buffering=0) as file:
+        while True:
+            filled, ended = kept, False
+            while filled < len(buffer):
+                got = file.readinto(buffer[filled:].data)
+                if not got:
+                    ended = True
+                    break
+                filled += got
+            if ended:
+                if filled:
+                    yield buffer[:filled]
+                return
+            newlines = np.flatnonzero(buffer[kept:filled] == _LF)
+            if not newlines.size:  # one line longer than the buffer: make room for it
+                buffer = np.concatenate([buffer, np.zeros(len(buffer), np.uint8)])
+                kept = filled
+                continue
+            cut = kept + int(newlines[-1]) + 1
+            yield buffer[:cut]
+            kept = filled - cut
+            buffer[:kept] = buffer[cut:filled]
+
+
+def _line_parts(buffer: NDArray[np.uint8], threads: int) -> list[tuple[int, int]]:
+    """[0, len) in up to `threads` spans of whole lines, of about equal size and at least
+    _PART_BYTES each."""
+    cuts = [0]
+    for t in range(1, threads):
+        at = max(cuts[-1], len(buffer) * t // threads)
+        found = np.flatnonzero(buffer[at : at + (1 << 20)] == _LF)
+        if not found.size:
+            break
+        at += int(found[0]) + 1
+        if at - cuts[-1] >= _PART_BYTES and len(buffer) - at >= _PART_BYTES:
+            cuts.append(at)
+    cuts.append(len(buffer))
+    return list(zip(cuts[:-1], cuts[1:], strict=False))
+
+
+@dataclass(frozen=True, slots=True)
+class ObjSurvey:
+    """What the first pass over an OBJ found: each part's counts (`_sizes`, in file order) and
+    the text of its lines that start with one of the asked first bytes (o, g, mtllib: names)."""
+
+    sizes: NDArray[np.int64]  # (parts, 5)
+    named: list[bytes]
+
+
+def survey_obj(source: Source, firsts: bytes = b"ogm") -> ObjSurvey:
+    """The first pass of `read_plain_obj`, and the lines that start with a byte of `firsts`
+    after blanks (up to three bytes). Raises OSError where the file cannot be read."""
     from bake.parallel import default_threads, run_spans
 
-    parts = _line_parts(data, default_threads())
-    found = run_spans(lambda a, b: _lines_starting(data[a:b], firsts) + a, parts, threads=len(parts))
-    return np.concatenate(found)
+    wanted = np.frombuffer(firsts.ljust(3, firsts[:1]), np.uint8)[:3]
+    sizes: list[NDArray[np.int64]] = []
+    named: list[bytes] = []
+    for run in _runs(source):
+        parts = _line_parts(run, default_threads())
+
+        def count(a: int, b: int, run: NDArray[np.uint8] = run) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+            return _sizes(run[a:b], wanted)
+
+        for (at, _), (counts, lines) in zip(parts, run_spans(count, parts, threads=len(parts)), strict=True):
+            sizes.append(counts)
+            named += [run[at + a : at + b].tobytes() for a, b in lines]
+    return ObjSurvey(np.array(sizes, np.int64).reshape(-1, 5), named)
 
 
 @numba.njit(nogil=True, cache=True)
-def _lines_starting(data: NDArray[np.uint8], firsts: NDArray[np.uint8]) -> NDArray[np.int64]:
-    """`lines_starting` in one part."""
+def _sizes(data: NDArray[np.uint8], firsts: NDArray[np.uint8]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """[f lines, v lines, vt lines, vn lines, f lines with a slash]: what `_scan` needs room
+    for, and the lines it numbers (for a later part's negative indices). And (L, 2) the start
+    and end (its newline) of each line whose first byte after blanks is one of the three
+    `firsts`; the start is the line's own, before its blanks."""
     n = data.shape[0]
-    found = np.zeros((0, 2), np.int64)
-    out = np.zeros((64, 2), np.int64)
+    faces = slashed = 0
+    lines = np.zeros(3, np.int64)  # v, vt, vn
+    named = np.zeros((16, 2), np.int64)
     count = 0
-    i = 0
-    while i < n:
-        line = i
-        start, end, i = _next_line(data, i)
-        if start < n and (data[start] == firsts[0] or data[start] == firsts[1] or data[start] == firsts[2]):
-            if count == out.shape[0]:
-                grown = np.zeros((2 * count, 2), np.int64)
-                grown[:count] = out
-                out = grown
-            out[count, 0], out[count, 1] = line, end
-            count += 1
-    found = out[:count].copy()
-    return found
-
-
-@numba.njit(nogil=True, cache=True)
-def _sizes(data: NDArray[np.uint8]) -> NDArray[np.int64]:
-    """[f lines, bytes of v lines, of vt lines, of vn lines, v lines, vt lines, vn lines]: what
-    `_scan` needs room for, and the lines it numbers (for a later part's negative indices)."""
-    n = data.shape[0]
-    sizes = np.zeros(7, np.int64)
+    first0, first1, first2 = firsts[0], firsts[1], firsts[2]
     i = 0
     while i < n:
         # The same line reader as _scan, so both classify every line the same way.
+        line = i
         start, end, i = _next_line(data, i)
-        length = end - start + 1
         c0 = data[start] if start < n else _LF
         c1 = data[start + 1] if start + 1 < n else _LF
-        c2 = data[start + 2] if start + 2 < n else _LF
         if c0 == 102 and _is_space(c1):
-            sizes[0] += 1
+            faces += 1
+            # Whether the first corner has a slash: one that other corners have and it has
+            # not (or the other way) sends the file to the line reader (`_scan`).
+            j = start + 1
+            while j < end and _is_space(data[j]):
+                j += 1
+            while j < end and not _is_space(data[j]) and data[j] != _SLASH:
+                j += 1
+            slashed += j < end and data[j] == _SLASH
         elif c0 == 118:
+            c2 = data[start + 2] if start + 2 < n else _LF
             kind = 0 if _is_space(c1) else (1 if c1 == 116 else 2)
-            sizes[1 + kind] += length
             if kind == 0 or _is_space(c2):
-                sizes[4 + kind] += 1
-    return sizes
+                lines[kind] += 1
+        elif c0 == first0 or c0 == first1 or c0 == first2:
+            if count == named.shape[0]:
+                grown = np.zeros((2 * count, 2), np.int64)
+                grown[:count] = named
+                named = grown
+            named[count, 0], named[count, 1] = line, end
+            count += 1
+    sizes = np.array([faces, lines[0], lines[1], lines[2], slashed], np.int64)
+    return sizes, named[:count].copy()
 
 
-# Bounds checks stay on: the buffers are sized by _sizes, and a mismatch must fail, not corrupt.
-@numba.njit(nogil=True, cache=True, boundscheck=True)
+# Every write is checked against its array's size, a line at a time: the arrays are sized by
+# _sizes, and a mismatch must fail, not corrupt. (numba's bounds checks on every byte made the
+# scan twice as slow.)
+@numba.njit(nogil=True, cache=True)
 def _scan(
     data: NDArray[np.uint8],
-    numbers: NDArray[np.uint8],
-    heads: NDArray[np.int64],
+    bits: tuple[NDArray[np.uint64], NDArray[np.uint64], NDArray[np.uint64]],
     corners: NDArray[np.int64],
+    stride: int,
     before: NDArray[np.int64],
-) -> NDArray[np.int64]:
-    """Copy the numbers of v, vt and vn lines into `numbers` (by kind), parse f lines into `corners`.
+    powers: NDArray[np.uint64],
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Parse the numbers of v, vt and vn lines into `bits` (flat float64 arrays by kind, seen
+    as uint64) and f lines into `corners`, `stride` numbers a corner (1: v only, 3: v,
+    vt, vn, 0 for none).
 
-    `heads` are where each kind's region of `numbers` starts. Returns counts: [v lines, vt
-    lines, vn lines, faces, bytes of v, of vt, of vn, status], status 0 when the file is plain,
-    1 when the caller must fall back; counted from `before`, the counts of the file's parts
-    ahead of `data` (zeros for the first).
+    Returns counts: [v lines, vt lines, vn lines, faces, status], status 0 when the file is
+    plain, 1 when the caller must fall back; counted from `before`, the counts of the file's
+    parts ahead of `data` (zeros for the first). And the numbers `_double` left to numpy: (M, 4)
+    kind, index in its kind's array, start and end in `data`.
     """
     n = data.shape[0]
-    counts = before.copy()
+    counts = np.zeros(5, np.int64)
+    counts[:4] = before[:4]
+    missed = np.zeros((16, 4), np.int64)
+    misses = 0
     i = 0
     while i < n:
         start, end, i = _next_line(data, i)
@@ -140,22 +231,25 @@ def _scan(
             elif c1 == 110 and _is_space(c2):  # vn
                 kind, skip, want = 2, 2, 3
             else:
-                counts[7] = 1  # vp or unknown
-                return counts
+                counts[4] = 1  # vp or unknown
+                return counts, missed[:misses]
         elif c0 == 102 and _is_space(c1):  # f
             j = start + 1
             corner = 0
-            base = counts[3] * 9
+            base = counts[3] * 3 * stride
+            if base + 3 * stride > corners.shape[0]:
+                counts[4] = 1  # more faces than the first pass counted
+                return counts, missed[:misses]
             while j < end:
                 while j < end and _is_space(data[j]):
                     j += 1
                 if j >= end or data[j] == _HASH:
                     break
                 if corner == 3:
-                    counts[7] = 1  # a polygon: trimesh triangulates it
-                    return counts
+                    counts[4] = 1  # a polygon: trimesh triangulates it
+                    return counts, missed[:misses]
                 # "i", "i/j", "i//k", "i/j/k", each possibly negative.
-                for part in range(3):
+                for part in range(stride):
                     value = 0
                     sign = 1
                     digits = 0
@@ -166,66 +260,76 @@ def _scan(
                         value = value * 10 + (data[j] - 48)
                         digits += 1
                         j += 1
-                    if digits == 0 and part == 0:
-                        counts[7] = 1
-                        return counts
+                    if (digits == 0 and part == 0) or digits > 18:
+                        counts[4] = 1  # no index, or one past any file's size
+                        return counts, missed[:misses]
                     if digits and sign < 0:
                         # Counted back from this line (the spec's rule): -1 is the last one read.
                         value = counts[part] + 1 - value
                         if value <= 0:
-                            counts[7] = 1  # before the first: the line reader names the line
-                            return counts
-                    corners[base + corner * 3 + part] = value if digits else 0
-                    if j < end and data[j] == 47:  # '/'
+                            counts[4] = 1  # before the first: the line reader names the line
+                            return counts, missed[:misses]
+                    corners[base + corner * stride + part] = value if digits else 0
+                    if j < end and data[j] == _SLASH and part + 1 < stride:
                         j += 1
                     else:
-                        for rest in range(part + 1, 3):
-                            corners[base + corner * 3 + rest] = 0
+                        for rest in range(part + 1, stride):
+                            corners[base + corner * stride + rest] = 0
                         break
                 if j < end and not _is_space(data[j]):
-                    counts[7] = 1
-                    return counts
+                    counts[4] = 1
+                    return counts, missed[:misses]
                 corner += 1
             if corner != 3:
-                counts[7] = 1
-                return counts
+                counts[4] = 1
+                return counts, missed[:misses]
             counts[3] += 1
             continue
         elif (c0 == 108 or c0 == 112) and _is_space(c1):  # l, p
-            counts[7] = 1
-            return counts
+            counts[4] = 1
+            return counts, missed[:misses]
         if kind < 0:
             continue  # o, g, s, usemtl, mtllib: nothing to keep
-        # Copy exactly `want` numbers; more (colours, w) means fall back.
+        # Exactly `want` numbers; more (colours, w) means fall back.
         j = start + skip
         got = 0
-        head = heads[kind] + counts[4 + kind]
+        at = counts[kind] * want
+        out_bits = bits[kind]
+        if at + want > out_bits.shape[0]:
+            counts[4] = 1  # more than the first pass counted
+            return counts, missed[:misses]
         while j < end:
             while j < end and _is_space(data[j]):
                 j += 1
             if j >= end or data[j] == _HASH:
                 break
             if got == want:
-                counts[7] = 1
-                return counts
-            while j < end and not _is_space(data[j]):
-                numbers[head] = data[j]
-                head += 1
-                j += 1
-            numbers[head] = _SPACE
-            head += 1
+                counts[4] = 1
+                return counts, missed[:misses]
+            token = j
+            w, q, negative, fine, j = _decimal(data, j, end)
+            if fine and (j == end or _is_space(data[j])):
+                found, fine = _double(w, q, negative, powers)
+                out_bits[at + got] = found
+            if not fine or (j < end and not _is_space(data[j])):
+                while j < end and not _is_space(data[j]):
+                    j += 1
+                if misses == missed.shape[0]:
+                    grown = np.zeros((2 * misses, 4), np.int64)
+                    grown[:misses] = missed
+                    missed = grown
+                missed[misses, 0], missed[misses, 1] = kind, at + got
+                missed[misses, 2], missed[misses, 3] = token, j
+                misses += 1
             got += 1
         if got != want:
-            counts[7] = 1
-            return counts
-        counts[4 + kind] = head - heads[kind]
+            counts[4] = 1
+            return counts, missed[:misses]
         counts[kind] += 1
-    return counts
+    return counts, missed[:misses]
 
 
-# Spans of numbers parsed on separate threads, at least this many bytes each.
-_SPAN_BYTES = 1 << 22
-# Powers of ten that doubles hold exactly: the fast path's scales (`_parse_span`).
+# Powers of ten that doubles hold exactly: the fast path's scales (`_double`).
 _EXACT_POWERS = np.array([10.0**k for k in range(23)])
 
 
@@ -311,166 +415,96 @@ def _eisel_lemire(w: np.uint64, q: int, powers: NDArray[np.uint64]) -> tuple[np.
 
 
 @numba.njit(nogil=True, cache=True)
-def _parse_span(
-    raw: NDArray[np.uint8],
-    a: int,
-    b: int,
-    out: NDArray[np.float64],
-    bits: NDArray[np.uint64],
-    first: int,
-    powers: NDArray[np.uint64],
-) -> int:
-    """Parse the space-separated decimal numbers in raw[a:b] (each followed by one space, as
-    `_scan` copies them) into out[first:] (`bits`: the same memory as uint64); returns how many
-    it could not, 0 when all were.
-
-    A number's significant digits, without the point, form an integer w (up to 19 digits) and
-    its point and exponent a power of ten q. Clinger's fast path (1990): w <= 2**53 and
-    |q| <= 22 make w * 10**q (or w / 10**-q) one IEEE operation on two exact doubles, so it
-    rounds exactly as strtod (and np.fromstring) does. Other w and q take Lemire's algorithm
-    (`_eisel_lemire`), as exact. Every other token (20 digits or more, `nan`, subnormals,
-    anything not a number) counts as not parsed: the caller parses the whole run with
-    np.fromstring instead. Measured on one thread: 15M numbers written `%.6f` (142 MB) 0.65 s
-    where np.fromstring took 3.5 s; the 15M of a 10M-face OBJ written `%.17g` (305 MB) 1.2-1.7 s
-    where np.fromstring took 11.2 s; bit for bit (tests/test_io.py, and 8.6M numbers of every
-    form and exponent, near-halfway cases among them, in the session that wrote this)."""
-    limit = np.uint64(1) << np.uint64(53)
+def _decimal(raw: NDArray[np.uint8], a: int, end: int) -> tuple[np.uint64, int, bool, bool, int]:
+    """The decimal number that starts at raw[a] (before `end`): (w, q, negative, fine, stop),
+    its significant digits without the point as an integer w and its point and exponent as a
+    power of ten q, whether it has digits (and an exponent's) and at most 19 significant ones,
+    and where it stops (at the first byte that is no part of it)."""
     i = a
-    k = first
-    missed = 0
-    while i < b:
-        negative = raw[i] == 45
-        if raw[i] == 45 or raw[i] == 43:
-            i += 1
-        w = np.uint64(0)
-        digits = 0  # significant: leading zeros do not count
-        seen = False
-        q = 0
-        while i < b and 48 <= raw[i] <= 57:
+    negative = raw[i] == 45
+    if raw[i] == 45 or raw[i] == 43:
+        i += 1
+    w = np.uint64(0)
+    digits = 0  # significant: leading zeros do not count
+    seen = False
+    q = 0
+    while i < end and 48 <= raw[i] <= 57:
+        w = w * np.uint64(10) + np.uint64(raw[i] - 48)
+        digits += w != np.uint64(0)
+        seen = True
+        i += 1
+    if i < end and raw[i] == 46:
+        i += 1
+        while i < end and 48 <= raw[i] <= 57:
             w = w * np.uint64(10) + np.uint64(raw[i] - 48)
             digits += w != np.uint64(0)
             seen = True
+            q -= 1
             i += 1
-        if i < b and raw[i] == 46:
+    fine = seen
+    if fine and i < end and (raw[i] == 101 or raw[i] == 69):  # e, E
+        i += 1
+        minus = i < end and raw[i] == 45
+        if i < end and (raw[i] == 45 or raw[i] == 43):
             i += 1
-            while i < b and 48 <= raw[i] <= 57:
-                w = w * np.uint64(10) + np.uint64(raw[i] - 48)
-                digits += w != np.uint64(0)
-                seen = True
-                q -= 1
-                i += 1
-        fine = seen
-        if fine and i < b and (raw[i] == 101 or raw[i] == 69):  # e, E
+        e = 0
+        e_digits = 0
+        while i < end and 48 <= raw[i] <= 57:
+            e = min(e * 10 + (raw[i] - 48), 10_000)
+            e_digits += 1
             i += 1
-            minus = i < b and raw[i] == 45
-            if i < b and (raw[i] == 45 or raw[i] == 43):
-                i += 1
-            e = 0
-            e_digits = 0
-            while i < b and 48 <= raw[i] <= 57:
-                e = min(e * 10 + (raw[i] - 48), 10_000)
-                e_digits += 1
-                i += 1
-            fine = e_digits > 0
-            q += -e if minus else e
-        # Past 19 digits w may have wrapped: such a number is not parsed here.
-        fine = bool(fine and i < b and raw[i] == _SPACE and digits <= 19)
-        sign = np.uint64(1) << np.uint64(63) if negative else np.uint64(0)
-        if fine and w == np.uint64(0):
-            bits[k] = sign  # +-0.0, whatever the exponent
-        elif fine and w <= limit and -22 <= q <= 22:
-            value = float(w) * _EXACT_POWERS[q] if q >= 0 else float(w) / _EXACT_POWERS[-q]
-            out[k] = -value if negative else value
-        elif fine:
-            found, fine = _eisel_lemire(w, q, powers)
-            bits[k] = found | sign
-        if not fine:
-            missed += 1
-            while i < b and raw[i] != _SPACE:
-                i += 1
-        i += 1  # the space after the number
-        k += 1
-    return missed
+        fine = e_digits > 0
+        q += -e if minus else e
+    # Past 19 digits w may have wrapped: such a number is not parsed here.
+    return w, q, negative, fine and digits <= 19, i
 
 
-@numba.njit(nogil=True, cache=True)
-def _spaces(raw: NDArray[np.uint8], a: int, b: int) -> int:
-    n = 0
-    for i in range(a, b):
-        n += raw[i] == _SPACE
-    return n
+@intrinsic
+def _bits_of(typingctx, x):  # type: ignore[no-untyped-def]  # numba's intrinsic protocol
+    """The bits of a float64 as a uint64 (an LLVM bitcast; numba has no scalar view)."""
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return types.uint64(types.float64), codegen
 
 
-def _fast_floats(regions: list[NDArray[np.uint8]], total: int) -> NDArray[np.float64] | None:
-    """The `total` numbers of `regions`, in order, by `_parse_span`, in spans of a region cut at
-    spaces on the cores' threads; None where some number is not on its fast path, or the count
-    differs."""
-    from bake.parallel import default_threads, run_spans
+@numba.njit(nogil=True, cache=True, inline="always")
+def _double(w: np.uint64, q: int, negative: bool, powers: NDArray[np.uint64]) -> tuple[np.uint64, bool]:
+    """The bits of the double nearest (-1 if negative) w * 10**q, rounded as strtod (and
+    np.fromstring) rounds, and whether this could tell.
 
-    threads = default_threads()
-    spans: list[tuple[NDArray[np.uint8], int, int]] = []
-    for raw in regions:
-        if len(raw) and raw[-1] != _SPACE:
-            return None
-        spans += [(raw, a, b) for a, b in _parts(raw, threads, _SPACE, _SPAN_BYTES)]
-    firsts = np.cumsum([0] + [_spaces(raw, a, b) for raw, a, b in spans])
-    if firsts[-1] != total:
-        return None
-    out = np.zeros(total, np.float64)
-    bits = out.view(np.uint64)
-    missed = run_spans(
-        lambda k, _: _parse_span(spans[k][0], spans[k][1], spans[k][2], out, bits, int(firsts[k]), _POWERS_OF_FIVE),
-        [(k, k + 1) for k in range(len(spans))],
-        threads=min(threads, len(spans)),
-    )
-    return out if sum(missed) == 0 else None
+    Clinger's fast path (1990): w <= 2**53 and |q| <= 22 make w * 10**q (or w / 10**-q) one
+    IEEE operation on two exact doubles. Other w and q take Lemire's algorithm
+    (`_eisel_lemire`), as exact. Every other number (subnormals, overflows) is left to the
+    caller, who hands it to np.fromstring with the tokens that are no numbers here (`nan`, 20
+    digits and more). Measured on one thread, a number at a time as `_scan` parses them: the
+    3M numbers of a 2M-face OBJ written `%.17g` (63 MB of v lines) in 0.14 s with finding
+    them, where copying them out to parse them as one run took 0.21 s; bit for bit
+    (tests/test_io.py, and 8.6M numbers of every form and exponent, near-halfway cases among
+    them, in the session that wrote the parser)."""
+    sign = np.uint64(1) << np.uint64(63) if negative else np.uint64(0)
+    if w == np.uint64(0):
+        return sign, True  # +-0.0, whatever the exponent
+    if w <= np.uint64(1) << np.uint64(53) and -22 <= q <= 22:
+        value = float(w) * _EXACT_POWERS[q] if q >= 0 else float(w) / _EXACT_POWERS[-q]
+        return _bits_of(value) | sign, True
+    found, fine = _eisel_lemire(w, q, powers)
+    return found | sign, fine
 
 
-def _floats(regions: list[NDArray[np.uint8]], count: int, width: int) -> NDArray[np.float64] | None:
-    """(count, width) numbers from `regions` (a kind's numbers, as `_scan` copies them, part
-    after part), or None where they are not that many numbers."""
-    if count == 0:
-        return np.zeros((0, width), np.float64)
-    fast = _fast_floats(regions, count * width)
-    if fast is not None:
-        return fast.reshape(count, width)
-    raw = regions[0] if len(regions) == 1 else np.concatenate(regions)
+def _numpy_numbers(tokens: list[bytes]) -> NDArray[np.float64] | None:
+    """The numbers `_double` left, by numpy's own parser (strtod's rounding: nan, 20
+    digits and more, subnormals); None where one is not a number."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         try:
-            # Parsed in place; a byte that is no part of a number stops the parse early (a
-            # DeprecationWarning, or a count that falls short): the caller falls back.
-            values = np.fromstring(raw, dtype=np.float64, sep=" ")  # type: ignore[call-overload]  # any buffer
+            # A byte that is no part of a number stops the parse early (a DeprecationWarning,
+            # or a count that falls short).
+            values = np.fromstring(b" ".join(tokens) + b" ", dtype=np.float64, sep=" ")  # type: ignore[call-overload]
         except (ValueError, DeprecationWarning):
             return None
-    if values.size != count * width:
-        return None
-    return values.reshape(count, width)
-
-
-# Parts of a file scanned on separate threads, at least this many bytes each.
-_PART_BYTES = 1 << 24
-
-
-def _line_parts(buffer: NDArray[np.uint8], threads: int) -> list[tuple[int, int]]:
-    """[0, len) in up to `threads` spans of whole lines, of at least _PART_BYTES each."""
-    return _parts(buffer, threads, _LF, _PART_BYTES)
-
-
-def _parts(buffer: NDArray[np.uint8], threads: int, after: int, least: int) -> list[tuple[int, int]]:
-    """[0, len) in up to `threads` spans of about equal size, each cut just after an `after`
-    byte (a newline, a space) and of at least `least` bytes."""
-    cuts = [0]
-    for t in range(1, threads):
-        at = max(cuts[-1], len(buffer) * t // threads)
-        found = np.flatnonzero(buffer[at : at + (1 << 20)] == after)
-        if not found.size:
-            break
-        at += int(found[0]) + 1
-        if at - cuts[-1] >= least and len(buffer) - at >= least:
-            cuts.append(at)
-    cuts.append(len(buffer))
-    return list(zip(cuts[:-1], cuts[1:], strict=False))
+    return values if values.size == len(tokens) else None
 
 
 def _resolve(index: NDArray[np.int64], count: int) -> NDArray[np.int64] | None:
@@ -482,8 +516,9 @@ def _resolve(index: NDArray[np.int64], count: int) -> NDArray[np.int64] | None:
 
 @numba.njit(nogil=True, cache=True)
 def _resolved(index: NDArray[np.int64], count: int, out: NDArray[np.int64]) -> bool:
-    """out = index - 1, and whether every one lies in [0, count): one pass where numpy's
-    subtraction, min and max took three (0.5 s for the 30M corners of 10M faces)."""
+    """out = index - 1 (out may be index itself), and whether every one lies in [0, count): one
+    pass where numpy's subtraction, min and max took three (0.5 s for the 30M corners of 10M
+    faces)."""
     fine = True
     for i in range(index.shape[0]):
         value = index[i] - 1
@@ -506,49 +541,65 @@ def corner_key(
     return np.unique(rows, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
 
 
-def read_plain_obj(
-    data: bytes,
-) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64] | None, NDArray[np.float64] | None] | None:
-    """(positions, faces, uvs or None, normals or None), or None when trimesh must read the file."""
+Plain = tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64] | None, NDArray[np.float64] | None]
+
+
+def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | None:
+    """(positions, faces, uvs or None, normals or None) of a plain OBJ file (a Path) or text
+    (bytes), or None when the line reader must read it. `survey` is `survey_obj(source)` where
+    the caller has it. Raises OSError where the file cannot be read.
+
+    Memory: the arrays it returns and, for the duration, 8 bytes a face corner (24 with vt or
+    vn) and a buffer of _RUN_BYTES: a 10M-face scan of 570 MB is parsed in about its arrays'
+    size, where holding the file and a copy of its numbers took three times that.
+    """
     from bake.parallel import default_threads, run_spans
 
-    buffer = np.frombuffer(data, dtype=np.uint8)
-    # The file in parts of whole lines, scanned on a thread each (`_line_parts`): a first pass
-    # counts each part's lines and sizes its room, so memory follows the file's content, not a
-    # worst case; each part then copies its numbers into a region of its own, its faces after
-    # the faces of the parts ahead, its negative indices counted back over their lines too.
-    parts = _line_parts(buffer, default_threads())
-    sizes = np.array(run_spans(lambda a, b: _sizes(buffer[a:b]), parts, threads=len(parts)))
-    room = sizes[:, 1:4].T.reshape(-1)  # bytes by kind, then part
-    starts = np.concatenate([[0], np.cumsum(room)])
-    numbers = np.zeros(int(starts[-1]) + 1, np.uint8)
-    corners = np.zeros(9 * int(sizes[:, 0].sum()) + 9, np.int64)
-    befores = np.zeros((len(parts) + 1, 8), np.int64)
-    befores[1:, :3] = np.cumsum(sizes[:, 4:7], axis=0)  # v, vt, vn lines ahead of each part
-    befores[1:, 3] = np.cumsum(sizes[:, 0])  # faces ahead
+    survey = survey_obj(source) if survey is None else survey
+    sizes = survey.sizes
+    nf, nv, nt, nn = (int(c) for c in sizes[:, :4].sum(axis=0))
+    if nf == 0:
+        return None
+    # One number a corner where no face line has a slash: the corners are then the faces.
+    stride = 3 if sizes[:, _SLASHED].any() else 1
+    values = tuple(np.zeros(count * width, np.float64) for count, width in ((nv, 3), (nt, 2), (nn, 3)))
+    bits = tuple(v.view(np.uint64) for v in values)
+    corners = np.zeros(nf * 3 * stride, np.int64)
+    befores = np.zeros((len(sizes) + 1, 4), np.int64)
+    befores[1:, :3] = np.cumsum(sizes[:, 1:4], axis=0)  # v, vt, vn lines ahead of each part
+    befores[1:, 3] = np.cumsum(sizes[:, _FACES])  # faces ahead
+    tokens: list[bytes] = []
+    targets: list[tuple[int, int]] = []
+    part = 0
+    for run in _runs(source):
+        parts = _line_parts(run, default_threads())
+        if part + len(parts) > len(sizes):
+            return None  # the file changed since the survey
 
-    def scan(k: int) -> NDArray[np.int64]:
-        a, b = parts[k]
-        heads = starts[[k, len(parts) + k, 2 * len(parts) + k]]
-        return _scan(buffer[a:b], numbers, heads, corners, befores[k])
+        def scan(k: int, run: NDArray[np.uint8] = run, parts: list[tuple[int, int]] = parts, first: int = part):
+            a, b = parts[k]
+            return _scan(run[a:b], bits, corners, stride, befores[first + k], _POWERS_OF_FIVE)
 
-    try:
         done = run_spans(lambda k, _: scan(k), [(k, k + 1) for k in range(len(parts))], threads=len(parts))
-    except IndexError:  # a line the two passes read differently: let trimesh read the file
+        for k, ((a, _), (counts, missed)) in enumerate(zip(parts, done, strict=True)):
+            # Each part's lines as the first pass counted them: only then do the parts fit together.
+            if counts[4] or (counts[:4] != befores[part + k + 1]).any():
+                return None
+            tokens += [run[a + s : a + e].tobytes() for _, _, s, e in missed]
+            targets += [(int(kind), int(at)) for kind, at, _, _ in missed]
+        part += len(parts)
+    if part != len(sizes):
         return None
-    # Each part's lines as the first pass counted them: only then do the parts fit together.
-    if any(c[7] for c in done) or any((c[:4] != after[:4]).any() for c, after in zip(done, befores[1:], strict=True)):
-        return None
-    nv, nt, nn, nf = (int(c) for c in done[-1][:4])
-
-    def regions(kind: int) -> list[NDArray[np.uint8]]:
-        at = starts[kind * len(parts) :]
-        return [numbers[at[k] : at[k] + c[4 + kind]] for k, c in enumerate(done)]
-
-    v, vt, vn = (_floats(regions(k), count, width) for k, count, width in ((0, nv, 3), (1, nt, 2), (2, nn, 3)))
-    if v is None or vt is None or vn is None or nf == 0:
-        return None
-    corner = corners[: nf * 9].reshape(nf * 3, 3)
+    if tokens:
+        parsed = _numpy_numbers(tokens)
+        if parsed is None:
+            return None
+        for (kind, at), value in zip(targets, parsed.tolist(), strict=True):
+            values[kind][at] = value
+    v, vt, vn = values[0].reshape(nv, 3), values[1].reshape(nt, 2), values[2].reshape(nn, 3)
+    if stride == 1:
+        return (v, corners.reshape(nf, 3), None, None) if _resolved(corners, nv, corners) else None
+    corner = corners.reshape(nf * 3, 3)
     vi = _resolve(corner[:, 0], nv)
     has_t, has_n = corner[:, 1] != 0, corner[:, 2] != 0
     if vi is None or has_t.any() != has_t.all() or has_n.any() != has_n.all():
