@@ -478,11 +478,13 @@ def _double(w: np.uint64, q: int, negative: bool, powers: NDArray[np.uint64]) ->
     IEEE operation on two exact doubles. Other w and q take Lemire's algorithm
     (`_eisel_lemire`), as exact. Every other number (subnormals, overflows) is left to the
     caller, who hands it to np.fromstring with the tokens that are no numbers here (`nan`, 20
-    digits and more). Measured on one thread, a number at a time as `_scan` parses them: the
-    3M numbers of a 2M-face OBJ written `%.17g` (63 MB of v lines) in 0.14 s with finding
-    them, where copying them out to parse them as one run took 0.21 s; bit for bit
-    (tests/test_io.py, and 8.6M numbers of every form and exponent, near-halfway cases among
-    them, in the session that wrote the parser)."""
+    digits and more). Bit for bit (tests/test_io.py, and 8.6M numbers of every form and
+    exponent, near-halfway cases among them, in the session that wrote the parser). Measured
+    on one thread: the 3M numbers of a 2M-face OBJ written `%.17g` (63 MB of v lines) take
+    0.26 s parsed in their lines by `_scan`, where copying them out (0.13 s) and parsing the
+    copy (0.08 s) took 0.21 s; but the copy was a second file's worth of memory, and a
+    10M-face OBJ (406 MB, `%.6f`) now loads in 1.35 s and 575 MB where it took 2.35 s and
+    1.81 GB (fresh processes, alternating)."""
     sign = np.uint64(1) << np.uint64(63) if negative else np.uint64(0)
     if w == np.uint64(0):
         return sign, True  # +-0.0, whatever the exponent
