@@ -7,7 +7,6 @@ import trimesh
 
 from bake.errors import MeshError
 from bake.io import load_mesh, read_image, write_exr, write_obj, write_png16
-from bake.io.obj import corner_key
 from bake.mesh import (
     Mesh,
     smooth_normals,
@@ -359,21 +358,35 @@ def test_an_obj_read_in_parts_is_the_obj_read_whole(monkeypatch, tmp_path):
     assert obj.read_plain_obj(path, survey) is None
 
 
-def test_corner_keys_stay_distinct_past_the_int64_limit():
-    # 4.2 million vertices, UVs and normals: the packed key (vi * nt + ti) * nn + ni wraps
-    # around 2**64, and v = 0 and v = 2**20 (with the same vt and vn) would share one key.
-    count = 2**22
-    vi = np.array([0, 2**20, 2**20, 5, count - 1], np.int64)
-    ti = np.array([7, 7, 8, 3, count - 1], np.int64)
-    ni = np.array([9, 9, 9, 2, count - 1], np.int64)
-    wrapped = (vi * count + ti) * count + ni
-    assert wrapped[0] == wrapped[1]  # the collision the old key made
-    key = corner_key(vi, ti, ni, count, count, count)
-    assert len(np.unique(key)) == 5
-    # Ordered as the triples are, as the packed key orders them below the limit.
-    assert np.argsort(key).tolist() == np.lexsort((ni, ti, vi)).tolist()
-    small = corner_key(vi % 1000, ti % 1000, ni % 1000, 1000, 1000, 1000)
-    assert np.array_equal(small, (vi % 1000 * 1000 + ti % 1000) * 1000 + ni % 1000)
+def _split_by_dict(vi, ti, ni):
+    """One vertex per distinct (v, vt, vn), in v order, ties by first use: the rule, plainly."""
+    firsts: dict[tuple[int, int, int], int] = {}
+    for c, key in enumerate(zip(vi.tolist(), ti.tolist(), ni.tolist(), strict=True)):
+        firsts.setdefault(key, c)
+    ordered = sorted(firsts, key=lambda k: (k[0], firsts[k]))
+    number = {k: i for i, k in enumerate(ordered)}
+    vertex = [number[k] for k in zip(vi.tolist(), ti.tolist(), ni.tolist(), strict=True)]
+    return np.array(vertex), np.array([firsts[k] for k in ordered])
+
+
+@pytest.mark.parametrize("spread", [2, 40, 5000])
+def test_corners_split_into_one_vertex_per_distinct_triple(spread):
+    from bake.io.obj import _split_corners
+
+    # Vertices with a few corners and vertices with 150 (more than _FEW_CORNERS: sorted);
+    # indices near 2**22, where a key packed as (vi * nt + ti) * nn + ni wraps around 2**64.
+    rng = np.random.default_rng(spread)
+    count, n = 2**22, 30_000
+    vi = np.where(rng.random(n) < 0.5, rng.integers(0, 100, n), rng.integers(100, 5000, n)) * (count // 5000)
+    ti = count - 1 - rng.integers(0, spread, n)
+    ni = rng.integers(0, 3, n) * (2**20)
+    vertex, first = _split_corners(vi, ti, ni, count)
+    want_vertex, want_first = _split_by_dict(vi, ti, ni)
+    assert np.array_equal(vertex, want_vertex) and np.array_equal(first, want_first)
+    # Without normals (an empty ni): split by v and vt only.
+    vertex, first = _split_corners(vi, ti, np.zeros(0, np.int64), count)
+    want_vertex, want_first = _split_by_dict(vi, ti, np.zeros_like(ni))
+    assert np.array_equal(vertex, want_vertex) and np.array_equal(first, want_first)
 
 
 def test_an_stl_is_welded_on_load_and_unwraps_as_its_obj_does(tmp_path):

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from bake.errors import MeshError
 from bake.io.images import from_srgb
 
-__all__ = ["read_plain_obj", "survey_obj", "ObjSurvey", "read_obj_lines", "ObjLines", "corner_key"]
+__all__ = ["read_plain_obj", "survey_obj", "ObjSurvey", "read_obj_lines", "ObjLines"]
 
 _SPACE, _TAB, _CR, _LF, _HASH, _SLASH = 32, 9, 13, 10, 35, 47
 # What a file is read in: runs of whole lines of about this many bytes, one buffer reused.
@@ -87,15 +87,23 @@ def _runs(source: Source) -> Iterator[NDArray[np.uint8]]:
                 if filled:
                     yield buffer[:filled]
                 return
-            newlines = np.flatnonzero(buffer[kept:filled] == _LF)
-            if not newlines.size:  # one line longer than the buffer: make room for it
+            cut = _after_last_newline(buffer, kept, filled)
+            if cut < 0:  # one line longer than the buffer: make room for it
                 buffer = np.concatenate([buffer, np.zeros(len(buffer), np.uint8)])
                 kept = filled
                 continue
-            cut = kept + int(newlines[-1]) + 1
             yield buffer[:cut]
             kept = filled - cut
             buffer[:kept] = buffer[cut:filled]
+
+
+@numba.njit(nogil=True, cache=True)
+def _after_last_newline(buffer: NDArray[np.uint8], a: int, b: int) -> int:
+    """Just past the last newline of buffer[a:b], -1 where it has none."""
+    for i in range(b - 1, a - 1, -1):
+        if buffer[i] == _LF:
+            return i + 1
+    return -1
 
 
 def _line_parts(buffer: NDArray[np.uint8], threads: int) -> list[tuple[int, int]]:
@@ -196,13 +204,14 @@ def _scan(
     data: NDArray[np.uint8],
     bits: tuple[NDArray[np.uint64], NDArray[np.uint64], NDArray[np.uint64]],
     corners: NDArray[np.int64],
-    stride: int,
+    planes: NDArray[np.int64],
     before: NDArray[np.int64],
     powers: NDArray[np.uint64],
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Parse the numbers of v, vt and vn lines into `bits` (flat float64 arrays by kind, seen
-    as uint64) and f lines into `corners`, `stride` numbers a corner (1: v only, 3: v,
-    vt, vn, 0 for none).
+    as uint64) and f lines into `corners`: planes of a number a corner, one for v, vt and vn at
+    `planes` (three plane numbers: -1 where the file has none of a kind, and one plane alone
+    where no face has a slash); 0 for none.
 
     Returns counts: [v lines, vt lines, vn lines, faces, status], status 0 when the file is
     plain, 1 when the caller must fall back; counted from `before`, the counts of the file's
@@ -214,6 +223,8 @@ def _scan(
     counts[:4] = before[:4]
     missed = np.zeros((16, 4), np.int64)
     misses = 0
+    stride = 1 if planes[1] < 0 and planes[2] < 0 else 3  # numbers a corner may have
+    plane = corners.shape[0] // (1 + (planes[1] >= 0) + (planes[2] >= 0))
     i = 0
     while i < n:
         start, end, i = _next_line(data, i)
@@ -236,8 +247,8 @@ def _scan(
         elif c0 == 102 and _is_space(c1):  # f
             j = start + 1
             corner = 0
-            base = counts[3] * 3 * stride
-            if base + 3 * stride > corners.shape[0]:
+            base = counts[3] * 3
+            if base + 3 > plane:
                 counts[4] = 1  # more faces than the first pass counted
                 return counts, missed[:misses]
             while j < end:
@@ -269,12 +280,14 @@ def _scan(
                         if value <= 0:
                             counts[4] = 1  # before the first: the line reader names the line
                             return counts, missed[:misses]
-                    corners[base + corner * stride + part] = value if digits else 0
+                    if digits:
+                        if planes[part] < 0:
+                            counts[4] = 1  # a corner names what the file has none of
+                            return counts, missed[:misses]
+                        corners[planes[part] * plane + base + corner] = value
                     if j < end and data[j] == _SLASH and part + 1 < stride:
                         j += 1
                     else:
-                        for rest in range(part + 1, stride):
-                            corners[base + corner * stride + rest] = 0
                         break
                 if j < end and not _is_space(data[j]):
                     counts[4] = 1
@@ -509,38 +522,17 @@ def _numpy_numbers(tokens: list[bytes]) -> NDArray[np.float64] | None:
     return values if values.size == len(tokens) else None
 
 
-def _resolve(index: NDArray[np.int64], count: int) -> NDArray[np.int64] | None:
-    """1-based OBJ indices (`_scan` has counted negative ones back from their line) to 0-based;
-    None if any is out of range."""
-    out = np.zeros(len(index), np.int64)
-    return out if _resolved(index, count, out) else None
-
-
 @numba.njit(nogil=True, cache=True)
 def _resolved(index: NDArray[np.int64], count: int, out: NDArray[np.int64]) -> bool:
-    """out = index - 1 (out may be index itself), and whether every one lies in [0, count): one
-    pass where numpy's subtraction, min and max took three (0.5 s for the 30M corners of 10M
-    faces)."""
+    """out = index - 1 (out may be index itself), and whether every one lies in [0, count): 1-based
+    OBJ indices (`_scan` has counted negative ones back from their line) to 0-based in one pass,
+    where numpy's subtraction, min and max took three (0.5 s for the 30M corners of 10M faces)."""
     fine = True
     for i in range(index.shape[0]):
         value = index[i] - 1
         out[i] = value
         fine &= 0 <= value < count
     return fine
-
-
-def corner_key(
-    vi: NDArray[np.int64], ti: NDArray[np.int64], ni: NDArray[np.int64], nv: int, nt: int, nn: int
-) -> NDArray[np.int64]:
-    """One int64 per corner, equal for equal (v, vt, vn) triples and ordered as the triples are.
-
-    The packed key `(vi * nt + ti) * nn + ni` is exact while nv * nt * nn fits in int64 (each
-    count up to about 2 million); past that the triples are ranked as rows instead (slower).
-    """
-    if nv * max(nt, 1) * max(nn, 1) < 2**63:  # Python integers: the test itself cannot overflow
-        return (vi * max(nt, 1) + ti) * max(nn, 1) + ni
-    rows = np.stack((vi, ti, ni), axis=1)
-    return np.unique(rows, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
 
 
 Plain = tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64] | None, NDArray[np.float64] | None]
@@ -562,11 +554,13 @@ def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | N
     nf, nv, nt, nn = (int(c) for c in sizes[:, :4].sum(axis=0))
     if nf == 0:
         return None
-    # One number a corner where no face line has a slash: the corners are then the faces.
-    stride = 3 if sizes[:, _SLASHED].any() else 1
+    # A plane of corner numbers for v, and for vt and vn where faces have slashes and the file
+    # has them: with none, the corners are the faces.
+    slashed = bool(sizes[:, _SLASHED].any())
+    planes = np.array([0, 1 if slashed and nt else -1, 1 + (nt > 0) if slashed and nn else -1], np.int64)
     values = tuple(np.zeros(count * width, np.float64) for count, width in ((nv, 3), (nt, 2), (nn, 3)))
     bits = tuple(v.view(np.uint64) for v in values)
-    corners = np.zeros(nf * 3 * stride, np.int64)
+    corners = np.zeros(nf * 3 * int((planes >= 0).sum()), np.int64)
     befores = np.zeros((len(sizes) + 1, 4), np.int64)
     befores[1:, :3] = np.cumsum(sizes[:, 1:4], axis=0)  # v, vt, vn lines ahead of each part
     befores[1:, 3] = np.cumsum(sizes[:, _FACES])  # faces ahead
@@ -580,7 +574,7 @@ def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | N
 
         def scan(k: int, run: NDArray[np.uint8] = run, parts: list[tuple[int, int]] = parts, first: int = part):
             a, b = parts[k]
-            return _scan(run[a:b], bits, corners, stride, befores[first + k], _POWERS_OF_FIVE)
+            return _scan(run[a:b], bits, corners, planes, befores[first + k], _POWERS_OF_FIVE)
 
         done = run_spans(lambda k, _: scan(k), [(k, k + 1) for k in range(len(parts))], threads=len(parts))
         for k, ((a, _), (counts, missed)) in enumerate(zip(parts, done, strict=True)):
@@ -599,21 +593,18 @@ def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | N
         for (kind, at), value in zip(targets, parsed.tolist(), strict=True):
             values[kind][at] = value
     v, vt, vn = values[0].reshape(nv, 3), values[1].reshape(nt, 2), values[2].reshape(nn, 3)
-    if stride == 1:
-        return (v, corners.reshape(nf, 3), None, None) if _resolved(corners, nv, corners) else None
-    corner = corners.reshape(nf * 3, 3)
-    vi = _resolve(corner[:, 0], nv)
-    has_t, has_n = corner[:, 1] != 0, corner[:, 2] != 0
-    if vi is None or has_t.any() != has_t.all() or has_n.any() != has_n.all():
+    # Indices to 0-based in place, plane by plane: v for every corner, vt and vn where given.
+    none = np.zeros(nf * 3, np.int64)
+    vi, ti, ni = (none if k < 0 else corners[k * nf * 3 : (k + 1) * nf * 3] for k in planes)
+    if not _resolved(vi, nv, vi):
         return None
-    if (has_t.any() and nt == 0) or (has_n.any() and nn == 0):
-        return None  # corners refer to texture coordinates or normals the file lacks
-    use_t, use_n = bool(has_t.all()) and nt > 0, bool(has_n.all()) and nn > 0
+    has_t, has_n = ti != 0, ni != 0
+    if has_t.any() != has_t.all() or has_n.any() != has_n.all():
+        return None  # corners with and without vt (or vn)
+    use_t, use_n = bool(has_t.all()), bool(has_n.all())
     if not use_t and not use_n:
-        return v, vi.reshape(nf, 3), None, None
-    ti = _resolve(corner[:, 1], nt) if use_t else np.zeros(nf * 3, np.int64)
-    ni = _resolve(corner[:, 2], nn) if use_n else np.zeros(nf * 3, np.int64)
-    if ti is None or ni is None:
+        return v, vi.reshape(nf, 3) if planes[1] < 0 and planes[2] < 0 else vi.reshape(nf, 3).copy(), None, None
+    if (use_t and not _resolved(ti, nt, ti)) or (use_n and not _resolved(ni, nn, ni)):
         return None
     return _split_vertices(v, vt, vn, vi, ti, ni, use_t, use_n)
 
@@ -630,17 +621,85 @@ def _split_vertices(
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64] | None, NDArray[np.float64] | None]:
     """Mesh arrays from the corners' (v, vt, vn) indices (0-based, three corners a face)."""
     nf = len(vi) // 3
-    # One vertex per distinct (v, vt, vn), in v order as trimesh keeps them (ties by first use),
-    # so a file whose corners read i/i/i keeps its vertex order.
-    unique, first, inverse = np.unique(
-        corner_key(vi, ti, ni, len(v), len(vt), len(vn)), return_index=True, return_inverse=True
+    vertex, pick = _split_corners(
+        vi, ti if use_t else np.zeros(0, np.int64), ni if use_n else np.zeros(0, np.int64), len(v)
     )
-    order = np.lexsort((first, vi[first]))
-    rank = np.zeros(unique.size, np.int64)
-    rank[order] = np.arange(unique.size)
-    faces = rank[inverse.ravel()].reshape(nf, 3)
-    pick = first[order]
+    faces = vertex.reshape(nf, 3)
     return v[vi[pick]], faces, vt[ti[pick]] if use_t else None, vn[ni[pick]] if use_n else None
+
+
+# A vertex's corners are told apart by comparing each with the vertex's distinct ones so far,
+# up to this many corners; a vertex used by more (a pole with a UV per face) sorts them.
+_FEW_CORNERS = 64
+
+
+@numba.njit(nogil=True, cache=True)
+def _split_corners(
+    vi: NDArray[np.int64], ti: NDArray[np.int64], ni: NDArray[np.int64], nv: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """One vertex per distinct (v, vt, vn) of the corners (an empty ti or ni: none): each
+    corner's vertex, and each vertex's first corner. Vertices are in v order as trimesh keeps
+    them, ties by first use, so a file whose corners read i/i/i keeps its vertex order.
+
+    The corners are bucketed by v (a counting sort), and each bucket's distinct (vt, vn) found
+    in its corners' order: linear, where ranking packed keys with np.unique took 1.5 s of the
+    2.0 s load of a 2M-face OBJ with UVs (and a packed key of three indices can overflow)."""
+    n = vi.shape[0]
+    has_t, has_n = ti.shape[0] == n, ni.shape[0] == n
+    starts = np.zeros(nv + 1, np.int64)
+    for c in range(n):
+        starts[vi[c] + 1] += 1
+    for v in range(nv):
+        starts[v + 1] += starts[v]
+    fill = starts[:-1].copy()
+    order = np.zeros(n, np.int64)  # corners by v, each v's in corner order
+    for c in range(n):
+        order[fill[vi[c]]] = c
+        fill[vi[c]] += 1
+    vertex = np.zeros(n, np.int64)
+    first = np.zeros(n, np.int64)
+    count = 0
+    for v in range(nv):
+        a, b = starts[v], starts[v + 1]
+        known = count
+        if b - a <= _FEW_CORNERS:
+            for k in range(a, b):
+                c = order[k]
+                found = -1
+                for u in range(known, count):
+                    p = first[u]
+                    if (not has_t or ti[p] == ti[c]) and (not has_n or ni[p] == ni[c]):
+                        found = u
+                        break
+                if found < 0:
+                    first[count] = c
+                    found = count
+                    count += 1
+                vertex[c] = found
+            continue
+        # Many corners: sort them by (vt, vn), stably, and number the runs of equal ones in
+        # order of their first corner.
+        corners = order[a:b]
+        t = ti[corners] if has_t else np.zeros(b - a, np.int64)
+        m = ni[corners] if has_n else np.zeros(b - a, np.int64)
+        by = np.argsort(t * (m.max() + 1) + m, kind="mergesort")
+        run = np.zeros(b - a, np.int64)  # run of each sorted corner
+        heads = np.zeros(b - a, np.int64)  # first corner of each run
+        runs = 0
+        for k in range(b - a):
+            c = corners[by[k]]
+            if k == 0 or t[by[k]] != t[by[k - 1]] or m[by[k]] != m[by[k - 1]]:
+                heads[runs] = c
+                runs += 1
+            run[k] = runs - 1
+        rank = np.zeros(runs, np.int64)
+        rank[np.argsort(heads[:runs])] = np.arange(runs)
+        for k in range(b - a):
+            vertex[corners[by[k]]] = known + rank[run[k]]
+        for r in range(runs):
+            first[known + rank[r]] = heads[r]
+        count += runs
+    return vertex, first[:count].copy()
 
 
 def _number(token: str, where: str) -> float:
