@@ -38,7 +38,7 @@ __all__ = ["read_plain_obj", "survey_obj", "ObjSurvey", "read_obj_lines", "ObjLi
 
 _SPACE, _TAB, _CR, _LF, _HASH, _SLASH = 32, 9, 13, 10, 35, 47
 # What a file is read in: runs of whole lines of about this many bytes, one buffer reused.
-_RUN_BYTES = 1 << 25
+_RUN_BYTES = 1 << 24
 # Parts of a run scanned on separate threads, at least this many bytes each.
 _PART_BYTES = 1 << 22
 # `_sizes`'s counts of one part: f lines, v, vt and vn lines, f lines with a slash.
