@@ -947,41 +947,73 @@ def unwrap_levels() -> None:
         unwrap_module.SPLIT_FACES = split
 
 
+# One load in a fresh process, as `bake run` meets it (its first-touched memory included): the
+# reader's seconds, the load's (checks and cleaning too), the peak resident memory it added
+# and the bytes of the arrays it returned.
+_LOAD_CHILD = """
+import resource, sys, time
+from pathlib import Path
+from bake.io import load_clean
+from bake.io.meshes import read_mesh
+from bake.io.obj import read_plain_obj
+read_plain_obj(b"v 0 0 0\\nv 1 0 0\\nv 0 1 0\\nvt 0 0\\nf 1/1 2/1 3/1\\n")  # numba's kernels loaded
+read_mesh(Path(sys.argv[2]))
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+start = time.perf_counter()
+mesh = read_mesh(Path(sys.argv[1]))[0]
+read = time.perf_counter() - start
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+arrays = sum(a.nbytes for a in (mesh.positions, mesh.faces, mesh.uvs, mesh.normals) if a is not None)
+del mesh
+start = time.perf_counter()
+load_clean(Path(sys.argv[1]))
+print(read, time.perf_counter() - start, peak - before, arrays)
+"""
+
+
 def loading(faces: int = 10_000_000, rounds: int = 3) -> None:
     """The bumpy torus of `faces` faces read as binary PLY and as OBJ written `%.6f` (as most
-    exporters write) and `%.17g` (as bake writes): the reader alone, and the load with its
-    checks and cleaning (`load_clean`, bake's load stage), best and worst of `rounds`."""
-    from bake.io import load_clean, write_obj
+    exporters write), `%.17g` (as bake writes) and `%.6f` with a UV a vertex (`f a/a b/b c/c`,
+    as textured scans come): the reader alone and the load with its checks and cleaning
+    (`load_clean`, bake's load stage), each in a fresh process, best and worst of `rounds`,
+    and the peak memory the read added against the arrays it returned."""
+    from bake.io import write_obj
     from bake.io.meshes import read_mesh
 
     ply = torus_ply(faces)
     files = [ply]
-    for form, name in (("%.6f", "6f"), ("%.17g", "17g")):
+    for form, name in (("%.6f", "6f"), ("%.17g", "17g"), ("%.6f", "6f-uv")):
         path = OUT / "scale" / f"torus-{faces // 1_000_000}m-{name}.obj"
         if not path.exists():
             mesh = read_mesh(ply)[0]
             if form == "%.17g":
                 write_obj(path, mesh)
             else:
+                uv = name.endswith("uv")
                 with open(path, "w") as f:
                     f.write("".join("v %.6f %.6f %.6f\n" % tuple(p) for p in mesh.positions.tolist()))
-                    f.write("".join("f %d %d %d\n" % tuple(t) for t in (mesh.faces + 1).tolist()))
+                    if uv:
+                        f.write("".join("vt %.6f %.6f\n" % tuple(p) for p in mesh.positions[:, :2].tolist()))
+                    corner = "%d/%d" if uv else "%d"
+                    row = f"f {corner} {corner} {corner}\n"
+                    corners = np.repeat(mesh.faces + 1, 2, axis=1) if uv else mesh.faces + 1
+                    f.write("".join(row % tuple(t) for t in corners.tolist()))
         files.append(path)
-    print(f"\nloading a {faces:,}-face torus: reader, and load with checks and cleaning (best-worst of {rounds})")
+    small = OUT / "scale" / "load-warm.obj"
+    small.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    print(f"\nloading a {faces:,}-face torus, fresh processes (best-worst of {rounds}): reader, load with checks")
+    print("and cleaning, and the peak memory the read added against the arrays it returned")
     for path in files:
         size = path.stat().st_size
-        read, load = [], []
-        for _ in range(rounds):
-            start = time.perf_counter()
-            read_mesh(path)
-            read.append(time.perf_counter() - start)
-            start = time.perf_counter()
-            load_clean(path)
-            load.append(time.perf_counter() - start)
+        runs = [
+            [float(x) for x in sh(BIN / "python", "-c", _LOAD_CHILD, path, small).stdout.split()] for _ in range(rounds)
+        ]
+        read, load, added, arrays = (np.array(column) for column in zip(*runs, strict=True))
         print(
-            f"  {path.name:26s} {size / 1e6:5.0f} MB: read {min(read):5.2f}-{max(read):5.2f} s "
-            f"({size / min(read) / 1e6:4.0f} MB/s), load {min(load):5.2f}-{max(load):5.2f} s "
-            f"({size / min(load) / 1e6:4.0f} MB/s)",
+            f"  {path.name:26s} {size / 1e6:5.0f} MB: read {read.min():5.2f}-{read.max():5.2f} s "
+            f"({size / read.min() / 1e6:4.0f} MB/s), load {load.min():5.2f}-{load.max():5.2f} s, "
+            f"peak {added.max() / 1e6:5.0f} MB for {arrays[0] / 1e6:4.0f} MB of arrays "
+            f"({added.max() / arrays[0]:.2f}x)",
             flush=True,
         )
 
