@@ -207,12 +207,12 @@ def validate(mesh: Mesh, name: str) -> Mesh:
         raise MeshError(
             f"{name}: face {f} uses vertex {int(faces[f, c])}, but the mesh has {positions.shape[0]} vertices"
         )
-    # The vertices faces use, for the per-vertex checks below (one sort, not one per attribute).
-    referenced = (
-        np.unique(faces)
-        if mesh.uvs is not None or mesh.normals is not None or mesh.colors is not None or mesh.tangents is not None
-        else None
-    )
+    # The vertices faces use, for the per-vertex checks below: a mask, where np.unique(faces)
+    # took 6.5 s of a 10M-face OBJ's 10.8 s load (numpy's hashed unique, on 2 cores here).
+    referenced = None
+    if mesh.uvs is not None or mesh.normals is not None or mesh.colors is not None or mesh.tangents is not None:
+        referenced = np.zeros(len(positions), bool)
+        referenced[faces.reshape(-1)] = True
     uvs = mesh.uvs
     if uvs is not None:
         uvs = np.asarray(uvs, dtype=np.float64)
@@ -486,10 +486,13 @@ def welded(mesh: Mesh) -> tuple[Mesh, NDArray[np.int64]]:
     Welded vertices keep the order of their first occurrence.
     """
     first = weld_by_position(mesh.positions)
-    if (first == np.arange(len(first))).all():  # every position distinct: the surface as it is
+    kept = first == np.arange(len(first))  # each position's first vertex
+    if kept.all():  # every position distinct: the surface as it is
         return Mesh(positions=mesh.positions, faces=mesh.faces), first
-    unique, inverse = np.unique(first, return_inverse=True)
-    return Mesh(positions=mesh.positions[unique], faces=inverse[mesh.faces]), inverse
+    # A vertex's first is at or before it and is its own first: numbered in order, they are
+    # what np.unique(first, return_inverse=True) gives, in one pass instead of a sort.
+    inverse = (np.cumsum(kept) - 1)[first]
+    return Mesh(positions=mesh.positions[kept], faces=inverse[mesh.faces]), inverse
 
 
 @dataclass(frozen=True, slots=True)
