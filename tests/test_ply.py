@@ -601,3 +601,36 @@ def test_300k_faces_read_time_against_trimesh(tmp_path, encoding):
         theirs.append(time.perf_counter() - start)
     assert np.array_equal(mesh.faces, tm.faces) and np.array_equal(mesh.positions, tm.vertices)
     print(f"{encoding} {torus.face_count} faces: read_ply {min(ours) * 1e3:.1f} ms, trimesh {min(theirs) * 1e3:.1f} ms")
+
+
+@pytest.mark.parametrize("fmt", ["binary_little_endian", "binary_big_endian"])
+def test_binary_files_read_an_element_at_a_time_as_they_read_whole(tmp_path, fmt, monkeypatch):
+    from bake.io import ply
+
+    props = XYZ + NORMALS + COLOURS + [("u", "float"), ("v", "float")]
+    rows = rich_vertices(props, seed=3)
+    quads: Element = ("face", [*INDICES, ("flags", "int")], [([0, 1, 2, 3], 7), ([3, 2, 1, 0], 9)])
+    edges: Element = ("edge", [("vertex1", "int"), ("tag", ("list", "uchar", "short"))], [(0, [5, 6]), (1, [6, 7])])
+    material: Element = ("material", [("name", ("list", "ushort", "char")), ("shine", "double")], [([65, 66], 0.5)])
+    cases = {
+        "rich": [("vertex", props, rows), ("face", INDICES, TWO_TRIANGLES)],
+        "quads and more elements": [material, ("vertex", XYZ, SQUARE), quads, edges],
+        "no faces": [("vertex", XYZ, SQUARE), ("face", INDICES, [])],
+    }
+    for name, elements in cases.items():
+        path = write(tmp_path, ply_bytes(fmt, elements), f"{name}.ply")
+        streamed = ply._read_binary_by_element(path)
+        assert streamed is not None, name
+        with monkeypatch.context() as whole:
+            whole.setattr(ply, "_read_binary_by_element", lambda path: None)
+            expected = read_ply(path)
+        for field in ("positions", "faces", "uvs", "normals", "colors"):
+            a, b = getattr(streamed, field), getattr(expected, field)
+            assert (a is None and b is None) or (a.dtype == b.dtype and np.array_equal(a, b)), (name, field)
+    # Rows of varied size, bytes past the last element, a file shorter than its header says, an
+    # index outside the vertices: read whole, where the errors name the file's own offsets.
+    varied = ply_bytes(fmt, [("vertex", XYZ, SQUARE), ("face", INDICES, [([0, 1, 2],), ([0, 1, 2, 3],)])])
+    outside = ply_bytes(fmt, [("vertex", XYZ, SQUARE), ("face", INDICES, [([0, 1, 4],)])])
+    for data in (varied, square(fmt) + b"\0", square(fmt)[:-1], outside):
+        assert ply._read_binary_by_element(write(tmp_path, data)) is None
+    assert read_ply(write(tmp_path, varied)).faces.tolist() == [[0, 1, 2], [0, 1, 2], [0, 2, 3]]

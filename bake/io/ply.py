@@ -4,7 +4,9 @@ Users feed thousands of unchecked files, so every defect is refused with one lin
 terms: `FILE:LINE: ...` where an ascii line is known, else `FILE: ...` naming the element and its
 index or the byte offset. The header is read line by line; a binary element of fixed size (and a
 face element whose list counts all equal the first face's, checked) is one structured
-`np.frombuffer`, other binary elements are walked row by row by numba. An ascii body is scanned once
+`np.frombuffer`, other binary elements are walked row by row by numba. A binary file whose
+elements are all of fixed size is read an element at a time, each cast and let go before the
+next is read; any other file is read whole. An ascii body is scanned once
 by numba (tokens, lines, exact int64 integers); each element's rows are then checked with whole-array
 tests, the first bad row explained token by token, and coordinates parsed by numpy's C parser.
 
@@ -30,6 +32,7 @@ sized type names (int8 ... float64) from later writers; trimesh 5.2.4's exchange
 what the old path gave.
 """
 
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -148,6 +151,9 @@ def read_ply(path: Path) -> Mesh:
     """
     path = Path(path)
     try:
+        streamed = _read_binary_by_element(path)
+        if streamed is not None:
+            return streamed
         data = path.read_bytes()
     except OSError as exc:
         raise MeshError(f"{path}: cannot read the file: {one_line(exc)}") from None
@@ -563,6 +569,86 @@ def _walk_rows(
             counts[row, j] = value
             pos += cs + value * sizes[j]
     return pos, -1, -1, 0
+
+
+# A binary header is looked for in this many bytes at the start of the file.
+_HEAD_BYTES = 1 << 16
+
+
+def _read_binary_by_element(path: Path) -> Mesh | None:
+    """A well-formed binary PLY whose elements all have rows of one size, read an element at a
+    time (each cast as soon as it is read, then let go) rather than whole: a 10M-face scan's
+    peak falls from its file and its arrays (1.56x the arrays) to its largest element and its
+    arrays. None for any other file, or anything wrong with this one: `read_ply` then reads
+    it whole, and says what is wrong in the file's own offsets."""
+    with open(path, "rb") as file:
+        size = os.fstat(file.fileno()).st_size
+        head = file.read(_HEAD_BYTES)
+        end = head.find(b"end_header")
+        if end < 0 or head.find(b"\n", end) < 0:
+            return None  # a header past _HEAD_BYTES, or none
+        try:
+            header = _parse_header(path, head)
+        except MeshError:
+            return None
+        if header.format == "ascii":
+            return None
+        endian = "<" if header.format == "binary_little_endian" else ">"
+        file.seek(header.body)
+        pos = header.body
+        vectors: dict[str, NDArray[np.float64]] = {}
+        corners: NDArray[np.int64] | None = None
+        for element in header.elements:
+            rows = _fixed_rows(file, element, endian, size)
+            if rows is None:
+                return None
+            block, table = rows
+            pos += len(block)
+            try:
+                if element is header.vertex:
+                    vectors = {group[0].name: table.floats(block, group, endian) for group in _groups(header)}
+                elif element is header.face:
+                    counts, items = table.list_items(block, header.index, endian)
+                    corners = _checked_corners(path, counts, items, header.vertex.count)
+            except MeshError:
+                return None
+            del block, table
+        if pos != size or corners is None:
+            return None
+    return _to_mesh(header, _Data(vectors, corners, None))
+
+
+def _fixed_rows(file: Any, element: _Element, endian: str, size: int) -> tuple[NDArray[np.uint8], _Table] | None:
+    """The element's rows read from the file where they are, when every row has the layout of
+    the first (its list counts) and they fit in its `size` bytes: their bytes and table; None
+    otherwise."""
+    start = file.tell()
+    offset = 0  # bytes of a row
+    for prop in element.properties if element.count else ():
+        if prop.count_dtype is None:
+            offset += np.dtype(prop.dtype).itemsize
+            continue
+        width = np.dtype(prop.count_dtype).itemsize
+        file.seek(start + offset)
+        raw = file.read(width)
+        count = int(np.frombuffer(raw, endian + prop.count_dtype)[0]) if len(raw) == width else -1
+        if count < 0:
+            return None
+        offset += width + count * np.dtype(prop.dtype).itemsize
+    file.seek(start)
+    if start + element.count * offset > size:
+        return None  # a header that lies: no memory for rows the file cannot hold
+    # Read as bytes, as `read_ply` reads a whole file: numpy asks for huge pages on an array this
+    # large, and their first touch made the read twice as slow here.
+    block = np.frombuffer(file.read(element.count * offset), np.uint8)
+    if len(block) != element.count * offset:
+        return None
+    try:
+        table = _binary_element(Path(file.name), block, 0, element, endian)
+    except MeshError:
+        return None
+    fixed = element.count == 0 or (table.rows is not None and table.end == len(block))
+    return (block, table) if fixed else None
 
 
 def _checked_corners(
