@@ -7,6 +7,7 @@ Everything in it is deterministic for the same inputs and settings except the
 import json
 import os
 import platform
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from importlib import metadata
 from pathlib import Path
@@ -14,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 from bake import __version__
 from bake.io import sha256
-from bake.mesh import Cleaning, Mesh, bounds, topology
+from bake.mesh import Cleaning, Mesh, Topology, bounds, topology
 
 if TYPE_CHECKING:
     from bake.settings import BakeSettings
@@ -47,11 +48,20 @@ def manifest_text(manifest: dict[str, Any]) -> str:
 
 
 def input_record(path: Path, mesh: Mesh, cleaning: Cleaning) -> dict[str, Any]:
+    # The file's checksum on a thread of its own while the topology is found (hashlib lets go of
+    # the GIL): a textured 10M-face OBJ's record 1.51 -> 0.89-0.94 s (checksum 0.51 s, topology 0.94).
+    with ThreadPoolExecutor(1) as pool:
+        checksum = pool.submit(sha256, path)
+        shape = topology(mesh)
+        return _record(path, mesh, cleaning, checksum.result(), shape)
+
+
+def _record(path: Path, mesh: Mesh, cleaning: Cleaning, checksum: str, shape: Topology) -> dict[str, Any]:
     return {
         "path": str(path),
         # The folder is read from anywhere (`bake render --grid`), not only where the bake ran.
         "absolute_path": str(Path(os.path.abspath(path))),
-        "sha256": sha256(path),
+        "sha256": checksum,
         "faces": mesh.face_count + cleaning.degenerate_faces + cleaning.duplicate_faces,
         "vertices": mesh.vertex_count + cleaning.unreferenced_vertices,
         "dropped": {k: v for k, v in asdict(cleaning).items() if k != "notes"},
@@ -59,7 +69,7 @@ def input_record(path: Path, mesh: Mesh, cleaning: Cleaning) -> dict[str, Any]:
         "notes": list(cleaning.notes),
         "has_uvs": mesh.uvs is not None,
         "has_normals": mesh.normals is not None,
-        "topology": asdict(topology(mesh)),
+        "topology": asdict(shape),
         # Renders of the dense mesh and of the low-poly frame the same box, so cameras match.
         "bounds": [side.tolist() for side in bounds(mesh.positions)],
     }
