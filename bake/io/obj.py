@@ -67,8 +67,8 @@ Source = bytes | bytearray | memoryview | Path
 
 def _runs(source: Source) -> Iterator[NDArray[np.uint8]]:
     """The file (or the bytes) in runs of whole lines, each of about _RUN_BYTES: views of one
-    buffer, valid until the next is asked for. A 570 MB file is never held whole; reading it
-    twice from the page cache costs about 0.1 s."""
+    buffer, valid until the next is asked for. A file is never held whole; a pass over 108 MB
+    of it from the page cache takes 0.03 s here."""
     if not isinstance(source, Path):
         yield np.frombuffer(source, np.uint8)
         return
