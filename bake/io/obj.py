@@ -133,7 +133,8 @@ class ObjSurvey:
 
 def survey_obj(source: Source, firsts: bytes = b"ogm") -> ObjSurvey:
     """The first pass of `read_plain_obj`, and the lines that start with a byte of `firsts`
-    after blanks (up to three bytes). Raises OSError where the file cannot be read."""
+    after blanks (up to three bytes, none of them f or v). Raises OSError where the file cannot
+    be read."""
     from bake.parallel import default_threads, run_spans
 
     wanted = np.frombuffer(firsts.ljust(3, firsts[:1]), np.uint8)[:3]
@@ -543,9 +544,11 @@ def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | N
     (bytes), or None when the line reader must read it. `survey` is `survey_obj(source)` where
     the caller has it. Raises OSError where the file cannot be read.
 
-    Memory: the arrays it returns and, for the duration, 8 bytes a face corner (24 with vt or
-    vn) and a buffer of _RUN_BYTES: a 10M-face scan of 570 MB is parsed in about its arrays'
-    size, where holding the file and a copy of its numbers took three times that.
+    Memory: the arrays it returns and, for the duration, a buffer of _RUN_BYTES and 8 bytes a
+    face corner for each of vt and vn the file has (v's are the faces themselves where no face
+    has a slash; with a slash they are split into vertices, `_split_vertices`): a 10M-face OBJ
+    of 406 MB reads in 1.22x the memory of its arrays, where holding the file and a copy of its
+    numbers took 4.6x.
     """
     from bake.parallel import default_threads, run_spans
 
