@@ -545,8 +545,8 @@ def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | N
     the caller has it. Raises OSError where the file cannot be read.
 
     Memory: the arrays it returns and, for the duration, a buffer of _RUN_BYTES and 8 bytes a
-    face corner for each of vt and vn the file has (v's are the faces themselves where no face
-    has a slash; with a slash they are split into vertices, `_split_vertices`): a 10M-face OBJ
+    face corner for each plane of indices (v, and vt and vn where faces have slashes and the
+    file has them; with none, the v plane is the faces it returns): a 10M-face OBJ
     of 406 MB reads in 1.22x the memory of its arrays, where holding the file and a copy of its
     numbers took 4.6x.
     """
