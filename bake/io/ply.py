@@ -373,10 +373,23 @@ def _read_binary(path: Path, data: bytes, header: _Header) -> _Data:
             f"{path}: the file has {len(data) - pos} bytes more than the header declares "
             f"(its elements end at byte offset {pos}, the file at {len(data)})"
         )
-    vertex, face = tables["vertex"], tables["face"]
-    vectors = {group[0].name: vertex.floats(buffer, group, endian) for group in _groups(header)}
-    counts, corners = face.list_items(buffer, header.index, endian)
-    return _Data(vectors, _checked_corners(path, counts, corners, header.vertex.count), counts)
+    corners, counts = _face_corners(path, header, tables["face"], buffer, endian)
+    return _Data(_vertex_vectors(header, tables["vertex"], buffer, endian), corners, counts)
+
+
+def _vertex_vectors(
+    header: _Header, vertex: "_Table", buffer: NDArray[np.uint8], endian: str
+) -> dict[str, NDArray[np.float64]]:
+    """The vertex values bake keeps (`_groups`), as float64, from the vertex element's table."""
+    return {group[0].name: vertex.floats(buffer, group, endian) for group in _groups(header)}
+
+
+def _face_corners(
+    path: Path, header: _Header, face: "_Table", buffer: NDArray[np.uint8], endian: str
+) -> tuple[NDArray[np.int64], NDArray[np.int64] | None]:
+    """The faces' corners, checked (`_checked_corners`), and each face's count where they vary."""
+    counts, items = face.list_items(buffer, header.index, endian)
+    return _checked_corners(path, counts, items, header.vertex.count), counts
 
 
 def _groups(header: _Header) -> list[list[_Property]]:
@@ -606,13 +619,12 @@ def _read_binary_by_element(path: Path) -> Mesh | None:
             pos += len(block)
             try:
                 if element is header.vertex:
-                    vectors = {group[0].name: table.floats(block, group, endian) for group in _groups(header)}
+                    vectors = _vertex_vectors(header, table, block, endian)
                 elif element is header.face:
-                    counts, items = table.list_items(block, header.index, endian)
-                    corners = _checked_corners(path, counts, items, header.vertex.count)
+                    corners = _face_corners(path, header, table, block, endian)[0]
             except MeshError:
                 return None
-            del block, table
+            del rows, block, table  # the element's bytes, let go before the next element's are read
         if pos != size or corners is None:
             return None
     return _to_mesh(header, _Data(vectors, corners, None))
