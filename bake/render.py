@@ -41,7 +41,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.embree import PACKET, intersect_one, intersect_packet, packet_hit, packet_words, ray_words, set_packet_ray
+from bake.embree import PACKET, intersect_packet, packet_hit, packet_words, set_packet_ray
 from bake.errors import BakeError
 from bake.io import load_mesh
 from bake.maps import kind_of
@@ -270,40 +270,6 @@ def _camera_direction(
 
 
 @numba.njit(nogil=True, cache=True)
-def _trace_camera(
-    call: Any,
-    handle: int,
-    eye: NDArray[np.float64],
-    forward: NDArray[np.float64],
-    right: NDArray[np.float64],
-    up: NDArray[np.float64],
-    tan_half_fov: float,
-    size: int,
-    per_side: int,
-    start: int,
-    stop: int,
-    half: NDArray[np.float64],
-    face: NDArray[np.int32],
-    u: NDArray[np.float32],
-    v: NDArray[np.float32],
-) -> None:
-    """`_trace_camera_packets` a ray at a time: the reference it is tested against."""
-    f, w = ray_words()
-    o = (np.float32(eye[0]), np.float32(eye[1]), np.float32(eye[2]))
-    far = np.float32(np.finfo(np.float32).max)
-    k = per_side
-    for i in range(start, stop):
-        d = _camera_direction(i, forward, right, up, tan_half_fov, size, k)
-        if not _meets_box(o, d, half):
-            face[i], u[i], v[i] = -1, 0.0, 0.0
-            continue
-        prim, _, hu, hv, _, _, _ = intersect_one(call, handle, f, w, o, d, far)
-        face[i] = prim
-        u[i] = hu if prim >= 0 else 0.0
-        v[i] = hv if prim >= 0 else 0.0
-
-
-@numba.njit(nogil=True, cache=True)
 def _trace_camera_packets(
     call: Any,
     handle: int,
@@ -422,7 +388,7 @@ def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> _Surfac
     # samples: 0.87 s instead of 1.00).
     half = scene.half * (1 + 1e-3) + 2e-6 * float(scene.half.max())
     # In packets of 16 neighbouring samples: the armadillo's dense view at 2048 px and 4 samples
-    # traced in 0.372-0.383 s against 0.453-0.463 s a ray at a time (`_trace_camera`), the whole
+    # traced in 0.372-0.383 s against 0.453-0.463 s a ray at a time (tests/test_render.py), the whole
     # render 0.633-0.656 s against 0.712-0.724 s (one process, alternating); the hits the same.
     _on_every_core(total, lambda a, b: _trace_camera_packets(call, handle, eye, *args, a, b, half, face, u, v))
     index = np.flatnonzero(face >= 0)

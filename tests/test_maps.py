@@ -2,14 +2,19 @@
 
 import json
 from dataclasses import replace
+from typing import Any
 
+import numba
 import numpy as np
 import pytest
 from conftest import angle_deg, base_color_at_hits, procedural, textured_torus, uv_at
+from numpy.typing import NDArray
 
+from bake.embree import intersect_one, ray_words
 from bake.errors import MissError
 from bake.io import write_obj
 from bake.maps import bake_maps, dilate, low_poly_tangents, measure_deviation, padding_rings
+from bake.maps.baking import _keep_nearer, _past_back_faces, _sample_point, _sample_ray
 from bake.mesh import Mesh, with_smooth_normals
 from bake.raycast import build_scene
 from bake.simplify import simplify
@@ -252,10 +257,74 @@ def test_back_facing_hits_are_skipped_unless_kept():
     assert skipped.backface_only_texels == 0
 
 
+@numba.njit(nogil=True, inline="always")
+def _front_facing_hit(
+    call: Any,
+    scene: int,
+    f: NDArray[np.float32],
+    w: NDArray[np.uint32],
+    o: tuple[np.float32, np.float32, np.float32],
+    d: tuple[np.float32, np.float32, np.float32],
+    limit: np.float32,
+    normal: tuple[float, float, float],
+    skip_backfaces: bool,
+    step: np.float32,
+) -> tuple[int, np.float32, np.float32, np.float32, bool]:
+    """`_past_back_faces` from the ray's first answer, asked of Embree a ray at a time."""
+    prim, t, u, v, gx, gy, gz = intersect_one(call, scene, f, w, o, d, limit)
+    return _past_back_faces(call, scene, f, w, o, d, limit, normal, skip_backfaces, step, prim, t, u, v, gx, gy, gz)
+
+
+@numba.njit(nogil=True)
+def _trace_samples(
+    call: Any,
+    scene: int,
+    positions: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    face: NDArray[np.int64],
+    bary: NDArray[np.float64],
+    centre: NDArray[np.float64],
+    offset: float,
+    front: np.float32,
+    back: np.float32,
+    skip_backfaces: bool,
+    point: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    hit: NDArray[np.int64],
+    signed: NDArray[np.float64],
+    uv: NDArray[np.float64],
+    backface_only: NDArray[np.bool_],
+) -> int:
+    """`_trace_samples_packets` a ray at a time: the reference it is tested against (bake traces
+    in packets only)."""
+    f, w = ray_words()
+    step = np.float32(offset)
+    nudge = np.float32(1.0 + 1e-6)
+    missed = 0
+    for i in range(face.shape[0]):
+        px, py, pz, nx, ny, nz = _sample_point(positions, normals, faces, face[i], bary[i, 0], bary[i, 1], bary[i, 2])
+        point[i, 0], point[i, 1], point[i, 2] = px, py, pz
+        normal[i, 0], normal[i, 1], normal[i, 2] = nx, ny, nz
+        n = (nx, ny, nz)
+        o, d = _sample_ray(px, py, pz, nx, ny, nz, offset, False, centre)
+        ahead, ta, ua, va, skipped_ahead = _front_facing_hit(call, scene, f, w, o, d, front, n, skip_backfaces, step)
+        limit = back
+        if ahead >= 0:
+            limit = min(limit, np.float32(np.float32(abs(np.float32(ta - step)) + step) * nudge))
+        o, d = _sample_ray(px, py, pz, nx, ny, nz, offset, True, centre)
+        behind, tb, ub, vb, skipped_behind = _front_facing_hit(call, scene, f, w, o, d, limit, n, skip_backfaces, step)
+        missed += _keep_nearer(
+            i, offset, (ahead, ta, ua, va, skipped_ahead), (behind, tb, ub, vb, skipped_behind),
+            hit, signed, uv, backface_only,
+        )  # fmt: skip
+    return missed
+
+
 def test_rays_in_packets_answer_as_rays_one_at_a_time():
     # The bake traces each PACKET neighbouring samples' rays together (rtcIntersect16), and a ray
     # that meets a back face goes on alone: the same answers as the samples traced one by one.
-    from bake.maps.baking import _trace_samples, _trace_samples_packets
+    from bake.maps.baking import _trace_samples_packets
 
     dense, low = _thin_part_scene()
     torus = shapes.bumpy_torus(faces=20_000)

@@ -1,9 +1,14 @@
 """The verification renderer: fidelity against the dense mesh, the techniques' ranking, silhouettes."""
 
+from typing import Any
+
+import numba
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
 from bake.cli.main import main
+from bake.embree import intersect_one, ray_words
 from bake.maps import bake_maps, low_poly_tangents
 from bake.mesh import with_smooth_normals
 from bake.metrics import image_error
@@ -11,6 +16,8 @@ from bake.raycast import build_scene
 from bake.render import (
     TECHNIQUES,
     ReliefMaps,
+    _camera_direction,
+    _meets_box,
     frame,
     light_from,
     load_relief_maps,
@@ -121,8 +128,43 @@ def test_renders_are_deterministic(torus):
     assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.mask, b.mask)
 
 
+@numba.njit(nogil=True)
+def _trace_camera(
+    call: Any,
+    handle: int,
+    eye: NDArray[np.float64],
+    forward: NDArray[np.float64],
+    right: NDArray[np.float64],
+    up: NDArray[np.float64],
+    tan_half_fov: float,
+    size: int,
+    per_side: int,
+    start: int,
+    stop: int,
+    half: NDArray[np.float64],
+    face: NDArray[np.int32],
+    u: NDArray[np.float32],
+    v: NDArray[np.float32],
+) -> None:
+    """`_trace_camera_packets` a ray at a time: the reference it is tested against (bake traces in
+    packets only)."""
+    f, w = ray_words()
+    o = (np.float32(eye[0]), np.float32(eye[1]), np.float32(eye[2]))
+    far = np.float32(np.finfo(np.float32).max)
+    k = per_side
+    for i in range(start, stop):
+        d = _camera_direction(i, forward, right, up, tan_half_fov, size, k)
+        if not _meets_box(o, d, half):
+            face[i], u[i], v[i] = -1, 0.0, 0.0
+            continue
+        prim, _, hu, hv, _, _, _ = intersect_one(call, handle, f, w, o, d, far)
+        face[i] = prim
+        u[i] = hu if prim >= 0 else 0.0
+        v[i] = hv if prim >= 0 else 0.0
+
+
 def test_camera_rays_in_packets_hit_what_they_hit_one_at_a_time(torus):
-    from bake.render import _trace_camera, _trace_camera_packets
+    from bake.render import _trace_camera_packets
 
     dense, maps = torus
     for mesh in (dense, maps.low):

@@ -264,7 +264,7 @@ def _surface_rays(
     behind_dir: NDArray[np.float32],
 ) -> None:
     """Sample points, unit interpolated normals, and both rays (float32, centred for Embree),
-    as `_trace_samples` makes them: for the bench's bare-Embree figures."""
+    as `_trace_samples_packets` makes them: for the bench's bare-Embree figures."""
     for i in range(face.shape[0]):
         sample = _sample_point(positions, normals, faces, face[i], bary[i, 0], bary[i, 1], bary[i, 2])
         for k in range(3):
@@ -278,28 +278,6 @@ def _surface_rays(
 
 # A ray that hits only back faces is continued past each at most this many times.
 BACKFACE_CONTINUATIONS = 16
-
-
-@numba.njit(nogil=True, cache=True, inline="always")
-def _front_facing_hit(
-    call: Any,
-    scene: int,
-    f: NDArray[np.float32],
-    w: NDArray[np.uint32],
-    o: tuple[np.float32, np.float32, np.float32],
-    d: tuple[np.float32, np.float32, np.float32],
-    limit: np.float32,
-    normal: tuple[float, float, float],
-    skip_backfaces: bool,
-    step: np.float32,
-) -> tuple[int, np.float32, np.float32, np.float32, bool]:
-    """Embree's nearest hit along one ray: primID (-1 for none), distance, u, v, and whether a
-    back face was skipped. With `skip_backfaces`, a hit on a dense face whose geometric normal
-    (Embree's Ng, outward for faces wound counter-clockwise) points against the sample's normal
-    (the far side of a thin part, reached through it) is passed: the ray goes on from `step`
-    beyond it, up to BACKFACE_CONTINUATIONS times, and a ray left with only back faces misses."""
-    prim, t, u, v, gx, gy, gz = intersect_one(call, scene, f, w, o, d, limit)
-    return _past_back_faces(call, scene, f, w, o, d, limit, normal, skip_backfaces, step, prim, t, u, v, gx, gy, gz)
 
 
 @numba.njit(nogil=True, cache=True, inline="always")
@@ -322,8 +300,13 @@ def _past_back_faces(
     gy: Any,
     gz: Any,
 ) -> tuple[int, np.float32, np.float32, np.float32, bool]:
-    """`_front_facing_hit` from the ray's first answer (prim, t, u, v, Ng) on: past each back
-    face, a ray at a time (`f`, `w`: `ray_words()`)."""
+    """Embree's nearest hit along one ray, from its first answer (prim, t, u, v, Ng): primID (-1
+    for none), distance, u, v, and whether a back face was skipped. With `skip_backfaces`, a hit
+    on a dense face whose geometric normal (Embree's Ng, outward for faces wound
+    counter-clockwise) points against the sample's normal (the far side of a thin part, reached
+    through it) is passed: the ray goes on from `step` beyond it, a ray at a time (`f`, `w`:
+    `ray_words()`), up to BACKFACE_CONTINUATIONS times, and a ray left with only back faces
+    misses."""
     skipped = False
     if not skip_backfaces:
         return prim, t, u, v, skipped
@@ -367,56 +350,6 @@ def _sample_ray(
         np.float32(pz - nz * offset - centre[2]),
     )
     return o, (np.float32(nx), np.float32(ny), np.float32(nz))
-
-
-@numba.njit(nogil=True, cache=True)
-def _trace_samples(
-    call: Any,
-    scene: int,
-    positions: NDArray[np.float64],
-    normals: NDArray[np.float64],
-    faces: NDArray[np.int64],
-    face: NDArray[np.int64],
-    bary: NDArray[np.float64],
-    centre: NDArray[np.float64],
-    offset: float,
-    front: np.float32,
-    back: np.float32,
-    skip_backfaces: bool,
-    point: NDArray[np.float64],
-    normal: NDArray[np.float64],
-    hit: NDArray[np.int64],
-    signed: NDArray[np.float64],
-    uv: NDArray[np.float64],
-    backface_only: NDArray[np.bool_],
-) -> int:
-    """Both rays of each sample, a ray at a time (the reference `_trace_samples_packets`, which
-    the bake uses, is tested against), traced as they are made (no arrays of rays or of Embree's
-    answers), the nearest hit kept: `hit` (-1 for none), `signed` (positive outward) and the
-    hit's barycentrics `uv`. Each ray starts `offset` behind the sample along its line; the ray
-    behind is cut at the distance of the hit in front, shorter rays tracing faster. Returns how
-    many samples found nothing."""
-    f, w = ray_words()
-    step = np.float32(offset)
-    nudge = np.float32(1.0 + 1e-6)
-    missed = 0
-    for i in range(face.shape[0]):
-        px, py, pz, nx, ny, nz = _sample_point(positions, normals, faces, face[i], bary[i, 0], bary[i, 1], bary[i, 2])
-        point[i, 0], point[i, 1], point[i, 2] = px, py, pz
-        normal[i, 0], normal[i, 1], normal[i, 2] = nx, ny, nz
-        n = (nx, ny, nz)
-        o, d = _sample_ray(px, py, pz, nx, ny, nz, offset, False, centre)
-        ahead, ta, ua, va, skipped_ahead = _front_facing_hit(call, scene, f, w, o, d, front, n, skip_backfaces, step)
-        limit = back
-        if ahead >= 0:
-            limit = min(limit, np.float32(np.float32(abs(np.float32(ta - step)) + step) * nudge))
-        o, d = _sample_ray(px, py, pz, nx, ny, nz, offset, True, centre)
-        behind, tb, ub, vb, skipped_behind = _front_facing_hit(call, scene, f, w, o, d, limit, n, skip_backfaces, step)
-        missed += _keep_nearer(
-            i, offset, (ahead, ta, ua, va, skipped_ahead), (behind, tb, ub, vb, skipped_behind),
-            hit, signed, uv, backface_only,
-        )  # fmt: skip
-    return missed
 
 
 @numba.njit(nogil=True, cache=True, inline="always")
@@ -468,12 +401,19 @@ def _trace_samples_packets(
     uv: NDArray[np.float64],
     backface_only: NDArray[np.bool_],
 ) -> int:
-    """`_trace_samples`, the same rays and answers, the rays of PACKET neighbouring samples at a
-    time (rtcIntersect16, `call16`): their rays in front together, then those behind, each cut at
-    its own sample's hit in front; a ray that meets a back face goes on past it alone (`call`).
-    In one process, alternating 8 rounds on both cores: the armadillo onto 4,752 faces at 2048
-    px, 4 samples (8.7M samples), 1.25-1.29 s against 1.35-1.38 s a ray at a time; the 300k-face
-    torus onto 3k faces at 1 sample, 0.355 s against 0.377 s. The maps the same to the byte."""
+    """Both rays of each sample, traced as they are made (no arrays of rays or of Embree's
+    answers), the nearest hit kept: `hit` (-1 for none), `signed` (positive outward) and the
+    hit's barycentrics `uv`. Each ray starts `offset` behind the sample along its line; the ray
+    behind is cut at the distance of the hit in front, shorter rays tracing faster. Returns how
+    many samples found nothing.
+
+    The rays of PACKET neighbouring samples go to Embree at a time (rtcIntersect16, `call16`):
+    their rays in front together, then those behind, each cut at its own sample's hit in front;
+    a ray that meets a back face goes on past it alone (`call`). The same answers as a ray at a
+    time (the reference in tests/test_maps.py); in one process, alternating 8 rounds on both
+    cores: the armadillo onto 4,752 faces at 2048 px, 4 samples (8.7M samples), 1.25-1.29 s
+    against 1.35-1.38 s a ray at a time; the 300k-face torus onto 3k faces at 1 sample, 0.355 s
+    against 0.377 s. The maps the same to the byte."""
     f, w = ray_words()
     pf, pw, valid = packet_words()
     step = np.float32(offset)
