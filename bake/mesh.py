@@ -160,6 +160,36 @@ def _sound(positions: NDArray[np.float64], faces: NDArray[np.int64], limit: floa
     return True
 
 
+@numba.njit(nogil=True, cache=True)
+def _finite_rows(values: NDArray[np.float64], referenced: NDArray[np.bool_]) -> tuple[bool, float]:
+    """Whether the rows of `values` faces use are finite, and their largest magnitude: one
+    pass, where masking out the rows copied them (80 MB of UVs for a 10M-face scan)."""
+    largest = 0.0
+    for v in range(values.shape[0]):
+        if referenced[v]:
+            for k in range(values.shape[1]):
+                x = values[v, k]
+                if not np.isfinite(x):
+                    return False, np.inf
+                largest = max(largest, abs(x))
+    return True, largest
+
+
+@numba.njit(nogil=True, cache=True, error_model="numpy")  # an unused vertex's zero normal: NaN, not an error
+def _unit_rows(normals: NDArray[np.float64], referenced: NDArray[np.bool_]) -> tuple[NDArray[np.float64], bool]:
+    """Each row over its length, as `normals / np.linalg.norm(normals, axis=1)[:, None]` rounds
+    it, and whether all are usable (every length finite, and not 0 on a vertex faces use): one
+    pass and one array, where numpy's made three temporaries (280 MB for 10M vertices)."""
+    out = np.empty_like(normals)
+    for v in range(normals.shape[0]):
+        x, y, z = normals[v, 0], normals[v, 1], normals[v, 2]
+        length = np.sqrt(x * x + y * y + z * z)
+        if not np.isfinite(length) or (referenced[v] and length < 1e-12):
+            return out, False
+        out[v, 0], out[v, 1], out[v, 2] = x / length, y / length, z / length
+    return out, True
+
+
 def validate(mesh: Mesh, name: str) -> Mesh:
     """Check shapes, finiteness and index range; return the mesh with canonical dtypes.
 
@@ -209,7 +239,7 @@ def validate(mesh: Mesh, name: str) -> Mesh:
         )
     # The vertices faces use, for the per-vertex checks below: a mask, where np.unique(faces)
     # took 6.5 s of a 10M-face OBJ's 10.8 s load (numpy's hashed unique, on 2 cores here).
-    referenced = None
+    referenced = np.zeros(0, bool)
     if mesh.uvs is not None or mesh.normals is not None or mesh.colors is not None or mesh.tangents is not None:
         referenced = np.zeros(len(positions), bool)
         referenced[faces.reshape(-1)] = True
@@ -218,36 +248,36 @@ def validate(mesh: Mesh, name: str) -> Mesh:
         uvs = np.asarray(uvs, dtype=np.float64)
         if uvs.shape != (positions.shape[0], 2):
             raise UVError(f"{name}: uvs must be (V, 2) = {(positions.shape[0], 2)}, found {uvs.shape}")
-        used = uvs[referenced]
-        if not np.isfinite(used).all():
+        finite, largest = _finite_rows(np.ascontiguousarray(uvs), referenced)
+        if not finite:
             raise UVError(f"{name}: some texture coordinates are not finite")
-        if used.size and np.abs(used).max() > MAX_COORDINATE:
+        if largest > MAX_COORDINATE:
             raise UVError(
-                f"{name}: texture coordinates reach {np.abs(used).max():.3g}; beyond ±{MAX_COORDINATE:.0e} "
+                f"{name}: texture coordinates reach {largest:.3g}; beyond ±{MAX_COORDINATE:.0e} "
                 "they overflow the 32-bit floats of the tangent frames"
             )
     normals = mesh.normals
     if normals is not None:
         normals = np.asarray(normals, dtype=np.float64)
-        length = np.linalg.norm(normals, axis=1) if normals.shape == positions.shape else None
-        if length is None or not np.isfinite(length).all() or (length[referenced] < 1e-12).any():
-            # Unusable file normals are recomputed rather than trusted.
-            normals = None
-        else:
-            normals = normals / length[:, None]
+        unit, usable = (
+            _unit_rows(np.ascontiguousarray(normals), referenced) if normals.shape == positions.shape else (None, False)
+        )
+        # Unusable file normals are recomputed rather than trusted.
+        normals = unit if usable else None
+        del unit
     colors = mesh.colors
     if colors is not None:
         colors = np.asarray(colors, dtype=np.float64)
         if colors.shape != (positions.shape[0], 4):
             raise MeshError(f"{name}: vertex colours must be (V, 4) RGBA, found {colors.shape}")
-        if not np.isfinite(colors[referenced]).all():
+        if not _finite_rows(np.ascontiguousarray(colors), referenced)[0]:
             raise MeshError(f"{name}: some vertex colours are not finite")
         colors = np.clip(colors, 0.0, 1.0)
     tangents = mesh.tangents
     if tangents is not None:
         tangents = np.asarray(tangents, dtype=np.float64)
         usable = tangents.shape == (positions.shape[0], 4) and normals is not None
-        if not usable or not np.isfinite(tangents[referenced]).all():
+        if not usable or not _finite_rows(np.ascontiguousarray(tangents), referenced)[0]:
             tangents = None  # unusable file tangents: MikkTSpace instead, as for a file without them
     face_material = mesh.face_material
     if face_material is not None:
@@ -638,7 +668,7 @@ def smooth_normals(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> 
     return _unit_normals(acc, fallback, welded)
 
 
-@numba.njit(nogil=True, cache=True)
+@numba.njit(nogil=True, cache=True, error_model="numpy")  # an unused vertex's zero normal: NaN, not an error
 def _unit_normals(
     acc: NDArray[np.float64], fallback: NDArray[np.float64], welded: NDArray[np.int64]
 ) -> NDArray[np.float64]:

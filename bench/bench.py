@@ -434,14 +434,6 @@ def appearance_speed(low_uv: Path) -> None:
     )
 
 
-def peak_memory_mb(*args: object) -> float:
-    """Peak resident memory of one child process, in MB (ru_maxrss of the largest child so far)."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    sh(*args)
-    after = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return max(before, after) / 1024.0
-
-
 def render_times(dense_path: Path, bake_folder: Path) -> None:
     """Seconds for one 1024 x 1024 frame: the 300k-face dense mesh, then each technique."""
     from bake.io import load_mesh
@@ -903,7 +895,7 @@ def core_comparison() -> None:
     )
 
     big = OUT / "bake-4096"
-    mb = peak_memory_mb(
+    _, mb, _ = timed_peak(
         BIN / "bake",
         "maps",
         dense,
@@ -918,7 +910,7 @@ def core_comparison() -> None:
         SHAPE_MAPS,
         "--quiet",
     )
-    print(f"  peak memory at 4096 px, 1 sample: {mb:.0f} MB")
+    print(f"  peak memory at 4096 px, 1 sample: {mb:.0f} MB (/usr/bin/time)")
 
 
 def unwrap_levels() -> None:
@@ -949,20 +941,24 @@ def unwrap_levels() -> None:
 
 # One load in a fresh process, as `bake run` meets it (its first-touched memory included): the
 # reader's seconds, the load's (checks and cleaning too), the peak resident memory it added
-# and the bytes of the arrays it returned.
+# and the bytes of the arrays it returned. The peak is the process's VmHWM: its ru_maxrss
+# starts at the high-water mark of the process that started it (Linux carries it across
+# exec), which made every figure 0 once the bench itself had read a big mesh.
 _LOAD_CHILD = """
-import resource, sys, time
+import sys, time
 from pathlib import Path
 from bake.io import load_clean
 from bake.io.meshes import read_mesh
 from bake.io.obj import read_plain_obj
+def high_water():
+    return int(open("/proc/self/status").read().split("VmHWM:")[1].split()[0]) * 1024
 read_plain_obj(b"v 0 0 0\\nv 1 0 0\\nv 0 1 0\\nvt 0 0\\nf 1/1 2/1 3/1\\n")  # numba's kernels loaded
 read_mesh(Path(sys.argv[2]))
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+before = high_water()
 start = time.perf_counter()
 mesh = read_mesh(Path(sys.argv[1]))[0]
 read = time.perf_counter() - start
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+peak = high_water()
 arrays = sum(a.nbytes for a in (mesh.positions, mesh.faces, mesh.uvs, mesh.normals) if a is not None)
 del mesh
 start = time.perf_counter()
@@ -973,8 +969,9 @@ print(read, time.perf_counter() - start, peak - before, arrays)
 
 def loading(faces: int = 10_000_000, rounds: int = 3) -> None:
     """The bumpy torus of `faces` faces read as binary PLY and as OBJ written `%.6f` (as most
-    exporters write), `%.17g` (as bake writes) and `%.6f` with a UV a vertex (`f a/a b/b c/c`,
-    as textured scans come): the reader alone and the load with its checks and cleaning
+    exporters write), `%.17g` (as bake writes), `%.6f` with a UV a vertex (`f a/a b/b c/c`,
+    as textured scans come) and with a UV and a normal a vertex (`f a/a/a ...`, as Blender
+    writes by default): the reader alone and the load with its checks and cleaning
     (`load_clean`, bake's load stage), each in a fresh process, best and worst of `rounds`,
     and the peak memory the read added against the arrays it returned."""
     from bake.io import write_obj
@@ -982,21 +979,26 @@ def loading(faces: int = 10_000_000, rounds: int = 3) -> None:
 
     ply = torus_ply(faces)
     files = [ply]
-    for form, name in (("%.6f", "6f"), ("%.17g", "17g"), ("%.6f", "6f-uv")):
+    for form, name in (("%.6f", "6f"), ("%.17g", "17g"), ("%.6f", "6f-uv"), ("%.6f", "6f-uvn")):
         path = OUT / "scale" / f"torus-{faces // 1_000_000}m-{name}.obj"
         if not path.exists():
             mesh = read_mesh(ply)[0]
             if form == "%.17g":
                 write_obj(path, mesh)
             else:
-                uv = name.endswith("uv")
+                # A UV a vertex (its x and y), and for "uvn" a normal a vertex too (its direction
+                # from the centre: only the numbers' count and form matter to a reader).
+                uv, normal = "uv" in name, name.endswith("uvn")
                 with open(path, "w") as f:
                     f.write("".join("v %.6f %.6f %.6f\n" % tuple(p) for p in mesh.positions.tolist()))
                     if uv:
                         f.write("".join("vt %.6f %.6f\n" % tuple(p) for p in mesh.positions[:, :2].tolist()))
-                    corner = "%d/%d" if uv else "%d"
+                    if normal:
+                        unit = mesh.positions / np.linalg.norm(mesh.positions, axis=1, keepdims=True)
+                        f.write("".join("vn %.6f %.6f %.6f\n" % tuple(p) for p in unit.tolist()))
+                    corner = "%d/%d/%d" if normal else "%d/%d" if uv else "%d"
                     row = f"f {corner} {corner} {corner}\n"
-                    corners = np.repeat(mesh.faces + 1, 2, axis=1) if uv else mesh.faces + 1
+                    corners = np.repeat(mesh.faces + 1, corner.count("%"), axis=1)
                     f.write("".join(row % tuple(t) for t in corners.tolist()))
         files.append(path)
     small = OUT / "scale" / "load-warm.obj"

@@ -353,6 +353,8 @@ def test_an_obj_read_in_parts_is_the_obj_read_whole(monkeypatch, tmp_path):
     # A broken line in a later part still sends the file to the line reader.
     assert obj.read_plain_obj(data + b"f 1 2\n") is None
     assert obj.read_plain_obj(data.replace(b"v 6 1 0", b"v 6 1 x")) is None
+    # As does an index 32-bit planes cannot hold (2**32 + 5 would wrap around to 5, a v here).
+    assert obj.read_plain_obj(data.replace(b"f 5/4/2", b"f 4294967301/4/2")) is None
     # And so does a file that is not the file the survey counted.
     path.write_bytes(data + b"v 1 2 3\n")
     assert obj.read_plain_obj(path, survey) is None
@@ -369,24 +371,34 @@ def _split_by_dict(vi, ti, ni):
     return np.array(vertex), np.array([firsts[k] for k in ordered])
 
 
+@pytest.mark.parametrize("walk", [True, False])
 @pytest.mark.parametrize("spread", [2, 40, 5000])
-def test_corners_split_into_one_vertex_per_distinct_triple(spread):
-    from bake.io.obj import _split_corners
+@pytest.mark.parametrize("index", [np.int32, np.int64])
+def test_corners_split_into_one_vertex_per_distinct_triple(spread, walk, index, monkeypatch):
+    from bake.io import obj
 
-    # Vertices with a few corners and vertices with 150 (more than _FEW_CORNERS: sorted);
-    # indices near 2**22, where a key packed as (vi * nt + ti) * nn + ni wraps around 2**64.
+    # Vertices with a few corners and vertices with 150 (a pole); indices near 2**22, where a
+    # key packed as (vi * nt + ti) * nn + ni wraps around 2**64. Each vertex's corners found by
+    # walking its v's vertices, and (a budget of no steps) by sorting them.
+    monkeypatch.setattr(obj, "_WALK_BUDGET", 64 if walk else 0)
     rng = np.random.default_rng(spread)
     count, n = 2**22, 30_000
     vi = np.where(rng.random(n) < 0.5, rng.integers(0, 100, n), rng.integers(100, 5000, n)) * (count // 5000)
+    if spread == 40:  # or 3,000 v lines of 10 corners each: up to 10 vertices a v line (room grown)
+        count = 3000
+        vi = rng.permutation(np.repeat(np.arange(count), 10))
     ti = count - 1 - rng.integers(0, spread, n)
-    ni = rng.integers(0, 3, n) * (2**20)
-    vertex, first = _split_corners(vi, ti, ni, count)
-    want_vertex, want_first = _split_by_dict(vi, ti, ni)
-    assert np.array_equal(vertex, want_vertex) and np.array_equal(first, want_first)
-    # Without normals (an empty ni): split by v and vt only.
-    vertex, first = _split_corners(vi, ti, np.zeros(0, np.int64), count)
-    want_vertex, want_first = _split_by_dict(vi, ti, np.zeros_like(ni))
-    assert np.array_equal(vertex, want_vertex) and np.array_equal(first, want_first)
+    ni = rng.integers(0, 3, n) * (count // 4)
+    v, vt, vn = rng.random((count, 3)), rng.random((count, 2)), rng.random((count, 3))
+    for use_n in (True, False):  # without normals: split by v and vt only
+        want_vertex, want_first = _split_by_dict(vi, ti, ni if use_n else np.zeros_like(ni))
+        arrays = [v, vt, vn, vi.astype(index), ti.astype(index), ni.astype(index)]
+        positions, faces, uvs, normals = obj._split_vertices(arrays, True, use_n)
+        assert not arrays and faces.dtype == np.int64
+        assert np.array_equal(faces.ravel(), want_vertex)
+        assert np.array_equal(positions, v[vi[want_first]]) and np.array_equal(uvs, vt[ti[want_first]])
+        assert normals is None if not use_n else np.array_equal(normals, vn[ni[want_first]])
+        assert spread != 40 or len(positions) > 8 * count  # past the room first made, 1.125 a v line
 
 
 def test_an_stl_is_welded_on_load_and_unwraps_as_its_obj_does(tmp_path):

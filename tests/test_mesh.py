@@ -32,6 +32,29 @@ def test_validate_names_the_problem(positions, faces, message):
         validate(Mesh(positions, faces), "m.obj")
 
 
+def test_validate_keeps_usable_vertex_data_as_numpy_rounds_it_and_drops_the_rest():
+    from bake.errors import UVError
+
+    # Vertex 3 is used by no face: its zero normal and NaN UV do not count against the file.
+    rng = np.random.default_rng(3)
+    positions, faces = np.vstack([TRI, [[5.0, 5, 5]]]), np.array([[0, 1, 2]])
+    normals = np.vstack([rng.normal(size=(3, 3)) * [[1e-3], [1.0], [1e3]], [[0.0, 0, 0]]])
+    uvs = np.array([[0.0, 0], [1, 0], [0, 1], [np.nan, 0]])
+    out = validate(Mesh(positions, faces, uvs=uvs, normals=normals), "m.obj")
+    with np.errstate(invalid="ignore"):
+        want = normals / np.linalg.norm(normals, axis=1)[:, None]
+    assert np.array_equal(out.normals, want, equal_nan=True) and out.normals is not normals
+    # A used vertex's zero or NaN normal: the file's normals are not used; its UV: refused.
+    for bad in (0.0, np.nan):
+        broken = normals.copy()
+        broken[1] = bad
+        assert validate(Mesh(positions, faces, uvs=uvs, normals=broken), "m.obj").normals is None
+    with pytest.raises(UVError, match="m.obj: some texture coordinates are not finite"):
+        validate(Mesh(positions, faces, uvs=np.where(np.arange(8).reshape(4, 2) == 3, np.inf, uvs)), "m.obj")
+    with pytest.raises(UVError, match="m.obj: texture coordinates reach 3e\\+13"):
+        validate(Mesh(positions, faces, uvs=np.where(np.arange(8).reshape(4, 2) == 2, -3e13, uvs)), "m.obj")
+
+
 def test_clean_drops_degenerate_and_back_to_back_faces_and_keeps_order():
     p = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [2, 0, 0]])
     f = np.array([[0, 1, 2], [1, 3, 2], [2, 1, 0], [0, 1, 4], [1, 1, 3]])

@@ -204,15 +204,16 @@ def _sizes(data: NDArray[np.uint8], firsts: NDArray[np.uint8]) -> tuple[NDArray[
 def _scan(
     data: NDArray[np.uint8],
     bits: tuple[NDArray[np.uint64], NDArray[np.uint64], NDArray[np.uint64]],
-    corners: NDArray[np.int64],
+    corners: tuple[NDArray[np.integer], NDArray[np.integer], NDArray[np.integer]],
     planes: NDArray[np.int64],
     before: NDArray[np.int64],
     powers: NDArray[np.uint64],
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Parse the numbers of v, vt and vn lines into `bits` (flat float64 arrays by kind, seen
-    as uint64) and f lines into `corners`: planes of a number a corner, one for v, vt and vn at
-    `planes` (three plane numbers: -1 where the file has none of a kind, and one plane alone
-    where no face has a slash); 0 for none.
+    as uint64) and f lines into `corners`: a number a corner for v, vt and vn, in the plane of
+    `corners` that `planes` names for each (-1 where the file has none of a kind, and v's
+    alone where no face has a slash); 0 for none. An index the planes' integers cannot hold
+    falls back.
 
     Returns counts: [v lines, vt lines, vn lines, faces, status], status 0 when the file is
     plain, 1 when the caller must fall back; counted from `before`, the counts of the file's
@@ -225,7 +226,8 @@ def _scan(
     missed = np.zeros((16, 4), np.int64)
     misses = 0
     stride = 1 if planes[1] < 0 and planes[2] < 0 else 3  # numbers a corner may have
-    plane = corners.shape[0] // (1 + (planes[1] >= 0) + (planes[2] >= 0))
+    plane = corners[0].shape[0]
+    largest = np.iinfo(corners[0].dtype).max
     i = 0
     while i < n:
         start, end, i = _next_line(data, i)
@@ -272,7 +274,7 @@ def _scan(
                         value = value * 10 + (data[j] - 48)
                         digits += 1
                         j += 1
-                    if (digits == 0 and part == 0) or digits > 18:
+                    if (digits == 0 and part == 0) or digits > 18 or value > largest:
                         counts[4] = 1  # no index, or one past any file's size
                         return counts, missed[:misses]
                     if digits and sign < 0:
@@ -285,7 +287,7 @@ def _scan(
                         if planes[part] < 0:
                             counts[4] = 1  # a corner names what the file has none of
                             return counts, missed[:misses]
-                        corners[planes[part] * plane + base + corner] = value
+                        corners[planes[part]][base + corner] = value
                     if j < end and data[j] == _SLASH and part + 1 < stride:
                         j += 1
                     else:
@@ -544,11 +546,12 @@ def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | N
     (bytes), or None when the line reader must read it. `survey` is `survey_obj(source)` where
     the caller has it. Raises OSError where the file cannot be read.
 
-    Memory: the arrays it returns and, for the duration, a buffer of _RUN_BYTES and 8 bytes a
-    face corner for each plane of indices (v, and vt and vn where faces have slashes and the
-    file has them; with none, the v plane is the faces it returns): a 10M-face OBJ
-    of 406 MB reads in 1.22x the memory of its arrays, where holding the file and a copy of its
-    numbers took 4.6x.
+    Memory: the arrays it returns and, for the duration, a buffer of _RUN_BYTES and the face
+    corners' indices: with no slashes, the faces it returns; with them, 4 bytes a corner for
+    each of v, vt and vn the file has, and the split's 8 to 12 bytes a vertex (`_split_vertices`).
+    A 10M-face OBJ of 406 MB reads in 1.22x the memory of its arrays, where holding the file and
+    a copy of its numbers took 4.6x; with a UV a vertex, 749 MB, in 1.32x (with `validate`),
+    where 64-bit planes of corners and a split by a counting sort on v took 3.45x.
     """
     from bake.parallel import default_threads, run_spans
 
@@ -558,12 +561,15 @@ def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | N
     if nf == 0:
         return None
     # A plane of corner numbers for v, and for vt and vn where faces have slashes and the file
-    # has them: with none, the corners are the faces.
+    # has them: with none, the v plane is the faces, 64-bit; with them, the planes are 32-bit
+    # where the counts allow, to be split into vertices.
     slashed = bool(sizes[:, _SLASHED].any())
-    planes = np.array([0, 1 if slashed and nt else -1, 1 + (nt > 0) if slashed and nn else -1], np.int64)
+    planes = np.array([0, 1 if slashed and nt else -1, 2 if slashed and nn else -1], np.int64)
+    narrow = slashed and max(nv, nt, nn) < np.iinfo(np.int32).max
+    index = np.int32 if narrow else np.int64
+    corners = tuple(np.zeros(nf * 3 if k >= 0 else 0, index) for k in planes)
     values = tuple(np.zeros(count * width, np.float64) for count, width in ((nv, 3), (nt, 2), (nn, 3)))
     bits = tuple(v.view(np.uint64) for v in values)
-    corners = np.zeros(nf * 3 * int((planes >= 0).sum()), np.int64)
     befores = np.zeros((len(sizes) + 1, 4), np.int64)
     befores[1:, :3] = np.cumsum(sizes[:, 1:4], axis=0)  # v, vt, vn lines ahead of each part
     befores[1:, 3] = np.cumsum(sizes[:, _FACES])  # faces ahead
@@ -589,46 +595,198 @@ def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | N
         part += len(parts)
     if part != len(sizes):
         return None
+    del bits
     if tokens:
         parsed = _numpy_numbers(tokens)
         if parsed is None:
             return None
         for (kind, at), value in zip(targets, parsed.tolist(), strict=True):
             values[kind][at] = value
-    v, vt, vn = values[0].reshape(nv, 3), values[1].reshape(nt, 2), values[2].reshape(nn, 3)
     # Indices to 0-based in place, plane by plane: v for every corner, vt and vn where given.
-    none = np.zeros(nf * 3, np.int64)
-    vi, ti, ni = (none if k < 0 else corners[k * nf * 3 : (k + 1) * nf * 3] for k in planes)
+    vi, ti, ni = corners
+    del corners
     if not _resolved(vi, nv, vi):
         return None
-    has_t, has_n = ti != 0, ni != 0
-    if has_t.any() != has_t.all() or has_n.any() != has_n.all():
+    given = [np.count_nonzero(plane) for plane in (ti, ni)]
+    if any(0 < g < nf * 3 for g in given):
         return None  # corners with and without vt (or vn)
-    use_t, use_n = bool(has_t.all()), bool(has_n.all())
+    use_t, use_n = (bool(g) for g in given)
+    v, vt, vn = values[0].reshape(nv, 3), values[1].reshape(nt, 2), values[2].reshape(nn, 3)
+    del values
     if not use_t and not use_n:
-        return v, vi.reshape(nf, 3) if planes[1] < 0 and planes[2] < 0 else vi.reshape(nf, 3).copy(), None, None
+        return v, vi.reshape(nf, 3) if vi.dtype == np.int64 else vi.astype(np.int64).reshape(nf, 3), None, None
     if (use_t and not _resolved(ti, nt, ti)) or (use_n and not _resolved(ni, nn, ni)):
         return None
-    return _split_vertices(v, vt, vn, vi, ti, ni, use_t, use_n)
+    arrays = [v, vt, vn, vi, ti, ni]
+    del v, vt, vn, vi, ti, ni
+    return _split_vertices(arrays, use_t, use_n)
 
 
 def _split_vertices(
-    v: NDArray[np.float64],
-    vt: NDArray[np.float64],
-    vn: NDArray[np.float64],
-    vi: NDArray[np.int64],
-    ti: NDArray[np.int64],
-    ni: NDArray[np.int64],
-    use_t: bool,
-    use_n: bool,
+    arrays: list[NDArray[np.float64] | NDArray[np.integer]], use_t: bool, use_n: bool
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64] | None, NDArray[np.float64] | None]:
-    """Mesh arrays from the corners' (v, vt, vn) indices (0-based, three corners a face)."""
-    nf = len(vi) // 3
-    vertex, pick = _split_corners(
-        vi, ti if use_t else np.zeros(0, np.int64), ni if use_n else np.zeros(0, np.int64), len(v)
-    )
-    faces = vertex.reshape(nf, 3)
-    return v[vi[pick]], faces, vt[ti[pick]] if use_t else None, vn[ni[pick]] if use_n else None
+    """Mesh arrays from the values and the corners' indices, `arrays` = [v, vt, vn, vi, ti, ni]
+    (0-based, three corners a face), which it empties and uses up (`vi` is overwritten): where
+    the caller holds no other reference to them, each is let go once used, the planes of
+    corners first, then the values a kind at a time. Over them, it holds 8 bytes a vertex (12
+    with normals) and, last, the faces it returns beside `vi` where `vi` is 32-bit.
+    """
+    ni, ti, vi, vn, vt, v = (arrays.pop() for _ in range(6))
+    nf, nv = len(vi) // 3, len(v)
+    empty = np.zeros(0, vi.dtype)
+    ti, ni = ti if use_t else empty, ni if use_n else empty
+    *found, count = _corner_vertices(vi, ti, ni, nv, _WALK_BUDGET * len(vi) + _WALK_BUDGET**2)
+    if count >= 0:
+        del ti, ni
+        v_of, t_of, n_of = _renumbered(vi, *found, count)
+        del found
+    else:  # a vertex of many distinct corners (a pole with a UV a face): sort them
+        vertex, first = _split_sorted(vi, ti, ni, nv)
+        v_of, t_of, n_of = vi[first], ti[first] if use_t else empty, ni[first] if use_n else empty
+        vi[:] = vertex
+        del vertex, first, ti, ni
+    positions = v[v_of]
+    del v, v_of
+    uvs = vt[t_of] if use_t else None
+    del vt, t_of
+    normals = vn[n_of] if use_n else None
+    del vn, n_of
+    return positions, vi.astype(np.int64, copy=False).reshape(nf, 3), uvs, normals
+
+
+# Finding a corner's vertex walks the vertices its v has so far: `_corner_vertices` takes that
+# path where the walks cost at most this many steps a corner on average (plus this squared),
+# which a vertex of a few thousand distinct corners still does; past it, `_split_sorted`.
+_WALK_BUDGET = 64
+
+
+@numba.njit(nogil=True, cache=True)
+def _corner_vertices(  # type: ignore[no-untyped-def]  # a tuple of numba arrays
+    vi: NDArray[np.integer], ti: NDArray[np.integer], ni: NDArray[np.integer], nv: int, budget: int
+):
+    """The first step of the split: one vertex per distinct (v, vt, vn) of the corners (an
+    empty ti or ni: none), numbered in order of first use and written over `vi`; returns
+    (head, after, t_of, n_of, count), each v's newest vertex and each vertex's older one of
+    the same v (-1: none) and its vt and vn. A count of -1, with `vi` untouched, where the
+    walks along a v's vertices could take more than `budget` steps (the sum over v of its
+    corners squared, halved, bounds them).
+
+    A corner's vertex is found among its v's alone: linear in the corners, where bucketing them
+    by v first took a plane of 8 bytes a corner (1.4x the arrays' memory of a 10M-face
+    textured OBJ) and sorting packed keys with np.unique 1.5 s of a 2M-face one's 2.0 s load."""
+    n = vi.shape[0]
+    has_t, has_n = ti.shape[0] == n, ni.shape[0] == n
+    head = np.zeros(nv, vi.dtype)
+    for c in range(n):
+        head[vi[c]] += 1
+    steps = 0
+    for v in range(nv):
+        k = np.int64(head[v])
+        steps += k * (k - 1) // 2
+    if steps > budget:
+        return head, head[:0], head[:0], head[:0], -1
+    head[:] = -1
+    size = nv + nv // 8 + 16
+    after = np.zeros(size, vi.dtype)
+    t_of = np.zeros(size if has_t else 0, vi.dtype)
+    n_of = np.zeros(size if has_n else 0, vi.dtype)
+    c, count = 0, 0
+    while True:
+        c, count = _walk(vi, ti, ni, head, after, t_of, n_of, c, count)
+        if c == n:
+            return head, after, t_of, n_of, count
+        size = count + count // 2
+        after = _grown(after, size)
+        t_of = _grown(t_of, size if has_t else 0)
+        n_of = _grown(n_of, size if has_n else 0)
+
+
+@numba.njit(nogil=True, cache=True)
+def _walk(
+    vi: NDArray[np.integer],
+    ti: NDArray[np.integer],
+    ni: NDArray[np.integer],
+    head: NDArray[np.integer],
+    after: NDArray[np.integer],
+    t_of: NDArray[np.integer],
+    n_of: NDArray[np.integer],
+    c: int,
+    count: int,
+) -> tuple[int, int]:
+    """`_corner_vertices`'s walk from corner c with `count` vertices so far, until the corners
+    or the room for vertices run out: (the corner it stopped at, the count). Arrays grown in
+    the loop itself made it 8x slower."""
+    n = vi.shape[0]
+    has_t, has_n = ti.shape[0] == n, ni.shape[0] == n
+    while c < n:
+        v = vi[c]
+        u = np.int64(head[v])
+        while u >= 0 and ((has_t and t_of[u] != ti[c]) or (has_n and n_of[u] != ni[c])):
+            u = after[u]
+        if u < 0:
+            if count == after.shape[0]:
+                break
+            after[count] = head[v]
+            if has_t:
+                t_of[count] = ti[c]
+            if has_n:
+                n_of[count] = ni[c]
+            u = count
+            head[v] = u
+            count += 1
+        vi[c] = u
+        c += 1
+    return c, count
+
+
+@numba.njit(nogil=True, cache=True)
+def _grown(a: NDArray[np.integer], size: int) -> NDArray[np.integer]:
+    if a.shape[0] == 0:
+        return a
+    out = np.zeros(size, a.dtype)
+    out[: a.shape[0]] = a
+    return out
+
+
+@numba.njit(nogil=True, cache=True)
+def _renumbered(  # type: ignore[no-untyped-def]  # a tuple of numba arrays
+    vi: NDArray[np.integer],
+    head: NDArray[np.integer],
+    after: NDArray[np.integer],
+    t_of: NDArray[np.integer],
+    n_of: NDArray[np.integer],
+    count: int,
+):
+    """The second step of the split: the vertices renumbered in v order, ties by first use, as
+    trimesh keeps them (a file whose corners read i/i/i keeps its vertex order), in `vi` too;
+    returns each vertex's v, vt and vn (empty where not split by them)."""
+    v_of = np.zeros(count, vi.dtype)
+    t_out = np.zeros(count if t_of.shape[0] else 0, vi.dtype)
+    n_out = np.zeros(count if n_of.shape[0] else 0, vi.dtype)
+    base = 0
+    for v in range(head.shape[0]):
+        length = 0
+        u = head[v]
+        while u >= 0:
+            length += 1
+            u = after[u]
+        u = head[v]
+        k = 0
+        while u >= 0:  # newest first
+            new = base + length - 1 - k
+            older = after[u]
+            after[u] = new  # from here on, each vertex's new number
+            v_of[new] = v
+            if t_out.shape[0]:
+                t_out[new] = t_of[u]
+            if n_out.shape[0]:
+                n_out[new] = n_of[u]
+            u = older
+            k += 1
+        base += length
+    for c in range(vi.shape[0]):
+        vi[c] = after[vi[c]]
+    return v_of, t_out, n_out
 
 
 # A vertex's corners are told apart by comparing each with the vertex's distinct ones so far,
@@ -637,8 +795,8 @@ _FEW_CORNERS = 64
 
 
 @numba.njit(nogil=True, cache=True)
-def _split_corners(
-    vi: NDArray[np.int64], ti: NDArray[np.int64], ni: NDArray[np.int64], nv: int
+def _split_sorted(
+    vi: NDArray[np.integer], ti: NDArray[np.integer], ni: NDArray[np.integer], nv: int
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """One vertex per distinct (v, vt, vn) of the corners (an empty ti or ni: none): each
     corner's vertex, and each vertex's first corner. Vertices are in v order as trimesh keeps
@@ -683,8 +841,8 @@ def _split_corners(
         # Many corners: sort them by (vt, vn), stably, and number the runs of equal ones in
         # order of their first corner.
         corners = order[a:b]
-        t = ti[corners] if has_t else np.zeros(b - a, np.int64)
-        m = ni[corners] if has_n else np.zeros(b - a, np.int64)
+        t = ti[corners].astype(np.int64) if has_t else np.zeros(b - a, np.int64)
+        m = ni[corners].astype(np.int64) if has_n else np.zeros(b - a, np.int64)
         by = np.argsort(t * (m.max() + 1) + m, kind="mergesort")
         run = np.zeros(b - a, np.int64)  # run of each sorted corner
         heads = np.zeros(b - a, np.int64)  # first corner of each run
@@ -856,16 +1014,9 @@ def read_obj_lines(data: bytes, name: str) -> ObjLines:
     vertex_of, uv_of, normal_of = resolved
     assert vertex_of is not None  # every corner has a vertex
     zeros = np.zeros(len(vertex_of), np.int64)
-    positions, faces, uvs, normals = _split_vertices(
-        positions,
-        uv_array,
-        normal_array,
-        vertex_of,
-        zeros if uv_of is None else uv_of,
-        zeros if normal_of is None else normal_of,
-        uv_of is not None,
-        normal_of is not None,
-    )
+    arrays = [positions, uv_array, normal_array, vertex_of]
+    arrays += [zeros if uv_of is None else uv_of, zeros if normal_of is None else normal_of]
+    positions, faces, uvs, normals = _split_vertices(arrays, uv_of is not None, normal_of is not None)
     colors = None
     if coloured:
         with np.errstate(invalid="ignore"):
