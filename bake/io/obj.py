@@ -23,6 +23,7 @@ import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numba
 import numpy as np
@@ -358,16 +359,12 @@ def _powers_of_five() -> NDArray[np.uint64]:
         power5 = 5**-q
         z = power5.bit_length()  # least z with 2**z >= 5**-q (never a power of two)
         c = 2 ** (z + 127) // power5 + 1 if q >= -27 else 2 ** (2 * z + 128) // power5 + 1
-        while c >= 1 << 128:
-            c //= 2
-        rows.append(c)
+        rows.append(c >> max(0, c.bit_length() - 128))  # halved until below 2**128
     for q in range(0, 309):
         power5 = 5**q
-        while power5 < 1 << 127:
-            power5 *= 2
-        while power5 >= 1 << 128:
-            power5 //= 2
-        rows.append(power5)
+        rows.append(
+            power5 << 128 - power5.bit_length() if power5.bit_length() < 128 else power5 >> power5.bit_length() - 128
+        )
     return np.array([[c >> 64, c & (2**64 - 1)] for c in rows], np.uint64)
 
 
@@ -553,8 +550,6 @@ def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | N
     a copy of its numbers took 4.6x; with a UV a vertex, 749 MB, in 1.32x (with `validate`),
     where 64-bit planes of corners and a split by a counting sort on v took 3.45x.
     """
-    from bake.parallel import default_threads, run_spans
-
     survey = survey_obj(source) if survey is None else survey
     sizes = survey.sizes
     nf, nv, nt, nn = (int(c) for c in sizes[:, :4].sum(axis=0))
@@ -567,41 +562,10 @@ def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | N
     planes = np.array([0, 1 if slashed and nt else -1, 2 if slashed and nn else -1], np.int64)
     narrow = slashed and max(nv, nt, nn) < np.iinfo(np.int32).max
     index = np.int32 if narrow else np.int64
-    corners = tuple(np.zeros(nf * 3 if k >= 0 else 0, index) for k in planes)
+    corners: tuple[NDArray[Any], ...] = tuple(np.zeros(nf * 3 if k >= 0 else 0, index) for k in planes)
     values = tuple(np.zeros(count * width, np.float64) for count, width in ((nv, 3), (nt, 2), (nn, 3)))
-    bits = tuple(v.view(np.uint64) for v in values)
-    befores = np.zeros((len(sizes) + 1, 4), np.int64)
-    befores[1:, :3] = np.cumsum(sizes[:, 1:4], axis=0)  # v, vt, vn lines ahead of each part
-    befores[1:, 3] = np.cumsum(sizes[:, _FACES])  # faces ahead
-    tokens: list[bytes] = []
-    targets: list[tuple[int, int]] = []
-    part = 0
-    for run in _runs(source):
-        parts = _line_parts(run, default_threads())
-        if part + len(parts) > len(sizes):
-            return None  # the file changed since the survey
-
-        def scan(k: int, run: NDArray[np.uint8] = run, parts: list[tuple[int, int]] = parts, first: int = part):
-            a, b = parts[k]
-            return _scan(run[a:b], bits, corners, planes, befores[first + k], _POWERS_OF_FIVE)
-
-        done = run_spans(lambda k, _: scan(k), [(k, k + 1) for k in range(len(parts))], threads=len(parts))
-        for k, ((a, _), (counts, missed)) in enumerate(zip(parts, done, strict=True)):
-            # Each part's lines as the first pass counted them: only then do the parts fit together.
-            if counts[4] or (counts[:4] != befores[part + k + 1]).any():
-                return None
-            tokens += [run[a + s : a + e].tobytes() for _, _, s, e in missed]
-            targets += [(int(kind), int(at)) for kind, at, _, _ in missed]
-        part += len(parts)
-    if part != len(sizes):
+    if not _parse(source, sizes, tuple(v.view(np.uint64) for v in values), corners, planes):
         return None
-    del bits
-    if tokens:
-        parsed = _numpy_numbers(tokens)
-        if parsed is None:
-            return None
-        for (kind, at), value in zip(targets, parsed.tolist(), strict=True):
-            values[kind][at] = value
     # Indices to 0-based in place, plane by plane: v for every corner, vt and vn where given.
     vi, ti, ni = corners
     del corners
@@ -614,16 +578,62 @@ def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | N
     v, vt, vn = values[0].reshape(nv, 3), values[1].reshape(nt, 2), values[2].reshape(nn, 3)
     del values
     if not use_t and not use_n:
-        return v, vi.reshape(nf, 3) if vi.dtype == np.int64 else vi.astype(np.int64).reshape(nf, 3), None, None
+        return v, vi.astype(np.int64, copy=False).reshape(nf, 3), None, None
     if (use_t and not _resolved(ti, nt, ti)) or (use_n and not _resolved(ni, nn, ni)):
         return None
-    arrays = [v, vt, vn, vi, ti, ni]
+    arrays: list[NDArray[Any]] = [v, vt, vn, vi, ti, ni]
     del v, vt, vn, vi, ti, ni
     return _split_vertices(arrays, use_t, use_n)
 
 
+def _parse(
+    source: Source,
+    sizes: NDArray[np.int64],
+    bits: tuple[NDArray[np.uint64], ...],
+    corners: tuple[NDArray[Any], ...],
+    planes: NDArray[np.int64],
+) -> bool:
+    """`read_plain_obj`'s second pass: the file's numbers into `bits` and `corners` (`_scan`),
+    a run at a time and each run in parts on threads, numpy parsing what `_scan` leaves; False
+    where the file must go to the line reader."""
+    from bake.parallel import default_threads, run_spans
+
+    befores = np.zeros((len(sizes) + 1, 4), np.int64)
+    befores[1:, :3] = np.cumsum(sizes[:, 1:4], axis=0)  # v, vt, vn lines ahead of each part
+    befores[1:, 3] = np.cumsum(sizes[:, _FACES])  # faces ahead
+    tokens: list[bytes] = []
+    targets: list[tuple[int, int]] = []
+    part = 0
+    for run in _runs(source):
+        parts = _line_parts(run, default_threads())
+        if part + len(parts) > len(sizes):
+            return False  # the file changed since the survey
+
+        def scan(k: int, run: NDArray[np.uint8] = run, parts: list[tuple[int, int]] = parts, first: int = part):
+            a, b = parts[k]
+            return _scan(run[a:b], bits, corners, planes, befores[first + k], _POWERS_OF_FIVE)
+
+        done = run_spans(lambda k, _: scan(k), [(k, k + 1) for k in range(len(parts))], threads=len(parts))
+        for k, ((a, _), (counts, missed)) in enumerate(zip(parts, done, strict=True)):
+            # Each part's lines as the first pass counted them: only then do the parts fit together.
+            if counts[4] or (counts[:4] != befores[part + k + 1]).any():
+                return False
+            tokens += [run[a + s : a + e].tobytes() for _, _, s, e in missed]
+            targets += [(int(kind), int(at)) for kind, at, _, _ in missed]
+        part += len(parts)
+    if part != len(sizes):
+        return False
+    if tokens:
+        parsed = _numpy_numbers(tokens)
+        if parsed is None:
+            return False
+        for (kind, at), value in zip(targets, parsed.tolist(), strict=True):
+            bits[kind].view(np.float64)[at] = value
+    return True
+
+
 def _split_vertices(
-    arrays: list[NDArray[np.float64] | NDArray[np.integer]], use_t: bool, use_n: bool
+    arrays: list[NDArray[Any]], use_t: bool, use_n: bool
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64] | None, NDArray[np.float64] | None]:
     """Mesh arrays from the values and the corners' indices, `arrays` = [v, vt, vn, vi, ti, ni]
     (0-based, three corners a face), which it empties and uses up (`vi` is overwritten): where
@@ -681,7 +691,7 @@ def _corner_vertices(  # type: ignore[no-untyped-def]  # a tuple of numba arrays
         head[vi[c]] += 1
     steps = 0
     for v in range(nv):
-        k = np.int64(head[v])
+        k = int(head[v])
         steps += k * (k - 1) // 2
     if steps > budget:
         return head, head[:0], head[:0], head[:0], -1
@@ -720,7 +730,7 @@ def _walk(
     has_t, has_n = ti.shape[0] == n, ni.shape[0] == n
     while c < n:
         v = vi[c]
-        u = np.int64(head[v])
+        u = int(head[v])
         while u >= 0 and ((has_t and t_of[u] != ti[c]) or (has_n and n_of[u] != ni[c])):
             u = after[u]
         if u < 0:
@@ -1014,7 +1024,7 @@ def read_obj_lines(data: bytes, name: str) -> ObjLines:
     vertex_of, uv_of, normal_of = resolved
     assert vertex_of is not None  # every corner has a vertex
     zeros = np.zeros(len(vertex_of), np.int64)
-    arrays = [positions, uv_array, normal_array, vertex_of]
+    arrays: list[NDArray[Any]] = [positions, uv_array, normal_array, vertex_of]
     arrays += [zeros if uv_of is None else uv_of, zeros if normal_of is None else normal_of]
     positions, faces, uvs, normals = _split_vertices(arrays, uv_of is not None, normal_of is not None)
     colors = None
