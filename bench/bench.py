@@ -1069,6 +1069,10 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    # bake's modules byte-compiled first, as a first run leaves them for a user: where
+    # PYTHONDONTWRITEBYTECODE is set (this machine's shells set it), every `bake` process would
+    # compile its 45 modules from source again, 0.1 s of a 1.4 s bake.
+    sh(BIN / "python", "-m", "compileall", "-q", ROOT / "bake")
     # `bench.py appearance-speed` runs that comparison alone (what `make bench` runs in its turn).
     if sys.argv[1:] == ["appearance-speed"]:
         appearance_speed(inputs()[1])
