@@ -970,7 +970,8 @@ print(read, time.perf_counter() - start, peak - before, arrays)
 def loading(faces: int = 10_000_000, rounds: int = 3) -> None:
     """The bumpy torus of `faces` faces read as binary PLY and as OBJ written `%.6f` (as most
     exporters write), `%.17g` (as bake writes), `%.6f` with a UV a vertex (`f a/a b/b c/c`,
-    as textured scans come) and with a UV and a normal a vertex (`f a/a/a ...`, as Blender
+    as textured scans come), the same with a material library (as photogrammetry tools write
+    them) and with a UV and a normal a vertex (`f a/a/a ...`, as Blender
     writes by default): the reader alone and the load with its checks and cleaning
     (`load_clean`, bake's load stage), each in a fresh process, best and worst of `rounds`,
     and the peak memory the read added against the arrays it returned."""
@@ -979,7 +980,8 @@ def loading(faces: int = 10_000_000, rounds: int = 3) -> None:
 
     ply = torus_ply(faces)
     files = [ply]
-    for form, name in (("%.6f", "6f"), ("%.17g", "17g"), ("%.6f", "6f-uv"), ("%.6f", "6f-uvn")):
+    names = (("%.6f", "6f"), ("%.17g", "17g"), ("%.6f", "6f-uv"), ("%.6f", "6f-uv-mtl"), ("%.6f", "6f-uvn"))
+    for form, name in names:
         path = OUT / "scale" / f"torus-{faces // 1_000_000}m-{name}.obj"
         if not path.exists():
             mesh = read_mesh(ply)[0]
@@ -990,6 +992,9 @@ def loading(faces: int = 10_000_000, rounds: int = 3) -> None:
                 # from the centre: only the numbers' count and form matter to a reader).
                 uv, normal = "uv" in name, name.endswith("uvn")
                 with open(path, "w") as f:
+                    if name.endswith("mtl"):  # as photogrammetry tools export a textured scan
+                        (path.parent / "scan.mtl").write_text("newmtl material_0\nKd 0.8 0.8 0.8\n")
+                        f.write("mtllib scan.mtl\nusemtl material_0\n")
                     f.write("".join("v %.6f %.6f %.6f\n" % tuple(p) for p in mesh.positions.tolist()))
                     if uv:
                         f.write("".join("vt %.6f %.6f\n" % tuple(p) for p in mesh.positions[:, :2].tolist()))

@@ -360,6 +360,44 @@ def test_an_obj_read_in_parts_is_the_obj_read_whole(monkeypatch, tmp_path):
     assert obj.read_plain_obj(path, survey) is None
 
 
+def test_an_obj_with_materials_is_read_fast_as_the_line_reader_reads_it(monkeypatch, tmp_path):
+    from bake.io import obj
+    from bake.io.meshes import read_mesh
+
+    # Faces before any usemtl, a material used twice, a name with a space and one with a comment
+    # after it, a usemtl that no face follows: cut into parts of a few lines, so that the faces
+    # ahead of each usemtl are counted across parts.
+    (tmp_path / "lib.mtl").write_text("newmtl red\nKd 1 0 0\nnewmtl blue sky\nKd 0 0 1\n")
+    grid = "".join(f"v {x} {y} 0\nvt {x / 4} {y / 4}\n" for y in range(5) for x in range(5))
+    faces = [f"f {a}/{a} {a + 1}/{a + 1} {a + 5}/{a + 5}\n" for a in range(1, 20)]
+    text = (
+        "mtllib lib.mtl\n"
+        + grid
+        + "".join(faces[:3])
+        + "usemtl red\n"
+        + "".join(faces[3:9])
+        + "  usemtl blue sky # the sky\n"
+        + "".join(faces[9:14])
+        + "usemtl red\n"
+        + "".join(faces[14:])
+        + "usemtl unused\n"
+    )
+    path = tmp_path / "m.obj"
+    path.write_text(text)
+    monkeypatch.setattr(obj, "_PART_BYTES", 40)
+    monkeypatch.setattr(obj, "_RUN_BYTES", 200)
+    monkeypatch.setattr("bake.parallel.default_threads", lambda: 4)
+    fast, fast_notes = read_mesh(path)
+    assert obj.read_plain_obj(path) is not None  # the fast reader's, not the line reader's
+    monkeypatch.setattr(obj, "read_plain_obj", lambda *_: None)
+    lines, line_notes = read_mesh(path)
+    assert fast.face_material.tolist() == [-1] * 3 + [0] * 6 + [1] * 5 + [0] * 5
+    assert [m.name for m in fast.materials] == ["red", "blue sky", "unused"] and fast_notes == line_notes
+    assert fast.materials == lines.materials and np.array_equal(fast.face_material, lines.face_material)
+    for a, b in zip((fast.positions, fast.faces, fast.uvs), (lines.positions, lines.faces, lines.uvs), strict=True):
+        assert np.array_equal(a, b)
+
+
 def _split_by_dict(vi, ti, ni):
     """One vertex per distinct (v, vt, vn), in v order, ties by first use: the rule, plainly."""
     firsts: dict[tuple[int, int, int], int] = {}

@@ -125,22 +125,26 @@ def _line_parts(buffer: NDArray[np.uint8], threads: int) -> list[tuple[int, int]
 
 @dataclass(frozen=True, slots=True)
 class ObjSurvey:
-    """What the first pass over an OBJ found: each part's counts (`_sizes`, in file order) and
-    the text of its lines that start with one of the asked first bytes (o, g, mtllib: names)."""
+    """What the first pass over an OBJ found: each part's counts (`_sizes`, in file order), the
+    text of its lines that start with one of the asked first bytes (o, g, mtllib: names;
+    usemtl: materials) and, for each of those, the faces ahead of it in the file."""
 
     sizes: NDArray[np.int64]  # (parts, 5)
     named: list[bytes]
+    named_after: list[int]  # faces before each named line
 
 
-def survey_obj(source: Source, firsts: bytes = b"ogm") -> ObjSurvey:
+def survey_obj(source: Source, firsts: bytes = b"ogmu") -> ObjSurvey:
     """The first pass of `read_plain_obj`, and the lines that start with a byte of `firsts`
-    after blanks (up to three bytes, none of them f or v). Raises OSError where the file cannot
-    be read."""
+    after blanks (none of them f or v). Raises OSError where the file cannot be read."""
     from bake.parallel import default_threads, run_spans
 
-    wanted = np.frombuffer(firsts.ljust(3, firsts[:1]), np.uint8)[:3]
+    wanted = np.zeros(256, np.bool_)
+    wanted[np.frombuffer(firsts, np.uint8)] = True
     sizes: list[NDArray[np.int64]] = []
     named: list[bytes] = []
+    named_after: list[int] = []
+    faces = 0
     for run in _runs(source):
         parts = _line_parts(run, default_threads())
 
@@ -149,22 +153,23 @@ def survey_obj(source: Source, firsts: bytes = b"ogm") -> ObjSurvey:
 
         for (at, _), (counts, lines) in zip(parts, run_spans(count, parts, threads=len(parts)), strict=True):
             sizes.append(counts)
-            named += [run[at + a : at + b].tobytes() for a, b in lines]
-    return ObjSurvey(np.array(sizes, np.int64).reshape(-1, 5), named)
+            named += [run[at + a : at + b].tobytes() for a, b, _ in lines]
+            named_after += [faces + int(k) for _, _, k in lines]
+            faces += int(counts[_FACES])
+    return ObjSurvey(np.array(sizes, np.int64).reshape(-1, 5), named, named_after)
 
 
 @numba.njit(nogil=True, cache=True)
-def _sizes(data: NDArray[np.uint8], firsts: NDArray[np.uint8]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def _sizes(data: NDArray[np.uint8], wanted: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """[f lines, v lines, vt lines, vn lines, f lines with a slash]: what `_scan` needs room
-    for, and the lines it numbers (for a later part's negative indices). And (L, 2) the start
-    and end (its newline) of each line whose first byte after blanks is one of the three
-    `firsts`; the start is the line's own, before its blanks."""
+    for, and the lines it numbers (for a later part's negative indices). And (L, 3) the start
+    and end (its newline) of each line whose first byte after blanks is `wanted` (a table of
+    the 256 bytes), and the f lines ahead of it; the start is the line's own, before its blanks."""
     n = data.shape[0]
     faces = slashed = 0
     lines = np.zeros(3, np.int64)  # v, vt, vn
-    named = np.zeros((16, 2), np.int64)
+    named = np.zeros((16, 3), np.int64)
     count = 0
-    first0, first1, first2 = firsts[0], firsts[1], firsts[2]
     i = 0
     while i < n:
         # The same line reader as _scan, so both classify every line the same way.
@@ -187,12 +192,12 @@ def _sizes(data: NDArray[np.uint8], firsts: NDArray[np.uint8]) -> tuple[NDArray[
             kind = 0 if _is_space(c1) else (1 if c1 == 116 else 2)
             if kind == 0 or _is_space(c2):
                 lines[kind] += 1
-        elif c0 == first0 or c0 == first1 or c0 == first2:
+        elif wanted[c0]:
             if count == named.shape[0]:
-                grown = np.zeros((2 * count, 2), np.int64)
+                grown = np.zeros((2 * count, 3), np.int64)
                 grown[:count] = named
                 named = grown
-            named[count, 0], named[count, 1] = line, end
+            named[count, 0], named[count, 1], named[count, 2] = line, end, faces
             count += 1
     sizes = np.array([faces, lines[0], lines[1], lines[2], slashed], np.int64)
     return sizes, named[:count].copy()
