@@ -1,5 +1,6 @@
 """Files written atomically (a temporary file in the target folder, then a rename), so a reader
-never sees half a file; their checksums; the process umask the outputs are given."""
+never sees half a file; their checksums; the process umask the outputs are given; the refusal
+of an input the system cannot read."""
 
 import hashlib
 import os
@@ -8,7 +9,9 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["atomic_path", "write_text", "write_lines", "sha256", "umask", "one_line"]
+from bake.errors import MeshError
+
+__all__ = ["atomic_path", "write_text", "write_lines", "sha256", "umask", "one_line", "cannot_read"]
 
 
 def sha256(path: str | os.PathLike[str]) -> str:
@@ -64,3 +67,9 @@ def write_lines(path: str | os.PathLike[str], write: Callable[[object], None]) -
 def one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split()) or type(exc).__name__
     return text[:200]
+
+
+def cannot_read(path: str | os.PathLike[str], exc: OSError) -> MeshError:
+    """Every mesh reader's one line for a file the system will not give it: the file, and the
+    system's reason (a folder, no permission, a vanished file)."""
+    return MeshError(f"{path}: cannot read the file: {exc.strerror or one_line(exc)}")

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import MeshError
-from bake.io.files import one_line, write_lines
+from bake.io.files import cannot_read, one_line, write_lines
 from bake.io.off import read_off
 from bake.io.ply import read_ply
 from bake.io.stl import read_stl
@@ -72,7 +72,7 @@ def _reading(path: Path, read: Callable[[], T]) -> T:
     try:
         return read()
     except OSError as exc:
-        raise MeshError(f"{path}: cannot read the file: {exc.strerror or one_line(exc)}") from None
+        raise cannot_read(path, exc) from None
 
 
 # `o NAME`, `g NAME` and `mtllib FILE` lines: the regex is tried only on lines that start

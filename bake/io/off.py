@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import MeshError
-from bake.io.files import one_line
+from bake.io.files import cannot_read
 from bake.io.tokens import is_number
 from bake.mesh import Mesh
 
@@ -235,7 +235,7 @@ def read_off(path: Path) -> Mesh:
     try:
         raw = path.read_bytes()
     except OSError as exc:
-        raise MeshError(f"{path}: cannot read the file: {one_line(exc)}") from None
+        raise cannot_read(path, exc) from None
     if not raw:
         raise MeshError(f"{path}: the file is empty")
     for signature, kind in _SIGNATURES.items():

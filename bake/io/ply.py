@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import MeshError
-from bake.io.files import one_line
+from bake.io.files import cannot_read
 from bake.io.images import from_srgb
 from bake.io.tokens import INF, INFINITY, NAN, is_word
 from bake.mesh import Mesh
@@ -156,7 +156,7 @@ def read_ply(path: Path) -> Mesh:
             return streamed
         data = path.read_bytes()
     except OSError as exc:
-        raise MeshError(f"{path}: cannot read the file: {one_line(exc)}") from None
+        raise cannot_read(path, exc) from None
     header = _parse_header(path, data)
     if header.format == "ascii":
         body = _read_ascii(path, data, header)

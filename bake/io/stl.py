@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake.errors import MeshError
-from bake.io.files import one_line
+from bake.io.files import cannot_read
 from bake.io.tokens import is_number, is_word
 from bake.mesh import Mesh, weld_by_position
 
@@ -346,7 +346,7 @@ def read_stl(path: Path) -> Mesh:
             f.seek(0)
             raw = f.read()
     except OSError as exc:
-        raise MeshError(f"{path}: cannot read the file: {one_line(exc)}") from None
+        raise cannot_read(path, exc) from None
     size = len(raw)
     if size == 0:
         raise MeshError(f"{path}: the file is empty")
