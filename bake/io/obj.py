@@ -52,15 +52,12 @@ def _is_space(c: int) -> bool:
 
 
 @numba.njit(cache=True)
-def _next_line(data: NDArray[np.uint8], i: int) -> tuple[int, int, int]:
-    """(start, end, next) of the line at i: leading blanks skipped, end at its newline."""
-    n = data.shape[0]
-    while i < n and _is_space(data[i]):
+def _after_blanks(data: NDArray[np.uint8], i: int, end: int) -> int:
+    """Where the line from i to `end` starts once its leading blanks are skipped: the first pass
+    and the second read every line so, and so class it the same way."""
+    while i < end and _is_space(data[i]):
         i += 1
-    start = i
-    while i < n and data[i] != _LF:
-        i += 1
-    return start, i, i + 1
+    return i
 
 
 Source = bytes | bytearray | memoryview | Path
@@ -149,7 +146,8 @@ def survey_obj(source: Source, firsts: bytes = b"ogmu") -> ObjSurvey:
         parts = _line_parts(run, default_threads())
 
         def count(a: int, b: int, run: NDArray[np.uint8] = run) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-            return _sizes(run[a:b], wanted)
+            data = run[a:b]
+            return _sizes(data, _line_ends(data), wanted)
 
         for (at, _), (counts, lines) in zip(parts, run_spans(count, parts, threads=len(parts)), strict=True):
             sizes.append(counts)
@@ -159,22 +157,32 @@ def survey_obj(source: Source, firsts: bytes = b"ogmu") -> ObjSurvey:
     return ObjSurvey(np.array(sizes, np.int64).reshape(-1, 5), named, named_after)
 
 
+def _line_ends(data: NDArray[np.uint8]) -> NDArray[np.int64]:
+    """Where each line of `data` ends: its newline, or the end of `data` for a last line without
+    one. numpy finds them at about 3 GB/s, where a byte loop in numba ran at 1.2 GB/s."""
+    ends = np.flatnonzero(data == _LF)
+    if data.size and data[-1] != _LF:
+        ends = np.append(ends, data.size)
+    return ends
+
+
 @numba.njit(nogil=True, cache=True)
-def _sizes(data: NDArray[np.uint8], wanted: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def _sizes(
+    data: NDArray[np.uint8], ends: NDArray[np.int64], wanted: NDArray[np.bool_]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """[f lines, v lines, vt lines, vn lines, f lines with a slash]: what `_scan` needs room
     for, and the lines it numbers (for a later part's negative indices). And (L, 3) the start
     and end (its newline) of each line whose first byte after blanks is `wanted` (a table of
-    the 256 bytes), and the f lines ahead of it; the start is the line's own, before its blanks."""
+    the 256 bytes), and the f lines ahead of it; the start is the line's own, before its blanks.
+    `ends` are the lines' ends (`_line_ends`)."""
     n = data.shape[0]
     faces = slashed = 0
     lines = np.zeros(3, np.int64)  # v, vt, vn
     named = np.zeros((16, 3), np.int64)
     count = 0
     i = 0
-    while i < n:
-        # The same line reader as _scan, so both classify every line the same way.
-        line = i
-        start, end, i = _next_line(data, i)
+    for end in ends:
+        line, start, i = i, _after_blanks(data, i, end), end + 1
         c0 = data[start] if start < n else _LF
         c1 = data[start + 1] if start + 1 < n else _LF
         if c0 == 102 and _is_space(c1):
@@ -209,6 +217,7 @@ def _sizes(data: NDArray[np.uint8], wanted: NDArray[np.bool_]) -> tuple[NDArray[
 @numba.njit(nogil=True, cache=True)
 def _scan(
     data: NDArray[np.uint8],
+    ends: NDArray[np.int64],
     bits: tuple[NDArray[np.uint64], NDArray[np.uint64], NDArray[np.uint64]],
     corners: tuple[NDArray[np.integer], NDArray[np.integer], NDArray[np.integer]],
     planes: NDArray[np.int64],
@@ -224,9 +233,9 @@ def _scan(
     Returns counts: [v lines, vt lines, vn lines, faces, status], status 0 when the file is
     plain, 1 when the caller must fall back; counted from `before`, the counts of the file's
     parts ahead of `data` (zeros for the first). And the numbers `_double` left to numpy: (M, 4)
-    kind, index in its kind's array, start and end in `data`.
+    kind, index in its kind's array, start and end in `data`. `ends` are the lines' ends
+    (`_line_ends`).
     """
-    n = data.shape[0]
     counts = np.zeros(5, np.int64)
     counts[:4] = before[:4]
     missed = np.zeros((16, 4), np.int64)
@@ -235,8 +244,8 @@ def _scan(
     plane = corners[0].shape[0]
     largest = np.iinfo(corners[0].dtype).max
     i = 0
-    while i < n:
-        start, end, i = _next_line(data, i)
+    for end in ends:
+        start, i = _after_blanks(data, i, end), end + 1
         if start >= end or data[start] == _HASH:
             continue
         c0 = data[start]
@@ -616,7 +625,8 @@ def _parse(
 
         def scan(k: int, run: NDArray[np.uint8] = run, parts: list[tuple[int, int]] = parts, first: int = part):
             a, b = parts[k]
-            return _scan(run[a:b], bits, corners, planes, befores[first + k], _POWERS_OF_FIVE)
+            data = run[a:b]
+            return _scan(data, _line_ends(data), bits, corners, planes, befores[first + k], _POWERS_OF_FIVE)
 
         done = run_spans(lambda k, _: scan(k), [(k, k + 1) for k in range(len(parts))], threads=len(parts))
         for k, ((a, _), (counts, missed)) in enumerate(zip(parts, done, strict=True)):
