@@ -272,7 +272,8 @@ def validate(mesh: Mesh, name: str) -> Mesh:
             raise MeshError(f"{name}: vertex colours must be (V, 4) RGBA, found {colors.shape}")
         if not _finite_rows(np.ascontiguousarray(colors), referenced)[0]:
             raise MeshError(f"{name}: some vertex colours are not finite")
-        colors = np.clip(colors, 0.0, 1.0)
+        if not (colors.min() >= 0.0 and colors.max() <= 1.0):  # a copy only where one is out of range
+            colors = np.clip(colors, 0.0, 1.0)
     tangents = mesh.tangents
     if tangents is not None:
         tangents = np.asarray(tangents, dtype=np.float64)

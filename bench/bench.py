@@ -959,7 +959,7 @@ start = time.perf_counter()
 mesh = read_mesh(Path(sys.argv[1]))[0]
 read = time.perf_counter() - start
 peak = high_water()
-arrays = sum(a.nbytes for a in (mesh.positions, mesh.faces, mesh.uvs, mesh.normals) if a is not None)
+arrays = sum(a.nbytes for a in (mesh.positions, mesh.faces, mesh.uvs, mesh.normals, mesh.colors) if a is not None)
 del mesh
 start = time.perf_counter()
 load_clean(Path(sys.argv[1]))
@@ -967,8 +967,36 @@ print(read, time.perf_counter() - start, peak - before, arrays)
 """
 
 
+def _coloured_ply(ply: Path) -> Path:
+    """`ply` with a uchar RGB colour a vertex (its position's, scaled into 0..255), as scanners
+    write a coloured scan."""
+    from bake.io.meshes import read_mesh
+
+    path = ply.with_name(ply.stem + "-rgb.ply")
+    if path.exists():
+        return path
+    mesh = read_mesh(ply)[0]
+    rgb = [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    vertices = np.zeros(mesh.vertex_count, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), *rgb])
+    vertices["x"], vertices["y"], vertices["z"] = mesh.positions.T
+    lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
+    for (name, _), column in zip(rgb, ((mesh.positions - lo) / (hi - lo) * 255).astype(np.uint8).T, strict=True):
+        vertices[name] = column
+    faces = np.zeros(mesh.face_count, dtype=[("n", "u1"), ("i", "<i4", 3)])
+    faces["n"], faces["i"] = 3, mesh.faces
+    header = (
+        f"ply\nformat binary_little_endian 1.0\nelement vertex {mesh.vertex_count}\nproperty float x\n"
+        "property float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\n"
+        f"element face {mesh.face_count}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    with open(path, "wb") as f:
+        f.write(header.encode() + vertices.tobytes() + faces.tobytes())
+    return path
+
+
 def loading(faces: int = 10_000_000, rounds: int = 3) -> None:
-    """The bumpy torus of `faces` faces read as binary PLY and as OBJ written `%.6f` (as most
+    """The bumpy torus of `faces` faces read as binary PLY (plain, and with an RGB colour a
+    vertex) and as OBJ written `%.6f` (as most
     exporters write), `%.17g` (as bake writes), `%.6f` with a UV a vertex (`f a/a b/b c/c`,
     as textured scans come), the same with a material library (as photogrammetry tools write
     them) and with a UV and a normal a vertex (`f a/a/a ...`, as Blender
@@ -979,7 +1007,7 @@ def loading(faces: int = 10_000_000, rounds: int = 3) -> None:
     from bake.io.meshes import read_mesh
 
     ply = torus_ply(faces)
-    files = [ply]
+    files = [ply, _coloured_ply(ply)]
     names = (("%.6f", "6f"), ("%.17g", "17g"), ("%.6f", "6f-uv"), ("%.6f", "6f-uv-mtl"), ("%.6f", "6f-uvn"))
     for form, name in names:
         path = OUT / "scale" / f"torus-{faces // 1_000_000}m-{name}.obj"

@@ -634,3 +634,28 @@ def test_binary_files_read_an_element_at_a_time_as_they_read_whole(tmp_path, fmt
     for data in (varied, square(fmt) + b"\0", square(fmt)[:-1], outside):
         assert ply._read_binary_by_element(write(tmp_path, data)) is None
     assert read_ply(write(tmp_path, varied)).faces.tolist() == [[0, 1, 2], [0, 1, 2], [0, 2, 3]]
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian"])
+@pytest.mark.parametrize(("kind", "top"), [("uchar", 255), ("ushort", 65535), ("char", 127)])
+@pytest.mark.parametrize("alpha", [False, True])
+def test_integer_colours_decode_as_srgb_to_linear_for_every_value(tmp_path, fmt, kind, top, alpha):
+    from bake.io.images import from_srgb
+
+    # Every value of the kind (a sample of ushort's), negative ones too for char: each vertex's
+    # colour as numpy decodes value / top, to the bit, and alpha linear.
+    rng = np.random.default_rng(top)
+    low = -128 if kind == "char" else 0
+    values = np.arange(low, top + 1) if top < 1000 else rng.integers(0, top + 1, 3000)
+    channels = np.stack([values, values[::-1], np.roll(values, 7), np.roll(values, 3)], axis=1)[:, : 3 + alpha]
+    names = ["red", "green", "blue", "alpha"][: 3 + alpha]
+    props: list[Property] = XYZ + [(n, kind) for n in names]
+    rows = [(float(i), float(i % 7), 0.0, *map(int, c)) for i, c in enumerate(channels)]
+    faces: Element = ("face", INDICES, [([i, i + 1, i + 2],) for i in range(len(rows) - 2)])
+    mesh = read_ply(write(tmp_path, ply_bytes(fmt, [("vertex", props, rows), faces])))
+    scaled = channels / float(top)
+    want = np.concatenate(
+        [from_srgb(scaled[:, :3]), np.clip(scaled[:, 3:], 0, 1) if alpha else np.ones((len(rows), 1))], axis=1
+    )
+    assert mesh.colors is not None and mesh.colors.dtype == np.float64
+    assert np.array_equal(mesh.colors, want)
