@@ -398,6 +398,48 @@ def test_an_obj_with_materials_is_read_fast_as_the_line_reader_reads_it(monkeypa
         assert np.array_equal(a, b)
 
 
+@pytest.mark.parametrize("uvs", [False, True])
+def test_an_obj_with_vertex_colours_is_read_fast_as_the_line_reader_reads_it(monkeypatch, tmp_path, uvs):
+    from bake.io import obj
+    from bake.io.meshes import read_mesh
+
+    # `v x y z r g b` on every line, in parts of a few lines; a file where some v lines have no
+    # colour (or a w) takes the line reader, which says so.
+    rng = np.random.default_rng(uvs)
+    rows = "".join(
+        f"v {x} {y} 0 {r:.4f} {g:.4f} {b:.4f}\n"
+        for (x, y), (r, g, b) in zip(
+            [(x, y) for y in range(5) for x in range(5)], rng.random((25, 3)).tolist(), strict=True
+        )
+    )
+    rows += "".join(f"vt {x / 4} {y / 4}\n" for y in range(5) for x in range(5)) if uvs else ""
+    corner = "{0}/{0}" if uvs else "{0}"
+    # Every vertex used (the line reader drops those no face uses; the fast one leaves that to clean).
+    faces = "".join("f " + " ".join(corner.format(a + k) for k in (1, 2, 6)) + "\n" for a in range(20))
+    path = tmp_path / "m.obj"
+    path.write_text(rows + faces)
+    monkeypatch.setattr(obj, "_PART_BYTES", 40)
+    monkeypatch.setattr(obj, "_RUN_BYTES", 200)
+    monkeypatch.setattr("bake.parallel.default_threads", lambda: 4)
+    assert obj.read_plain_obj(path) is not None  # the fast reader's
+    fast, fast_notes = read_mesh(path)
+    with monkeypatch.context() as lines:
+        lines.setattr(obj, "read_plain_obj", lambda *_: None)
+        slow, slow_notes = read_mesh(path)
+    assert fast.colors is not None and fast_notes == slow_notes
+    for a, b in zip(
+        (fast.positions, fast.faces, fast.uvs, fast.colors),
+        (slow.positions, slow.faces, slow.uvs, slow.colors),
+        strict=True,
+    ):
+        assert (a is None and b is None) or (a.dtype == b.dtype and np.array_equal(a, b))
+    mixed = path.read_text().replace("v 1 0 0 ", "v 1 0 0 # ", 1)
+    path.write_text(mixed)
+    assert obj.read_plain_obj(path) is None
+    mesh, notes = read_mesh(path)
+    assert mesh.colors is None and any("more than 3 values" in n for n in notes)
+
+
 def _split_by_dict(vi, ti, ni):
     """One vertex per distinct (v, vt, vn), in v order, ties by first use: the rule, plainly."""
     firsts: dict[tuple[int, int, int], int] = {}

@@ -133,10 +133,10 @@ def _read_obj(path: Path) -> tuple[Mesh, list[str]]:
         notes.extend(lines.notes)
         face_material, material_names = lines.face_material, lines.material_names
     elif library:  # faces' materials only where there is a library to give them (8 bytes a face)
-        positions, faces, uvs, normals = plain
+        positions, faces, uvs, normals, colors = plain
         face_material, material_names = _face_materials(survey.named, survey.named_after, len(faces))
     else:
-        positions, faces, uvs, normals = plain
+        positions, faces, uvs, normals, colors = plain
         face_material, material_names = None, []
     materials: tuple[Material, ...] = ()
     kept: NDArray[np.int64] | None = face_material

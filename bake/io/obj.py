@@ -223,12 +223,13 @@ def _scan(
     planes: NDArray[np.int64],
     before: NDArray[np.int64],
     powers: NDArray[np.uint64],
+    v_width: int,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Parse the numbers of v, vt and vn lines into `bits` (flat float64 arrays by kind, seen
-    as uint64) and f lines into `corners`: a number a corner for v, vt and vn, in the plane of
-    `corners` that `planes` names for each (-1 where the file has none of a kind, and v's
-    alone where no face has a slash); 0 for none. An index the planes' integers cannot hold
-    falls back.
+    """Parse the numbers of v (`v_width` a line: 3, or 6 with a colour), vt and vn lines into
+    `bits` (flat float64 arrays by kind, seen as uint64) and f lines into `corners`: a number
+    a corner for v, vt and vn, in the plane of `corners` that `planes` names for each (-1
+    where the file has none of a kind, and v's alone where no face has a slash); 0 for none.
+    An index the planes' integers cannot hold falls back.
 
     Returns counts: [v lines, vt lines, vn lines, faces, status], status 0 when the file is
     plain, 1 when the caller must fall back; counted from `before`, the counts of the file's
@@ -254,7 +255,7 @@ def _scan(
         kind = -1
         if c0 == 118:  # v
             if _is_space(c1):
-                kind, skip, want = 0, 1, 3
+                kind, skip, want = 0, 1, v_width
             elif c1 == 116 and _is_space(c2):  # vt
                 kind, skip, want = 1, 2, 2
             elif c1 == 110 and _is_space(c2):  # vn
@@ -549,12 +550,19 @@ def _resolved(index: NDArray[np.int64], count: int, out: NDArray[np.int64]) -> b
     return fine
 
 
-Plain = tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64] | None, NDArray[np.float64] | None]
+Plain = tuple[
+    NDArray[np.float64],
+    NDArray[np.int64],
+    NDArray[np.float64] | None,
+    NDArray[np.float64] | None,
+    NDArray[np.float64] | None,
+]
 
 
 def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | None:
-    """(positions, faces, uvs or None, normals or None) of a plain OBJ file (a Path) or text
-    (bytes), or None when the line reader must read it. `survey` is `survey_obj(source)` where
+    """(positions, faces, uvs, normals, colours; None for each the file lacks) of a plain OBJ
+    file (a Path) or text (bytes), or None when the line reader must read it. Colours are read
+    where every v line has one (`v x y z r g b`, as the line reader reads them). `survey` is `survey_obj(source)` where
     the caller has it. Raises OSError where the file cannot be read.
 
     Memory: the arrays it returns and, for the duration, a buffer of _RUN_BYTES and the face
@@ -577,8 +585,9 @@ def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | N
     narrow = slashed and max(nv, nt, nn, nf * 3) < np.iinfo(np.int32).max  # corners number vertices too
     index = np.int32 if narrow else np.int64
     corners: tuple[NDArray[Any], ...] = tuple(np.zeros(nf * 3 if k >= 0 else 0, index) for k in planes)
-    values = tuple(np.zeros(count * width, np.float64) for count, width in ((nv, 3), (nt, 2), (nn, 3)))
-    if not _parse(source, sizes, tuple(v.view(np.uint64) for v in values), corners, planes):
+    v_width = _vertex_width(source)
+    values = tuple(np.zeros(count * width, np.float64) for count, width in ((nv, v_width), (nt, 2), (nn, 3)))
+    if not _parse(source, sizes, tuple(v.view(np.uint64) for v in values), corners, planes, v_width):
         return None
     # Indices to 0-based in place, plane by plane: v for every corner, vt and vn where given.
     vi, ti, ni = corners
@@ -589,15 +598,51 @@ def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | N
     if any(0 < g < nf * 3 for g in given):
         return None  # corners with and without vt (or vn)
     use_t, use_n = (bool(g) for g in given)
-    v, vt, vn = values[0].reshape(nv, 3), values[1].reshape(nt, 2), values[2].reshape(nn, 3)
+    v, vt, vn = values[0].reshape(nv, v_width), values[1].reshape(nt, 2), values[2].reshape(nn, 3)
     del values
     if not use_t and not use_n:
-        return v, vi.astype(np.int64, copy=False).reshape(nf, 3), None, None
+        return _plain(v, vi.astype(np.int64, copy=False).reshape(nf, 3), None, None)
     if (use_t and not _resolved(ti, nt, ti)) or (use_n and not _resolved(ni, nn, ni)):
         return None
     arrays: list[NDArray[Any]] = [v, vt, vn, vi, ti, ni]
     del v, vt, vn, vi, ti, ni
-    return _split_vertices(arrays, use_t, use_n)
+    return _plain(*_split_vertices(arrays, use_t, use_n))
+
+
+def _vertex_width(source: Source) -> int:
+    """6 where the file's first v line (within its first 64 KB) has a colour (`v x y z r g b`),
+    else 3: what `_scan` expects of every v line, a file with others going to the line reader."""
+    if isinstance(source, Path):
+        with open(source, "rb") as f:
+            head = f.read(1 << 16)
+    else:
+        head = bytes(source[: 1 << 16])
+    for line in head.split(b"\n")[:-1]:  # whole lines only
+        words = line.split(b"#", 1)[0].split()
+        if words and words[0] == b"v":
+            return 6 if len(words) == 7 else 3
+    return 3
+
+
+def _plain(
+    positions: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    uvs: NDArray[np.float64] | None,
+    normals: NDArray[np.float64] | None,
+) -> Plain:
+    """`read_plain_obj`'s answer, colours parted from positions where v lines carried them."""
+    colours = None
+    if positions.shape[1] == 6:
+        positions, colours = split_colours(positions)
+    return positions, faces, uvs, normals, colours
+
+
+def split_colours(values: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Positions and linear RGBA colours of `v x y z r g b` rows: sRGB-encoded, as the files
+    write them, alpha 1; both readers part them so."""
+    with np.errstate(invalid="ignore"):
+        linear = from_srgb(values[:, 3:])
+    return np.ascontiguousarray(values[:, :3]), np.concatenate([linear, np.ones((len(values), 1))], axis=1)
 
 
 def _parse(
@@ -606,6 +651,7 @@ def _parse(
     bits: tuple[NDArray[np.uint64], ...],
     corners: tuple[NDArray[Any], ...],
     planes: NDArray[np.int64],
+    v_width: int,
 ) -> bool:
     """`read_plain_obj`'s second pass: the file's numbers into `bits` and `corners` (`_scan`),
     a run at a time and each run in parts on threads, numpy parsing what `_scan` leaves; False
@@ -626,7 +672,7 @@ def _parse(
         def scan(k: int, run: NDArray[np.uint8] = run, parts: list[tuple[int, int]] = parts, first: int = part):
             a, b = parts[k]
             data = run[a:b]
-            return _scan(data, _line_ends(data), bits, corners, planes, befores[first + k], _POWERS_OF_FIVE)
+            return _scan(data, _line_ends(data), bits, corners, planes, befores[first + k], _POWERS_OF_FIVE, v_width)
 
         done = run_spans(lambda k, _: scan(k), [(k, k + 1) for k in range(len(parts))], threads=len(parts))
         for k, ((a, _), (counts, missed)) in enumerate(zip(parts, done, strict=True)):
@@ -1044,10 +1090,7 @@ def read_obj_lines(data: bytes, name: str) -> ObjLines:
     positions, faces, uvs, normals = _split_vertices(arrays, uv_of is not None, normal_of is not None)
     colors = None
     if coloured:
-        with np.errstate(invalid="ignore"):
-            linear = from_srgb(positions[:, 3:])
-        colors = np.concatenate([linear, np.ones((len(positions), 1))], axis=1)
-        positions = np.ascontiguousarray(positions[:, :3])
+        positions, colors = split_colours(positions)
     return ObjLines(
         positions, faces, uvs, normals, colors, np.array(face_material, np.int64), list(material_names), notes
     )
