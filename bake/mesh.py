@@ -669,7 +669,7 @@ def smooth_normals(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> 
     return _unit_normals(acc, fallback, welded)
 
 
-@numba.njit(nogil=True, cache=True, error_model="numpy")  # an unused vertex's zero normal: NaN, not an error
+@numba.njit(nogil=True, cache=True)
 def _unit_normals(
     acc: NDArray[np.float64], fallback: NDArray[np.float64], welded: NDArray[np.int64]
 ) -> NDArray[np.float64]:

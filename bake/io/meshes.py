@@ -126,27 +126,25 @@ def _read_obj(path: Path) -> tuple[Mesh, list[str]]:
             library.update(found)
             notes.extend(more)
     plain = _reading(path, lambda: read_plain_obj(path, survey))
-    colors = None
+    face_material: NDArray[np.int64] | None = None
+    material_names: list[str] = []
     if plain is None:
         lines = read_obj_lines(_read_bytes(path), str(path))
         positions, faces, uvs, normals, colors = lines.positions, lines.faces, lines.uvs, lines.normals, lines.colors
         notes.extend(lines.notes)
         face_material, material_names = lines.face_material, lines.material_names
-    elif library:  # faces' materials only where there is a library to give them (8 bytes a face)
-        positions, faces, uvs, normals, colors = plain
-        face_material, material_names = _face_materials(survey.named, survey.named_after, len(faces))
     else:
         positions, faces, uvs, normals, colors = plain
-        face_material, material_names = None, []
+        if library:  # faces' materials only where there is a library to give them (8 bytes a face)
+            face_material, material_names = _face_materials(survey.named, survey.named_after, len(faces))
     materials: tuple[Material, ...] = ()
-    kept: NDArray[np.int64] | None = face_material
     if library and material_names:
         missing = [n for n in material_names if n not in library]
         if missing:
             notes.append(f"{path}: usemtl {', '.join(missing[:4])} not in the material library: plain white")
         materials = tuple(library.get(n, Material(n)) for n in material_names)
     else:
-        kept = None
+        face_material = None
     for key, what in ((b"o", "objects"), (b"g", "groups")):
         names = list(dict.fromkeys(objects[key]))
         if len(names) > 1:
@@ -158,7 +156,7 @@ def _read_obj(path: Path) -> tuple[Mesh, list[str]]:
         uvs=uvs,
         normals=normals,
         colors=colors,
-        face_material=kept,
+        face_material=face_material,
         materials=materials,
     )
     return mesh, notes

@@ -12,9 +12,10 @@ what `trimesh.load(path, process=False)` keeps: face order, corner order, and
 one vertex per distinct (v, vt, vn) triple, in v order; a negative index counts
 back from its own line, as the OBJ spec says (trimesh counts back from the end
 of the file, which differs where objects follow one another, each with its
-faces after its vertices). Anything it does not handle returns None: `v` lines
-with colours or w, polygons, `l`/`p` elements, corners with and without vt in
-one file, out-of-range indices, anything that is not a number.
+faces after its vertices). Colours are read where every `v` line has one.
+Anything it does not handle returns None: `v` lines with w, or with colours on
+some lines only, polygons, `l`/`p` elements, corners with and without vt in one
+file, out-of-range indices, anything that is not a number.
 `read_obj_lines` reads those files line by line, and names the line of
 anything wrong in them.
 """
@@ -562,15 +563,16 @@ Plain = tuple[
 def read_plain_obj(source: Source, survey: ObjSurvey | None = None) -> Plain | None:
     """(positions, faces, uvs, normals, colours; None for each the file lacks) of a plain OBJ
     file (a Path) or text (bytes), or None when the line reader must read it. Colours are read
-    where every v line has one (`v x y z r g b`, as the line reader reads them). `survey` is `survey_obj(source)` where
-    the caller has it. Raises OSError where the file cannot be read.
+    where every v line has one (`v x y z r g b`, as the line reader reads them). `survey` is
+    `survey_obj(source)` where the caller has it. Raises OSError where the file cannot be read.
 
     Memory: the arrays it returns and, for the duration, a buffer of _RUN_BYTES and the face
     corners' indices: with no slashes, the faces it returns; with them, 4 bytes a corner for
     each of v, vt and vn the file has, and the split's 8 to 12 bytes a vertex (`_split_vertices`).
-    A 10M-face OBJ of 406 MB reads in 1.05x the memory of its arrays, where holding the file and
-    a copy of its numbers took 4.6x; with a UV a vertex, 749 MB, in 1.32x (with `validate`),
-    where 64-bit planes of corners and a split by a counting sort on v took 3.45x.
+    A 10M-face OBJ of 406 MB reads in 1.13x the memory of its arrays (with `validate`; each
+    part's line ends take 13 MB a thread), where holding the file and a copy of its numbers
+    took 4.6x; with a UV a vertex, 749 MB, in 1.38x, where 64-bit planes of corners and a split
+    by a counting sort on v took 3.45x.
     """
     survey = survey_obj(source) if survey is None else survey
     sizes = survey.sizes
