@@ -29,7 +29,6 @@ from bake.io import atomic_path, check_output, load_mesh, staging, write_png8_di
 from bake.mesh import bounds, topology, with_smooth_normals
 from bake.metrics import deviation, flip_map, gpu_bytes, image_error
 from bake.pipeline import run
-from bake.raycast import build_scene
 from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief, views_around
 from bake.settings import BakeSettings
 from bake.simplify import target_face_count
@@ -96,12 +95,10 @@ def compare_levels(
         ]
         lights = [[light_from(*light_for_view(az, el), up=settings.up)] for az, el in views]
         references = []
-        scene = build_scene(dense)  # one for every view; freed before the levels bake their own
         for v, (camera, light) in enumerate(zip(cameras, lights, strict=True)):
-            ref = render(dense, camera, light, scene=scene)
+            ref = render(dense, camera, light)
             references.append(ref)
             write_png8_srgb(stage / f"dense-view{v}.png", ref.rgb)
-        del scene
         levels = settings.faces
         if settings.ratios is not None:
             levels = tuple(target_face_count(dense.face_count, ratio=r) for r in settings.ratios)

@@ -155,10 +155,16 @@ class _Measure:
             self.folders[key] = folder
         return self.folders[key]
 
+    def faces_drawn(self, faces: int) -> int:
+        """The faces of the level baked for a count of `faces` (the count where none was baked)."""
+        folder = next((f for key, f in self.folders.items() if key[0] == faces), None)
+        if folder is None:
+            return faces
+        return int(json.loads((folder / "manifest.json").read_text())["low_poly"]["faces"])
+
     def flip(self, faces: int, size: int, texture_px: int | None = None) -> float:
         """Mean FLIP of the level of `faces` at screen size `size`, its maps at `texture_px`
         (by default the size's own, `texture_size`: what the search compares)."""
-        from bake.raycast import build_scene
         from bake.render import render, render_relief
 
         texture_px = texture_size(size, self.settings.size_px) if texture_px is None else texture_px
@@ -173,9 +179,8 @@ class _Measure:
             self.flips[key] = math.inf
             return math.inf
         if size not in self.references:
-            scene = build_scene(self.dense)  # one for the size's views, not one each
             self.references[size] = [
-                render(self.dense, c, lights, samples=PIXEL_SAMPLES, scene=scene) for c, lights in self._views(size)
+                render(self.dense, c, lights, samples=PIXEL_SAMPLES) for c, lights in self._views(size)
             ]
         maps = self.rendered_maps(folder)
         errors = []
@@ -492,13 +497,14 @@ def make_chain(
             + (", the level's KTX2 normal and base colour maps decoded as BC7" if textures == "ktx2" else ""),
             "screen_coverage": f"switch_px / {sizes[0]} (the largest screen size)",
             "levels": records,
-            "triangles_shown": {str(s): shown[s] for s in sizes},
+            # The faces drawn: the simplifier may stop a face or two short of a level's count.
+            "triangles_shown": {str(s): measure.faces_drawn(shown[s]) for s in sizes},
             # What made the chain, so that a batch can tell an up-to-date one (bake.batch).
             "settings": settings_record(settings),
             "lod_settings": asdict(chosen),
         }
         if baseline is not None:
-            record["halving_chain_triangles_shown"] = {str(s): baseline[s] for s in sizes}
+            record["halving_chain_triangles_shown"] = {str(s): measure.faces_drawn(baseline[s]) for s in sizes}
         write_text(stage / "lod.json", json.dumps(record, indent=2, sort_keys=False) + "\n")
         _plot(stage / "flip.png", record)
         write_text(stage / "index.html", _page(record, stage))

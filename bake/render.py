@@ -3,8 +3,9 @@
 Input: a Mesh (and, for the relief techniques, the ReliefMaps of a bake folder), a Camera and
 lights. Output: a Render, a linear RGB image in [0, 1] with its coverage mask, row 0 on top.
 
-Primary rays (k x k per pixel with `samples`) are traced by Embree; then every pixel is shaded
-at once in numpy (deferred shading): Blinn-Phong with the half vector H (Blinn 1977), white
+Primary samples (k x k per pixel with `samples`) are rasterised (bake.raster: the face and
+point each camera ray would hit first; traced by Embree where the mesh reaches behind the eye);
+then every sample is shaded at once (deferred shading): Blinn-Phong with the half vector H (Blinn 1977), white
 directional lights, optional shadow rays. The techniques, one function each:
 
 - `vertex`: the interpolated vertex normals (the reference for the dense mesh, the baseline
@@ -22,7 +23,7 @@ directional lights, optional shadow rays. The techniques, one function each:
   along the view ray, 8 to 50 steps by view angle, a linear refinement between the last two
   steps, and with `shadows` self-shadowing by a second march toward the light;
 - `displace`: the low-poly tessellated to about a pixel per edge, its vertices moved along
-  the normal by the height map, traced again and shaded with the object-space normal map.
+  the normal by the height map, drawn again and shaded with the object-space normal map.
 
 Texture lookups follow the bake's convention (texels.py): u * size and (1 - v) * size are
 pixel coordinates, texel centres at + 0.5, bilinear, clamped at the border.
@@ -48,6 +49,7 @@ from bake.maps import kind_of
 from bake.mesh import Mesh, bounds, diagonal, face_cross, with_smooth_normals
 from bake.names import FIRST_TILE, MAP_KINDS, MAP_NAMES, TECHNIQUES, UP_AXES
 from bake.parallel import default_threads, even_spans, run_spans
+from bake.raster import camera_samples
 from bake.raycast import THREAD_CHUNK, Scene, build_scene, cast
 from bake.tangents import CornerTangents, frame_at, mikktspace
 
@@ -370,16 +372,10 @@ def _surface_at(
         back[j] = nx * view[j, 0] + ny * view[j, 1] + nz * view[j, 2] < 0
 
 
-def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> _Surface:
-    """The camera's rays traced and the G-buffer of their hits, in numba on every core: the
-    numpy version (rays as (R, 3) float64 arrays, `cast`, sums over corners) took 100 s of the
-    armadillo's 228 s LOD chain, three quarters of it in numpy's temporaries."""
-    assert mesh.normals is not None
-    total = camera.size_px * camera.size_px * per_side * per_side
-    # Embree's own widths (int32 faces, float32 barycentrics): at 2048 px and 4 samples, 200 MB
-    # to write instead of 400.
-    face = np.zeros(total, np.int32)
-    u, v = np.zeros(total, np.float32), np.zeros(total, np.float32)
+def _trace_camera(
+    scene: Scene, camera: Camera, per_side: int, face: NDArray[np.int32], u: NDArray[np.float32], v: NDArray[np.float32]
+) -> None:
+    """The camera's rays traced: the face each sample's ray hits first (-1 for none) and its u, v."""
     call, handle = scene.embree.packet_kernel()
     eye = np.asarray(camera.eye, np.float64) - scene.centre
     args = (camera.forward, camera.right, camera.up, float(camera.tan_half_fov), camera.size_px, per_side)
@@ -390,13 +386,32 @@ def _gbuffer(scene: Scene, mesh: Mesh, camera: Camera, per_side: int) -> _Surfac
     # In packets of 16 neighbouring samples: the armadillo's dense view at 2048 px and 4 samples
     # traced in 0.372-0.383 s against 0.453-0.463 s a ray at a time (tests/test_render.py), the whole
     # render 0.633-0.656 s against 0.712-0.724 s (one process, alternating); the hits the same.
-    _on_every_core(total, lambda a, b: _trace_camera_packets(call, handle, eye, *args, a, b, half, face, u, v))
+    _on_every_core(len(face), lambda a, b: _trace_camera_packets(call, handle, eye, *args, a, b, half, face, u, v))
+
+
+def _gbuffer(mesh: Mesh, camera: Camera, per_side: int, scene: Scene | None = None) -> _Surface:
+    """The face each camera sample sees and the G-buffer of those points, in numba on every
+    core: rasterised (bake.raster; the armadillo's 5,405-face level at 2048 px and 4 samples in
+    0.11 s where Embree's camera rays took 1.13 s, the dense mesh's view 0.15 s against 0.81,
+    the same faces at all but 43 and 174 of the 16.8M samples, hits within 0.23 px), or where
+    the mesh reaches behind the eye, traced (`scene`, built here when not given). The numpy
+    version (rays as (R, 3) float64 arrays, `cast`, sums over corners) took 100 s of the
+    armadillo's 228 s LOD chain, three quarters of it in numpy's temporaries."""
+    assert mesh.normals is not None
+    total = camera.size_px * camera.size_px * per_side * per_side
+    # Embree's own widths (int32 faces, float32 barycentrics): at 2048 px and 4 samples, 200 MB
+    # to write instead of 400.
+    face = np.zeros(total, np.int32)
+    u, v = np.zeros(total, np.float32), np.zeros(total, np.float32)
+    eye_world = np.asarray(camera.eye, np.float64)
+    args = (camera.forward, camera.right, camera.up, float(camera.tan_half_fov), camera.size_px, per_side)
+    if not camera_samples(mesh.positions, mesh.faces, eye_world, *args, face, u, v):
+        _trace_camera(build_scene(mesh) if scene is None else scene, camera, per_side, face, u, v)
     index = np.flatnonzero(face >= 0)
     hits = len(index)
     weights, position, normal, view = (np.zeros((hits, 3)) for _ in range(4))
     back = np.zeros(hits, np.bool_)
     hit_face, hit_u, hit_v = face[index].astype(np.int64), u[index].astype(np.float64), v[index].astype(np.float64)
-    eye_world = np.asarray(camera.eye, np.float64)
     arrays = (weights, position, normal, view, back)
     _on_every_core(
         hits,
@@ -560,10 +575,11 @@ def render(
     """`vertex`: the mesh with its interpolated (smooth) vertex normals, in its own colours
     (vertex colours, material factors and textures) where it has any, else grey."""
     mesh = with_smooth_normals(mesh)
-    scene = build_scene(mesh) if scene is None else scene
+    if shadows and scene is None:
+        scene = build_scene(mesh)
     k = _per_side(samples)
-    surface = _gbuffer(scene, mesh, camera, k)
-    shadow = _shadow_rays(scene, surface, lights, diagonal(mesh)) if shadows else None
+    surface = _gbuffer(mesh, camera, k, scene)
+    shadow = _shadow_rays(scene, surface, lights, diagonal(mesh)) if scene is not None and shadows else None
     albedo = surface_colour(mesh, surface.face, surface.weights)
     normal = _normal_mapped(mesh, surface)
     return _resolve(_shade_world(normal, surface, lights, shadow, albedo), surface, camera, k)
@@ -865,19 +881,19 @@ def render_relief(
     low = maps.low
     if technique == "displace":
         mesh, source_face, source_weights = displaced_mesh(maps, camera)
-        scene = build_scene(mesh)
-        surface = _gbuffer(scene, mesh, camera, k)
+        scene = build_scene(mesh) if shadows else None
+        surface = _gbuffer(mesh, camera, k, scene)
         # Shade with the normal map read at the uv the tessellated point came from.
         w = (source_weights[surface.face] * surface.weights[:, :, None]).sum(axis=1)
         assert low.uvs is not None
         uv = (low.uvs[low.faces[source_face[surface.face]]] * w[:, :, None]).sum(axis=1)
         normal = sample_bilinear(_need(maps, "normal_os"), uv)
-        shadow = _shadow_rays(scene, surface, lights, diagonal(mesh)) if shadows else None
+        shadow = _shadow_rays(scene, surface, lights, diagonal(mesh)) if scene is not None else None
         albedo = _baked_colour(maps, uv)
         return _resolve(_shade_world(normal, surface, lights, shadow, albedo), surface, camera, k)
-    scene = build_scene(low)
-    surface = _gbuffer(scene, low, camera, k)
-    shadow = _shadow_rays(scene, surface, lights, diagonal(low)) if shadows else None
+    scene = build_scene(low) if shadows else None
+    surface = _gbuffer(low, camera, k, scene)
+    shadow = _shadow_rays(scene, surface, lights, diagonal(low)) if scene is not None else None
     if technique == "vertex":
         # With a baked colour: the colour at each vertex only, interpolated, as a level of detail
         # without baking would carry it.

@@ -77,7 +77,7 @@ def test_the_chain_draws_no_more_than_halving_and_fewer_at_most_sizes(chain):
     _, _, record = chain
     ours = {int(s): f for s, f in record["triangles_shown"].items()}
     halving = {int(s): f for s, f in record["halving_chain_triangles_shown"].items()}
-    print("screen px: chain / halving target faces", {s: (ours[s], halving[s]) for s in SIZES})
+    print("screen px: chain / halving faces drawn", {s: (ours[s], halving[s]) for s in SIZES})
     assert all(ours[s] <= halving[s] for s in SIZES)
     assert sum(ours[s] < halving[s] for s in SIZES) * 2 > len(SIZES)
 
@@ -100,7 +100,7 @@ def test_the_armadillo_chain_at_the_default_sizes_meets_the_lod_issues_numbers(t
             assert flip <= 0.05
     sizes = record["screen_sizes"]
     ours, halving = record["triangles_shown"], record["halving_chain_triangles_shown"]
-    print("screen px: chain / halving target faces", {s: (ours[str(s)], halving[str(s)]) for s in sizes})
+    print("screen px: chain / halving faces drawn", {s: (ours[str(s)], halving[str(s)]) for s in sizes})
     assert all(ours[str(s)] <= halving[str(s)] for s in sizes)
     assert sum(ours[str(s)] < halving[str(s)] for s in sizes) * 2 > len(sizes)
 
