@@ -452,7 +452,7 @@ def render_times(dense_path: Path, bake_folder: Path) -> None:
         start = time.perf_counter()
         render_relief(maps, name, camera, lights)
         times[name] = time.perf_counter() - start
-    print("\nrender, one 1024 x 1024 frame (1 sample per pixel, in-process, Embree scene build included)")
+    print("\nrender, one 1024 x 1024 frame (1 sample per pixel, in-process)")
     for name, seconds in times.items():
         print(f"  {name:34s} {seconds:6.2f} s")
 
