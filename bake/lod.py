@@ -32,7 +32,7 @@ import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -41,6 +41,9 @@ from bake.io import load_clean, load_mesh, sha256, staging, write_text
 from bake.mesh import Cleaning, Mesh, bounds, diagonal, with_smooth_normals
 from bake.metrics import image_error
 from bake.settings import BakeSettings
+
+if TYPE_CHECKING:
+    from bake.pipeline import Reuse
 
 __all__ = ["SCREEN_SIZES", "LOD_SCHEMA", "LodSettings", "make_chain", "halving_ladder"]
 
@@ -114,6 +117,9 @@ class _Measure:
     # candidate at up to three screen sizes, and reading its normal map back took 0.3 s each time.
     decoded: dict[Path, Any] = field(default_factory=dict)
     loaded: tuple[Mesh, Cleaning] | None = None  # the dense mesh as the bakes read it, once
+    # Its scene, and each count's low-poly and atlas, made once for all the bakes (a count is
+    # baked at several texture sizes, and a level kept once more with every map).
+    reuse: "Reuse | None" = None
     shipped_maps: tuple[str, ...] = ()
     measured_maps: tuple[str, ...] = ()
     report: Report | None = None
@@ -129,7 +135,9 @@ class _Measure:
         return out
 
     def __post_init__(self) -> None:
-        from bake.pipeline import resolve_maps
+        from bake.pipeline import Reuse, resolve_maps
+
+        self.reuse = Reuse()
 
         self.shipped_maps, _ = resolve_maps(self.dense_path, self.dense, self.settings.maps)
         # A candidate is baked with the maps its renders read, and a level kept with all of them
@@ -151,7 +159,7 @@ class _Measure:
             settings = replace(self.settings, faces=faces, ratio=None, size_px=texture_px, maps=asked)
             if self.loaded is None:
                 self.loaded = load_clean(self.dense_path)
-            run(self.dense_path, folder, settings, loaded=self.loaded)
+            run(self.dense_path, folder, settings, loaded=self.loaded, reuse=self.reuse)
             self.folders[key] = folder
         return self.folders[key]
 

@@ -85,6 +85,33 @@ def test_two_runs_give_the_same_bytes(torus_obj, tmp_path):
             assert f.read_bytes() == other.read_bytes(), f.name
 
 
+def test_a_run_that_reuses_an_earlier_runs_stages_writes_the_same_bytes(torus_obj, tmp_path):
+    """`bake lod`'s bakes share one Reuse: the second bake of a count (here with more maps)
+    takes its scene, low-poly and atlas from the first and writes what a fresh run writes."""
+    from bake.pipeline import Reuse, run
+    from bake.settings import BakeSettings
+
+    settings = BakeSettings(faces=600, size_px=128, samples=1, padding_px=2)
+    reuse = Reuse()
+    first = run(torus_obj, tmp_path / "first", replace(settings, maps=("normal_ts",)), reuse=reuse)
+    again = run(torus_obj, tmp_path / "again", replace(settings, maps=("normal_ts", "height")), reuse=reuse)
+    fresh = run(torus_obj, tmp_path / "fresh", replace(settings, maps=("normal_ts", "height")))
+    assert "reused" not in first.manifest["low_poly"] and "reused" not in fresh.manifest["low_poly"]
+    assert again.manifest["low_poly"]["reused"] == ["simplify", "fit", "scene", "unwrap"]
+    assert not {"simplify", "fit", "scene", "unwrap"} & set(again.manifest["seconds"])
+    assert set(fresh.manifest["seconds"]) >= {"simplify", "fit", "scene", "unwrap", "rays"}
+    for f in sorted((tmp_path / "fresh").iterdir()):
+        if f.name != "manifest.json":
+            assert f.read_bytes() == (tmp_path / "again" / f.name).read_bytes(), f.name
+    assert (tmp_path / "first" / "normal_ts.png").read_bytes() == (tmp_path / "fresh" / "normal_ts.png").read_bytes()
+    a, b = again.manifest, fresh.manifest
+    for m in (a, b):
+        m.pop("seconds")
+        m["rays"].pop("rays_per_second")
+    a["low_poly"].pop("reused")
+    assert a == b
+
+
 def test_maps_onto_an_artist_low_poly_and_flip_green(torus_obj, tmp_path):
     low = tmp_path / "low.obj"
     assert _run("simplify", torus_obj, "-o", low, "--faces", "500") == 0
