@@ -79,6 +79,7 @@ class Reuse:
     On the armadillo's chain, 20 bakes of 12 counts, the stages not run again took 0.6 to 1.3 s
     a bake."""
 
+    dense_sha256: str | None = None  # the dense file's, set by the first run
     scene: Scene | None = None
     fitted: dict[tuple[int, bool, int | None], tuple[Any, Mesh, Any]] = field(default_factory=dict)
     unwrapped: dict[tuple[int, bool, int | None, int, int, int], Unwrapped] = field(default_factory=dict)
@@ -241,8 +242,12 @@ def run(
     with clock.stage("inputs"):
         inputs = {"dense": input_record(dense_path, dense, cleaning)}
     target = target_faces(dense.face_count, settings.faces, settings.ratio)
-    # Without `reuse`, nothing is kept: the scene is freed before the write stage.
+    # Without `reuse`, nothing outlives this run.
     made = Reuse() if reuse is None else reuse
+    if made.dense_sha256 is None:
+        made.dense_sha256 = inputs["dense"]["sha256"]
+    elif made.dense_sha256 != inputs["dense"]["sha256"]:
+        raise ValueError(f"`reuse`: made from another dense mesh than {dense_path}")
     reused = []
     fitted_key = (target, settings.fit, settings.threads)
     if fitted_key in made.fitted:
@@ -438,7 +443,7 @@ def _bake_and_write(
     overlapping = sum(one.overlapping for one in samples)
     placed = _tile_of_faces(low)
     # The samples and the Embree scene are done with: their memory serves the write stage (the
-    # scene's where it was built here; `run`'s caller holds its own, which the fit used too).
+    # scene's where it was built here; `run` built its own for the fit too, and holds it).
     del samples, scene
     # Figures the kinds add to the manifest (the height map's range), from the unpadded maps.
     summaries: dict[str, Any] = {}

@@ -110,6 +110,12 @@ def test_a_run_that_reuses_an_earlier_runs_stages_writes_the_same_bytes(torus_ob
         m["rays"].pop("rays_per_second")
     a["low_poly"].pop("reused")
     assert a == b
+    # A Reuse serves one dense mesh only.
+    other = tmp_path / "other.obj"
+    write_obj(other, shapes.bumpy_torus(faces=2_000))
+    with pytest.raises(ValueError, match="another dense mesh"):
+        run(other, tmp_path / "other", settings, reuse=reuse)
+    assert not (tmp_path / "other").exists()
 
 
 def test_maps_onto_an_artist_low_poly_and_flip_green(torus_obj, tmp_path):
