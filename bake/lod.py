@@ -436,9 +436,13 @@ def make_chain(
             # tried on a thread beside the measurements: 138.7 s against 143.2 s on the armadillo
             # (within this machine's noise), 2.3 GB at the peak instead of 1.75.
             flips = {str(s): round(measure.flip(count, s, texture_px), 6) for s in sizes}
-            _switch_render(measure, count, switch, texture_px, stage / "images" / f"level-{count}.png")
+            # Named for the faces it has (the simplifier may stop a face or two short of the
+            # count), or for the count too where two counts gave as many faces.
+            drawn = measure.faces_drawn(count)
+            name = f"level-{drawn}" if not (stage / f"level-{drawn}").exists() else f"level-{drawn}-{count}"
+            _switch_render(measure, count, switch, texture_px, stage / "images" / f"{name}.png")
             baked = measure.bake(count, texture_px, every_map=True)
-            folder = stage / f"level-{count}"
+            folder = stage / name
             baked.rename(folder)
             measure.folders[(count, texture_px, measure.shipped_maps)] = folder
             manifest = json.loads((folder / "manifest.json").read_text())
