@@ -15,7 +15,9 @@ bands of sample rows, a band per task on every core; each band's answer depends 
 alone, so the split never changes a render.
 
 Against Embree's camera rays (rtcIntersect16, the box around the mesh culled), the armadillo's
-5,405-face level at 2048 px and 4 samples: 0.43-0.51 s for the rays, ~0.04 s rasterised. A mesh
+5,405-face level at 2048 px and 4 samples: 0.43-0.51 s for the rays inside a render (1.13 s
+alone, in a slower hour), 0.06-0.11 s rasterised; its 86k-face dense mesh 0.81 s against
+0.09-0.15 s. A mesh
 that reaches behind the eye's plane is not rasterised (`camera_samples` says so; the caller
 traces rays): bake's cameras frame the mesh from outside it.
 """
