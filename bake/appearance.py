@@ -10,6 +10,8 @@ measured in the texture's texels, so a 4k source baked into a 1k map is averaged
 """
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,7 +22,7 @@ from numpy.typing import NDArray
 from bake.errors import MeshError
 from bake.material import SRGB_SLOTS, Material
 
-__all__ = ["Material", "Textures", "load_textures", "sample_trilinear", "srgb_to_linear"]
+__all__ = ["Material", "Textures", "keeping_textures", "load_textures", "sample_trilinear", "srgb_to_linear"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,9 +67,42 @@ def _factor(material: Material, slot: str) -> tuple[float, float, float, float]:
     return (1.0, 1.0, 1.0, 1.0)
 
 
+# Within `keeping_textures`: each (materials, slot) loaded, by the materials' identity (the
+# tuple is kept with its textures, so its id stays its own).
+_KEPT: dict[tuple[int, str], tuple[tuple[Material, ...], Textures]] | None = None
+
+
+@contextmanager
+def keeping_textures() -> Iterator[None]:
+    """Within it, `load_textures` answers the materials and slot it has loaded before from
+    memory, until the outermost one ends. For callers that bake and render one dense mesh many
+    times (`bake lod`: on NormalTangentMirrorTest, 58 loads of its 2048 px textures took 25.7 s
+    of a 95 s chain); a single bake loads each slot once."""
+    global _KEPT
+    outermost = _KEPT is None
+    if outermost:
+        _KEPT = {}
+    try:
+        yield
+    finally:
+        if outermost:
+            _KEPT = None
+
+
 def load_textures(materials: tuple[Material, ...], slot: str = "base_color") -> Textures:
     """Each distinct texture of `slot` (bake.material.TEXTURE_SLOTS) read once (OpenImageIO),
-    decoded from sRGB where the slot holds colour, mip-mapped; with each material's factor."""
+    decoded from sRGB where the slot holds colour, mip-mapped; with each material's factor.
+    Within `keeping_textures`, once for each `materials` and slot."""
+    kept = _KEPT
+    if kept is None:
+        return _load_textures(materials, slot)
+    key = (id(materials), slot)
+    if key not in kept or kept[key][0] is not materials:
+        kept[key] = (materials, _load_textures(materials, slot))
+    return kept[key][1]
+
+
+def _load_textures(materials: tuple[Material, ...], slot: str) -> Textures:
     from bake.io.images import read_image
 
     sources = [m.textures.get(slot) for m in materials]

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from bake.appearance import keeping_textures
 from bake.errors import BakeError
 from bake.io import atomic_path, check_output, load_mesh, staging, write_png8_display, write_png8_srgb, write_text
 from bake.mesh import bounds, topology, with_smooth_normals
@@ -88,7 +89,7 @@ def compare_levels(
         "settings": {**{k: getattr(settings, k) for k in CompareSettings.__slots__}, "views": views},
         "levels": [],
     }
-    with staging(out, REPORT_MARKER) as stage:
+    with keeping_textures(), staging(out, REPORT_MARKER) as stage:
         cameras = [
             frame(lo, hi, azimuth_deg=az, elevation_deg=el, size_px=settings.render_px, up=settings.up)
             for az, el in views

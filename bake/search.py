@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from bake.appearance import keeping_textures
 from bake.errors import BakeError
 from bake.io import load_mesh, staging, write_text
 from bake.manifest import manifest_text
@@ -151,7 +152,7 @@ def run_within(
     become the output and its manifest says what was asked, chosen, reached and tried.
     """
     settings.check()
-    with staging(Path(out)) as stage:
+    with keeping_textures(), staging(Path(out)) as stage:
         work = stage / ".search"
         found = search_faces(
             dense_path, work, settings, max_flip=max_flip, max_deviation=max_deviation, up=up, report=report

@@ -376,3 +376,25 @@ def test_an_mtl_map_d_cuts_the_base_colours_alpha(tmp_path):
     data = (out / "low.glb").read_bytes()
     document = json.loads(data[20 : 20 + struct.unpack_from("<I", data, 12)[0]])
     assert document["materials"][0]["alphaMode"] == "BLEND"
+
+
+def test_textures_are_kept_within_keeping_textures_only():
+    """`bake lod`, `bake compare` and the --max-flip search load a dense mesh's textures once
+    for all their bakes and renders; elsewhere every call decodes them afresh."""
+    from bake.appearance import keeping_textures, load_textures
+    from bake.material import Material
+
+    rng = np.random.default_rng(0)
+    materials = (Material("a", textures={"base_color": rng.random((8, 8, 3)).astype(np.float32)}),)
+    fresh = load_textures(materials)
+    assert load_textures(materials) is not fresh
+    with keeping_textures():
+        kept = load_textures(materials)
+        assert np.array_equal(kept.texels, fresh.texels) and np.array_equal(kept.levels, fresh.levels)
+        with keeping_textures():
+            assert load_textures(materials) is kept
+        assert load_textures(materials) is kept  # the inner one's end keeps them
+        assert load_textures(materials, "emissive") is not kept
+        # Other materials, even equal ones, are loaded for themselves.
+        assert load_textures((Material("a", textures=dict(materials[0].textures)),)) is not kept
+    assert load_textures(materials) is not kept
