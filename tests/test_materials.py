@@ -398,3 +398,24 @@ def test_textures_are_kept_within_keeping_textures_only():
         # Other materials, even equal ones, are loaded for themselves.
         assert load_textures((Material("a", textures=dict(materials[0].textures)),)) is not kept
     assert load_textures(materials) is not kept
+
+
+def test_texture_decoding_and_mip_levels_match_their_numpy_expressions_to_the_bit():
+    from bake.appearance import _pyramid, _srgb_expression, srgb_to_linear
+
+    rng = np.random.default_rng(5)
+    eight_bit = (rng.integers(0, 256, (64, 48, 3)).astype(np.float32) / np.float32(255.0)).astype(np.float32)
+    eight_bit.reshape(-1)[:256] = np.arange(256, dtype=np.float32) / np.float32(255.0)  # every value
+    for values in (eight_bit, eight_bit[..., :2], rng.random((9, 7, 4)).astype(np.float32), eight_bit * 1.5 - 0.2):
+        assert np.array_equal(srgb_to_linear(values), _srgb_expression(values))
+    assert np.array_equal(srgb_to_linear(eight_bit[None, 0, :1]), _srgb_expression(eight_bit[None, 0, :1]))
+    for shape in ((64, 48, 4), (37, 21, 4), (1, 9, 4), (5, 1, 4)):
+        image = rng.random(shape).astype(np.float32)
+        levels, expected = _pyramid(image), [image]
+        while max(expected[-1].shape[:2]) > 1:  # numpy's 2 x 2 mean, odd sides dropped, 1 repeated
+            top = expected[-1]
+            h, w = top.shape[:2]
+            ys = np.minimum(np.arange(max(h // 2, 1))[:, None] * 2 + np.array([0, 1]), h - 1)
+            xs = np.minimum(np.arange(max(w // 2, 1))[:, None] * 2 + np.array([0, 1]), w - 1)
+            expected.append(top[ys[:, :, None, None], xs[None, None, :, :]].mean(axis=(1, 3)).astype(np.float32))
+        assert len(levels) == len(expected) and all(np.array_equal(a, b) for a, b in zip(levels, expected, strict=True))
