@@ -971,26 +971,14 @@ def _coloured_ply(ply: Path) -> Path:
     """`ply` with a uchar RGB colour a vertex (its position's, scaled into 0..255), as scanners
     write a coloured scan."""
     from bake.io.meshes import read_mesh
+    from fixtures.shapes import write_binary_ply
 
     path = ply.with_name(ply.stem + "-rgb.ply")
     if path.exists():
         return path
     mesh = read_mesh(ply)[0]
-    rgb = [("red", "u1"), ("green", "u1"), ("blue", "u1")]
-    vertices = np.zeros(mesh.vertex_count, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), *rgb])
-    vertices["x"], vertices["y"], vertices["z"] = mesh.positions.T
     lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
-    for (name, _), column in zip(rgb, ((mesh.positions - lo) / (hi - lo) * 255).astype(np.uint8).T, strict=True):
-        vertices[name] = column
-    faces = np.zeros(mesh.face_count, dtype=[("n", "u1"), ("i", "<i4", 3)])
-    faces["n"], faces["i"] = 3, mesh.faces
-    header = (
-        f"ply\nformat binary_little_endian 1.0\nelement vertex {mesh.vertex_count}\nproperty float x\n"
-        "property float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\n"
-        f"element face {mesh.face_count}\nproperty list uchar int vertex_indices\nend_header\n"
-    )
-    with open(path, "wb") as f:
-        f.write(header.encode() + vertices.tobytes() + faces.tobytes())
+    write_binary_ply(path, mesh, ((mesh.positions - lo) / (hi - lo) * 255).astype(np.uint8))
     return path
 
 
