@@ -18,8 +18,8 @@ Against Embree's camera rays (rtcIntersect16, the box around the mesh culled), t
 5,405-face level at 2048 px and 4 samples: 0.43-0.51 s for the rays inside a render (1.13 s
 alone, in a slower hour), 0.06-0.11 s rasterised; its 86k-face dense mesh 0.81 s against
 0.09-0.15 s. A mesh
-that reaches behind the eye's plane is not rasterised (`camera_samples` says so; the caller
-traces rays): bake's cameras frame the mesh from outside it.
+that reaches behind the eye's plane is not rasterised (`camera_samples` answers None; the
+caller traces rays): bake's cameras frame the mesh from outside it.
 """
 
 import math
@@ -46,24 +46,23 @@ def camera_samples(
     tan_half_fov: float,
     size: int,
     per_side: int,
-    face: NDArray[np.int32],
-    u: NDArray[np.float32],
-    v: NDArray[np.float32],
-) -> bool:
-    """Fill `face` (-1 where nothing is hit), `u` and `v` for the camera's size^2 * k^2 samples;
-    False (nothing written) where a face reaches from in front of the eye to behind it."""
+) -> tuple[NDArray[np.int32], NDArray[np.float32], NDArray[np.float32]] | None:
+    """The face each of the camera's size^2 * k^2 samples sees (-1 where none) and its u and v
+    (0 where none; their pages are written at hits only), or None where a face reaches from in
+    front of the eye to behind it."""
     rel = np.asarray(positions, np.float64) - eye
     depth = rel @ forward
     faces = np.ascontiguousarray(faces, np.int64)
     ahead = depth[faces] > 1e-9 * max(float(np.abs(depth).max(initial=0.0)), 1e-300)
     if (ahead.any(axis=1) & ~ahead.all(axis=1)).any():
-        return False
+        return None
     seen = np.flatnonzero(ahead.all(axis=1))
-    face.fill(-1)
-    u.fill(0.0)
-    v.fill(0.0)
+    total = (size * per_side) ** 2
+    # Embree's own widths (int32 faces, float32 barycentrics), as the traced samples have them.
+    face = np.full(total, -1, np.int32)
+    u, v = np.zeros(total, np.float32), np.zeros(total, np.float32)
     if not len(seen):
-        return True
+        return face, u, v
     safe = np.where(depth > 0, depth, 1.0)
     # Grid coordinates: sample (row r, column c) of the (S k) x (S k) grid sits at (c, r).
     half = 0.5 * size * per_side
@@ -79,7 +78,7 @@ def camera_samples(
         _scan_band(a, gx, gy, inverse_depth, faces, start, listed, width, size, per_side, face, u, v)
 
     run_spans(scan, tasks, threads=default_threads())
-    return True
+    return face, u, v
 
 
 @numba.njit(nogil=True, cache=True)

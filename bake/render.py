@@ -398,15 +398,16 @@ def _gbuffer(mesh: Mesh, camera: Camera, per_side: int, scene: Scene | None = No
     version (rays as (R, 3) float64 arrays, `cast`, sums over corners) took 100 s of the
     armadillo's 228 s LOD chain, three quarters of it in numpy's temporaries."""
     assert mesh.normals is not None
-    total = camera.size_px * camera.size_px * per_side * per_side
-    # Embree's own widths (int32 faces, float32 barycentrics): at 2048 px and 4 samples, 200 MB
-    # to write instead of 400.
-    face = np.zeros(total, np.int32)
-    u, v = np.zeros(total, np.float32), np.zeros(total, np.float32)
     eye_world = np.asarray(camera.eye, np.float64)
     args = (camera.forward, camera.right, camera.up, float(camera.tan_half_fov), camera.size_px, per_side)
-    if not camera_samples(mesh.positions, mesh.faces, eye_world, *args, face, u, v):
-        _trace_camera(build_scene(mesh) if scene is None else scene, camera, per_side, face, u, v)
+    drawn = camera_samples(mesh.positions, mesh.faces, eye_world, *args)
+    if drawn is None:
+        total = camera.size_px * camera.size_px * per_side * per_side
+        # Embree's own widths (int32 faces, float32 barycentrics): at 2048 px and 4 samples,
+        # 200 MB to write instead of 400.
+        drawn = np.zeros(total, np.int32), np.zeros(total, np.float32), np.zeros(total, np.float32)
+        _trace_camera(build_scene(mesh) if scene is None else scene, camera, per_side, *drawn)
+    face, u, v = drawn
     index = np.flatnonzero(face >= 0)
     hits = len(index)
     weights, position, normal, view = (np.zeros((hits, 3)) for _ in range(4))

@@ -10,16 +10,14 @@ from bake.render import Camera, _gbuffer, _trace_camera, frame
 from fixtures import shapes
 
 
-def _both(mesh: Mesh, camera: Camera, k: int) -> tuple[list[np.ndarray], list[np.ndarray], bool]:
-    """The camera's samples traced by Embree and rasterised: (face, u, v) each, and whether
-    the rasteriser answered."""
+def _both(mesh: Mesh, camera: Camera, k: int) -> tuple[list[np.ndarray], tuple[np.ndarray, ...] | None]:
+    """The camera's samples traced by Embree and rasterised: (face, u, v) each (None where the
+    rasteriser declines)."""
     total = camera.size_px**2 * k * k
     traced = [np.zeros(total, np.int32), np.zeros(total, np.float32), np.zeros(total, np.float32)]
     _trace_camera(build_scene(mesh), camera, k, *traced)
-    drawn = [np.full(total, 7, np.int32), np.full(total, 7, np.float32), np.full(total, 7, np.float32)]
     args = (camera.forward, camera.right, camera.up, float(camera.tan_half_fov), camera.size_px, k)
-    answered = camera_samples(mesh.positions, mesh.faces, np.asarray(camera.eye, np.float64), *args, *drawn)
-    return traced, drawn, answered
+    return traced, camera_samples(mesh.positions, mesh.faces, np.asarray(camera.eye, np.float64), *args)
 
 
 def _points(mesh: Mesh, face: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -33,8 +31,9 @@ def _points(mesh: Mesh, face: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.nd
 def test_rasterised_samples_hit_what_the_camera_rays_hit(faces, view):
     mesh = shapes.bumpy_torus(faces=faces)
     camera = frame(*bounds(mesh.positions), azimuth_deg=view[0], elevation_deg=view[1], size_px=256, up="z")
-    (face, u, v), (r_face, r_u, r_v), answered = _both(mesh, camera, 2)
-    assert answered
+    (face, u, v), drawn = _both(mesh, camera, 2)
+    assert drawn is not None
+    r_face, r_u, r_v = drawn
     hit = face >= 0
     assert hit.mean() > 0.15  # the view is of the mesh
     # The same face at all but a few samples of the 262,144 (ties on edges and grazing
@@ -68,11 +67,11 @@ def test_a_surface_filling_the_view_leaves_no_sample_unhit():
     camera = frame(
         np.array([-0.2, -0.2, 0.0]), np.array([0.2, 0.2, 0.0]), azimuth_deg=0.0, elevation_deg=90.0, size_px=128, up="z"
     )
-    total = 128 * 128 * 9
-    face, u, v = np.zeros(total, np.int32), np.zeros(total, np.float32), np.zeros(total, np.float32)
     args = (camera.forward, camera.right, camera.up, float(camera.tan_half_fov), 128, 3)
-    assert camera_samples(positions, mesh.faces, np.asarray(camera.eye, np.float64), *args, face, u, v)
-    assert np.all(face >= 0)
+    drawn = camera_samples(positions, mesh.faces, np.asarray(camera.eye, np.float64), *args)
+    assert drawn is not None
+    face, u, v = drawn
+    assert len(face) == 128 * 128 * 9 and np.all(face >= 0)
     assert np.all((u >= 0) & (v >= 0) & (u + v <= 1 + 1e-6))
 
 
@@ -89,8 +88,8 @@ def test_a_mesh_reaching_behind_the_eye_is_traced_instead():
         tan_half_fov=camera.tan_half_fov,
         size_px=64,
     )
-    (face, u, v), (r_face, _, _), answered = _both(mesh, inside, 1)
-    assert not answered and np.all(r_face == 7)  # nothing written
+    (face, u, v), drawn = _both(mesh, inside, 1)
+    assert drawn is None
     surface = _gbuffer(with_smooth_normals(mesh), inside, 1)
     hit = np.flatnonzero(face >= 0)
     assert len(hit) > 0
