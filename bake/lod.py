@@ -119,7 +119,7 @@ class _Measure:
     loaded: tuple[Mesh, Cleaning] | None = None  # the dense mesh as the bakes read it, once
     # Its scene, and each count's low-poly and atlas, made once for all the bakes (a count is
     # baked at several texture sizes, and a level kept once more with every map).
-    reuse: "Reuse | None" = None
+    reuse: "Reuse" = field(init=False)
     shipped_maps: tuple[str, ...] = ()
     measured_maps: tuple[str, ...] = ()
     report: Report | None = None

@@ -51,7 +51,7 @@ from bake.mesh import Cleaning, Mesh, Topology, with_smooth_normals
 from bake.names import APPEARANCE_MAPS, DEFAULT_MAPS, FIRST_TILE, MAP_NAMES, MAX_TILES
 from bake.raycast import Scene, build_scene
 from bake.settings import BakeSettings, target_faces
-from bake.simplify import check_tears, fit_to_surface, simplify, target_notes, tears
+from bake.simplify import Fit, Simplified, check_tears, fit_to_surface, simplify, target_notes, tears
 from bake.tangents import CornerTangents
 from bake.texels import texel_samples
 from bake.unwrap import Unwrapped, check_uvs, unwrap
@@ -81,7 +81,7 @@ class Reuse:
 
     dense_sha256: str | None = None  # the dense file's, set by the first run
     scene: Scene | None = None
-    fitted: dict[tuple[int, bool, int | None], tuple[Any, Mesh, Any]] = field(default_factory=dict)
+    fitted: dict[tuple[int, bool, int | None], tuple[Simplified, Mesh, Fit | None]] = field(default_factory=dict)
     unwrapped: dict[tuple[int, bool, int | None, int, int, int], Unwrapped] = field(default_factory=dict)
 
 
@@ -250,8 +250,9 @@ def run(
         raise ValueError(f"`reuse`: made from another dense mesh than {dense_path}")
     reused = []
     fitted_key = (target, settings.fit, settings.threads)
-    if fitted_key in made.fitted:
-        simplified, low, fit = made.fitted[fitted_key]
+    earlier = made.fitted.get(fitted_key)
+    if earlier is not None:
+        simplified, low, fit = earlier
         reused += ["simplify", "fit"] if fit is not None else ["simplify"]
     else:
         with clock.stage("simplify"):
@@ -261,12 +262,10 @@ def run(
     scene = made.scene
     if scene is None:
         with clock.stage("scene"):
-            scene = build_scene(with_smooth_normals(dense))
-        if reuse is not None:
-            reuse.scene = scene
+            scene = made.scene = build_scene(with_smooth_normals(dense))
     else:
         reused.append("scene")
-    if fitted_key not in made.fitted:
+    if earlier is None:
         if settings.fit and target < dense.face_count:
             with clock.stage("fit"):
                 low, fit = fit_to_surface(low, dense, threads=settings.threads, scene=scene)
