@@ -391,6 +391,7 @@ def make_chain(
     `out` (staged, replaced as a whole). Returns lod.json's content. `textures` "ktx2": lod.glb
     embeds each map as UASTC KTX2 (KHR_texture_basisu, bake.io.ktx2), and lod.json gives the
     normal maps' angular error after decoding."""
+    from bake._malloc import from_the_heap
     from bake.appearance import keeping_textures
     from bake.asset import alpha_mode, glb_texture_files
     from bake.io.gltf import LodLevel, write_lod_glb
@@ -410,7 +411,8 @@ def make_chain(
     sizes = sorted({int(s) for s in screen_sizes}, reverse=True)
     dense = with_smooth_normals(load_mesh(dense_path))
     total = dense.face_count
-    with keeping_textures(), staging(out) as stage:
+    # Textures decoded once, and the renders' temporaries kept in the heap for the next render.
+    with keeping_textures(), from_the_heap(), staging(out) as stage:
         measure = _Measure(dense_path, dense, settings, stage / ".work", up, textures=textures, report=report)
         ladder = halving_ladder(total)
         if faces is not None:
