@@ -34,9 +34,20 @@ def test_max_flip_picks_within_ten_percent_of_the_smallest_count_of_a_sweep(tmp_
         )
         == 0
     )
-    search = json.loads((tmp_path / "out" / "manifest.json").read_text())["search"]
+    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    search = manifest["search"]
     chosen = search["chosen_faces"]
     assert search["reached_flip_mean"] <= bound
+    # Candidates bake the maps they are measured on; the count found is baked with every map,
+    # the files those of `bake run --faces` at that count, to the byte.
+    assert "ao" in manifest["maps"]["baked"] and {"simplify", "unwrap"} <= set(manifest["low_poly"]["reused"])
+    args = ["--size", "256", "--samples", "1", "--quiet"]
+    assert main(["run", str(dense), "--out", str(tmp_path / "fresh"), "--faces", str(chosen), *args]) == 0
+    files = sorted(p.name for p in (tmp_path / "fresh").iterdir())
+    assert files == sorted(p.name for p in (tmp_path / "out").iterdir())
+    for name in files:
+        if name != "manifest.json":
+            assert (tmp_path / "out" / name).read_bytes() == (tmp_path / "fresh" / name).read_bytes(), name
     # The sweep: every count from 300 to 3000 faces in 8 % steps, measured the same way.
     counts = np.unique(np.round(300 * 1.08 ** np.arange(31)).astype(int))
     passing = [
