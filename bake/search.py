@@ -22,7 +22,7 @@ from bake.io import load_clean, load_mesh, staging, write_text
 from bake.manifest import manifest_text
 from bake.mesh import Cleaning, Mesh, bounds, with_smooth_normals
 from bake.metrics import image_error
-from bake.pipeline import Reuse, resolve_maps, run
+from bake.pipeline import Progress, Reuse, resolve_maps, run
 from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief, views_around
 from bake.settings import BakeSettings
 
@@ -176,13 +176,15 @@ def run_within(
     max_deviation: float | None = None,
     up: str = "y",
     report: Callable[[dict[str, Any]], None] | None = None,
+    progress: Progress | None = None,
 ) -> dict[str, Any]:
     """`bake run --max-flip E [--max-deviation D]`: the fewest faces within the bounds, baked.
 
     Candidates are baked in a hidden folder inside the staging folder, with the maps their
     measurement reads; the count found is baked there again with every map, from the same
     low-poly and atlas (the same normal map, to the byte), and those files become the output,
-    its manifest saying what was asked, chosen, reached and tried. The armadillo at 0.05 (9
+    its manifest saying what was asked, chosen, reached and tried; that last bake's stages go
+    to `progress`, as `bake.pipeline.run`'s do. The armadillo at 0.05 (9
     candidates): 48.3-53.9 s against 116.8-124.3 s when each candidate was baked with every map
     (ao's rays most of a 2048 px bake) from a dense mesh loaded again, alternating runs, the
     same count and the same files to the byte.
@@ -203,7 +205,8 @@ def run_within(
             reuse=reuse,
         )
         chosen = work / "chosen"
-        run(dense_path, chosen, replace(settings, faces=found.faces, ratio=None), loaded=loaded, reuse=reuse)
+        final = replace(settings, faces=found.faces, ratio=None)
+        run(dense_path, chosen, final, progress, loaded=loaded, reuse=reuse)
         manifest = json.loads((chosen / "manifest.json").read_text())
         manifest["search"] = {
             "max_flip": max_flip,

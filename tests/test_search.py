@@ -72,6 +72,9 @@ def test_the_search_shows_progress_and_its_usage_errors_are_run_s(tmp_path, toru
 
     assert "bake: search: 16 faces, failed: " in err  # too coarse to bake: said, and the search goes on
     assert re.search(r"bake: search: [\d,]+ faces, mean FLIP 0\.\d+, deviation \S+: within the bounds", err), err
+    # The count found is baked again with every map: its stages show after the search's lines.
+    after = err[err.rindex("bake: search: ") :].splitlines()[1:]
+    assert any(line.startswith("bake: rays ") for line in after), err
     with pytest.raises(SystemExit) as stop:
         main([*args, "--max-flip", "0.05", "--faces", "100"])
     assert stop.value.code == 2

@@ -497,6 +497,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     max_deviation=args.max_deviation,
                     up=args.up,
                     report=None if args.quiet else _tried,
+                    progress=report,
                 )
                 if not args.quiet:
                     search = m["search"]
