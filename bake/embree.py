@@ -12,7 +12,7 @@ released.
 `EmbreeScene.run` answers as embreex's does (the same dict of u, v, Ng, tfar, primID, geomID,
 or for OCCLUDED 0 where blocked and -1 where not), except that `dists` is never written to.
 The scene is built as embreex builds it: robust (RTC_SCENE_FLAG_ROBUST), rays from tnear 0,
-every mask bit set, triangles hit from both sides.
+every mask bit set, triangles hit from both sides; `occluded` asks a second one, not robust.
 
 Measured on the 2-core dev VM, the bumpy torus at 10M faces: scene 2.25 s against 6.37 s for
 embreex (arrays 0.35 s of it); 4M rays from the tube's centre line, 2 threads: 6.6 against 6.3
@@ -25,6 +25,7 @@ layouts and enum values below.
 import ctypes
 import functools
 import math
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -164,29 +165,42 @@ class EmbreeScene:
         self._device = api.rtcNewDevice(None)
         if not self._device:
             raise BakeError("Embree: no device (rtcNewDevice failed)")
-        self._scene = api.rtcNewScene(self._device)
-        api.rtcSetSceneFlags(self._scene, _SCENE_FLAG_ROBUST)
+        self._scene = self._commit(_SCENE_FLAG_ROBUST)
+        self._fast: int | None = None  # the occlusion scene, made on first use (`occluded`)
+        self._lock = threading.Lock()
+
+    def _commit(self, flags: int) -> int:
+        """A scene of the triangles on the shared buffers, with scene `flags`, built."""
+        api, count = self._api, len(self._vertices) // 3
+        scene = api.rtcNewScene(self._device)
+        api.rtcSetSceneFlags(scene, flags)
         geometry = api.rtcNewGeometry(self._device, _GEOMETRY_TRIANGLE)
-        api.rtcSetSharedGeometryBuffer(geometry, _BUFFER_VERTEX, 0, _FORMAT_FLOAT3, padded.ctypes.data, 0, 12, count)
+        api.rtcSetSharedGeometryBuffer(
+            geometry, _BUFFER_VERTEX, 0, _FORMAT_FLOAT3, self._vertices.ctypes.data, 0, 12, count
+        )
         api.rtcSetSharedGeometryBuffer(
             geometry, _BUFFER_INDEX, 0, _FORMAT_UINT3, self._indices.ctypes.data, 0, 12, len(self._indices)
         )
         api.rtcCommitGeometry(geometry)
-        api.rtcAttachGeometry(self._scene, geometry)
+        api.rtcAttachGeometry(scene, geometry)
         api.rtcReleaseGeometry(geometry)
-        api.rtcCommitScene(self._scene)
+        api.rtcCommitScene(scene)
         error = api.rtcGetDeviceError(self._device)
         if error:
+            api.rtcReleaseScene(scene)
             raise BakeError(
                 f"Embree: building the scene of {len(self._indices):,} faces failed: {_ERRORS.get(error, error)}"
             )
+        return int(scene)
 
     def __del__(self) -> None:
         api = getattr(self, "_api", None)
         if api is not None and getattr(self, "_scene", None):
+            if getattr(self, "_fast", None):
+                api.rtcReleaseScene(self._fast)
             api.rtcReleaseScene(self._scene)
             api.rtcReleaseDevice(self._device)
-            self._scene = None
+            self._scene = 0
 
     def run(
         self,
@@ -224,6 +238,29 @@ class EmbreeScene:
         if not output:
             return prim
         return {"u": u, "v": v, "Ng": ng, "tfar": tfar, "primID": prim, "geomID": geom}
+
+    def occluded(
+        self, origins: NDArray[np.float32], directions: NDArray[np.float32], dists: ArrayLike
+    ) -> NDArray[np.int32]:
+        """`run`'s OCCLUDED answer (0 where something lies within the ray, else -1), from a second
+        scene on the same buffers built without RTC_SCENE_FLAG_ROBUST, made on first use (its
+        BVH only: bake.memory's OCCLUSION_FACE_BYTES). For the occlusion maps (ao, bent_normal), whose
+        texels average many rays: robust mode keeps a ray from slipping between two triangles, which
+        matters to a normal map's texel, not to one of 64 rays. The armadillo's 4,752-face level
+        at 2048 px, 4 samples, 16 AO rays, alternating: a ray stage of 10.05-11.60 s (median 10.4)
+        against 10.82-14.39 s (12.85) robust; 1 AO texel of 4.2M differed, by one ray."""
+        o = np.ascontiguousarray(origins, dtype=np.float32)
+        d = np.ascontiguousarray(directions, dtype=np.float32)
+        if d.shape[0] not in (1, o.shape[0]):
+            raise ValueError(f"{d.shape[0]} directions for {o.shape[0]} rays")
+        if self._fast is None:
+            with self._lock:
+                if self._fast is None:
+                    self._fast = self._commit(0)
+        blocked = np.zeros(o.shape[0], np.int32)
+        tfar = np.array(np.broadcast_to(dists, (o.shape[0],)), np.float32)
+        _occluded(self._api.occluded, self._fast, o, d, tfar, blocked)
+        return blocked
 
     def kernel(self) -> tuple[Any, int]:
         """The ray query and the scene's handle, for numba loops that call `intersect_one`."""

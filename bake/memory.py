@@ -6,21 +6,27 @@ run` on the bumpy torus, on this 2-core machine (shape maps, 1 sample unless sai
 
 | input | measured |
 |---|---|
-| `maps`, 300k faces onto 3k, 256 px | 258 MB |
-| `maps`, 1.2M faces onto 3k, 256 px | 373 MB |
-| `run`, 1.2M faces to 3k, 256 px | 740 MB |
-| `maps`, 300k faces, 4096 px | 1,162 MB |
-| `maps`, 300k faces, 2048 px, 4 samples | 697 MB |
-| `run`, 1M faces to 5k, 4096 px | 1,605 MB |
+| `maps`, 300k faces onto 3k, 256 px | 310 MB |
+| `maps`, 1.2M faces onto 3k, 256 px | 444 MB |
+| `run`, 1.2M faces to 3k, 256 px | 813 MB |
+| `maps`, 300k faces, 4096 px | 1,282 MB |
+| `maps`, 300k faces, 2048 px, 4 samples | 816 MB |
+| `run`, 1M faces to 5k, 4096 px | 1,624 MB |
 | `run`, 10M faces to 5k, 4096 px | 2,545 MB |
 | `run`, 20M faces to 5k, 4096 px | 3,849 MB |
+| `maps`, 1.2M faces onto 3k, 256 px, with `ao` | 551 MB |
+| `maps`, 300k faces, 2048 px, 4 samples, with `ao` | 843 MB |
+| `run`, 1.2M faces to 3k, 256 px, with `ao` | 908 MB |
 
-so about 250 MB of libraries, 135 bytes per dense face (its arrays, normals, the Embree scene
-that reads them in place and its BVH), 350 MB more for `bake run` (the collapse's buffers, the
-fit's solve, the unwrap), 40 bytes per texel for the maps and their padding, and 20 bytes per
-sample. The forked workers of the collapse in pieces add nothing to the peak (the machine's
-memory in use, sampled while they ran, stayed below the process's own peak). The estimate
-takes every texel as covered, so it errs high.
+(OBJ files; the 10M and 20M rows from the first fit, not measured again; the others measured
+2026-12-25, when they took 20 to 120 MB more than at the first fit, refitted to them), so about
+280 MB of libraries, 150 bytes per dense face (its arrays, normals, the Embree scene that reads
+them in place and its BVH, the reader's buffers), 90 more with the occlusion maps (`ao`,
+`bent_normal`: their own Embree scene, bake.embree's `occluded`), 350 MB more for `bake run`
+(the collapse's buffers, the fit's solve, the unwrap), 40 bytes per texel for the maps and their
+padding, and 20 bytes per sample. The forked workers of the collapse in pieces add nothing to
+the peak (the machine's memory in use, sampled while they ran, stayed below the process's own
+peak). The estimate takes every texel as covered, so it errs high.
 """
 
 import os
@@ -30,18 +36,24 @@ from bake.errors import BakeError
 
 __all__ = ["bake_bytes", "available_bytes", "check_fits"]
 
-BASE_BYTES = 250e6
-FACE_BYTES = 135
+BASE_BYTES = 280e6
+FACE_BYTES = 150
 SIMPLIFY_BYTES = 350e6  # more, for `bake run`: the collapse's buffers, the fit's solve, the unwrap
 TEXEL_BYTES = 40
 SAMPLE_BYTES = 20
+# The occlusion maps' own Embree scene (bake.embree's `occluded`): its BVH alone 66 bytes a face
+# (peak resident memory 262 MB more with it than without, 4M faces), the ao rows above 90.
+OCCLUSION_FACE_BYTES = 90
 
 
-def bake_bytes(faces: int, size_px: int, samples: int, *, simplify: bool, tiles: int = 1) -> float:
+def bake_bytes(
+    faces: int, size_px: int, samples: int, *, simplify: bool, tiles: int = 1, occlusion: bool = False
+) -> float:
     """Peak memory of a bake of `faces` dense faces into `size_px` maps at `samples` per texel,
-    in `tiles` UDIM tiles (every tile's samples and maps are held to the write)."""
+    in `tiles` UDIM tiles (every tile's samples and maps are held to the write), with
+    `occlusion` maps (ao, bent_normal: their own Embree scene, bake.embree's `occluded`)."""
     texels = float(size_px) * size_px * tiles
-    extra = SIMPLIFY_BYTES if simplify else 0.0
+    extra = (SIMPLIFY_BYTES if simplify else 0.0) + (faces * OCCLUSION_FACE_BYTES if occlusion else 0.0)
     return BASE_BYTES + extra + faces * FACE_BYTES + texels * (TEXEL_BYTES + samples * SAMPLE_BYTES)
 
 
@@ -74,10 +86,11 @@ def check_fits(
     simplify: bool,
     max_memory_gb: float | None = None,
     tiles: int = 1,
+    occlusion: bool = False,
 ) -> None:
     """BakeError naming `name`, with the estimate, when the bake would not fit in memory, or
     in `max_memory_gb` where that is less."""
-    need = bake_bytes(faces, size_px, samples, simplify=simplify, tiles=tiles)
+    need = bake_bytes(faces, size_px, samples, simplify=simplify, tiles=tiles, occlusion=occlusion)
     have = available_bytes()
     what = "of memory available"
     if max_memory_gb is not None and (have is None or max_memory_gb * 1e9 < have):

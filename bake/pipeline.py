@@ -184,8 +184,11 @@ def resolve_maps(
     return asked, record
 
 
-def _check_memory(dense_path: Path, dense: Mesh, settings: BakeSettings, *, simplify: bool) -> None:
-    """The memory check (bake.memory) of a bake of `dense` with `settings`, before its first heavy stage."""
+def _check_memory(
+    dense_path: Path, dense: Mesh, settings: BakeSettings, maps: tuple[str, ...], *, simplify: bool
+) -> None:
+    """The memory check (bake.memory) of a bake of `dense` into `maps` with `settings`, before
+    its first heavy stage."""
     check_fits(
         dense_path,
         dense.face_count,
@@ -194,6 +197,7 @@ def _check_memory(dense_path: Path, dense: Mesh, settings: BakeSettings, *, simp
         simplify=simplify,
         max_memory_gb=settings.max_memory_gb,
         tiles=settings.tiles,
+        occlusion=any(kind_of(name).occludes for name in maps),
     )
 
 
@@ -236,8 +240,8 @@ def run(
     dense_path = Path(dense_path)
     with clock.stage("load"):
         dense, cleaning = load_clean(dense_path) if loaded is None else loaded
-    _check_memory(dense_path, dense, settings, simplify=True)
     maps, maps_record = resolve_maps(dense_path, dense, settings.maps)
+    _check_memory(dense_path, dense, settings, maps, simplify=True)
     # The input's record holds its checksum and topology (bodies, boundary edges): timed apart.
     with clock.stage("inputs"):
         inputs = {"dense": input_record(dense_path, dense, cleaning)}
@@ -327,8 +331,8 @@ def bake_onto(
     dense_path, low_path = Path(dense_path), Path(low_path)
     with clock.stage("load"):
         dense, dense_cleaning = load_clean(dense_path)
-        _check_memory(dense_path, dense, settings, simplify=False)
         maps, maps_record = resolve_maps(dense_path, dense, settings.maps)
+        _check_memory(dense_path, dense, settings, maps, simplify=False)
         low, low_cleaning = load_clean(low_path)
     with clock.stage("inputs"):
         inputs = {

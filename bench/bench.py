@@ -153,7 +153,7 @@ def raw_embree_rate(dense: Path, low_uv: Path, front: float, back: float) -> tup
 
 
 def raw_occlusion_rate(dense: Path, low_uv: Path, distance: float, rays: int = 16) -> float:
-    """Rays per second of bare occluded queries (EmbreeScene.run, query="OCCLUDED") on every
+    """Rays per second of bare occluded queries (EmbreeScene.occluded, as the bake asks them) on every
     core, on bake's own AO rays (bake.maps.ao) from the dense hits of one sample per texel at
     2048 px, `rays` per hit, in texel order and batches of bake's size."""
     from concurrent.futures import ThreadPoolExecutor
@@ -224,9 +224,8 @@ def raw_occlusion_rate(dense: Path, low_uv: Path, distance: float, rays: int = 1
         with ThreadPoolExecutor(default_threads()) as pool:
             list(
                 pool.map(
-                    lambda b: scene.embree.run(
-                        origin[b[0] : b[1]], direction[b[0] : b[1]], dists=limit[b[0] : b[1]], query="OCCLUDED"
-                    ),
+                    # The scene the bake's AO asks (bake.embree's `occluded`, not robust).
+                    lambda b: scene.embree.occluded(origin[b[0] : b[1]], direction[b[0] : b[1]], limit[b[0] : b[1]]),
                     spans,
                 )
             )

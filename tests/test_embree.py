@@ -75,6 +75,24 @@ def test_occlusion_packets_answer_every_ray_of_a_short_tail(torus):
         assert np.array_equal(got == 0, hit["primID"] >= 0), count
 
 
+def test_the_occlusion_scene_answers_as_the_robust_one(torus):
+    # `occluded` asks a second scene on the same buffers, not robust: on these rays, from the
+    # centre line and from far outside, every answer is the robust scene's, tails included.
+    mesh, origins, directions = torus
+    offset = np.array([0.1, -0.2, 0.05])
+    ours = EmbreeScene(mesh.positions, mesh.faces, offset=offset)
+    shifted = (origins - offset).astype(np.float32)
+    for limit in (0.01, 0.3, 5.0):
+        got = ours.occluded(shifted, directions, limit)
+        want = ours.run(shifted, directions, dists=limit, query="OCCLUDED")
+        assert got.dtype == np.int32 and np.array_equal(got, want), limit
+    for count in (1, 17):
+        got = ours.occluded(shifted[:count], directions[:1], np.float32(0.3))
+        assert np.array_equal(got, ours.run(shifted[:count], directions[:1], dists=0.3, query="OCCLUDED"))
+    with pytest.raises(ValueError, match="2 directions for 3 rays"):
+        ours.occluded(shifted[:3], directions[:2], 1.0)
+
+
 def test_one_direction_serves_every_ray():
     plane = shapes.plane(cells=4)
     scene = EmbreeScene(plane.positions, plane.faces)

@@ -186,9 +186,7 @@ def occlusion_batches(chunk: Chunk) -> Iterator[tuple[NDArray[np.int64], NDArray
         )
         if len(picked) and chunk.scene is not None:
             limit = np.full(len(origin), chunk.options.ao_distance, np.float32)
-            occluded = np.asarray(
-                chunk.scene.embree.run(origin, direction, dists=limit, query="OCCLUDED"), dtype=np.int32
-            )
+            occluded = chunk.scene.embree.occluded(origin, direction, limit)
         else:
             occluded = np.full(len(origin), -1, np.int32)
         yield picked, direction, occluded
@@ -215,4 +213,5 @@ KIND = MapKind(
     accumulate=_accumulate,
     encode=_encode,
     decode=_decode,
+    occludes=True,
 )

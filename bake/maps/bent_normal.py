@@ -99,4 +99,5 @@ KIND = MapKind(
     accumulate=_accumulate,
     encode=_encode,
     decode=_decode,
+    occludes=True,
 )

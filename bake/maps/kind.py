@@ -118,6 +118,8 @@ class MapKind:
     # The image from a bake folder and its manifest, as baked (None when the folder lacks it).
     decode: Callable[[Path, dict[str, Any]], NDArray[np.float32] | None]
     needs_tangents: bool = False
+    # It casts occlusion rays (`bake.maps.ao.occlusion_batches`): the bake builds their scene.
+    occludes: bool = False
     # The dense materials' texture slots it reads (bake.material.TEXTURE_SLOTS): the driver loads
     # them into `SampleOptions.textures`. It bakes from the first; the others refine it.
     slots: tuple[str, ...] = ()
