@@ -258,7 +258,10 @@ class EmbreeScene:
                 if self._fast is None:
                     self._fast = self._commit(0)
         blocked = np.zeros(o.shape[0], np.int32)
-        tfar = np.array(np.broadcast_to(dists, (o.shape[0],)), np.float32)
+        # One limit for all as an array of one (`_occluded` reads it for every ray), else one a ray.
+        tfar = np.ascontiguousarray(np.asarray(dists, np.float32).reshape(-1))
+        if tfar.shape[0] not in (1, o.shape[0]):
+            raise ValueError(f"{tfar.shape[0]} limits for {o.shape[0]} rays")
         _occluded(self._api.occluded, self._fast, o, d, tfar, blocked)
         return blocked
 
@@ -533,19 +536,21 @@ def _occluded(
     blocked: NDArray[np.int32],
 ) -> None:
     """rtcOccluded16 on each PACKET consecutive rays (the last packet masked where it runs
-    short). The AO kinds lay out each hit's rays together, from one origin: a packet of them
-    traverses the BVH far more cheaply than its rays one by one (16 AO rays of a 300k-face
-    torus: 13.6 M rays/s against 7.4 M/s with rtcOccluded1, 11.0 M/s in packets of 8, on 2
-    cores with AVX-512; the same answers ray for ray)."""
+    short); one direction or one limit (`d` or `tfar` of one row) serves every ray. The AO
+    kinds lay out each hit's rays together, from one origin: a packet of them traverses the BVH
+    far more cheaply than its rays one by one (16 AO rays of a 300k-face torus: 13.6 M rays/s
+    against 7.4 M/s with rtcOccluded1, 11.0 M/s in packets of 8, on 2 cores with AVX-512; the
+    same answers ray for ray)."""
     f, w, valid = packet_words()  # an RTCRayHit16 buffer: its RTCRay16 part is the packet
-    one_direction = d.shape[0] == 1
+    one_direction, one_limit = d.shape[0] == 1, tfar.shape[0] == 1
     for start in range(0, o.shape[0], PACKET):
         count = min(PACKET, o.shape[0] - start)
         for k in range(PACKET):
             valid[k] = -1 if k < count else 0
             i = start + k if k < count else start
             j = 0 if one_direction else i
-            set_packet_ray(f, w, k, (o[i, 0], o[i, 1], o[i, 2]), (d[j, 0], d[j, 1], d[j, 2]), tfar[i])
+            limit = tfar[0] if one_limit else tfar[i]
+            set_packet_ray(f, w, k, (o[i, 0], o[i, 1], o[i, 2]), (d[j, 0], d[j, 1], d[j, 2]), limit)
         call(valid.ctypes.data, scene, f.ctypes.data, 0)
         for k in range(count):
             # Embree marks an occluded ray by setting its tfar to -inf.

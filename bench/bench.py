@@ -216,7 +216,7 @@ def raw_occlusion_rate(dense: Path, low_uv: Path, distance: float, rays: int = 1
         direction,
         np.zeros(len(origin)),
     )
-    limit = np.full(len(origin), distance, np.float32)
+    limit = np.float32(distance)  # one for all, as the bake asks
     spans = even_spans(len(origin), BATCH * rays)
     best = 0.0
     for _ in range(3):
@@ -225,7 +225,7 @@ def raw_occlusion_rate(dense: Path, low_uv: Path, distance: float, rays: int = 1
             list(
                 pool.map(
                     # The scene the bake's AO asks (bake.embree's `occluded`, not robust).
-                    lambda b: scene.embree.occluded(origin[b[0] : b[1]], direction[b[0] : b[1]], limit[b[0] : b[1]]),
+                    lambda b: scene.embree.occluded(origin[b[0] : b[1]], direction[b[0] : b[1]], limit),
                     spans,
                 )
             )

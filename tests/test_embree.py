@@ -89,8 +89,13 @@ def test_the_occlusion_scene_answers_as_the_robust_one(torus):
     for count in (1, 17):
         got = ours.occluded(shifted[:count], directions[:1], np.float32(0.3))
         assert np.array_equal(got, ours.run(shifted[:count], directions[:1], dists=0.3, query="OCCLUDED"))
+    limits = np.random.default_rng(8).uniform(0.01, 3.0, len(origins)).astype(np.float32)  # one a ray
+    want = ours.run(shifted, directions, dists=limits, query="OCCLUDED")
+    assert np.array_equal(ours.occluded(shifted, directions, limits), want)
     with pytest.raises(ValueError, match="2 directions for 3 rays"):
         ours.occluded(shifted[:3], directions[:2], 1.0)
+    with pytest.raises(ValueError, match="2 limits for 3 rays"):
+        ours.occluded(shifted[:3], directions[:3], limits[:2])
 
 
 def test_one_direction_serves_every_ray():

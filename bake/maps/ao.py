@@ -185,8 +185,7 @@ def occlusion_batches(chunk: Chunk) -> Iterator[tuple[NDArray[np.int64], NDArray
             np.zeros(len(origin)),
         )
         if len(picked) and chunk.scene is not None:
-            limit = np.full(len(origin), chunk.options.ao_distance, np.float32)
-            occluded = chunk.scene.embree.occluded(origin, direction, limit)
+            occluded = chunk.scene.embree.occluded(origin, direction, np.float32(chunk.options.ao_distance))
         else:
             occluded = np.full(len(origin), -1, np.int32)
         yield picked, direction, occluded
