@@ -152,10 +152,11 @@ def raw_embree_rate(dense: Path, low_uv: Path, front: float, back: float) -> tup
     return rates[0], rates[1]
 
 
-def raw_occlusion_rate(dense: Path, low_uv: Path, distance: float, rays: int = 16) -> float:
-    """Rays per second of bare occluded queries (EmbreeScene.occluded, as the bake asks them) on every
-    core, on bake's own AO rays (bake.maps.ao) from the dense hits of one sample per texel at
-    2048 px, `rays` per hit, in texel order and batches of bake's size."""
+def raw_occlusion_rate(dense: Path, low_uv: Path, distance: float, rays: int = 16) -> tuple[float, float]:
+    """Rays per second of bare occluded queries on every core, on bake's own AO rays (bake.maps.ao)
+    from the dense hits of one sample per texel at 2048 px, `rays` per hit, in texel order and
+    batches of bake's size: (against the scene the bake asks, EmbreeScene.occluded, not robust;
+    against the robust one, EmbreeScene.run), each the best of 3 rounds, alternating."""
     from concurrent.futures import ThreadPoolExecutor
 
     from bake.io import load_mesh
@@ -218,19 +219,20 @@ def raw_occlusion_rate(dense: Path, low_uv: Path, distance: float, rays: int = 1
     )
     limit = np.float32(distance)  # one for all, as the bake asks
     spans = even_spans(len(origin), BATCH * rays)
-    best = 0.0
+    queries = {
+        "occluded": lambda b: scene.embree.occluded(origin[b[0] : b[1]], direction[b[0] : b[1]], limit),
+        "robust": lambda b: scene.embree.run(
+            origin[b[0] : b[1]], direction[b[0] : b[1]], dists=limit, query="OCCLUDED"
+        ),
+    }
+    best = dict.fromkeys(queries, 0.0)
     for _ in range(3):
-        start = time.perf_counter()
-        with ThreadPoolExecutor(default_threads()) as pool:
-            list(
-                pool.map(
-                    # The scene the bake's AO asks (bake.embree's `occluded`, not robust).
-                    lambda b: scene.embree.occluded(origin[b[0] : b[1]], direction[b[0] : b[1]], limit),
-                    spans,
-                )
-            )
-        best = max(best, len(origin) / (time.perf_counter() - start))
-    return best
+        for name, query in queries.items():
+            start = time.perf_counter()
+            with ThreadPoolExecutor(default_threads()) as pool:
+                list(pool.map(query, spans))
+            best[name] = max(best[name], len(origin) / (time.perf_counter() - start))
+    return best["occluded"], best["robust"]
 
 
 def _machine_busy_s() -> float:
@@ -424,11 +426,12 @@ def appearance_speed(low_uv: Path) -> None:
             f"{cycles_rays / cycles_ao / 1e6:.2f} M/s"
         )
     wait_for_quiet()
-    raw_ao = raw_occlusion_rate(dense, low_uv, distance, AO_RAYS)
+    raw_ao, robust_ao = raw_occlusion_rate(dense, low_uv, distance, AO_RAYS)
     wait_for_quiet()
     raw, _ = raw_embree_rate(dense, low_uv, front, back)
     print(
-        f"  raw Embree, all cores: {raw_ao / 1e6:.2f} M/s occluded queries on bake's own AO rays, "
+        f"  raw Embree, all cores: {raw_ao / 1e6:.2f} M/s occluded queries on bake's own AO rays "
+        f"({robust_ao / 1e6:.2f} M/s on the robust scene the maps' rays ask), "
         f"{raw / 1e6:.2f} M/s closest-hit queries on its two rays per sample (raw_embree_rate)"
     )
 
