@@ -217,16 +217,11 @@ class EmbreeScene:
         float32, primID and geomID (R,) int32, -1 at a miss (where u, v and Ng are 0). INTERSECT without: primID alone.
         OCCLUDED: (R,) int32, 0 where something lies within the ray, else -1.
         """
-        o = np.ascontiguousarray(origins, dtype=np.float32)
-        d = np.ascontiguousarray(directions, dtype=np.float32)
-        r = o.shape[0]
-        if d.shape[0] not in (1, r):
-            raise ValueError(f"{d.shape[0]} directions for {r} rays")
-        tfar = np.full(r, 1e37, np.float32) if dists is None else np.array(np.broadcast_to(dists, (r,)), np.float32)
         if query == "OCCLUDED":
-            blocked = np.zeros(r, np.int32)
-            _occluded(self._api.occluded, self._scene, o, d, tfar, blocked)
-            return blocked
+            return self._blocked(self._scene, origins, directions, 1e37 if dists is None else dists)
+        o, d = _rays(origins, directions)
+        r = o.shape[0]
+        tfar = np.full(r, 1e37, np.float32) if dists is None else np.array(np.broadcast_to(dists, (r,)), np.float32)
         if query != "INTERSECT":
             raise ValueError(f"Embree ray query {query!r}: expected INTERSECT or OCCLUDED")
         prim = np.zeros(r, np.int32)
@@ -249,20 +244,21 @@ class EmbreeScene:
         matters to a normal map's texel, not to one of 64 rays. The armadillo's 4,752-face level
         at 2048 px, 4 samples, 16 AO rays, alternating: a ray stage of 10.05-11.60 s (median 10.4)
         against 10.82-14.39 s (12.85) robust; 1 AO texel of 4.2M differed, by one ray."""
-        o = np.ascontiguousarray(origins, dtype=np.float32)
-        d = np.ascontiguousarray(directions, dtype=np.float32)
-        if d.shape[0] not in (1, o.shape[0]):
-            raise ValueError(f"{d.shape[0]} directions for {o.shape[0]} rays")
         if self._fast is None:
             with self._lock:
                 if self._fast is None:
                     self._fast = self._commit(0)
-        blocked = np.zeros(o.shape[0], np.int32)
+        return self._blocked(self._fast, origins, directions, dists)
+
+    def _blocked(self, scene: int, origins: ArrayLike, directions: ArrayLike, dists: ArrayLike) -> NDArray[np.int32]:
+        """rtcOccluded16's answers against `scene`: 0 where something lies within the ray, else -1."""
+        o, d = _rays(origins, directions)
         # One limit for all as an array of one (`_occluded` reads it for every ray), else one a ray.
         tfar = np.ascontiguousarray(np.asarray(dists, np.float32).reshape(-1))
         if tfar.shape[0] not in (1, o.shape[0]):
             raise ValueError(f"{tfar.shape[0]} limits for {o.shape[0]} rays")
-        _occluded(self._api.occluded, self._fast, o, d, tfar, blocked)
+        blocked = np.zeros(o.shape[0], np.int32)
+        _occluded(self._api.occluded, scene, o, d, tfar, blocked)
         return blocked
 
     def kernel(self) -> tuple[Any, int]:
@@ -300,6 +296,15 @@ class EmbreeScene:
             distance,
         )
         return face, weights, distance
+
+
+def _rays(origins: ArrayLike, directions: ArrayLike) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """(R, 3) float32 origins and directions, C-contiguous: one direction for all, or one a ray."""
+    o = np.ascontiguousarray(origins, dtype=np.float32)
+    d = np.ascontiguousarray(directions, dtype=np.float32)
+    if d.shape[0] not in (1, o.shape[0]):
+        raise ValueError(f"{d.shape[0]} directions for {o.shape[0]} rays")
+    return o, d
 
 
 def intersect_call() -> Any:
