@@ -29,11 +29,11 @@ import threading
 from pathlib import Path
 from typing import Any
 
-import numba
 import numba.extending
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from bake._numba import numba
 from bake.errors import BakeError
 from bake.nearest import closest_on_corners
 

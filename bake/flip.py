@@ -37,10 +37,10 @@ import math
 from functools import cache
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake._numba import numba
 from bake.parallel import default_threads, even_spans, run_spans
 
 __all__ = ["PIXELS_PER_DEGREE", "flip_error"]

@@ -12,10 +12,10 @@ import math
 import weakref
 from dataclasses import dataclass, replace
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake._numba import numba
 from bake.errors import MeshError, UVError
 from bake.material import Material
 
@@ -557,32 +557,59 @@ def _union_bodies(f: NDArray[np.int64], count: int) -> NDArray[np.int64]:
     parent = np.arange(count)
     for i in range(f.shape[0]):
         for k in (1, 2):
-            a, b = f[i, 0], f[i, k]
-            while parent[a] != a:  # path halving
-                parent[a] = parent[parent[a]]
-                a = parent[a]
-            while parent[b] != b:
-                parent[b] = parent[parent[b]]
-                b = parent[b]
-            if a != b:
-                if a < b:
-                    parent[b] = a
-                else:
-                    parent[a] = b
-    label = np.full(count, -1, np.int64)
-    bodies = 0
-    for v in range(count):
-        root = v
-        while parent[root] != root:
-            root = parent[root]
-        if label[root] < 0:
-            label[root] = bodies
-            bodies += 1
-        label[v] = label[root]
+            _join(parent, f[i, 0], f[i, k])
+    label = _labels(parent)
     out = np.zeros(f.shape[0], np.int64)
     for i in range(f.shape[0]):
         out[i] = label[f[i, 0]]
     return out
+
+
+def components(count: int, a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.int64]:
+    """(count,) the component of each node of the undirected graph with edges a[i] - b[i],
+    numbered in order of each component's lowest node (as scipy's connected components number
+    them; a union-find here, so that a bake does not import scipy: 0.17 s of its start)."""
+    parent = np.arange(count)
+    _join_all(parent, np.ascontiguousarray(a, dtype=np.int64), np.ascontiguousarray(b, dtype=np.int64))
+    return _labels(parent)
+
+
+@numba.njit(nogil=True, cache=True)
+def _join_all(parent: NDArray[np.int64], a: NDArray[np.int64], b: NDArray[np.int64]) -> None:
+    for i in range(a.shape[0]):
+        _join(parent, a[i], b[i])
+
+
+@numba.njit(nogil=True, cache=True)
+def _join(parent: NDArray[np.int64], a: int, b: int) -> None:
+    """Union the sets of `a` and `b`, the lower root becoming the root (path halving)."""
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    while parent[b] != b:
+        parent[b] = parent[parent[b]]
+        b = parent[b]
+    if a < b:
+        parent[b] = a
+    elif b < a:
+        parent[a] = b
+
+
+@numba.njit(nogil=True, cache=True)
+def _labels(parent: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Each node's set, numbered from 0 in order of the sets' lowest nodes (their roots, as
+    `_join` keeps the lower root)."""
+    label = np.full(parent.shape[0], -1, np.int64)
+    sets = 0
+    for v in range(parent.shape[0]):
+        root = v
+        while parent[root] != root:
+            root = parent[root]
+        if label[root] < 0:
+            label[root] = sets
+            sets += 1
+        label[v] = label[root]
+    return label
 
 
 def edge_uses(faces: NDArray[np.int64]) -> NDArray[np.int64]:

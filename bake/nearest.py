@@ -10,10 +10,10 @@ Point-to-triangle: Ericson, *Real-Time Collision Detection* (2005), 5.1.5.
 import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake._numba import numba
 from bake.mesh import Mesh, bounds
 from bake.parallel import default_threads, even_spans, run_spans
 

@@ -24,10 +24,10 @@ caller traces rays): bake's cameras frame the mesh from outside it.
 
 import math
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake._numba import numba
 from bake.parallel import default_threads, run_spans
 
 __all__ = ["camera_samples"]

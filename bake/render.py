@@ -38,10 +38,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake._numba import numba
 from bake.embree import PACKET, intersect_packet, packet_hit, packet_words, set_packet_ray
 from bake.errors import BakeError
 from bake.io import load_mesh

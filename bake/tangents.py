@@ -51,11 +51,12 @@ Sources
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from bake._numba import numba
 from bake.errors import MeshError, UVError
+from bake.mesh import components
 
 __all__ = ["CornerTangents", "mikktspace", "frame_at"]
 
@@ -291,7 +292,7 @@ def _build_groups(
 
     link_tri_a, link_tri_b = link_a // 3, link_b // 3
     fixed = ~group_with_any[link_tri_a] & ~group_with_any[link_tri_b] & (orient[link_tri_a] == orient[link_tri_b])
-    label = _components(corner_count, link_a[fixed], link_b[fixed])
+    label = components(corner_count, link_a[fixed], link_b[fixed])
     group = np.where(np.repeat(group_with_any, 3), -1, label.astype(np.int64))
     group_orient = np.zeros(int(label.max()) + 1, dtype=bool)
     group_orient[label] = np.repeat(orient, 3)  # one orientation per component
@@ -419,17 +420,6 @@ def _fast_acos(x: NDArray[np.float32]) -> NDArray[np.float32]:
     poly = m * (np.float32(-0.213300989) + poly)
     a = np.sqrt(_ONE - m) * (np.float32(1.5707963267) + poly)
     return np.where(x < 0, np.float32(np.pi) - a, a)
-
-
-def _components(count: int, a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.int64]:
-    """(count,) component of each node of the undirected graph with edges a[i] - b[i], numbered
-    in order of each component's lowest node (scipy's order)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    links = coo_matrix((np.ones(len(a)), (a, b)), shape=(count, count))
-    _, label = connected_components(links, directed=False)
-    return np.asarray(label, dtype=np.int64)
 
 
 @numba.njit(nogil=True, cache=True)

@@ -17,10 +17,10 @@ sample and the overlap is counted.
 import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake._numba import numba
 from bake.mesh import Mesh
 from bake.parallel import default_threads, even_spans, run_spans
 

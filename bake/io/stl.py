@@ -34,10 +34,10 @@ import os
 import warnings
 from pathlib import Path
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake._numba import numba
 from bake.errors import MeshError
 from bake.io.files import cannot_read
 from bake.io.tokens import is_number, is_word

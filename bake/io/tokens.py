@@ -4,9 +4,10 @@ Numbers are recognised here and parsed by numpy's C parser afterwards, so every 
 scanner accepts rounds exactly as numpy (and trimesh) would round it.
 """
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
+
+from bake._numba import numba
 
 __all__ = ["is_word", "is_number", "NAN", "INF", "INFINITY"]
 

@@ -19,11 +19,11 @@ from dataclasses import dataclass, replace
 from importlib import import_module
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from bake._malloc import sparse_zeros
+from bake._numba import numba
 from bake.appearance import load_textures
 from bake.embree import (
     PACKET,

@@ -8,10 +8,10 @@ the manifest's `height_range`); 0 beyond the padding.
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake._numba import numba
 from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output
 from bake.maps.unit import read_scalar
 

@@ -19,10 +19,10 @@ import hashlib
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake._numba import numba
 from bake.io import from_srgb, read_image
 from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, SampleOptions
 from bake.material import Material

@@ -6,10 +6,10 @@ Stored as 16-bit linear RGB, rgb = n * 0.5 + 0.5; (0, 0, 0) beyond the padding.
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake._numba import numba
 from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, dense_normal_at, shading_of
 from bake.maps.unit import read_unit_png
 

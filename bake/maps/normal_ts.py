@@ -11,10 +11,10 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake._numba import numba
 from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, dense_normal_at, shading_of
 from bake.maps.unit import read_unit_png
 from bake.tangents import frame_at

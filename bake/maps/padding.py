@@ -5,9 +5,10 @@ unit vectors); the rings come from one chessboard distance transform shared by a
 
 import math
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
+
+from bake._numba import numba
 
 __all__ = ["dilate", "padding_rings"]
 

@@ -10,10 +10,10 @@ is sqrt(UV area / world area) of it in dense UV units.
 
 import math
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake._numba import numba
 from bake.appearance import Textures, sample_trilinear
 from bake.maps.kind import Chunk
 from bake.mesh import Mesh

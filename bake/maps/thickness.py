@@ -23,10 +23,10 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from bake._numba import numba
 from bake.maps.ao import BATCH, OFFSET, cone_rays
 from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output
 from bake.maps.unit import read_scalar
