@@ -90,6 +90,44 @@ def test_help_loads_no_numerical_code():
     assert done.stdout.strip().splitlines()[-1] == "[]", done.stdout
 
 
+def test_a_bake_onto_a_given_low_poly_loads_no_scipy(tmp_path):
+    """`bake maps` starts without scipy: numba's BLAS probe is refused (bake._numba) and the
+    tangent frames' components are found by union-find (0.2-0.4 s of a 1.4-2.5 s bake)."""
+    from bake.io import write_obj
+    from bake.simplify import simplify
+    from bake.unwrap import unwrap
+    from fixtures import shapes
+
+    dense = shapes.bumpy_torus(faces=4000)
+    write_obj(tmp_path / "dense.obj", dense)
+    write_obj(tmp_path / "low.obj", unwrap(simplify(dense, target_faces=300).mesh, size_px=64, padding_px=2).mesh)
+    probe = (
+        "import sys\n"
+        "from bake.cli.main import main\n"
+        f"main(['maps', {str(tmp_path / 'dense.obj')!r}, {str(tmp_path / 'low.obj')!r}, '--out', "
+        f"{str(tmp_path / 'out')!r}, '--size', '64', '--samples', '1', '--maps', 'normal_ts,normal_os,height', "
+        "'--quiet'])\n"
+    )
+    report = "print(sorted(m for m in ('scipy.linalg', 'scipy.sparse') if m in sys.modules))\n"
+    done = subprocess.run([sys.executable, "-c", probe + report], capture_output=True, text=True)
+    assert (tmp_path / "out" / "normal_ts.png").is_file(), done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "[]", done.stdout
+
+
+def test_numba_still_compiles_what_needs_blas_after_bake_loaded_it():
+    """Refusing the probe leaves scipy importable, and a kernel with np.dot still compiles."""
+    probe = (
+        "import numpy as np\n"
+        "import bake.mesh\n"
+        "from bake._numba import numba\n"
+        "import scipy.linalg\n"
+        "f = numba.njit(lambda a, b: np.dot(a, b))\n"
+        "print(f(np.ones(3), np.ones(3)))"
+    )
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "3.0"
+
+
 def test_the_python_api_names_what_the_library_has():
     import importlib
 
