@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bake.errors import BakeError
-from bake.io import load_clean, load_mesh, sha256, staging, write_text
+from bake.io import as_read, load_clean, load_mesh, sha256, staging, write_text
 from bake.mesh import Cleaning, Mesh, bounds, diagonal, with_smooth_normals
 from bake.metrics import image_error
 from bake.settings import BakeSettings
@@ -409,11 +409,14 @@ def make_chain(
     chosen.check()
     dense_path, out = Path(dense_path), Path(out)
     sizes = sorted({int(s) for s in screen_sizes}, reverse=True)
-    dense = with_smooth_normals(load_mesh(dense_path))
+    loaded = load_clean(dense_path)  # as the bakes take it, read once
+    dense = with_smooth_normals(as_read(dense_path, loaded))
     total = dense.face_count
     # Textures decoded once, and the renders' temporaries kept in the heap for the next render.
     with keeping_textures(), from_the_heap(), staging(out) as stage:
-        measure = _Measure(dense_path, dense, settings, stage / ".work", up, textures=textures, report=report)
+        measure = _Measure(
+            dense_path, dense, settings, stage / ".work", up, textures=textures, loaded=loaded, report=report
+        )
         ladder = halving_ladder(total)
         if faces is not None:
             chain = sorted({min(int(f), total) for f in faces}, reverse=True)

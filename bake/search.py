@@ -18,7 +18,7 @@ import numpy as np
 
 from bake.appearance import keeping_textures
 from bake.errors import BakeError
-from bake.io import load_clean, load_mesh, staging, write_text
+from bake.io import as_read, load_clean, load_mesh, staging, write_text
 from bake.manifest import manifest_text
 from bake.mesh import Cleaning, Mesh, bounds, with_smooth_normals
 from bake.metrics import image_error
@@ -114,7 +114,7 @@ def search_faces(
     """
     dense_path = Path(dense_path)
     loaded = load_clean(dense_path) if loaded is None else loaded
-    dense = with_smooth_normals(load_mesh(dense_path))
+    dense = with_smooth_normals(as_read(dense_path, loaded))
     total = dense.face_count
     tried: list[dict[str, Any]] = []
     reuse = Reuse() if reuse is None else reuse

@@ -499,3 +499,21 @@ def test_an_stl_is_welded_on_load_and_unwraps_as_its_obj_does(tmp_path):
         charts.append(unwrap(simplify(mesh, target_faces=200).mesh, size_px=256, padding_px=2).charts)
     # The welded vertex order (first use) differs from the OBJ's, so the collapse differs a little.
     assert abs(charts[0] - charts[1]) <= 2, charts
+
+
+def test_as_read_gives_load_mesh_s_mesh_from_load_clean_s_answer(tmp_path):
+    # A chain or a search reads the dense mesh once: the cleaned mesh serves as the mesh as read
+    # where cleaning dropped nothing, and a file with something to drop is read again.
+    from bake.io import as_read, load_clean
+
+    torus = shapes.bumpy_torus(faces=400)
+    write_obj(tmp_path / "clean.obj", torus)
+    doubled = Mesh(torus.positions, np.concatenate([torus.faces, torus.faces[:3]]))
+    write_obj(tmp_path / "doubled.obj", doubled)
+    for name, faces in (("clean.obj", 400), ("doubled.obj", 403)):
+        path = tmp_path / name
+        loaded = load_clean(path)
+        mesh, read = as_read(path, loaded), load_mesh(path)
+        assert mesh.face_count == faces and loaded[0].face_count == 400
+        assert np.array_equal(mesh.positions, read.positions) and np.array_equal(mesh.faces, read.faces)
+        assert (mesh is loaded[0]) == (name == "clean.obj")

@@ -25,7 +25,7 @@ from bake.io.images import (
     write_png8_srgb,
     write_png16,
 )
-from bake.io.meshes import MESH_SUFFIXES, READERS, load_clean, load_mesh, write_obj
+from bake.io.meshes import MESH_SUFFIXES, READERS, as_read, load_clean, load_mesh, write_obj
 
 __all__ = [
     "MESH_SUFFIXES",
@@ -33,6 +33,7 @@ __all__ = [
     "FIXED_DATETIME",
     "load_mesh",
     "load_clean",
+    "as_read",
     "write_obj",
     "write_png16",
     "write_png8_srgb",

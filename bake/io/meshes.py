@@ -25,7 +25,7 @@ from bake.io.stl import read_stl
 from bake.material import Material
 from bake.mesh import Cleaning, Mesh, clean, validate
 
-__all__ = ["READERS", "MESH_SUFFIXES", "load_mesh", "read_mesh", "load_clean", "write_obj"]
+__all__ = ["READERS", "MESH_SUFFIXES", "load_mesh", "read_mesh", "load_clean", "as_read", "write_obj"]
 
 T = TypeVar("T")
 
@@ -61,6 +61,17 @@ def load_clean(path: Path) -> tuple[Mesh, Cleaning]:
     if mesh.face_count == 0:
         raise MeshError(f"{path}: every face is degenerate or a duplicate")
     return mesh, replace(cleaning, notes=tuple(notes))
+
+
+def as_read(path: Path, loaded: tuple[Mesh, Cleaning]) -> Mesh:
+    """The mesh `load_mesh(path)` gives, from `load_clean(path)`'s answer: the cleaned mesh
+    itself where cleaning dropped nothing (its arrays are the ones read), else the file read
+    again. A chain or a search renders the dense mesh and bakes against it cleaned; reading
+    it once keeps one copy of a large scan in memory, not two."""
+    mesh, cleaning = loaded
+    if cleaning.degenerate_faces or cleaning.duplicate_faces or cleaning.unreferenced_vertices:
+        return load_mesh(path)
+    return mesh
 
 
 def _read_bytes(path: Path) -> bytes:
