@@ -38,6 +38,7 @@ __all__ = [
     "edge_uses",
     "welded",
     "bodies",
+    "components",
 ]
 
 

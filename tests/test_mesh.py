@@ -91,3 +91,18 @@ def test_topology_welds_by_position_and_counts_boundaries():
     assert topology(fin) == Topology(bodies=1, boundary_edges=7, nonmanifold_edges=2)
     sphere = shapes.uv_sphere(rings=8)
     assert topology(sphere) == Topology(bodies=1, boundary_edges=0, nonmanifold_edges=0)
+
+
+def test_components_number_the_sets_as_scipy_does():
+    # The tangent frames' grouping took scipy's connected components; the union-find that
+    # replaced it must give the same labels, in the same order, isolated nodes included.
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from bake.mesh import components
+
+    rng = np.random.default_rng(7)
+    for nodes, edges in ((1, 0), (6, 3), (1000, 600), (50_000, 45_000)):
+        a, b = rng.integers(0, nodes, edges), rng.integers(0, nodes, edges)
+        _, expected = connected_components(coo_matrix((np.ones(edges), (a, b)), shape=(nodes, nodes)), directed=False)
+        assert np.array_equal(components(nodes, a, b), expected), nodes
