@@ -307,3 +307,74 @@ def test_the_renderer_shades_with_the_mesh_colours_and_the_baked_colour(tmp_path
         assert (lit[:, 0] > 2 * lit[:, 1]).mean() > 0.9  # red, not grey
     grey = render(torus, camera, lights).rgb[render(torus, camera, lights).mask]
     assert np.allclose(grey[:, 0], grey[:, 1])  # a mesh without colours stays grey
+
+
+def _textured_patch(normal_map: bool) -> Any:
+    """A bumpy plane with vertex colours and three materials: a textured one (colour, and a
+    normal map where asked), one with a factor only, and faces with none."""
+    from dataclasses import replace
+
+    from bake.material import Material
+
+    rng = np.random.default_rng(3)
+    plane = with_smooth_normals(shapes.bumpy_plane(cells=16))
+    colour = rng.random((8, 8, 4)).astype(np.float32)
+    textures: dict[str, Any] = {"base_color": colour}
+    if normal_map:
+        bumps = rng.random((8, 8, 4)).astype(np.float32)
+        bumps[..., 2] = 1.0
+        textures["normal"] = bumps
+    materials = (
+        Material("painted", base_color=(0.9, 0.8, 0.7, 1.0), normal_scale=0.5, textures=textures),
+        Material("plain", base_color=(0.2, 0.4, 0.6, 1.0)),
+    )
+    face_material = rng.integers(-1, 2, plane.face_count)
+    colors = rng.random((plane.vertex_count, 4))
+    return replace(plane, colors=colors, materials=materials, face_material=face_material)
+
+
+def test_surface_colour_is_its_numpy_form_to_the_bit():
+    # The numba kernel replaced this numpy form (5x faster, no temporaries); the same colours.
+    from bake.appearance import load_textures, sample_many
+    from bake.render import surface_colour
+
+    mesh = _textured_patch(normal_map=False)
+    rng = np.random.default_rng(4)
+    face = rng.integers(0, mesh.face_count, 5000)
+    weights = rng.dirichlet((1.0, 1.0, 1.0), 5000)
+    textures = load_textures(mesh.materials)
+    colour = np.ones((len(face), 4))
+    colour *= (mesh.colors[mesh.faces[face]] * weights[:, :, None]).sum(axis=1)
+    material = mesh.face_material[face]
+    has = material >= 0
+    colour[has] *= textures.factor[material[has]]
+    uv = (mesh.uvs[mesh.faces[face]] * weights[:, :, None]).sum(axis=1)
+    texture = np.where(has, textures.of_material[np.maximum(material, 0)], -1)
+    sample_many(textures.texels, textures.levels, textures.level_count, texture, uv, 0.0, colour)
+    assert np.array_equal(surface_colour(mesh, face, weights), colour[:, :3])
+
+
+def test_a_dense_mesh_s_normal_maps_shade_as_their_numpy_form_to_the_bit():
+    from bake.appearance import load_textures, sample_many
+    from bake.maps.surface import dense_frames, perturb
+    from bake.render import _normal_mapped, _Surface
+
+    mesh = _textured_patch(normal_map=True)
+    rng = np.random.default_rng(5)
+    face = rng.integers(0, mesh.face_count, 5000)
+    weights = rng.dirichlet((1.0, 1.0, 1.0), 5000)
+    none = np.zeros((len(face), 3))
+    surface = _Surface(np.arange(len(face)), face, weights, none, none, none, np.zeros(len(face), np.bool_))
+    textures = load_textures(mesh.materials, "normal")
+    material = mesh.face_material[face]
+    texture = np.where(material >= 0, textures.of_material[np.maximum(material, 0)], -1)
+    uv = (mesh.uvs[mesh.faces[face]] * weights[:, :, None]).sum(axis=1)
+    texel = np.ones((len(uv), 4))
+    sample_many(textures.texels, textures.levels, textures.level_count, texture, uv, 0.0, texel)
+    scale = np.array([m.normal_scale for m in mesh.materials] + [1.0])[material]
+    frames = dense_frames(mesh)
+    expected = np.zeros((len(uv), 3))
+    hit_uv = np.ascontiguousarray(weights[:, 1:])
+    perturb(face, hit_uv, mesh.faces, mesh.normals, frames.tangent, frames.sign, texel, texture >= 0, scale, expected)
+    assert np.array_equal(_normal_mapped(mesh, surface), expected)
+    assert (texture >= 0).any() and (texture < 0).any()
