@@ -378,3 +378,16 @@ def test_a_dense_mesh_s_normal_maps_shade_as_their_numpy_form_to_the_bit():
     perturb(face, hit_uv, mesh.faces, mesh.normals, frames.tangent, frames.sign, texel, texture >= 0, scale, expected)
     assert np.array_equal(_normal_mapped(mesh, surface), expected)
     assert (texture >= 0).any() and (texture < 0).any()
+
+
+def test_unit_rows_are_numpy_s_to_the_bit():
+    from bake.render import _unit
+
+    rng = np.random.default_rng(6)
+    for scale in (1e-200, 1e-5, 1.0, 1e150):
+        v = rng.normal(size=(20_000, 3)) * scale
+        v[:3] = 0.0
+        v[3] = [np.nan, 1.0, 2.0]
+        with np.errstate(invalid="ignore"):
+            expected = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-300)
+        assert np.array_equal(_unit(v), expected, equal_nan=True), scale
