@@ -643,7 +643,7 @@ def _normal_mapped(mesh: Mesh, surface: _Surface) -> NDArray[np.float64]:
             scale,
             a,
             b,
-        ),  # fmt: skip
+        ),
     )
     frames = dense_frames(mesh)
     assert mesh.normals is not None
@@ -663,7 +663,7 @@ def _normal_mapped(mesh: Mesh, surface: _Surface) -> NDArray[np.float64]:
             textured[a:b],
             scale[a:b],
             out[a:b],
-        ),  # fmt: skip
+        ),
     )
     return out
 
@@ -751,7 +751,7 @@ def surface_colour(
             out,
             a,
             b,
-        ),  # fmt: skip
+        ),
     )
     return out
 
