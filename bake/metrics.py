@@ -55,7 +55,8 @@ def image_error(reference: NDArray[np.floating], test: NDArray[np.floating], mas
         )
         reference, test, mask = reference[box], test[box], mask[box]
     error = flip_map(reference, test)[mask]
-    diff = (np.asarray(reference, np.float64) - np.asarray(test, np.float64))[mask]
+    # The masked pixels only, then in float64: the same differences as of the whole images.
+    diff = np.asarray(reference)[mask].astype(np.float64) - np.asarray(test)[mask].astype(np.float64)
     mse = float((diff**2).mean()) if diff.size else 0.0
     return ImageError(
         flip_mean=float(error.mean()) if error.size else 0.0,
