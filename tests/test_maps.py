@@ -561,3 +561,22 @@ def test_a_sample_whose_rays_pass_beside_the_dense_surface_takes_its_nearest_poi
     # The refusal counts the samples given their nearest point: they found nothing along their rays.
     with pytest.raises(MissError):
         bake_maps(scene, low, samples, max_front=0.01, max_back=0.01, retry_distance=0.1, max_miss_fraction=0.5)
+
+
+def test_unit_pngs_read_back_as_numpy_normalises_them_to_the_bit(tmp_path):
+    # read_unit_png's numba loop replaced numpy's expression; the same float32 vectors, the
+    # zero vector of a mid-grey texel and the flipped green included.
+    from bake.io import read_image, write_png16
+    from bake.maps.unit import read_unit_png
+
+    rng = np.random.default_rng(8)
+    image = rng.random((64, 64, 3)).astype(np.float32)
+    image[0, :4] = 0.5  # rgb = 0.5: the zero vector
+    image[1, :4] = [0.0, 1.0, 0.0]
+    write_png16(tmp_path / "n.png", image, scale=1.0, offset=0.0)
+    for flip in (False, True):
+        img = read_image(tmp_path / "n.png")[:, :, :3] * 2.0 - 1.0
+        if flip:
+            img[..., 1] *= -1.0
+        expected = (img / np.maximum(np.linalg.norm(img, axis=2, keepdims=True), 1e-12)).astype(np.float32)
+        assert np.array_equal(read_unit_png(tmp_path / "n.png", flip_green=flip), expected), flip
