@@ -108,6 +108,7 @@ class _Measure:
     settings: BakeSettings
     work: Path
     up: str
+    loaded: tuple[Mesh, Cleaning]  # the dense mesh as the bakes read it (load_clean), once for all
     views: int = 3
     textures: str = "png"  # ktx2: levels are measured with the textures compressed, as lod.glb ships them
     references: dict[int, list[Any]] = field(default_factory=dict)
@@ -116,7 +117,6 @@ class _Measure:
     # The maps the renders read, by folder, the latest few: the search measures a 2048 px
     # candidate at up to three screen sizes, and reading its normal map back took 0.3 s each time.
     decoded: dict[Path, Any] = field(default_factory=dict)
-    loaded: tuple[Mesh, Cleaning] | None = None  # the dense mesh as the bakes read it, once
     # Its scene, and each count's low-poly and atlas, made once for all the bakes (a count is
     # baked at several texture sizes, and a level kept once more with every map).
     reuse: "Reuse" = field(init=False)
@@ -157,8 +157,6 @@ class _Measure:
             # All maps: as the user asked (None: bake run's default set, recorded so in the manifest).
             asked = self.settings.maps if every_map else maps
             settings = replace(self.settings, faces=faces, ratio=None, size_px=texture_px, maps=asked)
-            if self.loaded is None:
-                self.loaded = load_clean(self.dense_path)
             run(self.dense_path, folder, settings, loaded=self.loaded, reuse=self.reuse)
             self.folders[key] = folder
         return self.folders[key]
@@ -414,9 +412,7 @@ def make_chain(
     total = dense.face_count
     # Textures decoded once, and the renders' temporaries kept in the heap for the next render.
     with keeping_textures(), from_the_heap(), staging(out) as stage:
-        measure = _Measure(
-            dense_path, dense, settings, stage / ".work", up, textures=textures, loaded=loaded, report=report
-        )
+        measure = _Measure(dense_path, dense, settings, stage / ".work", up, loaded, textures=textures, report=report)
         ladder = halving_ladder(total)
         if faces is not None:
             chain = sorted({min(int(f), total) for f in faces}, reverse=True)

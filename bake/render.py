@@ -230,8 +230,6 @@ def _unit(v: NDArray[np.float64]) -> NDArray[np.float64]:
     axis=-1, keepdims=True), 1e-300)` computes them, to the bit, in numba on every core (numpy's
     took 0.32 s a call on a 2048 px render's 5.8M samples)."""
     rows = np.ascontiguousarray(v, np.float64)
-    if rows.ndim != 2 or rows.shape[1] != 3:
-        return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-300)
     out = np.zeros_like(rows)
     _on_every_core(len(rows), lambda a, b: _unit_rows(rows, out, a, b))
     return out

@@ -293,7 +293,7 @@ def _build_groups(
     link_tri_a, link_tri_b = link_a // 3, link_b // 3
     fixed = ~group_with_any[link_tri_a] & ~group_with_any[link_tri_b] & (orient[link_tri_a] == orient[link_tri_b])
     label = components(corner_count, link_a[fixed], link_b[fixed])
-    group = np.where(np.repeat(group_with_any, 3), -1, label.astype(np.int64))
+    group = np.where(np.repeat(group_with_any, 3), -1, label)
     group_orient = np.zeros(int(label.max()) + 1, dtype=bool)
     group_orient[label] = np.repeat(orient, 3)  # one orientation per component
 
