@@ -248,26 +248,3 @@ def sample_trilinear(
         )
         for k in range(4):
             out[k] = (1.0 - t) * out[k] + t * scratch[k]
-
-
-@numba.njit(nogil=True, cache=True)
-def sample_many(
-    texels: NDArray[np.float32],
-    levels: NDArray[np.int64],
-    level_count: NDArray[np.int64],
-    texture: NDArray[np.int64],
-    uv: NDArray[np.float64],
-    footprint: float,
-    out: NDArray[np.float64],
-) -> None:
-    """`sample_trilinear` for each of P points: (P,) texture index (-1: left as it is), (P, 2)
-    uvs, one footprint for all; multiplies each row of (P, 4) `out` by its sample."""
-    value = np.zeros(4)
-    spare = np.zeros(4)
-    for i in range(texture.shape[0]):
-        t = texture[i]
-        if t < 0:
-            continue
-        sample_trilinear(texels, levels, level_count[t], t, uv[i, 0], uv[i, 1], footprint, value, spare)
-        for k in range(4):
-            out[i, k] *= value[k]

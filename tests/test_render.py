@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+from bake.appearance import sample_trilinear
 from bake.cli.main import main
 from bake.embree import intersect_one, ray_words
 from bake.maps import bake_maps, low_poly_tangents
@@ -309,6 +310,20 @@ def test_the_renderer_shades_with_the_mesh_colours_and_the_baked_colour(tmp_path
     assert np.allclose(grey[:, 0], grey[:, 1])  # a mesh without colours stays grey
 
 
+@numba.njit
+def _sample_many(texels, levels, level_count, texture, uv, footprint, out):
+    """The renderer's old texture lookup, the reference of the two tests below: each row of
+    `out` times its texture's `sample_trilinear` (rows of texture -1 left as they are)."""
+    value, spare = np.zeros(4), np.zeros(4)
+    for i in range(texture.shape[0]):
+        if texture[i] >= 0:
+            sample_trilinear(
+                texels, levels, level_count[texture[i]], texture[i], uv[i, 0], uv[i, 1], footprint, value, spare
+            )
+            for k in range(4):
+                out[i, k] *= value[k]
+
+
 def _textured_patch(normal_map: bool) -> Any:
     """A bumpy plane with vertex colours and three materials: a textured one (colour, and a
     normal map where asked), one with a factor only, and faces with none."""
@@ -335,7 +350,7 @@ def _textured_patch(normal_map: bool) -> Any:
 
 def test_surface_colour_is_its_numpy_form_to_the_bit():
     # The numba kernel replaced this numpy form (5x faster, no temporaries); the same colours.
-    from bake.appearance import load_textures, sample_many
+    from bake.appearance import load_textures
     from bake.render import surface_colour
 
     mesh = _textured_patch(normal_map=False)
@@ -350,12 +365,12 @@ def test_surface_colour_is_its_numpy_form_to_the_bit():
     colour[has] *= textures.factor[material[has]]
     uv = (mesh.uvs[mesh.faces[face]] * weights[:, :, None]).sum(axis=1)
     texture = np.where(has, textures.of_material[np.maximum(material, 0)], -1)
-    sample_many(textures.texels, textures.levels, textures.level_count, texture, uv, 0.0, colour)
+    _sample_many(textures.texels, textures.levels, textures.level_count, texture, uv, 0.0, colour)
     assert np.array_equal(surface_colour(mesh, face, weights), colour[:, :3])
 
 
 def test_a_dense_mesh_s_normal_maps_shade_as_their_numpy_form_to_the_bit():
-    from bake.appearance import load_textures, sample_many
+    from bake.appearance import load_textures
     from bake.maps.surface import dense_frames, perturb
     from bake.render import _normal_mapped, _Surface
 
@@ -370,7 +385,7 @@ def test_a_dense_mesh_s_normal_maps_shade_as_their_numpy_form_to_the_bit():
     texture = np.where(material >= 0, textures.of_material[np.maximum(material, 0)], -1)
     uv = (mesh.uvs[mesh.faces[face]] * weights[:, :, None]).sum(axis=1)
     texel = np.ones((len(uv), 4))
-    sample_many(textures.texels, textures.levels, textures.level_count, texture, uv, 0.0, texel)
+    _sample_many(textures.texels, textures.levels, textures.level_count, texture, uv, 0.0, texel)
     scale = np.array([m.normal_scale for m in mesh.materials] + [1.0])[material]
     frames = dense_frames(mesh)
     expected = np.zeros((len(uv), 3))
