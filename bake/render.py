@@ -604,6 +604,16 @@ def render(
     return _resolve(_shade_world(normal, surface, lights, shadow, albedo), surface, camera, k)
 
 
+@numba.njit(nogil=True, cache=True, inline="always")
+def _uv_at(
+    uvs: NDArray[np.float64], faces: NDArray[np.int64], f: int, weights: NDArray[np.float64], j: int
+) -> tuple[float, float]:
+    """Face `f`'s uv at row `j` of the corner `weights`, summed over the corners in numpy's order."""
+    i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+    w0, w1, w2 = weights[j, 0], weights[j, 1], weights[j, 2]
+    return uvs[i0, 0] * w0 + uvs[i1, 0] * w1 + uvs[i2, 0] * w2, uvs[i0, 1] * w0 + uvs[i1, 1] * w1 + uvs[i2, 1] * w2
+
+
 def _normal_mapped(mesh: Mesh, surface: _Surface) -> NDArray[np.float64]:
     """The surface's shading normals: its own normal maps applied where its materials have them
     (in its MikkTSpace frames, as the bake reads them), else the interpolated vertex normals.
@@ -697,10 +707,7 @@ def _normal_texels(
         textured[j] = t >= 0
         if t < 0:
             continue
-        i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
-        w0, w1, w2 = weights[j, 0], weights[j, 1], weights[j, 2]
-        u = uvs[i0, 0] * w0 + uvs[i1, 0] * w1 + uvs[i2, 0] * w2
-        v = uvs[i0, 1] * w0 + uvs[i1, 1] * w1 + uvs[i2, 1] * w2
+        u, v = _uv_at(uvs, faces, f, weights, j)
         sample_trilinear(texels, levels, level_count[t], t, u, v, 0.0, value, spare)
         for k in range(4):
             texel[j, k] = value[k]
@@ -792,8 +799,7 @@ def _colour_rows(
                 colour[k] *= factor[m, k]
             t = of_material[m]
             if t >= 0 and uvs.shape[0]:
-                u = uvs[i0, 0] * w0 + uvs[i1, 0] * w1 + uvs[i2, 0] * w2
-                v = uvs[i0, 1] * w0 + uvs[i1, 1] * w1 + uvs[i2, 1] * w2
+                u, v = _uv_at(uvs, faces, f, weights, j)
                 sample_trilinear(texels, levels, level_count[t], t, u, v, 0.0, value, spare)
                 for k in range(4):
                     colour[k] *= value[k]
@@ -841,9 +847,7 @@ def _frame_rows(
     for j in range(face.shape[0]):
         f = face[j]
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        w0, w1, w2 = weights[j, 0], weights[j, 1], weights[j, 2]
-        uv[j, 0] = uvs[a, 0] * w0 + uvs[b, 0] * w1 + uvs[c, 0] * w2
-        uv[j, 1] = uvs[a, 1] * w0 + uvs[b, 1] * w1 + uvs[c, 1] * w2
+        uv[j, 0], uv[j, 1] = _uv_at(uvs, faces, f, weights, j)
         frame = frame_at(corner_tangent, corner_sign, f, weights[j], normal[j, 0], normal[j, 1], normal[j, 2])
         d1u, d1v = uvs[b, 0] - uvs[a, 0], uvs[b, 1] - uvs[a, 1]
         d2u, d2v = uvs[c, 0] - uvs[a, 0], uvs[c, 1] - uvs[a, 1]
