@@ -280,7 +280,11 @@ def _surface_rays(
 BACKFACE_CONTINUATIONS = 16
 
 
-@numba.njit(nogil=True, cache=True, inline="always")
+# Not inlined: called only where the first answer is a back face (`_meets_back_face`). Inlined
+# into the packet loop, its continuation loop cost that loop 12-14 % where it never ran (the
+# 300k-face torus onto 3k faces at 2048 px, one thread, best of 6 alternating: 0.863 s inlined,
+# 0.755 s called, 0.745 s with no back-face skipping at all; the same answers).
+@numba.njit(nogil=True, cache=True)
 def _past_back_faces(
     call: Any,
     scene: int,
@@ -329,6 +333,14 @@ def _past_back_faces(
         if prim >= 0:
             t = np.float32(travelled + t_on)
     return prim, t, u, v, skipped
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _meets_back_face(
+    skip_backfaces: bool, prim: Any, gx: Any, gy: Any, gz: Any, normal: tuple[float, float, float]
+) -> bool:
+    """Whether a first answer (primID, Embree's Ng) is a back face the ray must go on past."""
+    return skip_backfaces and prim >= 0 and not gx * normal[0] + gy * normal[1] + gz * normal[2] > 0.0
 
 
 @numba.njit(nogil=True, cache=True, inline="always")
@@ -446,9 +458,12 @@ def _trace_samples_packets(
             nx, ny, nz = normal[i, 0], normal[i, 1], normal[i, 2]
             o, d = _sample_ray(px, py, pz, nx, ny, nz, offset, False, centre)
             prim, t, u, v, gx, gy, gz = packet_hit(pf, pw, lane)
-            ahead[lane], ta[lane], ua[lane], va[lane], skipped_ahead[lane] = _past_back_faces(
-                call, scene, f, w, o, d, front, (nx, ny, nz), skip_backfaces, step, prim, t, u, v, gx, gy, gz
-            )
+            skipped = False
+            if _meets_back_face(skip_backfaces, prim, gx, gy, gz, (nx, ny, nz)):
+                prim, t, u, v, skipped = _past_back_faces(
+                    call, scene, f, w, o, d, front, (nx, ny, nz), True, step, prim, t, u, v, gx, gy, gz
+                )
+            ahead[lane], ta[lane], ua[lane], va[lane], skipped_ahead[lane] = prim, t, u, v, skipped
             limit = back
             if ahead[lane] >= 0:
                 limit = min(limit, np.float32(np.float32(abs(np.float32(ta[lane] - step)) + step) * nudge))
@@ -466,9 +481,12 @@ def _trace_samples_packets(
             nx, ny, nz = normal[i, 0], normal[i, 1], normal[i, 2]
             o, d = _sample_ray(px, py, pz, nx, ny, nz, offset, True, centre)
             prim, t, u, v, gx, gy, gz = packet_hit(pf, pw, lane)
-            behind[lane], tb[lane], ub[lane], vb[lane], skipped_behind[lane] = _past_back_faces(
-                call, scene, f, w, o, d, limits[lane], (nx, ny, nz), skip_backfaces, step, prim, t, u, v, gx, gy, gz
-            )
+            skipped = False
+            if _meets_back_face(skip_backfaces, prim, gx, gy, gz, (nx, ny, nz)):
+                prim, t, u, v, skipped = _past_back_faces(
+                    call, scene, f, w, o, d, limits[lane], (nx, ny, nz), True, step, prim, t, u, v, gx, gy, gz
+                )
+            behind[lane], tb[lane], ub[lane], vb[lane], skipped_behind[lane] = prim, t, u, v, skipped
             missed += _keep_nearer(
                 i, offset, (ahead[lane], ta[lane], ua[lane], va[lane], skipped_ahead[lane]),
                 (behind[lane], tb[lane], ub[lane], vb[lane], skipped_behind[lane]), hit, signed, uv, backface_only,
