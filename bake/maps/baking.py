@@ -43,7 +43,7 @@ from bake.maps.surface import warm_up as surface_warm_up
 from bake.material import TEXTURE_SLOTS
 from bake.mesh import Mesh, diagonal, edge_uses, face_cross, welded, with_smooth_normals
 from bake.names import DEFAULT_MAPS, MAP_KINDS, MAP_NAMES
-from bake.parallel import default_threads, run_spans
+from bake.parallel import default_threads, even_spans, run_spans
 from bake.raycast import Scene, closest
 from bake.tangents import CornerTangents, mikktspace
 from bake.texels import TexelSamples
@@ -168,6 +168,21 @@ def _count_hits(
             count[texel[i]] += 1
     for t in range(count.shape[0]):
         out[t] = count[t]
+
+
+# Texels per span of the fill of texels no sample hit.
+FILL_SPAN = 1 << 20
+
+
+@numba.njit(nogil=True, cache=True)
+def _fill_empty(a: int, b: int, count: NDArray[np.int32], fill: NDArray[np.float64], out: NDArray[np.floating]) -> None:
+    """The non-zero channels of `fill` into texels a..b of the image that no sample hit. Where
+    numpy's masked assignment took 28-65 ms for the +Z of a 2048 px normal_ts, on one thread."""
+    for t in range(a, b):
+        if count[t] == 0:
+            for k in range(fill.shape[0]):
+                if fill[k] != 0.0:
+                    out[t, k] = fill[k]
 
 
 @numba.njit(nogil=True, cache=True)
@@ -849,11 +864,14 @@ def bake_maps(
         )
     covered = hits_per_texel > 0
     uncovered = ~covered
-    for kind in kinds:
-        # Images start at zero: only the fill's other channels need writing (+Z of normal_ts).
-        for channel, value in enumerate(kind.fill):
-            if value != 0.0:
-                images[kind.name][uncovered, channel] = value
+    # Images start at zero: only the fill's other channels need writing (+Z of normal_ts).
+    filled = [k.name for k in kinds if any(value != 0.0 for value in k.fill)]
+    if filled:
+        run_spans(
+            lambda a, b: [_fill_empty(a, b, hits_per_texel, fills[name], images[name]) for name in filled],
+            even_spans(texels, FILL_SPAN),
+            threads=max(1, threads),
+        )
     in_atlas = np.zeros(texels, dtype=bool)
     in_atlas[samples.texel] = True
 
@@ -937,5 +955,6 @@ def warm_up() -> None:
     sums = np.zeros((64, 3))
     _hit_point_sums(samples.texel, face, point, normal, signed, sums)
     _means(0, hits, sums, False, np.zeros(3), np.zeros((64, 3)))
+    _fill_empty(0, 64, np.zeros(64, np.int32), np.zeros(3), np.zeros((64, 3), np.float32))
     dilate(np.zeros((8, 8), np.float32), samples.covered, 1)
     surface_warm_up()
