@@ -89,15 +89,16 @@ def inputs() -> tuple[Path, Path]:
     return dense, low_uv
 
 
-def raw_embree_rate(dense: Path, low_uv: Path, front: float, back: float) -> tuple[float, float]:
+def raw_embree_rate(dense: Path, low_uv: Path, front: float, back: float) -> tuple[float, float, float]:
     """Rays per second of bare EmbreeScene.run, on every core, in chunks of the bake's size and
     median of 3 rounds: (the bake's own two rays per sample, the one in front to `front` and
     the one behind to `back` or to the hit in front, as the bake cuts it; the forward rays
-    alone, each to 0.05, as measured before)."""
+    alone, each to 0.05, as measured before; the bake's own trace loop, `_trace`, on the same
+    samples and chunks, without the maps' arithmetic)."""
     from concurrent.futures import ThreadPoolExecutor
 
     from bake.io import load_mesh
-    from bake.maps.baking import CHUNK, START_OFFSET, _surface_rays
+    from bake.maps.baking import CHUNK, START_OFFSET, _surface_rays, _trace
     from bake.mesh import diagonal, with_smooth_normals
     from bake.parallel import default_threads, even_spans
     from bake.raycast import build_scene
@@ -140,8 +141,11 @@ def raw_embree_rate(dense: Path, low_uv: Path, front: float, back: float) -> tup
     def forward(a: int, b: int) -> None:
         scene.embree.run(ahead_o[a:b], ahead_d[a:b], dists=np.float32(0.05), output=1)
 
+    def bake_loop(a: int, b: int) -> None:
+        _trace(scene, low, s.face[a:b], s.barycentric[a:b], front, back, offset, None, True)
+
     rates = []
-    for work, rays in ((both, 2 * r), (forward, r)):
+    for work, rays in ((both, 2 * r), (forward, r), (bake_loop, 2 * r)):
         seconds = []
         for _ in range(3):
             start = time.perf_counter()
@@ -149,7 +153,7 @@ def raw_embree_rate(dense: Path, low_uv: Path, front: float, back: float) -> tup
                 list(pool.map(work, *zip(*spans, strict=True)))
             seconds.append(time.perf_counter() - start)
         rates.append(rays / statistics.median(seconds))
-    return rates[0], rates[1]
+    return rates[0], rates[1], rates[2]
 
 
 def raw_occlusion_rate(dense: Path, low_uv: Path, distance: float, rays: int = 16) -> tuple[float, float]:
@@ -428,7 +432,7 @@ def appearance_speed(low_uv: Path) -> None:
     wait_for_quiet()
     raw_ao, robust_ao = raw_occlusion_rate(dense, low_uv, distance, AO_RAYS)
     wait_for_quiet()
-    raw, _ = raw_embree_rate(dense, low_uv, front, back)
+    raw, _, _ = raw_embree_rate(dense, low_uv, front, back)
     print(
         f"  raw Embree, all cores: {raw_ao / 1e6:.2f} M/s occluded queries on bake's own AO rays "
         f"({robust_ao / 1e6:.2f} M/s on the robust scene the maps' rays ask), "
@@ -889,10 +893,11 @@ def core_comparison() -> None:
         + ", ".join(f"{k} {statistics.median(s[k] for s in stages):.2f}" for k in stages[0])
     )
     rate = statistics.median(rates)
-    raw, forward = raw_embree_rate(dense, low_uv, front, back)
+    raw, forward, loop = raw_embree_rate(dense, low_uv, front, back)
     print(
         f"  rays/s in the bake {rate / 1e6:.2f} M (two rays per sample, shading included, median); "
         f"bare Embree on the same rays {raw / 1e6:.2f} M ({100 * rate / raw:.0f} %); "
+        f"the bake's trace loop alone {loop / 1e6:.2f} M ({100 * loop / raw:.0f} %); "
         f"on the forward rays alone, each to 0.05: {forward / 1e6:.2f} M"
     )
 
