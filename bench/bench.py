@@ -37,6 +37,7 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -89,25 +90,29 @@ def inputs() -> tuple[Path, Path]:
     return dense, low_uv
 
 
-def raw_embree_rate(dense: Path, low_uv: Path, front: float, back: float) -> tuple[float, float, float]:
-    """Rays per second of bare EmbreeScene.run, on every core, in chunks of the bake's size and
-    median of 3 rounds: (the bake's own two rays per sample, the one in front to `front` and
-    the one behind to `back` or to the hit in front, as the bake cuts it; the forward rays
-    alone, each to 0.05, as measured before; the bake's own trace loop, `_trace`, on the same
-    samples and chunks, without the maps' arithmetic)."""
+def raw_embree_rate(dense: Path, low_uv: Path, front: float, back: float) -> dict[str, float]:
+    """Rays per second on every core, in chunks of the bake's size, median of 5 rounds that
+    alternate the four, in one process on one scene (the machine's speed drifts from minute to
+    minute, so figures measured apart do not compare): `bare`, EmbreeScene.run on the bake's own
+    two rays per sample (the one in front to `front`, the one behind to `back` or to the hit in
+    front, as the bake cuts it); `forward`, the forward rays alone, each to 0.05, as measured
+    before; `loop`, the bake's own trace loop (`_trace`) on the same samples and chunks; `bake`,
+    the bake's whole ray stage (`bake_maps` of the three shape maps: the trace loop and the maps'
+    arithmetic)."""
     from concurrent.futures import ThreadPoolExecutor
 
     from bake.io import load_mesh
-    from bake.maps.baking import CHUNK, START_OFFSET, _surface_rays, _trace
+    from bake.maps.baking import CHUNK, START_OFFSET, _surface_rays, _trace, bake_maps, low_poly_tangents
     from bake.mesh import diagonal, with_smooth_normals
     from bake.parallel import default_threads, even_spans
     from bake.raycast import build_scene
     from bake.texels import texel_samples
 
     low = with_smooth_normals(load_mesh(low_uv))
-    mesh = load_mesh(dense)
+    mesh = with_smooth_normals(load_mesh(dense))  # as the bake builds its scene
     scene = build_scene(mesh)
     s = texel_samples(low, size_px=2048)
+    tangents = low_poly_tangents(low)
     r = len(s.face)
     offset = START_OFFSET * diagonal(mesh)
     point, normal = np.zeros((r, 3)), np.zeros((r, 3))
@@ -141,19 +146,29 @@ def raw_embree_rate(dense: Path, low_uv: Path, front: float, back: float) -> tup
     def forward(a: int, b: int) -> None:
         scene.embree.run(ahead_o[a:b], ahead_d[a:b], dists=np.float32(0.05), output=1)
 
-    def bake_loop(a: int, b: int) -> None:
+    def loop(a: int, b: int) -> None:
         _trace(scene, low, s.face[a:b], s.barycentric[a:b], front, back, offset, None, True)
 
-    rates = []
-    for work, rays in ((both, 2 * r), (forward, r), (bake_loop, 2 * r)):
-        seconds = []
-        for _ in range(3):
+    def on_every_core(work: Any) -> None:
+        with ThreadPoolExecutor(default_threads()) as pool:
+            list(pool.map(work, *zip(*spans, strict=True)))
+
+    def whole_stage() -> None:
+        bake_maps(scene, low, s, max_front=front, max_back=back, maps=tuple(SHAPE_MAPS.split(",")), tangents=tangents)
+
+    works = {
+        "bare": (lambda: on_every_core(both), 2 * r),
+        "forward": (lambda: on_every_core(forward), r),
+        "loop": (lambda: on_every_core(loop), 2 * r),
+        "bake": (whole_stage, 2 * r),
+    }
+    seconds: dict[str, list[float]] = {name: [] for name in works}
+    for _ in range(5):
+        for name, (work, _rays) in works.items():
             start = time.perf_counter()
-            with ThreadPoolExecutor(default_threads()) as pool:
-                list(pool.map(work, *zip(*spans, strict=True)))
-            seconds.append(time.perf_counter() - start)
-        rates.append(rays / statistics.median(seconds))
-    return rates[0], rates[1], rates[2]
+            work()
+            seconds[name].append(time.perf_counter() - start)
+    return {name: rays / statistics.median(seconds[name]) for name, (_work, rays) in works.items()}
 
 
 def raw_occlusion_rate(dense: Path, low_uv: Path, distance: float, rays: int = 16) -> tuple[float, float]:
@@ -432,7 +447,7 @@ def appearance_speed(low_uv: Path) -> None:
     wait_for_quiet()
     raw_ao, robust_ao = raw_occlusion_rate(dense, low_uv, distance, AO_RAYS)
     wait_for_quiet()
-    raw, _, _ = raw_embree_rate(dense, low_uv, front, back)
+    raw = raw_embree_rate(dense, low_uv, front, back)["bare"]
     print(
         f"  raw Embree, all cores: {raw_ao / 1e6:.2f} M/s occluded queries on bake's own AO rays "
         f"({robust_ao / 1e6:.2f} M/s on the robust scene the maps' rays ask), "
@@ -893,12 +908,14 @@ def core_comparison() -> None:
         + ", ".join(f"{k} {statistics.median(s[k] for s in stages):.2f}" for k in stages[0])
     )
     rate = statistics.median(rates)
-    raw, forward, loop = raw_embree_rate(dense, low_uv, front, back)
+    rates = raw_embree_rate(dense, low_uv, front, back)
+    raw = rates["bare"]
+    print(f"  rays/s in the bake's runs above {rate / 1e6:.2f} M (two rays per sample, shading included, median)")
     print(
-        f"  rays/s in the bake {rate / 1e6:.2f} M (two rays per sample, shading included, median); "
-        f"bare Embree on the same rays {raw / 1e6:.2f} M ({100 * rate / raw:.0f} %); "
-        f"the bake's trace loop alone {loop / 1e6:.2f} M ({100 * loop / raw:.0f} %); "
-        f"on the forward rays alone, each to 0.05: {forward / 1e6:.2f} M"
+        f"  in one process, alternating: the bake's ray stage {rates['bake'] / 1e6:.2f} M "
+        f"({100 * rates['bake'] / raw:.0f} % of bare Embree on the same rays, {raw / 1e6:.2f} M); its trace "
+        f"loop alone {rates['loop'] / 1e6:.2f} M ({100 * rates['loop'] / raw:.0f} %); "
+        f"the forward rays alone, each to 0.05: {rates['forward'] / 1e6:.2f} M"
     )
 
     big = OUT / "bake-4096"
