@@ -43,6 +43,7 @@ __all__ = [
     "intersect_one",
     "intersect_packet",
     "library_path",
+    "occluded_call",
     "packet_call",
     "packet_hit",
     "packet_words",
@@ -244,11 +245,15 @@ class EmbreeScene:
         matters to a normal map's texel, not to one of 64 rays. The armadillo's 4,752-face level
         at 2048 px, 4 samples, 16 AO rays, alternating: a ray stage of 10.05-11.60 s (median 10.4)
         against 10.82-14.39 s (12.85) robust; 1 AO texel of 4.2M differed, by one ray."""
+        return self._blocked(self._occlusion_scene(), origins, directions, dists)
+
+    def _occlusion_scene(self) -> int:
+        """The occlusion scene's handle (`occluded`), made on first use."""
         if self._fast is None:
             with self._lock:
                 if self._fast is None:
                     self._fast = self._commit(0)
-        return self._blocked(self._fast, origins, directions, dists)
+        return self._fast
 
     def _blocked(self, scene: int, origins: ArrayLike, directions: ArrayLike, dists: ArrayLike) -> NDArray[np.int32]:
         """rtcOccluded16's answers against `scene`: 0 where something lies within the ray, else -1."""
@@ -264,6 +269,11 @@ class EmbreeScene:
     def kernel(self) -> tuple[Any, int]:
         """The ray query and the scene's handle, for numba loops that call `intersect_one`."""
         return self._api.intersect, self._scene
+
+    def occlusion_kernel(self) -> tuple[Any, int]:
+        """rtcOccluded16 and the occlusion scene's handle (`occluded`'s), for numba loops that
+        make their rays as they trace them."""
+        return self._api.occluded, self._occlusion_scene()
 
     def packet_kernel(self) -> tuple[Any, int]:
         """The packet query and the scene's handle, for numba loops that call `intersect_packet`."""
@@ -310,6 +320,11 @@ def _rays(origins: ArrayLike, directions: ArrayLike) -> tuple[NDArray[np.float32
 def intersect_call() -> Any:
     """The ray query numba loops are given (`EmbreeScene.kernel`), without a scene."""
     return _api().intersect
+
+
+def occluded_call() -> Any:
+    """The occlusion packet query numba loops are given (`EmbreeScene.occlusion_kernel`), without a scene."""
+    return _api().occluded
 
 
 def packet_call() -> Any:

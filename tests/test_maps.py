@@ -452,6 +452,38 @@ def test_ambient_occlusion_is_deterministic_for_any_thread_count():
     assert np.array_equal(one, two)
 
 
+def test_ambient_occlusion_counts_the_rays_bent_normal_reads():
+    # ao makes its rays as it traces them, a sample's at a time in packets; bent_normal reads the
+    # same rays from arrays (occlusion_batches): the same open fractions to the bit, for ray
+    # counts that fill whole packets and ones that do not.
+    from bake.maps.ao import KIND, occlusion_batches
+    from bake.maps.baking import _trace
+    from bake.maps.kind import Chunk, SampleOptions
+    from bake.mesh import diagonal
+
+    dense, torus = _torus_in_an_open_box()
+    low = with_smooth_normals(unwrap(simplify(torus, target_faces=500).mesh, size_px=64, padding_px=2).mesh)
+    samples = texel_samples(low, size_px=64, samples=4)
+    scene = build_scene(dense)
+    traced = _trace(scene, low, samples.face, samples.barycentric, 0.05, 0.05, 1e-5)
+    assert (traced.face >= 0).mean() > 0.9
+    for rays in (8, 16, 20):
+        options = SampleOptions(ao_rays=rays, ao_distance=1.0, diagonal=diagonal(dense))
+        chunk = Chunk(
+            samples.texel, samples.face, samples.barycentric, traced.point, traced.normal, traced.face,
+            traced.signed, traced.uv, dense, low, None, scene, options, first_sample=3,
+        )  # fmt: skip
+        made = np.zeros((64 * 64, 1))
+        KIND.accumulate(chunk, made)
+        read = np.zeros((64 * 64, 1))
+        for picked, _, occluded in occlusion_batches(chunk):
+            for j, i in enumerate(picked):
+                read[samples.texel[i], 0] += int((occluded[j * rays : (j + 1) * rays] == -1).sum()) / rays
+        assert np.array_equal(made, read)
+        hits = np.bincount(samples.texel[traced.face >= 0], minlength=64 * 64)
+        assert 0.0 < made[hits > 0, 0].sum() < hits.sum()  # some rays open, some blocked
+
+
 def _coloured_torus(faces: int = 100_000) -> Mesh:
     """The bumpy torus with smooth per-vertex colours (linear light), a few cycles round it."""
     torus = with_smooth_normals(shapes.bumpy_torus(faces=faces))

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake._numba import numba
+from bake.embree import PACKET, occluded_call, packet_words, set_packet_ray
 from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, dense_normal_at
 from bake.maps.unit import read_scalar
 from bake.mesh import face_cross
@@ -54,6 +55,102 @@ def _hash01(seed: int, salt: int) -> float:
     return float(z >> np.uint64(11)) / 9007199254740992.0  # 2**53
 
 
+@numba.njit(nogil=True, cache=True, inline="always")
+def _directions_set(rays: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The Hammersley set of `rays` directions before a sample's rotation: its radial
+    coordinates, and its angles as cosines and sines (a sample's rotation of the angle is then a
+    product, not a cosine and a sine per ray: a third of the ray loop's time)."""
+    first = np.array([(r + 0.5) / rays for r in range(rays)])
+    turn = np.array([2.0 * math.pi * _radical_inverse(r) for r in range(rays)])
+    return first, np.cos(turn), np.sin(turn)
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _cone_start(
+    i: int,
+    first_sample: int,
+    hit_face: NDArray[np.int64],
+    hit_uv: NDArray[np.float64],
+    positions: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    normals: NDArray[np.float64],
+    centre: NDArray[np.float64],
+    offset: float,
+    side: float,
+) -> tuple[float, ...]:
+    """Sample i's rays' common part (`cone_rays`): origin (px, py, pz), the face normal turned to
+    the smooth normal's side (g), the frame about the axis (t, b, m), and the sample's rotation
+    of the set (shift1, cos_spin, sin_spin), 18 numbers."""
+    g = hit_face[i]
+    u, v = hit_uv[i, 0], hit_uv[i, 1]
+    a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
+    gx, gy, gz = face_cross(positions, a, b, c)
+    nx, ny, nz = dense_normal_at(g, u, v, faces, normals)
+    length = max(math.sqrt(gx * gx + gy * gy + gz * gz), 1e-300)
+    if gx * nx + gy * ny + gz * nz < 0.0:
+        length = -length
+    gx, gy, gz = gx / length, gy / length, gz / length
+    # The axis, and an orthonormal frame about it (Duff et al. 2017).
+    mx, my, mz = side * nx, side * ny, side * nz
+    sign = 1.0 if mz >= 0.0 else -1.0
+    k = -1.0 / (sign + mz)
+    m = mx * my * k
+    tx, ty, tz = 1.0 + sign * mx * mx * k, sign * m, -sign * mx
+    bx, by, bz = m, sign + my * my * k, -my
+    w = 1.0 - u - v
+    lift = side * offset
+    px = w * positions[a, 0] + u * positions[b, 0] + v * positions[c, 0] + gx * lift - centre[0]
+    py = w * positions[a, 1] + u * positions[b, 1] + v * positions[c, 1] + gy * lift - centre[1]
+    pz = w * positions[a, 2] + u * positions[b, 2] + v * positions[c, 2] + gz * lift - centre[2]
+    shift1 = _hash01(first_sample + i, 1)
+    spin = 2.0 * math.pi * _hash01(first_sample + i, 2)
+    return px, py, pz, gx, gy, gz, tx, ty, tz, bx, by, bz, mx, my, mz, shift1, math.cos(spin), math.sin(spin)
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _cone_direction(
+    start: tuple[float, ...],
+    first: float,
+    cos_turn: float,
+    sin_turn: float,
+    side: float,
+    sin_cone: float,
+) -> tuple[float, float, float]:
+    """One ray's direction from its sample's `_cone_start` and its member of the set."""
+    gx, gy, gz, tx, ty, tz, bx, by, bz = (
+        start[3],
+        start[4],
+        start[5],
+        start[6],
+        start[7],
+        start[8],
+        start[9],
+        start[10],
+        start[11],
+    )
+    mx, my, mz, shift1, cos_spin, sin_spin = start[12], start[13], start[14], start[15], start[16], start[17]
+    s1 = first + shift1
+    if s1 >= 1.0:  # s1 - floor(s1), both terms in [0, 1): the same numbers, 2 ns a ray sooner
+        s1 -= 1.0
+    # The cosine-weighted disc, shrunk to the cone's: sin^2 of the angle to the axis is
+    # uniform in [0, sin_cone^2]; the angle about the axis is the set's, turned by spin.
+    radius = sin_cone * math.sqrt(s1)
+    x, y, z = (
+        radius * (cos_turn * cos_spin - sin_turn * sin_spin),
+        radius * (sin_turn * cos_spin + cos_turn * sin_spin),
+        math.sqrt(max(0.0, 1.0 - sin_cone * sin_cone * s1)),
+    )
+    dx = x * tx + y * bx + z * mx
+    dy = x * ty + y * by + z * my
+    dz = x * tz + y * bz + z * mz
+    across = dx * gx + dy * gy + dz * gz
+    if across * side < 0.0:  # past the face's plane: mirrored back
+        dx -= 2.0 * across * gx
+        dy -= 2.0 * across * gy
+        dz -= 2.0 * across * gz
+    return dx, dy, dz
+
+
 @numba.njit(nogil=True, cache=True)
 def cone_rays(
     picked: NDArray[np.int64],
@@ -80,77 +177,67 @@ def cone_rays(
     Hammersley set, rotated per sample by a hash of its index: the kinds that share these rays
     (ao, bent_normal, thickness) agree ray for ray, for any chunking or thread count."""
     side = -1.0 if inward else 1.0
-    # The Hammersley set before its rotation, the same for every sample.
-    first = np.array([(r + 0.5) / rays for r in range(rays)])
-    # Its angles as cosines and sines: a sample's rotation of the angle by 2 pi shift2 is then
-    # a product, not a cosine and a sine per ray (a third of this loop's time).
-    turn = np.array([2.0 * math.pi * _radical_inverse(r) for r in range(rays)])
-    cos_turn, sin_turn = np.cos(turn), np.sin(turn)
+    first, cos_turn, sin_turn = _directions_set(rays)
     for j in range(picked.shape[0]):
-        i = picked[j]
-        g = hit_face[i]
-        u, v = hit_uv[i, 0], hit_uv[i, 1]
-        a, b, c = faces[g, 0], faces[g, 1], faces[g, 2]
-        gx, gy, gz = face_cross(positions, a, b, c)
-        nx, ny, nz = dense_normal_at(g, u, v, faces, normals)
-        length = max(math.sqrt(gx * gx + gy * gy + gz * gz), 1e-300)
-        if gx * nx + gy * ny + gz * nz < 0.0:
-            length = -length
-        gx, gy, gz = gx / length, gy / length, gz / length
-        # The axis, and an orthonormal frame about it (Duff et al. 2017).
-        mx, my, mz = side * nx, side * ny, side * nz
-        sign = 1.0 if mz >= 0.0 else -1.0
-        k = -1.0 / (sign + mz)
-        m = mx * my * k
-        tx, ty, tz = 1.0 + sign * mx * mx * k, sign * m, -sign * mx
-        bx, by, bz = m, sign + my * my * k, -my
-        w = 1.0 - u - v
-        lift = side * offset
-        px = w * positions[a, 0] + u * positions[b, 0] + v * positions[c, 0] + gx * lift - centre[0]
-        py = w * positions[a, 1] + u * positions[b, 1] + v * positions[c, 1] + gy * lift - centre[1]
-        pz = w * positions[a, 2] + u * positions[b, 2] + v * positions[c, 2] + gz * lift - centre[2]
-        shift1 = _hash01(first_sample + i, 1)
-        spin = 2.0 * math.pi * _hash01(first_sample + i, 2)
-        cos_spin, sin_spin = math.cos(spin), math.sin(spin)
+        start = _cone_start(picked[j], first_sample, hit_face, hit_uv, positions, faces, normals, centre, offset, side)
+        mx, my, mz = start[12], start[13], start[14]
         for r in range(rays):
-            s1 = first[r] + shift1
-            s1 -= math.floor(s1)
-            # The cosine-weighted disc, shrunk to the cone's: sin^2 of the angle to the axis is
-            # uniform in [0, sin_cone^2]; the angle about the axis is the set's, turned by spin.
-            radius = sin_cone * math.sqrt(s1)
-            x, y, z = (
-                radius * (cos_turn[r] * cos_spin - sin_turn[r] * sin_spin),
-                radius * (sin_turn[r] * cos_spin + cos_turn[r] * sin_spin),
-                math.sqrt(max(0.0, 1.0 - sin_cone * sin_cone * s1)),
-            )
-            dx = x * tx + y * bx + z * mx
-            dy = x * ty + y * by + z * my
-            dz = x * tz + y * bz + z * mz
-            across = dx * gx + dy * gy + dz * gz
-            if across * side < 0.0:  # past the face's plane: mirrored back
-                dx -= 2.0 * across * gx
-                dy -= 2.0 * across * gy
-                dz -= 2.0 * across * gz
+            dx, dy, dz = _cone_direction(start, first[r], cos_turn[r], sin_turn[r], side, sin_cone)
             q = j * rays + r
-            origin[q, 0], origin[q, 1], origin[q, 2] = px, py, pz
+            origin[q, 0], origin[q, 1], origin[q, 2] = start[0], start[1], start[2]
             direction[q, 0], direction[q, 1], direction[q, 2] = dx, dy, dz
             cosine[q] = dx * mx + dy * my + dz * mz
 
 
 @numba.njit(nogil=True, cache=True)
-def _add_open(
-    picked: NDArray[np.int64],
+def _open_fractions(
+    call: Any,
+    scene: int,
+    first_sample: int,
     texel: NDArray[np.int64],
-    occluded: NDArray[np.int32],
+    hit_face: NDArray[np.int64],
+    hit_uv: NDArray[np.float64],
+    positions: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    normals: NDArray[np.float64],
+    centre: NDArray[np.float64],
+    offset: float,
     rays: int,
+    distance: np.float32,
     sums: NDArray[np.float64],
 ) -> None:
-    for j in range(picked.shape[0]):
+    """The `ao` sums: each hit sample's fraction of its `cone_rays` hemisphere (the same rays,
+    to the bit) that meets nothing within `distance`, into its texel. The rays go to Embree as
+    they are made, a sample's PACKET at a time (rtcOccluded16, `call`; scene 0 traces nothing:
+    all open), with no arrays of rays between. The fandisk onto 5,000 faces, `--maps ao` at 2048
+    px, 4 samples, 16 rays: its ray stage 5.50 s against 6.01 s (medians of 8 alternating runs)
+    while the rays went through arrays (`cone_rays`, then EmbreeScene.occluded), the ao map
+    the same to the byte; the occlusion work 5.5-7.4 thread-s where making the rays, tracing
+    them and counting took 9.3."""
+    f, w, valid = packet_words()
+    first, cos_turn, sin_turn = _directions_set(rays)
+    for i in range(texel.shape[0]):
+        if hit_face[i] < 0:
+            continue
+        start = _cone_start(i, first_sample, hit_face, hit_uv, positions, faces, normals, centre, offset, 1.0)
+        o = (start[0], start[1], start[2])
         open_count = 0
-        for r in range(rays):
-            if occluded[j * rays + r] == -1:  # rtcOccluded's "nothing in the way"
-                open_count += 1
-        sums[texel[picked[j]], 0] += open_count / rays
+        for base in range(0, rays, PACKET):
+            count = min(PACKET, rays - base)
+            for k in range(PACKET):
+                valid[k] = -1 if k < count else 0
+                r = base + k if k < count else base
+                d = _cone_direction(start, first[r], cos_turn[r], sin_turn[r], 1.0, 1.0)
+                set_packet_ray(f, w, k, o, d, distance)
+            if scene == 0:
+                open_count += count
+                continue
+            call(valid.ctypes.data, scene, f.ctypes.data, 0)
+            for k in range(count):
+                # Embree marks an occluded ray by setting its tfar to -inf.
+                if not f[8 * PACKET + k] < 0.0:
+                    open_count += 1
+        sums[texel[i], 0] += open_count / rays
 
 
 def occlusion_batches(chunk: Chunk) -> Iterator[tuple[NDArray[np.int64], NDArray[np.float32], NDArray[np.int32]]]:
@@ -192,8 +279,25 @@ def occlusion_batches(chunk: Chunk) -> Iterator[tuple[NDArray[np.int64], NDArray
 
 
 def _accumulate(chunk: Chunk, sums: NDArray[np.float64]) -> None:
-    for picked, _, occluded in occlusion_batches(chunk):
-        _add_open(picked, chunk.texel, occluded, chunk.options.ao_rays, sums)
+    dense = chunk.dense
+    assert dense.normals is not None
+    call, scene = (occluded_call(), 0) if chunk.scene is None else chunk.scene.embree.occlusion_kernel()
+    _open_fractions(
+        call,
+        scene,
+        chunk.first_sample,
+        chunk.texel,
+        chunk.hit_face,
+        chunk.hit_uv,
+        dense.positions,
+        dense.faces,
+        dense.normals,
+        np.zeros(3) if chunk.scene is None else chunk.scene.centre,
+        OFFSET * chunk.options.diagonal,
+        chunk.options.ao_rays,
+        np.float32(chunk.options.ao_distance),
+        sums,
+    )
 
 
 def _encode(image: NDArray[np.float32], covered: NDArray[np.bool_], options: EncodeOptions) -> list[Output]:
