@@ -117,18 +117,8 @@ def _cone_direction(
     sin_cone: float,
 ) -> tuple[float, float, float]:
     """One ray's direction from its sample's `_cone_start` and its member of the set."""
-    gx, gy, gz, tx, ty, tz, bx, by, bz = (
-        start[3],
-        start[4],
-        start[5],
-        start[6],
-        start[7],
-        start[8],
-        start[9],
-        start[10],
-        start[11],
-    )
-    mx, my, mz, shift1, cos_spin, sin_spin = start[12], start[13], start[14], start[15], start[16], start[17]
+    gx, gy, gz, tx, ty, tz, bx, by, bz = start[3:12]
+    mx, my, mz, shift1, cos_spin, sin_spin = start[12:18]
     s1 = first + shift1
     if s1 >= 1.0:  # s1 - floor(s1), both terms in [0, 1): the same numbers, 2 ns a ray sooner
         s1 -= 1.0
@@ -242,8 +232,9 @@ def _open_fractions(
 
 def occlusion_batches(chunk: Chunk) -> Iterator[tuple[NDArray[np.int64], NDArray[np.float32], NDArray[np.int32]]]:
     """The chunk's occlusion rays, BATCH hits at a time: (picked samples, their `ao_rays`
-    directions each, and rtcOccluded's answer per ray: -1 where nothing is in the way). Shared
-    by the kinds that read these rays (ao, bent_normal), so they agree ray for ray."""
+    directions each, and rtcOccluded's answer per ray: -1 where nothing is in the way), for
+    bent_normal; ao makes the same rays as it traces them (`_open_fractions`), so the two agree
+    ray for ray."""
     dense = chunk.dense
     assert dense.normals is not None
     rays = chunk.options.ao_rays
