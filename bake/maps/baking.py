@@ -298,7 +298,9 @@ BACKFACE_CONTINUATIONS = 16
 # Not inlined: called only where the first answer is a back face (`_meets_back_face`). Inlined
 # into the packet loop, its continuation loop cost that loop 12-14 % where it never ran (the
 # 300k-face torus onto 3k faces at 2048 px, one thread, best of 6 alternating: 0.863 s inlined,
-# 0.755 s called, 0.745 s with no back-face skipping at all; the same answers).
+# 0.755 s called, 0.745 s with no back-face skipping at all; the same answers). The guard stays
+# at the two call sites: folded into an inlined wrapper around this loop, the gain was gone
+# (0.914 s against 0.797 s for this form, alternating).
 @numba.njit(nogil=True, cache=True)
 def _past_back_faces(
     call: Any,
@@ -330,7 +332,7 @@ def _past_back_faces(
     if not skip_backfaces:
         return prim, t, u, v, skipped
     for attempt in range(BACKFACE_CONTINUATIONS + 1):
-        if prim < 0 or gx * normal[0] + gy * normal[1] + gz * normal[2] > 0.0:
+        if not _meets_back_face(True, prim, gx, gy, gz, normal):
             break
         skipped = True
         travelled = np.float32(t + step)
