@@ -44,6 +44,7 @@ __all__ = [
     "intersect_packet",
     "library_path",
     "occluded_call",
+    "packet_blocked",
     "packet_call",
     "packet_hit",
     "packet_words",
@@ -522,6 +523,13 @@ def packet_hit(f: NDArray[np.float32], w: NDArray[np.uint32], k: int) -> tuple[A
     )
 
 
+@numba.njit(nogil=True, cache=True, inline="always")
+def packet_blocked(f: NDArray[np.float32], k: int) -> bool:
+    """Whether lane k's ray met something, after rtcOccluded16 on the packet (`packet_words`):
+    Embree marks an occluded ray by setting its tfar to -inf."""
+    return f[8 * PACKET + k] < 0.0
+
+
 @numba.njit(nogil=True, cache=True)
 def _intersect(
     call: Any,
@@ -573,5 +581,4 @@ def _occluded(
             set_packet_ray(f, w, k, (o[i, 0], o[i, 1], o[i, 2]), (d[j, 0], d[j, 1], d[j, 2]), limit)
         call(valid.ctypes.data, scene, f.ctypes.data, 0)
         for k in range(count):
-            # Embree marks an occluded ray by setting its tfar to -inf.
-            blocked[start + k] = 0 if f[8 * PACKET + k] < 0.0 else -1
+            blocked[start + k] = 0 if packet_blocked(f, k) else -1

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake._numba import numba
-from bake.embree import PACKET, occluded_call, packet_words, set_packet_ray
+from bake.embree import PACKET, occluded_call, packet_blocked, packet_words, set_packet_ray
 from bake.maps.kind import Chunk, EncodeOptions, MapKind, Output, dense_normal_at
 from bake.maps.unit import read_scalar
 from bake.mesh import face_cross
@@ -224,8 +224,7 @@ def _open_fractions(
                 continue
             call(valid.ctypes.data, scene, f.ctypes.data, 0)
             for k in range(count):
-                # Embree marks an occluded ray by setting its tfar to -inf.
-                if not f[8 * PACKET + k] < 0.0:
+                if not packet_blocked(f, k):
                     open_count += 1
         sums[texel[i], 0] += open_count / rays
 
