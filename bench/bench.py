@@ -90,7 +90,9 @@ def inputs() -> tuple[Path, Path]:
     return dense, low_uv
 
 
-def raw_embree_rate(dense: Path, low_uv: Path, front: float, back: float) -> dict[str, float]:
+def raw_embree_rate(
+    dense: Path, low_uv: Path, front: float, back: float, which: tuple[str, ...] = ("bare", "forward", "loop", "bake")
+) -> dict[str, float]:
     """Rays per second on every core, in chunks of the bake's size, median of 5 rounds that
     alternate the four, in one process on one scene (the machine's speed drifts from minute to
     minute, so figures measured apart do not compare): `bare`, EmbreeScene.run on the bake's own
@@ -98,7 +100,7 @@ def raw_embree_rate(dense: Path, low_uv: Path, front: float, back: float) -> dic
     front, as the bake cuts it); `forward`, the forward rays alone, each to 0.05, as measured
     before; `loop`, the bake's own trace loop (`_trace`) on the same samples and chunks; `bake`,
     the bake's whole ray stage (`bake_maps` of the three shape maps: the trace loop and the maps'
-    arithmetic)."""
+    arithmetic). `which` names those to measure."""
     from concurrent.futures import ThreadPoolExecutor
 
     from bake.io import load_mesh
@@ -162,6 +164,7 @@ def raw_embree_rate(dense: Path, low_uv: Path, front: float, back: float) -> dic
         "loop": (lambda: on_every_core(loop), 2 * r),
         "bake": (whole_stage, 2 * r),
     }
+    works = {name: works[name] for name in which}
     seconds: dict[str, list[float]] = {name: [] for name in works}
     for _ in range(5):
         for name, (work, _rays) in works.items():
@@ -447,7 +450,7 @@ def appearance_speed(low_uv: Path) -> None:
     wait_for_quiet()
     raw_ao, robust_ao = raw_occlusion_rate(dense, low_uv, distance, AO_RAYS)
     wait_for_quiet()
-    raw = raw_embree_rate(dense, low_uv, front, back)["bare"]
+    raw = raw_embree_rate(dense, low_uv, front, back, which=("bare",))["bare"]
     print(
         f"  raw Embree, all cores: {raw_ao / 1e6:.2f} M/s occluded queries on bake's own AO rays "
         f"({robust_ao / 1e6:.2f} M/s on the robust scene the maps' rays ask), "
@@ -908,14 +911,14 @@ def core_comparison() -> None:
         + ", ".join(f"{k} {statistics.median(s[k] for s in stages):.2f}" for k in stages[0])
     )
     rate = statistics.median(rates)
-    rates = raw_embree_rate(dense, low_uv, front, back)
-    raw = rates["bare"]
+    alternating = raw_embree_rate(dense, low_uv, front, back)
+    raw = alternating["bare"]
     print(f"  rays/s in the bake's runs above {rate / 1e6:.2f} M (two rays per sample, shading included, median)")
     print(
-        f"  in one process, alternating: the bake's ray stage {rates['bake'] / 1e6:.2f} M "
-        f"({100 * rates['bake'] / raw:.0f} % of bare Embree on the same rays, {raw / 1e6:.2f} M); its trace "
-        f"loop alone {rates['loop'] / 1e6:.2f} M ({100 * rates['loop'] / raw:.0f} %); "
-        f"the forward rays alone, each to 0.05: {rates['forward'] / 1e6:.2f} M"
+        f"  in one process, alternating: the bake's ray stage {alternating['bake'] / 1e6:.2f} M "
+        f"({100 * alternating['bake'] / raw:.0f} % of bare Embree on the same rays, {raw / 1e6:.2f} M); its trace "
+        f"loop alone {alternating['loop'] / 1e6:.2f} M ({100 * alternating['loop'] / raw:.0f} %); "
+        f"the forward rays alone, each to 0.05: {alternating['forward'] / 1e6:.2f} M"
     )
 
     big = OUT / "bake-4096"
