@@ -32,17 +32,28 @@ __all__ = [
 
 @numba.njit(nogil=True, cache=True)
 def _scale(positions: NDArray[np.float64], uvs: NDArray[np.float64], f: NDArray[np.int64]) -> float:
-    """sqrt(UV area / world area) of a triangle: UV units per object unit."""
+    """sqrt(UV area / world area) of a triangle: UV units per object unit. In scalars: its
+    edges as row differences allocated four small arrays a call, twice a sample: `_at_hits` took
+    358 ns a sample on NormalTangentMirrorTest's hits, 56 ns so (its `bake run` 21.8-27.2 s ->
+    12.1 s, the same bytes)."""
     a, b, c = f[0], f[1], f[2]
-    e1 = positions[b] - positions[a]
-    e2 = positions[c] - positions[a]
-    cx = e1[1] * e2[2] - e1[2] * e2[1]
-    cy = e1[2] * e2[0] - e1[0] * e2[2]
-    cz = e1[0] * e2[1] - e1[1] * e2[0]
+    e1x, e1y, e1z = (
+        positions[b, 0] - positions[a, 0],
+        positions[b, 1] - positions[a, 1],
+        positions[b, 2] - positions[a, 2],
+    )
+    e2x, e2y, e2z = (
+        positions[c, 0] - positions[a, 0],
+        positions[c, 1] - positions[a, 1],
+        positions[c, 2] - positions[a, 2],
+    )
+    cx = e1y * e2z - e1z * e2y
+    cy = e1z * e2x - e1x * e2z
+    cz = e1x * e2y - e1y * e2x
     world = math.sqrt(cx * cx + cy * cy + cz * cz)
-    t1 = uvs[b] - uvs[a]
-    t2 = uvs[c] - uvs[a]
-    uv = abs(t1[0] * t2[1] - t1[1] * t2[0])
+    t1u, t1v = uvs[b, 0] - uvs[a, 0], uvs[b, 1] - uvs[a, 1]
+    t2u, t2v = uvs[c, 0] - uvs[a, 0], uvs[c, 1] - uvs[a, 1]
+    uv = abs(t1u * t2v - t1v * t2u)
     return math.sqrt(uv / world) if world > 0.0 else 0.0
 
 
