@@ -421,25 +421,33 @@ def test_texture_decoding_and_mip_levels_match_their_numpy_expressions_to_the_bi
         assert len(levels) == len(expected) and all(np.array_equal(a, b) for a, b in zip(levels, expected, strict=True))
 
 
-def test_the_per_hit_texture_helpers_allocate_nothing():
-    """The helpers `_at_hits` calls for every hit keep to scalars: `_scale` once took its edges
-    as row differences, four small arrays allocated a call, and the texture lookups of a 2048 px
-    bake six times as long. Compiled afresh here (numba's cached code cannot be inspected)."""
+def test_the_per_item_helpers_of_the_hot_loops_allocate_nothing():
+    """The helpers the bake's kernels call for every hit, texel or triangle keep to scalars:
+    `_scale` once took its edges as row differences, four small arrays allocated a call, and the
+    texture lookups of a 2048 px bake six times as long. Compiled afresh here (numba's cached
+    code cannot be inspected)."""
     from bake._numba import numba
     from bake.appearance import _bilinear, sample_trilinear
+    from bake.maps.kind import dense_normal_at
     from bake.maps.surface import _scale
+    from bake.nearest import _cell_range, closest_on_corners
+    from bake.tangents import frame_at
 
     positions, uvs, face = np.eye(3), np.eye(3)[:, :2], np.arange(3)
     texels, levels = np.ones((5, 4), np.float32), np.array([[[0, 2, 2], [4, 1, 1]]])
     out, spare = np.zeros(4), np.zeros(4)
+    triangles = np.eye(3)[None].repeat(2, axis=0)
     calls = [
         (_scale, (positions, uvs, face)),
         (_bilinear, (texels, 0, 2, 2, 0.3, 0.6, out)),
         (sample_trilinear, (texels, levels, 2, 0, 0.3, 0.6, 0.7, out, spare)),
+        (dense_normal_at, (0, 0.2, 0.3, face[None], positions)),
+        (frame_at, (triangles, np.ones((2, 3)), 1, np.full(3, 1 / 3), 0.0, 0.0, 1.0)),
+        (_cell_range, (triangles, 1, np.zeros(3), 0.25, np.full(3, 4))),
+        (closest_on_corners, (0.1, 0.2, 0.3, *positions.ravel())),
     ]
     for kernel, args in calls:
         fresh = numba.njit(kernel.py_func)
-        fresh(*args)
-        assert kernel(*args) == fresh(*args)
+        assert kernel(*args) == fresh(*args), kernel.__name__
         ir = fresh.inspect_llvm(fresh.signatures[0])
         assert "NRT_MemInfo_alloc" not in ir, kernel.__name__
