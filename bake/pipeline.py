@@ -401,7 +401,7 @@ def _bake_and_write(
     for k, (faces, one) in enumerate(zip(tile_faces, samples, strict=True)):
         if faces is not None and len(faces) == 0:
             raise BakeError(f"{low_name}: no face's uvs lie in UDIM tile {FIRST_TILE + k} (u from {k} to {k + 1})")
-        if len(one.face) == 0:
+        if one.count == 0:
             where = f"UDIM tile {FIRST_TILE + k}" if tiles > 1 else "any UV face"
             raise BakeError(f"{low_name}: no texel centre lies inside {where} at {settings.size_px} px")
     if scene is None:

@@ -15,7 +15,8 @@ sample and the overlap is counted.
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,19 +33,92 @@ ROWS_PER_BAND = 64
 
 @dataclass(frozen=True, slots=True)
 class TexelSamples:
+    """A texture's samples, held as the low-poly face that owns each sub-texel (`owner`); the
+    samples themselves, (texel, face, barycentric) in texel order, are gathered where they are
+    used: a band of texel rows at a time (`rows`, what the bake's workers take), every n-th
+    (`every`), or whole (`texel`, `face`, `barycentric`, gathered once when first asked).
+    Gathered whole, a 2048 px texture's 9.3M samples at 4 a texel took 374 MB, and the first
+    writes to that fresh memory 0.8 s of the 1.0 s the samples took here."""
+
     size_px: int
     per_side: int  # k: each texel holds k * k sub-texel samples
-    texel: NDArray[np.int64]  # (N,) row * size_px + col of the texel each sample belongs to
-    face: NDArray[np.int64]  # (N,) low-poly face under the sample
-    barycentric: NDArray[np.float64]  # (N, 3) weights of the face's three corners
     overlapping: int  # samples claimed by more than one face; the first face kept them
+    owner: NDArray[np.int32]  # (W * W,) index into `corners` of each sub-texel's face, -1 none; W = size_px * k
+    corners: NDArray[np.float64]  # (F', 3, 2) the faces' corners in sub-texel units
+    row_start: NDArray[np.int64]  # (size_px + 1,) index of each texel row's first sample, then the count
+    face_ids: NDArray[np.int64] | None = None  # the mesh's face of each of `corners`, where only some were given
+    _whole: dict[str, NDArray[Any]] = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def count(self) -> int:
+        """The number of samples."""
+        return int(self.row_start[-1])
+
+    def rows(self, first: int, end: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+        """The samples of texel rows [first, end): (texel, face, barycentric), samples
+        row_start[first] to row_start[end]."""
+        start, stop = int(self.row_start[first]), int(self.row_start[end])
+        texel = np.zeros(stop - start, np.int64)
+        face = np.zeros(stop - start, np.int64)
+        barycentric = np.zeros((stop - start, 3), np.float64)
+        _gather(
+            self.owner, self.corners, self.size_px, self.per_side, first, end, start, 1, start, texel, face, barycentric
+        )
+        return texel, self._mesh_faces(face), barycentric
+
+    def every(self, stride: int) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """Samples 0, stride, 2 * stride, ...: (face, barycentric)."""
+        count = -(-self.count // stride)
+        face = np.zeros(count, np.int64)
+        barycentric = np.zeros((count, 3), np.float64)
+        self._gather_bands(stride, np.zeros(count, np.int64), face, barycentric)
+        return self._mesh_faces(face), barycentric
+
+    @property
+    def texel(self) -> NDArray[np.int64]:
+        """(N,) row * size_px + col of the texel each sample belongs to."""
+        return self._gathered()["texel"]
+
+    @property
+    def face(self) -> NDArray[np.int64]:
+        """(N,) low-poly face under each sample."""
+        return self._gathered()["face"]
+
+    @property
+    def barycentric(self) -> NDArray[np.float64]:
+        """(N, 3) weights of the face's three corners."""
+        return self._gathered()["barycentric"]
 
     @property
     def covered(self) -> NDArray[np.bool_]:
         """(size_px, size_px) texels holding at least one sample."""
-        mask = np.zeros(self.size_px * self.size_px, dtype=bool)
-        mask[self.texel] = True
-        return mask.reshape(self.size_px, self.size_px)
+        k = self.per_side
+        return np.asarray((self.owner.reshape(self.size_px, k, self.size_px, k) >= 0).any(axis=(1, 3)))
+
+    def _gathered(self) -> dict[str, NDArray[Any]]:
+        if not self._whole:
+            texel = np.zeros(self.count, np.int64)
+            face = np.zeros(self.count, np.int64)
+            barycentric = np.zeros((self.count, 3), np.float64)
+            self._gather_bands(1, texel, face, barycentric)
+            self._whole.update(texel=texel, face=self._mesh_faces(face), barycentric=barycentric)
+        return self._whole
+
+    def _gather_bands(
+        self, stride: int, texel: NDArray[np.int64], face: NDArray[np.int64], barycentric: NDArray[np.float64]
+    ) -> None:
+        """Every stride-th sample into the outputs, each band of rows on its own thread."""
+        run_spans(
+            lambda a, b: _gather(
+                self.owner, self.corners, self.size_px, self.per_side, a, b, int(self.row_start[a]), stride, 0,
+                texel, face, barycentric,
+            ),
+            even_spans(self.size_px, ROWS_PER_BAND),
+            threads=default_threads(),
+        )  # fmt: skip
+
+    def _mesh_faces(self, face: NDArray[np.int64]) -> NDArray[np.int64]:
+        return face if self.face_ids is None else self.face_ids[face]
 
 
 def samples_per_side(samples: int) -> int:
@@ -146,22 +220,11 @@ def texel_samples(
     bands = even_spans(size_px, ROWS_PER_BAND)
     threads = default_threads()
     overlaps = sum(run_spans(lambda a, b: _rasterise(flat, width, owner, a * k, b * k), bands, threads=threads))
-    # Each band of texel rows is gathered on its own thread, from where the rows before it end.
     per_row = np.zeros(size_px, dtype=np.int64)
     run_spans(lambda a, b: _row_counts(owner, width, k, a, b, per_row), bands, threads=threads)
-    first = np.concatenate([[0], np.cumsum(per_row)])
-    count = int(first[-1])
-    texel = np.zeros(count, dtype=np.int64)
-    face = np.zeros(count, dtype=np.int64)
-    barycentric = np.zeros((count, 3), dtype=np.float64)
-    run_spans(
-        lambda a, b: _gather(owner, flat, size_px, k, a, b, int(first[a]), texel, face, barycentric),
-        bands,
-        threads=threads,
-    )
-    if faces is not None:
-        face = np.asarray(faces, dtype=np.int64)[face]
-    return TexelSamples(size_px, k, texel, face, barycentric, int(overlaps))
+    row_start = np.concatenate([[0], np.cumsum(per_row)])
+    ids = None if faces is None else np.asarray(faces, dtype=np.int64)
+    return TexelSamples(size_px, k, int(overlaps), owner, flat, row_start, ids)
 
 
 @numba.njit(nogil=True, cache=True)
@@ -186,14 +249,19 @@ def _gather(
     first_row: int,
     end_row: int,
     start: int,
+    stride: int,
+    base: int,
     texel: NDArray[np.int64],
     face: NDArray[np.int64],
     barycentric: NDArray[np.float64],
 ) -> None:
     """Collect the covered sub-texels of texel rows [first_row, end_row) in texel order, with
-    barycentrics of their centres, from index `start` of the outputs on."""
+    barycentrics of their centres: of the samples, `start` the index of the rows' first, those
+    whose index is a multiple of `stride`, sample j into row j // stride - base of the outputs."""
     width = size_px * k
     n = start
+    pick = -(-start // stride) * stride  # the next index to keep
+    out = pick // stride - base
     for row in range(first_row, end_row):
         for col in range(size_px):
             for j in range(k):
@@ -202,6 +270,9 @@ def _gather(
                     sx = col * k + i
                     f = owner[sy * width + sx]
                     if f < 0:
+                        continue
+                    if n != pick:
+                        n += 1
                         continue
                     x, y = sx + 0.5, sy + 0.5
                     ax, ay = xy[f, 0, 0], xy[f, 0, 1]
@@ -213,9 +284,11 @@ def _gather(
                     w1 = max(_edge(cx, cy, ax, ay, x, y) / area, 0.0)
                     w2 = max(_edge(ax, ay, bx, by, x, y) / area, 0.0)
                     total = w0 + w1 + w2
-                    texel[n] = row * size_px + col
-                    face[n] = f
-                    barycentric[n, 0] = w0 / total
-                    barycentric[n, 1] = w1 / total
-                    barycentric[n, 2] = w2 / total
+                    texel[out] = row * size_px + col
+                    face[out] = f
+                    barycentric[out, 0] = w0 / total
+                    barycentric[out, 1] = w1 / total
+                    barycentric[out, 2] = w2 / total
+                    out += 1
+                    pick += stride
                     n += 1

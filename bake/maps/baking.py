@@ -676,8 +676,9 @@ def measure_deviation(
     """
     low = with_smooth_normals(low)
     every = [samples] if isinstance(samples, TexelSamples) else list(samples)
-    face = np.concatenate([s.face[::PILOT_STRIDE] for s in every])
-    bary = np.concatenate([s.barycentric[::PILOT_STRIDE] for s in every])
+    pilots = [s.every(PILOT_STRIDE) for s in every]
+    face = np.concatenate([f for f, _ in pilots])
+    bary = np.concatenate([b for _, b in pilots])
     diag = diagonal(scene.mesh)
     traced = _trace(
         scene,
@@ -705,6 +706,21 @@ def measure_deviation(
         max_distance=limit,
         retry_distance=0.1 * diag,
     )
+
+
+def _row_chunks(row_start: NDArray[np.int64], samples: int) -> list[tuple[int, int]]:
+    """Runs [a, b) of texel rows holding at least `samples` samples each (the last, what is
+    left), rows without samples at either end of the texture left out."""
+    nonempty = np.flatnonzero(np.diff(row_start))
+    if not nonempty.size:
+        return []
+    chunks, a = [], int(nonempty[0])
+    last = int(nonempty[-1]) + 1
+    for row in range(a + 1, last + 1):
+        if row == last or row_start[row] - row_start[a] >= samples:
+            chunks.append((a, row))
+            a = row
+    return chunks
 
 
 def bake_maps(
@@ -773,7 +789,7 @@ def bake_maps(
     frames = None
     if options.textures and "normal" in options.textures and any("normal" in m.textures for m in dense.materials):
         frames = dense_frames(dense)
-    count = len(samples.face)
+    count = samples.count
 
     # Full-size results in float32; each chunk sums its own texels in float64. Texels with no
     # hit are filled after the rays: the workers touch the pages first, in parallel.
@@ -789,9 +805,9 @@ def bake_maps(
     backface_only = sparse_zeros(texels, np.bool_)  # texels with a sample that met only back faces
 
     def work(a: int, b: int) -> None:
-        face, bary = samples.face[a:b], samples.barycentric[a:b]
-        base = int(samples.texel[a])
-        local = int(samples.texel[b - 1]) - base + 1
+        """Texel rows a to b: their samples gathered here, their texels' means written."""
+        texel, face, bary = samples.rows(a, b)
+        base, local = a * size, (b - a) * size
         traced = _trace(
             scene,
             low,
@@ -807,9 +823,9 @@ def bake_maps(
         retried.append(traced.retried)
         found_on_retry.append(traced.found_on_retry)
         found_by_nearest.append(traced.found_by_nearest)
-        backface_only[samples.texel[a:b][traced.backface_only]] = True
+        backface_only[texel[traced.backface_only]] = True
         chunk = Chunk(
-            texel=samples.texel[a:b] - base,
+            texel=texel - base,
             low_face=face,
             barycentric=bary,
             point=traced.point,
@@ -822,7 +838,7 @@ def bake_maps(
             tangents=tangents,
             scene=scene,
             options=options,
-            first_sample=a,
+            first_sample=int(samples.row_start[a]),
             prepared=prepared,
         )
         if frames is not None:
@@ -838,22 +854,17 @@ def bake_maps(
             _hit_point_sums(chunk.texel, traced.face, traced.point, traced.normal, traced.signed, sums)
             _means(base, hits, sums, False, np.zeros(3), points)
 
-    # Chunk bounds fall on texel boundaries, so no two threads add to one texel.
-    bounds = [0]
-    while bounds[-1] < count:
-        end = min(bounds[-1] + CHUNK, count)
-        while end < count and samples.texel[end] == samples.texel[end - 1]:
-            end += 1
-        bounds.append(end)
+    # Chunks of whole texel rows, about CHUNK samples each: no two threads add to one texel.
+    chunks = _row_chunks(samples.row_start, CHUNK)
     traced = 0
 
     def report(a: int, b: int) -> None:
         nonlocal traced
-        traced += b - a
+        traced += int(samples.row_start[b] - samples.row_start[a])
         if progress is not None:
             progress("rays", traced, count)
 
-    run_spans(work, list(zip(bounds[:-1], bounds[1:], strict=False)), threads=max(1, threads), done=report)
+    run_spans(work, chunks, threads=max(1, threads), done=report)
 
     missed = count - int(hits_per_texel.sum(dtype=np.int64))
     # The refusal counts what the rays missed, the samples given their nearest point too: a
@@ -874,13 +885,10 @@ def bake_maps(
             even_spans(texels, FILL_SPAN),
             threads=max(1, threads),
         )
-    in_atlas = np.zeros(texels, dtype=bool)
-    in_atlas[samples.texel] = True
-
     return Maps(
         size_px=size,
         covered=covered.reshape(size, size),
-        in_atlas=in_atlas.reshape(size, size),
+        in_atlas=samples.covered,
         images={
             k.name: images[k.name].reshape((size, size) if k.channels == 1 else (size, size, k.channels)) for k in kinds
         },
