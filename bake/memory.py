@@ -6,25 +6,28 @@ run` on the bumpy torus, on this 2-core machine (shape maps, 1 sample unless sai
 
 | input | measured |
 |---|---|
-| `maps`, 300k faces onto 3k, 256 px | 310 MB |
-| `maps`, 1.2M faces onto 3k, 256 px | 444 MB |
-| `run`, 1.2M faces to 3k, 256 px | 813 MB |
-| `maps`, 300k faces, 4096 px | 1,282 MB |
-| `maps`, 300k faces, 2048 px, 4 samples | 816 MB |
-| `run`, 1M faces to 5k, 4096 px | 1,624 MB |
-| `run`, 10M faces to 5k, 4096 px | 2,545 MB |
+| `maps`, 300k faces onto 3k, 256 px | 259 MB |
+| `maps`, 1.2M faces onto 3k, 256 px | 398 MB |
+| `run`, 1.2M faces to 3k, 256 px | 771 MB |
+| `maps`, 300k faces, 4096 px | 920 MB |
+| `maps`, 300k faces, 2048 px, 4 samples | 495 MB |
+| `run`, 1M faces to 5k, 4096 px | 1,311 MB |
+| `run`, 10M faces to 5k, 4096 px (binary PLY) | 2,269 MB |
 | `run`, 20M faces to 5k, 4096 px | 3,849 MB |
-| `maps`, 1.2M faces onto 3k, 256 px, with `ao` | 551 MB |
-| `maps`, 300k faces, 2048 px, 4 samples, with `ao` | 843 MB |
-| `run`, 1.2M faces to 3k, 256 px, with `ao` | 908 MB |
+| `maps`, 1.2M faces onto 3k, 256 px, with `ao` | 478 MB |
+| `maps`, 300k faces, 2048 px, 4 samples, with `ao` | 535 MB |
+| `run`, 1.2M faces to 3k, 256 px, with `ao` | 858 MB |
 
-(OBJ files; the 10M and 20M rows from the first fit, not measured again; the others measured
-2026-12-25, when they took 20 to 120 MB more than at the first fit, refitted to them), so about
-280 MB of libraries, 150 bytes per dense face (its arrays, normals, the Embree scene that reads
-them in place and its BVH, the reader's buffers), 90 more with the occlusion maps (`ao`,
-`bent_normal`: their own Embree scene, bake.embree's `occluded`), 350 MB more for `bake run`
-(the collapse's buffers, the fit's solve, the unwrap), 40 bytes per texel for the maps and their
-padding, and 20 bytes per sample. The forked workers of the collapse in pieces add nothing to
+(OBJ files but the 10M row; the 20M row from the first fit, not measured again, and since then
+the samples are gathered a band of rows at a time (bake.texels.TexelSamples), which took 250-310
+MB off every 2048 px, 4-sample and 4096 px row (the 10M one 2,556 -> 2,269 MB); the others
+measured 2026-12-25 after that change),
+so about 280 MB of libraries, 150 bytes per dense face (its arrays, normals, the Embree scene
+that reads them in place and its BVH, the reader's buffers), 90 more with the occlusion maps
+(`ao`, `bent_normal`: their own Embree scene, bake.embree's `occluded`), 350 MB more for `bake
+run` (the collapse's buffers, the fit's solve, the unwrap), 34 bytes per texel for the maps and
+their padding, and 4 bytes per sample (the face that owns each sub-texel; the samples
+themselves, 40 bytes each, exist a chunk at a time). The forked workers of the collapse in pieces add nothing to
 the peak (the machine's memory in use, sampled while they ran, stayed below the process's own
 peak). The estimate takes every texel as covered, so it errs high.
 """
@@ -39,8 +42,8 @@ __all__ = ["bake_bytes", "available_bytes", "check_fits"]
 BASE_BYTES = 280e6
 FACE_BYTES = 150
 SIMPLIFY_BYTES = 350e6  # more, for `bake run`: the collapse's buffers, the fit's solve, the unwrap
-TEXEL_BYTES = 40
-SAMPLE_BYTES = 20
+TEXEL_BYTES = 34
+SAMPLE_BYTES = 4
 # The occlusion maps' own Embree scene (bake.embree's `occluded`): its BVH alone 66 bytes a face
 # (peak resident memory 262 MB more with it than without, 4M faces), the ao rows above 90.
 OCCLUSION_FACE_BYTES = 90

@@ -443,17 +443,17 @@ def test_the_memory_estimate_covers_what_a_bake_takes():
     from bake.memory import bake_bytes
 
     for faces, size, samples, simplify, occlusion, measured in [
-        (300_000, 256, 1, False, False, 310e6),
-        (1_200_000, 256, 1, False, False, 444e6),
-        (1_200_000, 256, 1, True, False, 813e6),
-        (300_000, 4096, 1, False, False, 1282e6),
-        (300_000, 2048, 4, False, False, 816e6),
-        (1_000_000, 4096, 1, True, False, 1624e6),
-        (10_000_000, 4096, 1, True, False, 2545e6),
+        (300_000, 256, 1, False, False, 259e6),
+        (1_200_000, 256, 1, False, False, 398e6),
+        (1_200_000, 256, 1, True, False, 771e6),
+        (300_000, 4096, 1, False, False, 920e6),
+        (300_000, 2048, 4, False, False, 495e6),
+        (1_000_000, 4096, 1, True, False, 1311e6),
+        (10_000_000, 4096, 1, True, False, 2269e6),
         (20_000_000, 4096, 1, True, False, 3849e6),
-        (1_200_000, 256, 1, False, True, 551e6),
-        (300_000, 2048, 4, False, True, 843e6),
-        (1_200_000, 256, 1, True, True, 908e6),
+        (1_200_000, 256, 1, False, True, 478e6),
+        (300_000, 2048, 4, False, True, 535e6),
+        (1_200_000, 256, 1, True, True, 858e6),
     ]:
         estimate = bake_bytes(faces, size, samples, simplify=simplify, occlusion=occlusion)
         assert measured <= estimate * 1.05 and estimate < 1.6 * measured, (faces, size, samples, estimate)
