@@ -452,6 +452,24 @@ def test_ambient_occlusion_is_deterministic_for_any_thread_count():
     assert np.array_equal(one, two)
 
 
+def test_maps_are_the_same_for_any_chunking_of_the_rows(monkeypatch):
+    # The workers take runs of whole texel rows of about CHUNK samples, each gathering its own
+    # samples (TexelSamples.rows); ao seeds each sample's rays by its index in the whole bake.
+    import bake.maps.baking as baking
+
+    dense, torus = _torus_in_an_open_box()
+    low = unwrap(simplify(torus, target_faces=500).mesh, size_px=64, padding_px=2).mesh
+    samples = texel_samples(low, size_px=64, samples=4)
+    scene = build_scene(dense)
+    maps = ("normal_ts", "height", "ao")
+    whole = bake_maps(scene, low, samples, max_front=0.05, max_back=0.05, maps=maps, ao_rays=8)
+    for chunk in (1, 300):  # a row a chunk; a few rows
+        monkeypatch.setattr(baking, "CHUNK", chunk)
+        rows = bake_maps(scene, low, samples, max_front=0.05, max_back=0.05, maps=maps, ao_rays=8)
+        assert all(np.array_equal(whole.images[name], rows.images[name]) for name in maps), chunk
+        assert np.array_equal(whole.covered, rows.covered) and np.array_equal(whole.in_atlas, rows.in_atlas)
+
+
 def test_ambient_occlusion_counts_the_rays_bent_normal_reads():
     # ao makes its rays as it traces them, a sample's at a time in packets; bent_normal reads the
     # same rays from arrays (occlusion_batches): the same open fractions to the bit, for ray

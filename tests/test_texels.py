@@ -28,3 +28,31 @@ def test_texels_overlap_is_counted_and_given_to_the_first_face():
     twice = Mesh(stacked.positions, np.concatenate([stacked.faces, stacked.faces]), stacked.uvs)
     samples = texel_samples(twice, size_px=16)
     assert samples.overlapping == 256 and samples.face.max() == 1
+
+
+def test_samples_gathered_by_rows_or_strided_are_the_whole_samples_slices():
+    # The bake's workers take rows, the deviation pilot every n-th sample: the same samples, to
+    # the bit, as the whole arrays, for a mesh whose rows hold from none to many samples, and
+    # for a subset of its faces (the mesh's face ids kept).
+    torus = shapes.bumpy_torus(faces=2000)
+    mesh = Mesh(
+        torus.positions, torus.faces, uvs=np.column_stack([torus.positions[:, 0], torus.positions[:, 1]]) * 0.2 + 0.5
+    )
+    for faces in (None, np.arange(1, 2000, 3)):
+        samples = texel_samples(mesh, size_px=96, samples=4, faces=faces)
+        assert samples.count == len(samples.face) > 0 and samples.row_start[0] == 0
+        for a, b in ((0, 96), (0, 1), (17, 40), (95, 96)):
+            texel, face, barycentric = samples.rows(a, b)
+            part = slice(samples.row_start[a], samples.row_start[b])
+            assert np.array_equal(texel, samples.texel[part]) and np.array_equal(face, samples.face[part])
+            assert np.array_equal(barycentric, samples.barycentric[part])
+            assert np.all(texel // 96 >= a) and np.all(texel // 96 < b)
+        for stride in (1, 7, 128):
+            face, barycentric = samples.every(stride)
+            assert np.array_equal(face, samples.face[::stride])
+            assert np.array_equal(barycentric, samples.barycentric[::stride])
+        covered = np.zeros(96 * 96, bool)
+        covered[samples.texel] = True
+        assert np.array_equal(samples.covered, covered.reshape(96, 96))
+        if faces is not None:
+            assert set(np.unique(samples.face)) <= set(faces.tolist())
