@@ -60,9 +60,10 @@ __all__ = [
     "default_ao_distance",
 ]
 
-# Samples per worker task: large enough to keep Embree busy, small enough that each task's
-# buffers come back from the allocator warm (1 << 18 took 3x the page faults, and 0.1 to 0.3 s
-# more, for a 2048 px bake on a virtual machine where first-touched memory is slow).
+# Samples per worker task (whole texel rows, so a task holds at least this many but for the
+# last): large enough to keep Embree busy, small enough that each task's buffers come back from
+# the allocator warm (1 << 18 took 3x the page faults, and 0.1 to 0.3 s more, for a 2048 px
+# bake on a virtual machine where first-touched memory is slow).
 CHUNK = 1 << 16
 
 # Rays start this fraction of the dense mesh's diagonal behind the sample, so
