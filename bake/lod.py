@@ -39,7 +39,7 @@ import numpy as np
 from bake.errors import BakeError
 from bake.io import as_read, load_clean, load_mesh, sha256, staging, write_text
 from bake.mesh import Cleaning, Mesh, bounds, diagonal, with_smooth_normals
-from bake.metrics import image_error
+from bake.metrics import flip_mean
 from bake.settings import BakeSettings
 
 if TYPE_CHECKING:
@@ -192,7 +192,7 @@ class _Measure:
         errors = []
         for (camera, lights), ref in zip(self._views(size), self.references[size], strict=True):
             r = render_relief(maps, "normal_ts", camera, lights, samples=PIXEL_SAMPLES)
-            errors.append(image_error(ref.rgb, r.rgb, ref.mask | r.mask).flip_mean)
+            errors.append(flip_mean(ref.rgb, r.rgb, ref.mask | r.mask))
         value = float(np.mean(errors))
         self.flips[key] = value
         if self.report is not None:

@@ -21,7 +21,7 @@ from bake.errors import BakeError
 from bake.io import as_read, load_clean, load_mesh, staging, write_text
 from bake.manifest import manifest_text
 from bake.mesh import Cleaning, Mesh, bounds, with_smooth_normals
-from bake.metrics import image_error
+from bake.metrics import flip_mean
 from bake.pipeline import Progress, Reuse, resolve_maps, run
 from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief, views_around
 from bake.settings import BakeSettings
@@ -78,7 +78,7 @@ def level_error(
         lights = [light_from(*light_for_view(az, el), up=up)]
         ref = render(dense, camera, lights)
         r = render_relief(maps, "normal_ts", camera, lights)
-        flips.append(image_error(ref.rgb, r.rgb, ref.mask | r.mask).flip_mean)
+        flips.append(flip_mean(ref.rgb, r.rgb, ref.mask | r.mask))
     covered = result.maps.covered
     assert maps.height is not None
     deviation = float(np.abs(maps.height[covered]).max()) if covered.any() else 0.0

@@ -33,8 +33,9 @@ def test_closest_distances_match_brute_force_and_deviation_of_offset_planes():
 
 
 def test_flip_over_the_masks_box_equals_flip_over_the_whole_frame():
-    # image_error runs FLIP on the mask's box and a margin: the figures must not change.
-    from bake.metrics import flip_map, image_error
+    # image_error runs FLIP on the mask's box and a margin: the figures must not change; nor
+    # flip_mean's, the mean alone that bake lod and the search read.
+    from bake.metrics import flip_map, flip_mean, image_error
     from bake.render import frame, light_from, render
 
     mesh = shapes.bumpy_torus(faces=4000)
@@ -48,3 +49,4 @@ def test_flip_over_the_masks_box_equals_flip_over_the_whole_frame():
     whole = flip_map(reference.rgb, test.rgb)[mask]
     cropped = image_error(reference.rgb, test.rgb, mask)
     assert cropped.flip_mean == float(whole.mean()) > 0 and cropped.flip_p99 == float(np.percentile(whole, 99))
+    assert flip_mean(reference.rgb, test.rgb, mask) == cropped.flip_mean
