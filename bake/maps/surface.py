@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from bake._numba import numba
 from bake.appearance import Textures, sample_trilinear
 from bake.maps.kind import Chunk
-from bake.mesh import Mesh
+from bake.mesh import Mesh, face_cross
 from bake.tangents import CornerTangents, frame_at, mikktspace
 
 __all__ = [
@@ -32,24 +32,12 @@ __all__ = [
 
 @numba.njit(nogil=True, cache=True)
 def _scale(positions: NDArray[np.float64], uvs: NDArray[np.float64], f: NDArray[np.int64]) -> float:
-    """sqrt(UV area / world area) of a triangle: UV units per object unit. In scalars: its
-    edges as row differences allocated four small arrays a call, twice a sample: `_at_hits` took
-    358 ns a sample on NormalTangentMirrorTest's hits, 56 ns so (its `bake run` 21.8-27.2 s ->
-    12.1 s, the same bytes)."""
+    """sqrt(UV area / world area) of a triangle: UV units per object unit. In scalars (the
+    world area from `face_cross`): its edges as row differences allocated four small arrays a
+    call, twice a sample: `_at_hits` took 358 ns a sample on NormalTangentMirrorTest's hits, 56 ns
+    so (its `bake run` 21.8-27.2 s -> 12.1 s, the same bytes)."""
     a, b, c = f[0], f[1], f[2]
-    e1x, e1y, e1z = (
-        positions[b, 0] - positions[a, 0],
-        positions[b, 1] - positions[a, 1],
-        positions[b, 2] - positions[a, 2],
-    )
-    e2x, e2y, e2z = (
-        positions[c, 0] - positions[a, 0],
-        positions[c, 1] - positions[a, 1],
-        positions[c, 2] - positions[a, 2],
-    )
-    cx = e1y * e2z - e1z * e2y
-    cy = e1z * e2x - e1x * e2z
-    cz = e1x * e2y - e1y * e2x
+    cx, cy, cz = face_cross(positions, a, b, c)
     world = math.sqrt(cx * cx + cy * cy + cz * cz)
     t1u, t1v = uvs[b, 0] - uvs[a, 0], uvs[b, 1] - uvs[a, 1]
     t2u, t2v = uvs[c, 0] - uvs[a, 0], uvs[c, 1] - uvs[a, 1]
