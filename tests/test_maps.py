@@ -270,9 +270,12 @@ def _front_facing_hit(
     skip_backfaces: bool,
     step: np.float32,
 ) -> tuple[int, np.float32, np.float32, np.float32, bool]:
-    """`_past_back_faces` from the ray's first answer, asked of Embree a ray at a time."""
+    """The ray's first answer, asked of Embree a ray at a time, and `_past_back_faces` from it
+    where back faces are skipped."""
     prim, t, u, v, gx, gy, gz = intersect_one(call, scene, f, w, o, d, limit)
-    return _past_back_faces(call, scene, f, w, o, d, limit, normal, skip_backfaces, step, prim, t, u, v, gx, gy, gz)
+    if not skip_backfaces:
+        return prim, t, u, v, False
+    return _past_back_faces(call, scene, f, w, o, d, limit, normal, step, prim, t, u, v, gx, gy, gz)
 
 
 @numba.njit(nogil=True)

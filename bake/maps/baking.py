@@ -312,7 +312,6 @@ def _past_back_faces(
     d: tuple[np.float32, np.float32, np.float32],
     limit: np.float32,
     normal: tuple[float, float, float],
-    skip_backfaces: bool,
     step: np.float32,
     prim: Any,
     t: Any,
@@ -322,16 +321,14 @@ def _past_back_faces(
     gy: Any,
     gz: Any,
 ) -> tuple[int, np.float32, np.float32, np.float32, bool]:
-    """Embree's nearest hit along one ray, from its first answer (prim, t, u, v, Ng): primID (-1
-    for none), distance, u, v, and whether a back face was skipped. With `skip_backfaces`, a hit
-    on a dense face whose geometric normal (Embree's Ng, outward for faces wound
-    counter-clockwise) points against the sample's normal (the far side of a thin part, reached
-    through it) is passed: the ray goes on from `step` beyond it, a ray at a time (`f`, `w`:
-    `ray_words()`), up to BACKFACE_CONTINUATIONS times, and a ray left with only back faces
-    misses."""
+    """Embree's nearest front-facing hit along one ray, from its first answer (prim, t, u, v,
+    Ng): primID (-1 for none), distance, u, v, and whether a back face was skipped. A hit on a
+    dense face whose geometric normal (Embree's Ng, outward for faces wound counter-clockwise)
+    points against the sample's normal (the far side of a thin part, reached through it) is
+    passed: the ray goes on from `step` beyond it, a ray at a time (`f`, `w`: `ray_words()`), up
+    to BACKFACE_CONTINUATIONS times, and a ray left with only back faces misses. Called where
+    back faces are skipped."""
     skipped = False
-    if not skip_backfaces:
-        return prim, t, u, v, skipped
     for attempt in range(BACKFACE_CONTINUATIONS + 1):
         if not _meets_back_face(True, prim, gx, gy, gz, normal):
             break
@@ -479,7 +476,7 @@ def _trace_samples_packets(
             skipped = False
             if _meets_back_face(skip_backfaces, prim, gx, gy, gz, (nx, ny, nz)):
                 prim, t, u, v, skipped = _past_back_faces(
-                    call, scene, f, w, o, d, front, (nx, ny, nz), True, step, prim, t, u, v, gx, gy, gz
+                    call, scene, f, w, o, d, front, (nx, ny, nz), step, prim, t, u, v, gx, gy, gz
                 )
             ahead[lane], ta[lane], ua[lane], va[lane], skipped_ahead[lane] = prim, t, u, v, skipped
             limit = back
@@ -502,7 +499,7 @@ def _trace_samples_packets(
             skipped = False
             if _meets_back_face(skip_backfaces, prim, gx, gy, gz, (nx, ny, nz)):
                 prim, t, u, v, skipped = _past_back_faces(
-                    call, scene, f, w, o, d, limits[lane], (nx, ny, nz), True, step, prim, t, u, v, gx, gy, gz
+                    call, scene, f, w, o, d, limits[lane], (nx, ny, nz), step, prim, t, u, v, gx, gy, gz
                 )
             behind[lane], tb[lane], ub[lane], vb[lane], skipped_behind[lane] = prim, t, u, v, skipped
             missed += _keep_nearer(
