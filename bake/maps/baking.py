@@ -160,15 +160,36 @@ def kind_of(name: str) -> MapKind:
 
 
 @numba.njit(nogil=True, cache=True)
-def _count_hits(
-    texel: NDArray[np.int64], hit_face: NDArray[np.int64], count: NDArray[np.int64], out: NDArray[np.int32]
-) -> None:
-    """Hits per texel of a chunk, into `count` and the full image's slice `out` (GIL released)."""
+def _texel_slots(texel: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Each sample's slot among the distinct texels of a chunk (samples come in texel order), and
+    each slot's texel: the kinds sum into one row per texel the chunk has, not per texel of its
+    rows (on the 300k-face torus at 2048 px, 53 % of them)."""
+    slot = np.zeros(texel.shape[0], np.int64)
+    texels = np.zeros(texel.shape[0], np.int64)
+    n = -1
     for i in range(texel.shape[0]):
+        if n < 0 or texel[i] != texels[n]:
+            n += 1
+            texels[n] = texel[i]
+        slot[i] = n
+    return slot, texels[: n + 1].copy()
+
+
+@numba.njit(nogil=True, cache=True)
+def _count_hits(
+    slot: NDArray[np.int64],
+    hit_face: NDArray[np.int64],
+    texels: NDArray[np.int64],
+    count: NDArray[np.int64],
+    out: NDArray[np.int32],
+) -> None:
+    """Hits per slot of a chunk, into `count` and at the slots' `texels` of the full image's
+    slice `out` (GIL released)."""
+    for i in range(slot.shape[0]):
         if hit_face[i] >= 0:
-            count[texel[i]] += 1
-    for t in range(count.shape[0]):
-        out[t] = count[t]
+            count[slot[i]] += 1
+    for j in range(count.shape[0]):
+        out[texels[j]] = count[j]
 
 
 # Texels per span of the fill of texels no sample hit.
@@ -204,19 +225,21 @@ def _hit_point_sums(
 @numba.njit(nogil=True, cache=True)
 def _means(
     base: int,
+    texels: NDArray[np.int64],
     count: NDArray[np.int64],
     sums: NDArray[np.float64],
     unit: bool,
     fill: NDArray[np.float64],
     out: NDArray[np.floating],
 ) -> None:
-    """One chunk's texel means into the full image at `base`: unit vectors renormalised (a sum
-    that cancels gets `fill`), others divided by the hit count; texels with no hit untouched."""
+    """One chunk's texel means into the full image at `base` + `texels`, a slot at a time: unit
+    vectors renormalised (a sum that cancels gets `fill`), others divided by the hit count;
+    texels with no hit untouched."""
     for i in range(count.shape[0]):
         n = count[i]
         if n == 0:
             continue
-        t = base + i
+        t = base + texels[i]
         if unit:
             length = 0.0
             for k in range(sums.shape[1]):
@@ -805,7 +828,8 @@ def bake_maps(
     def work(a: int, b: int) -> None:
         """Texel rows a to b: their samples gathered here, their texels' means written."""
         texel, face, bary = samples.rows(a, b)
-        base, local = a * size, (b - a) * size
+        base = a * size
+        slot, chunk_texels = _texel_slots(texel - base)
         traced = _trace(
             scene,
             low,
@@ -823,7 +847,7 @@ def bake_maps(
         found_by_nearest.append(traced.found_by_nearest)
         backface_only[texel[traced.backface_only]] = True
         chunk = Chunk(
-            texel=texel - base,
+            texel=slot,
             low_face=face,
             barycentric=bary,
             point=traced.point,
@@ -841,16 +865,17 @@ def bake_maps(
         )
         if frames is not None:
             chunk = replace(chunk, shading_normal=shading_normals(chunk, frames))
+        local = len(chunk_texels)
         hits = np.zeros(local, np.int64)
-        _count_hits(chunk.texel, traced.face, hits, hits_per_texel[base : base + local])
+        _count_hits(slot, traced.face, chunk_texels, hits, hits_per_texel[base : base + (b - a) * size])
         for kind in kinds:
             sums = np.zeros((local, kind.channels))
             kind.accumulate(chunk, sums)
-            _means(base, hits, sums, kind.unit, fills[kind.name], images[kind.name])
+            _means(base, chunk_texels, hits, sums, kind.unit, fills[kind.name], images[kind.name])
         if keep_hit_points:
             sums = np.zeros((local, 3))
-            _hit_point_sums(chunk.texel, traced.face, traced.point, traced.normal, traced.signed, sums)
-            _means(base, hits, sums, False, np.zeros(3), points)
+            _hit_point_sums(slot, traced.face, traced.point, traced.normal, traced.signed, sums)
+            _means(base, chunk_texels, hits, sums, False, np.zeros(3), points)
 
     # Chunks of whole texel rows, about CHUNK samples each: no two threads add to one texel.
     chunks = _row_chunks(samples.row_start, CHUNK)
@@ -938,8 +963,9 @@ def warm_up() -> None:
         uv,
         np.zeros(r, np.bool_),
     )
+    slot, texels = _texel_slots(samples.texel)
     chunk = Chunk(
-        samples.texel,
+        slot,
         samples.face,
         samples.barycentric,
         point,
@@ -951,18 +977,19 @@ def warm_up() -> None:
         mesh,
         low_poly_tangents(mesh),
     )
-    hits = np.zeros(64, np.int64)
-    _count_hits(samples.texel, face, hits, np.zeros(64, np.int32))
+    hits = np.zeros(len(texels), np.int64)
+    _count_hits(slot, face, texels, hits, np.zeros(64, np.int32))
     for name in MAP_NAMES:
         kind = kind_of(name)
         if kind.prepare is not None:
             chunk = replace(chunk, prepared={name: kind.prepare(mesh, chunk.options)})
-        sums = np.zeros((64, kind.channels))
+        sums = np.zeros((len(texels), kind.channels))
         kind.accumulate(chunk, sums)
-        _means(0, hits, sums, kind.unit, np.asarray(kind.fill, np.float64), np.zeros((64, kind.channels), np.float32))
-    sums = np.zeros((64, 3))
-    _hit_point_sums(samples.texel, face, point, normal, signed, sums)
-    _means(0, hits, sums, False, np.zeros(3), np.zeros((64, 3)))
+        fill = np.asarray(kind.fill, np.float64)
+        _means(0, texels, hits, sums, kind.unit, fill, np.zeros((64, kind.channels), np.float32))
+    sums = np.zeros((len(texels), 3))
+    _hit_point_sums(slot, face, point, normal, signed, sums)
+    _means(0, texels, hits, sums, False, np.zeros(3), np.zeros((64, 3)))
     _fill_empty(0, 64, np.zeros(64, np.int32), np.zeros(3), np.zeros((64, 3), np.float32))
     dilate(np.zeros((8, 8), np.float32), samples.covered, 1)
     surface_warm_up()

@@ -39,7 +39,7 @@ class SampleOptions:
 class Chunk:
     """One worker's run of samples (whole texels) and what their rays found."""
 
-    texel: NDArray[np.int64]  # (R,) texel of each sample, counted from the chunk's first texel
+    texel: NDArray[np.int64]  # (R,) each sample's row of the sums: its texel's slot among the chunk's texels
     low_face: NDArray[np.int64]  # (R,) low-poly face under the sample
     barycentric: NDArray[np.float64]  # (R, 3) the sample's weights in that face
     point: NDArray[np.float64]  # (R, 3) the sample on the low-poly
