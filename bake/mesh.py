@@ -191,6 +191,13 @@ def _unit_rows(normals: NDArray[np.float64], referenced: NDArray[np.bool_]) -> t
     return out, True
 
 
+def _vertices_do(count: int, verb: str) -> str:
+    """ "1 vertex has", "3 vertices have": `verb` in its plural form ("have", "lie")."""
+    if count == 1:
+        return f"1 vertex {'has' if verb == 'have' else verb + 's'}"
+    return f"{count:,} vertices {verb}"
+
+
 def validate(mesh: Mesh, name: str) -> Mesh:
     """Check shapes, finiteness and index range; return the mesh with canonical dtypes.
 
@@ -214,14 +221,15 @@ def validate(mesh: Mesh, name: str) -> Mesh:
     if bad.any():
         first = int(np.flatnonzero(bad)[0])
         raise MeshError(
-            f"{name}: {int(bad.sum())} vertices have non-finite coordinates "
-            f"(first: vertex {first} at {positions[first].tolist()})"
+            f"{name}: {_vertices_do(int(bad.sum()), 'have')} non-finite coordinates "
+            f"(first: vertex {first}, counted from 0, at {positions[first].tolist()})"
         )
     large = np.zeros(len(positions), bool) if sound else np.abs(positions).max(axis=1) > MAX_COORDINATE
     if large.any():
         first = int(np.flatnonzero(large)[0])
         raise MeshError(
-            f"{name}: {int(large.sum())} vertices lie beyond ±{MAX_COORDINATE:.0e} (first: vertex {first} at "
+            f"{name}: {_vertices_do(int(large.sum()), 'lie')} beyond ±{MAX_COORDINATE:.0e} (first: vertex {first}, "
+            "counted from 0, at "
             f"{positions[first].tolist()}); ray tracing works in 32-bit floats, whose products of such "
             "coordinates overflow: scale the mesh down"
         )

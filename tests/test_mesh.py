@@ -23,7 +23,13 @@ TRI = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
     [
         (TRI, np.zeros((0, 3), np.int64), "no faces"),
         (TRI, np.array([[0, 1]]), "triangles"),
-        (np.where(np.arange(9).reshape(3, 3) == 4, np.inf, TRI), np.array([[0, 1, 2]]), "non-finite"),
+        (
+            np.where(np.arange(9).reshape(3, 3) == 4, np.inf, TRI),
+            np.array([[0, 1, 2]]),
+            r"1 vertex has non-finite coordinates \(first: vertex 1, counted from 0, at \[1.0, inf, 0.0\]\)",
+        ),
+        (np.where(np.arange(9).reshape(3, 3) >= 4, np.nan, TRI), np.array([[0, 1, 2]]), "2 vertices have non-finite"),
+        (np.where(np.arange(9).reshape(3, 3) == 0, 1e30, TRI), np.array([[0, 1, 2]]), "1 vertex lies beyond"),
         (TRI, np.array([[0, 1, 3]]), "face 0 uses vertex 3, but the mesh has 3 vertices"),
     ],
 )
