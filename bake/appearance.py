@@ -166,7 +166,9 @@ def _load_textures(materials: tuple[Material, ...], slot: str) -> Textures:
             try:
                 pixels = read_image(source)
             except Exception as exc:  # OpenImageIO raises its own types
-                raise MeshError(f"{source}: cannot read the texture: {' '.join(str(exc).split())[:200]}") from None
+                # read_image's own errors say the path and "cannot read image": said once here.
+                reason = " ".join(str(exc).split()).removeprefix(f"{source}: ").removeprefix("cannot read image: ")
+                raise MeshError(f"{source}: cannot read the texture: {reason[:200]}") from None
         else:
             pixels = np.asarray(source, np.float32)
             pixels = pixels[:, :, None] if pixels.ndim == 2 else pixels

@@ -474,6 +474,8 @@ def test_a_bad_texture_is_refused_in_one_line_with_nothing_written(tmp_path, cap
     assert _run("run", folder / "m.obj", *_fast(out), "--maps", "base_color") == 3
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("bake: error:")]
     assert len(err) == 1 and ("m.mtl:2:" in err[0] or "bad.png" in err[0]), err
+    if case == "unreadable":  # the path and the reason, each once
+        assert err[0].count("bad.png") == 1 and err[0].count("cannot read") == 1, err
     assert not out.exists() and not list(tmp_path.glob(".out*"))
 
 
