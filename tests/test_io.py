@@ -210,6 +210,12 @@ def trimesh_mesh(loaded) -> Mesh:
         ("v 0 0 0\nv 1 0 0\nv 0 1 0\n\nf 1 2 -4\n", 5, "a face refers to vertex -4, the file has 3 vertices"),
         ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 99999999999\n", 4, "vertex 99999999999, the file has 3"),
         ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1/9 2/1 3/1\n", 4, "a face refers to texture coordinate 9, the file has none"),
+        (
+            "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/1 2/7 3/1\n",
+            5,
+            "texture coordinate 7, the file has 1 texture coordinate",
+        ),
+        ("v 0 0 0\nf -2 -1 1\n", 2, "a face refers to vertex -2, the file has 1 vertex before it"),
         ("v 0 0 0\nv 1 x 0\nv 0 1 0\nf 1 2 3\n", 2, "'x' is not a number"),
         ("v 0 0 0\nv 1 0\nv 0 1 0\nf 1 2 3\n", 2, "a vertex needs 3 coordinates, this one has 2"),
         ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n", 4, "a face needs 3 corners, this one has 2"),

@@ -956,7 +956,8 @@ def _index(token: str, where: str, kind: str, read: int) -> int:
     if value < 0:
         if read + value < 0:
             plural = {"vertex": "vertices"}.get(kind, kind + "s")
-            raise MeshError(f"{where}: a face refers to {kind} {value}, the file has {read} {plural} before it")
+            several = plural if read != 1 else kind
+            raise MeshError(f"{where}: a face refers to {kind} {value}, the file has {read} {several} before it")
         value += read + 1
     return value
 
@@ -1068,7 +1069,8 @@ def read_obj_lines(data: bytes, name: str) -> ObjLines:
         if bad.size:
             i = int(bad[0])
             raise MeshError(
-                f"{name}:{lines[i]}: a face refers to {kind} {raw_index[i]}, the file has {count} {plural}"
+                f"{name}:{lines[i]}: a face refers to {kind} {raw_index[i]}, the file has {count} "
+                f"{kind if count == 1 else plural}"
                 if count
                 else f"{name}:{lines[i]}: a face refers to {kind} {raw_index[i]}, the file has none"
             )
