@@ -132,6 +132,39 @@ def test_images_round_trip_with_row_zero_on_top(tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
+def test_exr_files_read_back_to_the_bit_through_openexr_in_any_channel_order_and_thread_count(tmp_path):
+    import OpenImageIO as oiio
+
+    from bake.io.exr import LINES_PER_BLOCK, write_float_exr
+
+    rng = np.random.default_rng(5)
+    # 37 rows: two whole ZIP blocks and a short one; a smooth channel deflates, noise does not
+    # (its blocks are stored as they are); NaN, infinities and signed zeros kept as bits.
+    smooth = np.linspace(-3.0, 3.0, 37 * 53, dtype=np.float32).reshape(37, 53)
+    noise = rng.normal(size=(37, 53)).astype(np.float32)
+    noise[0, :4] = [np.nan, np.inf, -np.inf, -0.0]
+    pixels = np.stack([smooth, noise, smooth * noise], axis=2)
+    assert 37 % LINES_PER_BLOCK
+    files = []
+    for threads in (1, 2, 3):
+        path = tmp_path / f"p{threads}.exr"
+        write_float_exr(path, pixels, ("R", "G", "B"), "2000:01:01 00:00:00", threads)
+        files.append(path.read_bytes())
+    assert files[0] == files[1] == files[2]
+    back = read_image(tmp_path / "p1.exr")
+    assert back.shape == pixels.shape and np.array_equal(back.view(np.uint32), pixels.view(np.uint32))
+    # Channels stored in name order, as EXR requires, and named as given: B, G, R in the file.
+    spec = oiio.ImageInput.open(str(tmp_path / "p1.exr")).spec()
+    assert spec.channelnames == ("R", "G", "B") and spec.get_string_attribute("compression") == "zip"
+    write_float_exr(tmp_path / "zyx.exr", pixels, ("Z", "Y", "X"), "2000:01:01 00:00:00", 2)
+    spec = oiio.ImageInput.open(str(tmp_path / "zyx.exr")).spec()
+    order = list(spec.channelnames)
+    assert sorted(order) == ["X", "Y", "Z"]
+    reread = read_image(tmp_path / "zyx.exr")
+    for name, c in (("Z", 0), ("Y", 1), ("X", 2)):
+        assert np.array_equal(reread[..., order.index(name)].view(np.uint32), pixels[..., c].view(np.uint32))
+
+
 @pytest.mark.parametrize(
     "text",
     [

@@ -1,4 +1,4 @@
-"""Images in and out: 16- and 8-bit PNG (a writer of our own), EXR (OpenImageIO).
+"""Images in and out: 16- and 8-bit PNG and 32-bit float EXR (writers of our own, bake.io.exr), read by OpenImageIO.
 
 Row 0 is the top row; arrays are (H, W[, C]). EXR files get a fixed time stamp so two bakes
 are byte-identical.
@@ -8,7 +8,6 @@ import os
 import struct
 import zlib
 from collections.abc import Callable, Iterator
-from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
@@ -32,30 +31,6 @@ __all__ = [
 
 # EXR writers stamp the current time; a fixed stamp keeps two bakes byte-identical.
 FIXED_DATETIME = "2000:01:01 00:00:00"
-
-
-def _write_image(path: Path, pixels: NDArray[np.generic], fmt: Any, attributes: dict[str, Any]) -> None:
-    import OpenImageIO as oiio
-
-    from bake import _forksafe
-
-    _forksafe.mark("OpenImageIO")
-
-    if pixels.ndim == 2:
-        # A 2-D array is written scrambled by OpenImageIO: give it a channel axis.
-        pixels = pixels[:, :, None]
-    height, width, channels = pixels.shape
-    with atomic_path(path) as tmp:
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None:
-            raise BakeError(f"{path}: cannot write image: {oiio.geterror()}")
-        spec = oiio.ImageSpec(width, height, channels, fmt)
-        for key, value in attributes.items():
-            spec.attribute(key, value)
-        ok = out.open(str(tmp), spec) and out.write_image(np.ascontiguousarray(pixels))
-        out.close()
-        if not ok:
-            raise BakeError(f"{path}: cannot write image: {out.geterror()}")
 
 
 # PNG: zlib streams from ISA-L at level 1, scanlines with the Sub filter. For a 2048 px 16-bit
@@ -292,14 +267,15 @@ def write_png8_linear(path: str | os.PathLike[str], pixels: NDArray[np.floating]
 
 
 def write_exr(path: str | os.PathLike[str], pixels: NDArray[np.floating], *, channels: tuple[str, ...]) -> None:
-    """32-bit float EXR, zip-compressed, with a fixed DateTime so bakes are byte-identical."""
-    import OpenImageIO as oiio
+    """32-bit float EXR, zip-compressed, with a fixed DateTime so bakes are byte-identical
+    (bake.io.exr, on every core)."""
+    from bake.io.exr import write_float_exr
+    from bake.parallel import default_threads
 
-    pixels = np.asarray(pixels, dtype=np.float32)
-    attributes = {"DateTime": FIXED_DATETIME, "compression": "zip"}
-    if len(channels) == 1:
-        attributes["oiio:ChannelNames"] = channels[0]
-    _write_image(Path(path), pixels, oiio.FLOAT, attributes)
+    image = _with_channels(np.asarray(pixels, dtype=np.float32))
+    if len(channels) != image.shape[2]:
+        raise BakeError(f"{path}: {len(channels)} channel names for {image.shape[2]} channels")
+    write_float_exr(path, image, channels, FIXED_DATETIME, default_threads())
 
 
 def read_image(path: str | os.PathLike[str]) -> NDArray[np.float32]:
