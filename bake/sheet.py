@@ -15,6 +15,8 @@ from bake.metrics import flip_map
 
 __all__ = ["write_sheet"]
 
+PANEL_IN = 2.2
+
 
 def write_sheet(
     path: str | os.PathLike[str],
@@ -32,7 +34,18 @@ def write_sheet(
     import matplotlib.pyplot as plt
 
     columns = len(panels) + 1
-    fig, axes = plt.subplots(2, columns, figsize=(2.6 * columns, 5.6), dpi=150)
+    # Square panels PANEL_IN inches a side, packed with room for their two-line titles and the
+    # colour bar at the right: matplotlib's default margins left the panels a third of the sheet.
+    width, height = PANEL_IN * columns + 0.7, 2 * PANEL_IN + 1.15
+    fig, axes = plt.subplots(2, columns, figsize=(width, height), dpi=150)
+    fig.subplots_adjust(
+        left=0.1 / width,
+        right=1.0 - 0.6 / width,
+        bottom=0.05 / height,
+        top=1.0 - 0.7 / height,
+        wspace=0.05,
+        hspace=0.2,
+    )
     figures: dict[str, float] = {}
     axes[0, 0].imshow(to_srgb(reference), interpolation="lanczos")
     axes[0, 0].set_title(reference_label, fontsize=8)
@@ -50,9 +63,12 @@ def write_sheet(
         ax.set_xticks([])
         ax.set_yticks([])
     if image is not None:
-        fig.colorbar(image, ax=axes[1, :].tolist(), fraction=0.01, pad=0.01)
+        bottom = axes[1, -1].get_position()
+        bar = fig.add_axes((bottom.x1 + 0.12 / width, bottom.y0, 0.12 / width, bottom.height))
+        fig.colorbar(image, cax=bar)
+        bar.tick_params(labelsize=7)
     if title:
-        fig.suptitle(title, fontsize=9)
+        fig.suptitle(title, fontsize=9, y=1.0 - 0.12 / height, va="top")
     path = Path(path)
     with atomic_path(path) as tmp:
         # A fixed creation-software stamp and no date keep the bytes reproducible.
