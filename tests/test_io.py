@@ -5,7 +5,7 @@ import OpenImageIO as oiio
 import pytest
 import trimesh
 
-from bake.errors import MeshError
+from bake.errors import BakeError, MeshError
 from bake.io import load_mesh, read_image, write_exr, write_obj, write_png16
 from bake.mesh import (
     Mesh,
@@ -556,3 +556,138 @@ def test_as_read_gives_load_mesh_s_mesh_from_load_clean_s_answer(tmp_path):
         assert mesh.face_count == faces and loaded[0].face_count == 400
         assert np.array_equal(mesh.positions, read.positions) and np.array_equal(mesh.faces, read.faces)
         assert (mesh is loaded[0]) == (name == "clean.obj")
+
+
+def _filter_types(path):
+    """The filter type of each scanline of a plain PNG at `path`."""
+    import struct
+    import zlib
+
+    data, at, idat, header = path.read_bytes(), 8, b"", None
+    while at < len(data):
+        length, kind = struct.unpack_from(">I4s", data, at)
+        body = data[at + 8 : at + 8 + length]
+        header = struct.unpack(">IIBBBBB", body) if kind == b"IHDR" else header
+        idat += body if kind == b"IDAT" else b""
+        at += 12 + length
+    width, height, depth, colour = header[:4]
+    stride = 1 + width * {0: 1, 2: 3, 4: 2, 6: 4}[colour] * depth // 8
+    raw = zlib.decompress(idat)
+    return {raw[y * stride] for y in range(height)}
+
+
+@pytest.mark.parametrize("mode", ["L", "LA", "RGB", "RGBA", "I;16"])
+def test_plain_pngs_read_as_openimageio_reads_them_to_the_bit(tmp_path, mode):
+    from PIL import Image
+
+    from bake.io.png import read_png
+
+    # Noise beside smooth ramps, so that libpng (Pillow's writer) picks every filter type.
+    rng = np.random.default_rng(7)
+    y, x = np.mgrid[0:61, 0:67]
+    ramp = (x * 3 + y * 2) % 256
+    channels = {"L": 1, "LA": 2, "RGB": 3, "RGBA": 4, "I;16": 1}[mode]
+    planes = [np.where(y % 7 < 3, rng.integers(0, 256, x.shape), (ramp + 40 * c) % 256) for c in range(channels)]
+    if mode == "I;16":
+        image = Image.fromarray((planes[0] * 257 + x).astype(np.uint16)).convert("I;16")
+    else:
+        image = Image.fromarray(np.stack(planes, axis=2).astype(np.uint8).squeeze(), mode=mode)
+    path = tmp_path / "t.png"
+    image.save(path, optimize=False)
+    if mode in ("RGB", "RGBA"):
+        assert len(_filter_types(path)) >= 3, _filter_types(path)
+    _same_as_openimageio(path, read_png(path))
+
+
+@pytest.mark.parametrize(("depth", "channels"), [(8, 3), (16, 4), (16, 1)])
+def test_every_png_filter_type_reads_as_openimageio_reads_it(tmp_path, depth, channels):
+    import struct
+    import zlib
+
+    from bake.io.png import read_png
+
+    # Rows filtered by type 0, 1, 2, 3, 4, 0, ... by hand (the PNG specification's filters).
+    rng = np.random.default_rng(3)
+    height, width = 23, 19
+    top = 255 if depth == 8 else 65535
+    codes = rng.integers(0, top + 1, (height, width * channels))
+    raw = codes.astype(">u2").view(np.uint8).reshape(height, -1) if depth == 16 else codes.astype(np.uint8)
+    raw = raw.astype(np.int64)
+    bpp = channels * depth // 8
+    lines = []
+    for y in range(height):
+        kind = y % 5
+        left = np.concatenate([np.zeros(bpp, np.int64), raw[y, :-bpp]])
+        up = raw[y - 1] if y else np.zeros_like(raw[y])
+        corner = np.concatenate([np.zeros(bpp, np.int64), up[:-bpp]])
+        p = left + up - corner
+        pa, pb, pc = np.abs(p - left), np.abs(p - up), np.abs(p - corner)
+        paeth = np.where((pa <= pb) & (pa <= pc), left, np.where(pb <= pc, up, corner))
+        predicted = [0, left, up, (left + up) // 2, paeth][kind]
+        lines.append(bytes([kind]) + ((raw[y] - predicted) % 256).astype(np.uint8).tobytes())
+
+    def chunk(kind, body):
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    colour = {1: 0, 3: 2, 4: 6}[channels]
+    path = tmp_path / "filters.png"
+    path.write_bytes(
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, depth, colour, 0, 0, 0))
+        + chunk(b"tEXt", b"Comment\0every filter")
+        + chunk(b"IDAT", zlib.compress(b"".join(lines))[:40])
+        + chunk(b"IDAT", zlib.compress(b"".join(lines))[40:])
+        + chunk(b"IEND", b"")
+    )
+    assert _filter_types(path) == {0, 1, 2, 3, 4}
+    ours = read_png(path)
+    _same_as_openimageio(path, ours)
+    assert np.array_equal(ours, (codes.reshape(height, width, channels) * np.float32(1 / top)).astype(np.float32))
+
+
+def _same_as_openimageio(path, ours):
+    import OpenImageIO as oiio
+
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)
+    inp = oiio.ImageInput.open(str(path), config)
+    spec = inp.spec()
+    theirs = np.asarray(inp.read_image(format=oiio.FLOAT), np.float32).reshape(spec.height, spec.width, -1)
+    inp.close()
+    assert ours is not None and ours.shape == theirs.shape
+    assert np.array_equal(ours.view(np.uint32), theirs.view(np.uint32))
+
+
+def test_other_pngs_are_left_to_openimageio_and_broken_ones_refused(tmp_path):
+    import struct
+    import zlib
+
+    from PIL import Image
+
+    from bake.io.png import read_png
+
+    rgb = np.random.default_rng(1).integers(0, 256, (9, 11, 3)).astype(np.uint8)
+    Image.fromarray(rgb).convert("P").save(tmp_path / "palette.png")
+    Image.fromarray(rgb[..., 0] > 128).save(tmp_path / "bits.png")
+    for name in ("palette.png", "bits.png"):
+        assert read_png(tmp_path / name) is None
+        assert read_image(tmp_path / name).shape[:2] == (9, 11)  # OpenImageIO reads them
+    # Adam7 interlacing (Pillow writes none): the header says so, and that is enough.
+    Image.fromarray(rgb).save(tmp_path / "plain.png")
+    data = bytearray((tmp_path / "plain.png").read_bytes())
+    data[28] = 1  # IHDR's interlace method
+    data[29:33] = struct.pack(">I", zlib.crc32(bytes(data[12:29])))
+    (tmp_path / "interlaced.png").write_bytes(bytes(data))
+    assert read_png(tmp_path / "interlaced.png") is None
+    (tmp_path / "text.png").write_text("not a png")
+    assert read_png(tmp_path / "text.png") is None
+    Image.fromarray(rgb).save(tmp_path / "good.png")
+    data = (tmp_path / "good.png").read_bytes()
+    idat = data.index(b"IDAT")
+    for name, broken, words in (
+        ("crc.png", data[: idat + 6] + bytes([data[idat + 6] ^ 1]) + data[idat + 7 :], "IDAT chunk's CRC is wrong"),
+        ("short.png", data[: idat + 20], "runs past the end of the file"),
+    ):
+        (tmp_path / name).write_bytes(broken)
+        with pytest.raises(BakeError, match=f"{name}: cannot read image: .*{words}"):
+            read_image(tmp_path / name)

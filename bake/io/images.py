@@ -1,4 +1,5 @@
-"""Images in and out: 16- and 8-bit PNG and 32-bit float EXR (writers of our own, bake.io.exr), read by OpenImageIO.
+"""Images in and out: 16- and 8-bit PNG and 32-bit float EXR (writers of our own, bake.io.exr),
+read by OpenImageIO (plain PNGs by bake.io.png).
 
 Row 0 is the top row; arrays are (H, W[, C]). EXR files get a fixed time stamp so two bakes
 are byte-identical.
@@ -8,6 +9,7 @@ import os
 import struct
 import zlib
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
@@ -284,7 +286,12 @@ def read_image(path: str | os.PathLike[str]) -> NDArray[np.float32]:
     import OpenImageIO as oiio
 
     from bake import _forksafe
+    from bake.io.png import read_png
 
+    if str(path).lower().endswith(".png") and os.path.isfile(path):
+        plain = read_png(Path(path))  # every PNG bake writes, faster; None for the others
+        if plain is not None:
+            return plain
     _forksafe.mark("OpenImageIO")
 
     # Straight (unassociated) alpha, as PNG, TGA and glTF define it: by default OpenImageIO
