@@ -687,6 +687,11 @@ def test_other_pngs_are_left_to_openimageio_and_broken_ones_refused(tmp_path):
     for name, broken, words in (
         ("crc.png", data[: idat + 6] + bytes([data[idat + 6] ^ 1]) + data[idat + 7 :], "IDAT chunk's CRC is wrong"),
         ("short.png", data[: idat + 20], "runs past the end of the file"),
+        (
+            "header.png",
+            data[:8] + struct.pack(">I", 12) + data[12:28] + struct.pack(">I", zlib.crc32(data[12:28])) + data[33:],
+            "IHDR chunk holds 12 bytes",
+        ),
     ):
         (tmp_path / name).write_bytes(broken)
         with pytest.raises(BakeError, match=f"{name}: cannot read image: .*{words}"):

@@ -116,6 +116,8 @@ def read_png(path: Path) -> NDArray[np.float32] | None:
             raise BakeError(f"{path}: cannot read image: the {kind.decode(errors='replace')} chunk's CRC is wrong")
         at += 12 + length
         if kind == b"IHDR":
+            if len(body) != 13:
+                raise BakeError(f"{path}: cannot read image: its IHDR chunk holds {len(body)} bytes, not 13")
             header = struct.unpack(">IIBBBBB", body)
         elif kind == b"IDAT":
             idat.append(body)
@@ -126,8 +128,8 @@ def read_png(path: Path) -> NDArray[np.float32] | None:
     if header is None:
         raise BakeError(f"{path}: cannot read image: no IHDR chunk")
     width, height, depth, colour, _, _, interlace = header
-    if colour not in CHANNELS or depth not in (8, 16) or interlace != 0 or not idat:
-        return None
+    if colour not in CHANNELS or depth not in (8, 16) or interlace != 0 or not idat or not width or not height:
+        return None  # OpenImageIO reads it, or says what is wrong with it
     channels = CHANNELS[colour]
     bpp = channels * depth // 8
     stride = width * bpp
