@@ -328,8 +328,9 @@ def test_jobs_start_largest_first_and_workers_keep_freed_memory(tmp_path):
 
 
 def test_a_batch_after_images_and_rays_in_the_same_process_does_not_hang(tmp_path):
-    # A pipeline that wrote an EXR and traced rays in-process, then runs a batch: forked workers
-    # would wait forever on OpenImageIO's and Embree's thread pools. Run in a child process,
+    # A pipeline that read an EXR and traced rays in-process, then runs a batch: forked workers
+    # would wait forever on OpenImageIO's (OpenEXR's) and Embree's thread pools. bake writes its
+    # EXR files itself; reading one back goes through OpenImageIO. Run in a child process,
     # under a timeout, so a regression fails instead of hanging the suite.
     inputs = tmp_path / "in"
     inputs.mkdir()
@@ -339,11 +340,13 @@ def test_a_batch_after_images_and_rays_in_the_same_process_does_not_hang(tmp_pat
 import numpy as np
 from bake import _forksafe
 from bake.batch import discover, run_batch
-from bake.io import write_exr
+from bake.io import read_image, write_exr
 from bake.raycast import build_scene
 from fixtures import shapes
 
 write_exr({str(tmp_path / "h.exr")!r}, np.zeros((64, 64), np.float32), channels=("Y",))
+assert _forksafe.started() == set()
+read_image({str(tmp_path / "h.exr")!r})
 build_scene(shapes.bumpy_torus(faces=2000))
 assert _forksafe.started() == {{"OpenImageIO", "Embree"}}
 jobs = discover([{str(inputs / "*.obj")!r}], dict(faces=300, size_px=64, samples=1, padding_px=2))
