@@ -7,6 +7,7 @@ are byte-identical.
 
 import os
 import struct
+import types
 import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -131,18 +132,8 @@ def _write_png(
             _write_png_chunk(out, b"cHRM", struct.pack(">8I", *PNG_CHROMATICITIES_SRGB))
         else:
             _write_png_chunk(out, b"gAMA", struct.pack(">I", PNG_GAMMA_LINEAR))
-        if depth == 8:
-            for compressed in _deflate_bands(rows, height, strip):
-                _write_png_chunk(out, b"IDAT", compressed)
-        else:
-            from isal import isal_zlib
-
-            stream = isal_zlib.compressobj(PNG_LEVEL)
-            for top in range(0, height, strip):
-                compressed = stream.compress(rows(top, min(top + strip, height)).data.cast("B"))
-                if compressed:
-                    _write_png_chunk(out, b"IDAT", compressed)
-            _write_png_chunk(out, b"IDAT", stream.flush())
+        for compressed in _deflate_bands(rows, height, strip, isal=depth == 16):
+            _write_png_chunk(out, b"IDAT", compressed)
         _write_png_chunk(out, b"IEND", b"")
 
 
@@ -150,11 +141,17 @@ PNG8_LEVEL = 6
 ZLIB_HEADER = b"\x78\x9c"  # deflate, 32 KB window, default level
 
 
-def _deflate_bands(rows: Callable[[int, int], NDArray[np.uint8]], height: int, strip: int) -> Iterator[bytes]:
+def _deflate_bands(
+    rows: Callable[[int, int], NDArray[np.uint8]], height: int, strip: int, *, isal: bool = False
+) -> Iterator[bytes]:
     """One zlib stream of every band's scanlines, the bands filtered and deflated on all cores,
     each by a compressor of its own ended by a full flush, as pigz does (so the bytes do not
-    depend on the threads), joined in order with the stream's header and Adler-32. A 2048 px RGB
-    colour map: 0.6 s of deflate on one core."""
+    depend on the threads), joined in order with the stream's header and Adler-32: by zlib at
+    PNG8_LEVEL, or with `isal` by ISA-L at PNG_LEVEL. A 2048 px RGB colour map: 0.6 s of zlib's
+    deflate on one core. 16-bit normal maps of the torus, as one ISA-L stream and in bands on two
+    cores (medians of 5): 4096 px 317-383 -> 180-185 ms, 2048 px 78-82 -> 49-52 ms, 0.06 % and
+    0.03 % larger; a bake's write stage, which writes its maps side by side already, gains
+    nothing (4096 px, 6 alternating runs: 0.945 s against 0.96), a bake of one map does."""
     from collections import deque
     from concurrent.futures import ThreadPoolExecutor
     from itertools import islice
@@ -164,12 +161,17 @@ def _deflate_bands(rows: Callable[[int, int], NDArray[np.uint8]], height: int, s
     tops = list(range(0, height, strip))
     threads = max(1, min(default_threads(), len(tops)))
 
+    library: types.ModuleType = zlib
+    if isal:
+        from isal import isal_zlib as library
+    level = PNG_LEVEL if isal else PNG8_LEVEL
+
     def deflate(k: int) -> tuple[NDArray[np.uint8], bytes]:
         band = rows(tops[k], min(tops[k] + strip, height))
-        compressor = zlib.compressobj(PNG8_LEVEL, zlib.DEFLATED, -15)
+        compressor = library.compressobj(level, library.DEFLATED, -15)
         last = k == len(tops) - 1
         data = compressor.compress(band.data.cast("B"))
-        return band, data + compressor.flush(zlib.Z_FINISH if last else zlib.Z_FULL_FLUSH)
+        return band, data + compressor.flush(library.Z_FINISH if last else library.Z_FULL_FLUSH)
 
     check = zlib.adler32(b"")
     yield ZLIB_HEADER
