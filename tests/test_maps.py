@@ -169,7 +169,12 @@ def test_dilate_fills_exactly_the_padding_rings():
     assert out is not img and (img[~covered] == 0).all()
 
 
-def test_padding_rings_are_the_8_neighbour_growth_layers():
+@pytest.mark.parametrize("band_rows", [1, 3, 7, 256])
+def test_padding_rings_are_the_8_neighbour_growth_layers(monkeypatch, band_rows):
+    import bake.maps.padding
+
+    # Bands of rows narrower than the padding, as wide: the same rings, each in row order.
+    monkeypatch.setattr(bake.maps.padding, "RING_BAND_ROWS", band_rows)
     rng = np.random.default_rng(3)
     for _ in range(20):
         h, w = rng.integers(1, 40, 2)
@@ -188,7 +193,7 @@ def test_padding_rings_are_the_8_neighbour_growth_layers():
             expect.append(ring)
             filled.ravel()[ring] = True
         got = padding_rings(covered, 5)
-        assert len(got) == len(expect) and all(np.array_equal(np.sort(a), b) for a, b in zip(got, expect, strict=True))
+        assert len(got) == len(expect) and all(np.array_equal(a, b) for a, b in zip(got, expect, strict=True))
 
 
 def test_every_registered_kind_loads_under_its_name():
