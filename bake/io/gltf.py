@@ -105,7 +105,11 @@ class _Document:
 
     def view(self, data: bytes, target: int | None = None) -> int:
         offset = sum(len(b) for b in self.blobs)
-        self.blobs.append(data + b"\0" * (-len(data) % 4))
+        # Held as given, each padded to 4 bytes as it is written: an 8192 px normal map is
+        # 93 MB, and every copy of it is fresh memory.
+        self.blobs.append(data)
+        if len(data) % 4:
+            self.blobs.append(b"\0" * (-len(data) % 4))
         view: dict[str, int] = {"buffer": 0, "byteOffset": offset, "byteLength": len(data)}
         if target is not None:
             view["target"] = target
@@ -237,14 +241,15 @@ class _Document:
         )
         text = json.dumps(document, separators=(",", ":")).encode("utf-8")
         text += b" " * (-len(text) % 4)
-        binary = b"".join(self.blobs)
-        total = 12 + 8 + len(text) + 8 + len(binary)
+        binary = sum(len(b) for b in self.blobs)
+        total = 12 + 8 + len(text) + 8 + binary
         with atomic_path(path) as tmp, open(tmp, "wb") as f:
             f.write(struct.pack("<III", 0x46546C67, 2, total))
             f.write(struct.pack("<II", len(text), 0x4E4F534A))
             f.write(text)
-            f.write(struct.pack("<II", len(binary), 0x004E4942))
-            f.write(binary)
+            f.write(struct.pack("<II", binary, 0x004E4942))
+            for blob in self.blobs:
+                f.write(blob)
 
 
 def write_glb(
