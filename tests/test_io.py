@@ -696,3 +696,61 @@ def test_other_pngs_are_left_to_openimageio_and_broken_ones_refused(tmp_path):
         (tmp_path / name).write_bytes(broken)
         with pytest.raises(BakeError, match=f"{name}: cannot read image: .*{words}"):
             read_image(tmp_path / name)
+
+
+def test_mutated_pngs_read_or_are_refused_in_their_own_terms(tmp_path):
+    import random
+    import struct
+    import zlib
+
+    from PIL import Image
+
+    # Mutations past the CRCs too (each chunk's CRC recomputed), so that the header's fields,
+    # the zlib stream and the filter bytes are what the reader meets.
+    rng = random.Random(2026)
+    sources = []
+    write_png16(tmp_path / "n.png", np.random.default_rng(0).random((9, 13, 3)).astype(np.float32))
+    sources.append((tmp_path / "n.png").read_bytes())
+    Image.fromarray(np.random.default_rng(1).integers(0, 256, (7, 5, 4)).astype(np.uint8)).save(tmp_path / "c.png")
+    sources.append((tmp_path / "c.png").read_bytes())
+
+    def chunks(data):
+        at, out = 8, []
+        while at + 8 <= len(data):
+            length, kind = struct.unpack_from(">I4s", data, at)
+            out.append([kind, bytearray(data[at + 8 : at + 8 + length])])
+            at += 12 + length
+        return out
+
+    def joined(parts):
+        return b"\x89PNG\r\n\x1a\n" + b"".join(
+            struct.pack(">I", len(body)) + kind + bytes(body) + struct.pack(">I", zlib.crc32(kind + bytes(body)))
+            for kind, body in parts
+        )
+
+    outcomes = {"read": 0, "refused": 0}
+    for case in range(300):
+        data = rng.choice(sources)
+        parts = chunks(data)
+        kind_of_change = case % 3
+        if kind_of_change == 0:  # a byte of a chunk's body, CRC recomputed
+            kind, body = rng.choice([p for p in parts if p[1]])
+            body[rng.randrange(len(body))] = rng.randrange(256)
+            data = joined(parts)
+        elif kind_of_change == 1:  # a byte anywhere, CRCs as they were
+            raw = bytearray(data)
+            raw[rng.randrange(8, len(raw))] ^= 1 << rng.randrange(8)
+            data = bytes(raw)
+        else:  # cut short
+            data = data[: rng.randrange(8, len(data))]
+        path = tmp_path / f"m{case}.png"
+        path.write_bytes(data)
+        try:
+            image = read_image(path)
+        except BakeError as exc:
+            assert str(exc).startswith(f"{path}: "), exc
+            outcomes["refused"] += 1
+        else:
+            assert image.dtype == np.float32 and image.ndim == 3
+            outcomes["read"] += 1
+    assert outcomes["read"] and outcomes["refused"], outcomes
