@@ -10,7 +10,9 @@ square, the atlas fills the texture's side, and the gutters stay at least
 """
 
 import math
+import threading
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -63,6 +65,25 @@ class _Packed:
     charts: int
 
 
+# xatlas's TaskScheduler (xatlas.cpp, ~TaskScheduler) wakes its worker thread for shutdown
+# without taking the worker's mutex: a worker between its wait's predicate and its sleep misses
+# that wake-up, and xatlas::Destroy, joining it, waits forever. Seen once in the test suite
+# (the main thread in ~TaskScheduler's join, the worker asleep on its condition variable,
+# holding up an unwrap inside the fuzz test); 3,300 atlases made and dropped in a loop did not
+# hang. So an atlas is destroyed only when the next one has been packed (or the process ends),
+# long after its worker went to sleep: one atlas stays alive in the meantime.
+_RETIRED: list[Any] = []
+_RETIRED_LOCK = threading.Lock()
+
+
+def _retire(atlas: Any) -> None:
+    """Keep `atlas` alive until the next call; the atlas kept before is dropped now."""
+    with _RETIRED_LOCK:
+        previous = list(_RETIRED)
+        _RETIRED[:] = [atlas]
+    del previous
+
+
 def _pack(mesh: Mesh, texels_per_unit: float, padding_px: int) -> _Packed:
     """xatlas's charts and packing, in coordinates it can work with.
 
@@ -112,7 +133,9 @@ def _pack(mesh: Mesh, texels_per_unit: float, padding_px: int) -> _Packed:
         faces[ids] = np.asarray(indices, dtype=np.int64).reshape(-1, 3) + offset
         offset += len(vmapping)
     texel = np.concatenate(uvs) * np.array([width, height], dtype=np.float64)
-    return _Packed(np.concatenate(sources), faces, texel, width, height, int(atlas.chart_count))  # type: ignore[attr-defined]
+    charts = int(atlas.chart_count)  # type: ignore[attr-defined]
+    _retire(atlas)
+    return _Packed(np.concatenate(sources), faces, texel, width, height, charts)
 
 
 def _pieces(positions: NDArray[np.float64], faces: NDArray[np.int64]) -> list[NDArray[np.int64]]:
