@@ -2,7 +2,8 @@
 
 OpenImageIO (with OpenEXR's pool) and Embree (TBB) keep worker threads that a forked child
 does not inherit; a child that uses the library again waits forever on them (measured: an
-EXR written before the fork, another after it, hangs the child). `bake batch` forks its
+EXR written before the fork, another after it, hangs the child). So does the xatlas atlas that
+bake.unwrap keeps until the next unwrap: a child dropping it would join a thread it has not. `bake batch` forks its
 local workers only while neither has been used in this process.
 """
 

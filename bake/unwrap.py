@@ -77,7 +77,11 @@ _RETIRED_LOCK = threading.Lock()
 
 
 def _retire(atlas: Any) -> None:
-    """Keep `atlas` alive until the next call; the atlas kept before is dropped now."""
+    """Keep `atlas` alive until the next call; the atlas kept before is dropped now. Its worker
+    thread lives on meanwhile, which a forked child would not have (bake._forksafe)."""
+    from bake import _forksafe
+
+    _forksafe.mark("xatlas")
     with _RETIRED_LOCK:
         previous = list(_RETIRED)
         _RETIRED[:] = [atlas]
