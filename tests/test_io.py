@@ -558,21 +558,38 @@ def test_as_read_gives_load_mesh_s_mesh_from_load_clean_s_answer(tmp_path):
         assert (mesh is loaded[0]) == (name == "clean.obj")
 
 
+def _png_chunks(data):
+    """[kind, body] of each chunk of the PNG bytes `data`, bodies as bytearrays, CRCs unchecked."""
+    import struct
+
+    at, out = 8, []
+    while at + 8 <= len(data):
+        length, kind = struct.unpack_from(">I4s", data, at)
+        out.append([kind, bytearray(data[at + 8 : at + 8 + length])])
+        at += 12 + length
+    return out
+
+
+def _png_file(chunks):
+    """The PNG bytes of (kind, body) chunks, each given its CRC."""
+    import struct
+    import zlib
+
+    return b"\x89PNG\r\n\x1a\n" + b"".join(
+        struct.pack(">I", len(body)) + kind + bytes(body) + struct.pack(">I", zlib.crc32(kind + bytes(body)))
+        for kind, body in chunks
+    )
+
+
 def _filter_types(path):
     """The filter type of each scanline of a plain PNG at `path`."""
     import struct
     import zlib
 
-    data, at, idat, header = path.read_bytes(), 8, b"", None
-    while at < len(data):
-        length, kind = struct.unpack_from(">I4s", data, at)
-        body = data[at + 8 : at + 8 + length]
-        header = struct.unpack(">IIBBBBB", body) if kind == b"IHDR" else header
-        idat += body if kind == b"IDAT" else b""
-        at += 12 + length
-    width, height, depth, colour = header[:4]
+    chunks = _png_chunks(path.read_bytes())
+    width, height, depth, colour = struct.unpack(">IIBB", next(b for k, b in chunks if k == b"IHDR")[:10])
     stride = 1 + width * {0: 1, 2: 3, 4: 2, 6: 4}[colour] * depth // 8
-    raw = zlib.decompress(idat)
+    raw = zlib.decompress(b"".join(b for k, b in chunks if k == b"IDAT"))
     return {raw[y * stride] for y in range(height)}
 
 
@@ -626,18 +643,19 @@ def test_every_png_filter_type_reads_as_openimageio_reads_it(tmp_path, depth, ch
         predicted = [0, left, up, (left + up) // 2, paeth][kind]
         lines.append(bytes([kind]) + ((raw[y] - predicted) % 256).astype(np.uint8).tobytes())
 
-    def chunk(kind, body):
-        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
-
     colour = {1: 0, 3: 2, 4: 6}[channels]
+    stream = zlib.compress(b"".join(lines))
     path = tmp_path / "filters.png"
     path.write_bytes(
-        b"\x89PNG\r\n\x1a\n"
-        + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, depth, colour, 0, 0, 0))
-        + chunk(b"tEXt", b"Comment\0every filter")
-        + chunk(b"IDAT", zlib.compress(b"".join(lines))[:40])
-        + chunk(b"IDAT", zlib.compress(b"".join(lines))[40:])
-        + chunk(b"IEND", b"")
+        _png_file(
+            [
+                (b"IHDR", struct.pack(">IIBBBBB", width, height, depth, colour, 0, 0, 0)),
+                (b"tEXt", b"Comment\0every filter"),
+                (b"IDAT", stream[:40]),  # the stream split over two IDAT chunks
+                (b"IDAT", stream[40:]),
+                (b"IEND", b""),
+            ]
+        )
     )
     assert _filter_types(path) == {0, 1, 2, 3, 4}
     ours = read_png(path)
@@ -659,9 +677,6 @@ def _same_as_openimageio(path, ours):
 
 
 def test_other_pngs_are_left_to_openimageio_and_broken_ones_refused(tmp_path):
-    import struct
-    import zlib
-
     from PIL import Image
 
     from bake.io.png import read_png
@@ -674,10 +689,9 @@ def test_other_pngs_are_left_to_openimageio_and_broken_ones_refused(tmp_path):
         assert read_image(tmp_path / name).shape[:2] == (9, 11)  # OpenImageIO reads them
     # Adam7 interlacing (Pillow writes none): the header says so, and that is enough.
     Image.fromarray(rgb).save(tmp_path / "plain.png")
-    data = bytearray((tmp_path / "plain.png").read_bytes())
-    data[28] = 1  # IHDR's interlace method
-    data[29:33] = struct.pack(">I", zlib.crc32(bytes(data[12:29])))
-    (tmp_path / "interlaced.png").write_bytes(bytes(data))
+    chunks = _png_chunks((tmp_path / "plain.png").read_bytes())
+    chunks[0][1][12] = 1  # IHDR's interlace method
+    (tmp_path / "interlaced.png").write_bytes(_png_file(chunks))
     assert read_png(tmp_path / "interlaced.png") is None
     (tmp_path / "text.png").write_text("not a png")
     assert read_png(tmp_path / "text.png") is None
@@ -689,7 +703,7 @@ def test_other_pngs_are_left_to_openimageio_and_broken_ones_refused(tmp_path):
         ("short.png", data[: idat + 20], "runs past the end of the file"),
         (
             "header.png",
-            data[:8] + struct.pack(">I", 12) + data[12:28] + struct.pack(">I", zlib.crc32(data[12:28])) + data[33:],
+            _png_file([(k, b[:12] if k == b"IHDR" else b) for k, b in _png_chunks(data)]),
             "IHDR chunk holds 12 bytes",
         ),
     ):
@@ -700,8 +714,6 @@ def test_other_pngs_are_left_to_openimageio_and_broken_ones_refused(tmp_path):
 
 def test_mutated_pngs_read_or_are_refused_in_their_own_terms(tmp_path):
     import random
-    import struct
-    import zlib
 
     from PIL import Image
 
@@ -714,29 +726,15 @@ def test_mutated_pngs_read_or_are_refused_in_their_own_terms(tmp_path):
     Image.fromarray(np.random.default_rng(1).integers(0, 256, (7, 5, 4)).astype(np.uint8)).save(tmp_path / "c.png")
     sources.append((tmp_path / "c.png").read_bytes())
 
-    def chunks(data):
-        at, out = 8, []
-        while at + 8 <= len(data):
-            length, kind = struct.unpack_from(">I4s", data, at)
-            out.append([kind, bytearray(data[at + 8 : at + 8 + length])])
-            at += 12 + length
-        return out
-
-    def joined(parts):
-        return b"\x89PNG\r\n\x1a\n" + b"".join(
-            struct.pack(">I", len(body)) + kind + bytes(body) + struct.pack(">I", zlib.crc32(kind + bytes(body)))
-            for kind, body in parts
-        )
-
     outcomes = {"read": 0, "refused": 0}
     for case in range(300):
         data = rng.choice(sources)
-        parts = chunks(data)
+        parts = _png_chunks(data)
         kind_of_change = case % 3
         if kind_of_change == 0:  # a byte of a chunk's body, CRC recomputed
             kind, body = rng.choice([p for p in parts if p[1]])
             body[rng.randrange(len(body))] = rng.randrange(256)
-            data = joined(parts)
+            data = _png_file(parts)
         elif kind_of_change == 1:  # a byte anywhere, CRCs as they were
             raw = bytearray(data)
             raw[rng.randrange(8, len(raw))] ^= 1 << rng.randrange(8)
