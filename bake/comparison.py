@@ -137,7 +137,8 @@ def compare_levels(
                 gpu_bytes=gpu_bytes(low.vertex_count, low.face_count, attributes_bytes=48),
                 map_file_bytes={p.name: p.stat().st_size for p in sorted((stage / folder).glob("*.png"))}
                 | {p.name: p.stat().st_size for p in sorted((stage / folder).glob("*.exr"))},
-                map_gpu_bytes_rgba8=settings.size_px**2 * 4 * (len(manifest["settings"]["maps"])),
+                # Each map baked as one RGBA8 texture (the setting may be "default": the list is the bake's).
+                map_gpu_bytes_rgba8=settings.size_px**2 * 4 * len(manifest["maps"]["baked"]),
                 bake_seconds=manifest["seconds"],
                 rays=manifest["rays"],
                 topology=manifest["low_poly"]["topology"],

@@ -294,7 +294,10 @@ def run(
     low_info = {
         "source": "simplified and unwrapped",
         "target_faces": target,
-        "notes": target_notes(dense_path, dense, low, target, shape) + _gutter_notes(unwrapped, settings),
+        "notes": target_notes(
+            dense_path, dense, low, target, shape, asked=settings.faces is not None or settings.ratio is not None
+        )
+        + _gutter_notes(unwrapped, settings),
         "dropped_after_simplify": asdict(simplified.cleaning),
         "fit": None if fit is None else asdict(fit),
         "topology": asdict(shape),

@@ -446,10 +446,14 @@ def check_tears(dense_path: Path, dense: Topology, low: Mesh, *, allow: bool) ->
     return shape
 
 
-def target_notes(dense_path: Path, dense: Mesh, low: Mesh, target: int, shape: Topology) -> list[str]:
+def target_notes(
+    dense_path: Path, dense: Mesh, low: Mesh, target: int, shape: Topology, *, asked: bool = True
+) -> list[str]:
     """What a user should hear about the face count: a target the mesh does not exceed, or one
-    missed by more than 1 %."""
+    missed by more than 1 %. `asked`: the target is the user's, not the default one."""
     if target >= dense.face_count:
+        if not asked:
+            return [f"{dense_path} has {dense.face_count:,} faces, no more than the default target: kept whole"]
         return [f"{dense_path} has {dense.face_count:,} faces, no more than the {target:,} asked: kept whole"]
     if abs(low.face_count - target) <= max(1, 0.01 * target):
         return []

@@ -48,7 +48,8 @@ def simplify_file(
         "faces_in": dense.face_count,
         "faces_out": low.face_count,
         "topology": asdict(shape),
-        "notes": list(cleaning.notes) + target_notes(dense_path, dense, low, target, shape),
+        "notes": list(cleaning.notes)
+        + target_notes(dense_path, dense, low, target, shape, asked=faces is not None or ratio is not None),
     }
     if result.fit is not None:
         info["fit"] = asdict(result.fit)

@@ -165,6 +165,9 @@ def _broken(tmp_path: Path, kind: str) -> Path:
         path.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 99\x00\xff")
     elif kind == "missing":
         path = tmp_path / "missing.obj"
+    elif kind == "folder":
+        path = tmp_path / "folder.obj"
+        path.mkdir()
     elif kind == "format":
         path = tmp_path / "mesh.xyz"
         path.write_text("0 0 0\n")
@@ -185,6 +188,7 @@ def _broken(tmp_path: Path, kind: str) -> Path:
         "degenerate",
         "garbage",
         "missing",
+        "folder",
         "format",
     ],
 )
@@ -230,6 +234,7 @@ def test_low_poly_far_from_the_dense_mesh_exits_3(torus_obj, tmp_path, capsys):
         ["--ao-rays", "0"],
         ["--ao-distance", "-1"],
         ["--maps", "ao,cavity"],
+        ["--max-flip", "0"],
     ],
 )
 def test_bad_arguments_exit_2(torus_obj, tmp_path, args):
@@ -379,6 +384,12 @@ def test_topology_and_target_notes_reach_the_manifest(torus_obj, tmp_path, capsy
     m = json.loads((out / "manifest.json").read_text())
     assert m["low_poly"]["target_faces"] == 50_000 and m["low_poly"]["faces"] == m["inputs"]["dense"]["faces"]
     assert m["low_poly"]["notes"]
+    # With no target asked, the note names the default one, not a count nobody asked for.
+    small = tmp_path / "small.obj"
+    write_obj(small, shapes.uv_sphere(rings=12))
+    assert _run("run", small, *_fast(tmp_path / "small")) == 0
+    err = capsys.readouterr().err
+    assert "no more than the default target: kept whole" in err and "asked" not in err, err
 
 
 def test_merged_objects_are_said_on_stderr_and_in_the_manifest(tmp_path, capsys):

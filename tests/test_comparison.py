@@ -44,6 +44,10 @@ def test_report_figures_match_a_separate_computation(report):
     assert level["faces"] == maps.low.face_count <= 400
     assert level["gpu_bytes"] == gpu_bytes(maps.low.vertex_count, maps.low.face_count, attributes_bytes=48)
     assert level["gpu_bytes"]["index_buffer"] == maps.low.face_count * 3 * 2  # 16-bit indices
+    # One RGBA8 texture of 256² for each map the level baked: the torus feeds the default four.
+    baked = json.loads((out / level["folder"] / "manifest.json").read_text())["maps"]["baked"]
+    assert sorted(baked) == ["ao", "height", "normal_os", "normal_ts"]
+    assert level["map_gpu_bytes_rgba8"] == 256 * 256 * 4 * 4
     az, el = data["settings"]["views"][1]
     camera = frame(dense.positions.min(0), dense.positions.max(0), azimuth_deg=az, elevation_deg=el, size_px=96, up="z")
     lights = [light_from(az + 40.0, el + 25.0, up="z")]

@@ -52,6 +52,8 @@ _padding = _number(int, "pixels", lambda v: 0 <= v <= 256, "0 to 256 px")
 _tiles = _number(int, "a whole number", lambda v: 1 <= v <= MAX_TILES, f"1 to {MAX_TILES} tiles")
 _distance = _number(float, "a distance", lambda v: math.isfinite(v) and v >= 0, "a finite distance >= 0")
 _fraction = _number(float, "a fraction", lambda v: 0.0 <= v <= 1.0, "a fraction in [0, 1]")
+# A FLIP bound: 0 could only be met by the dense mesh itself.
+_flip = _number(float, "a fraction", lambda v: 0.0 < v <= 1.0, "a fraction in (0, 1]")
 _threads = _number(int, "a whole number", lambda v: v >= 1, "at least 1")
 _ao_rays = _number(int, "a whole number", lambda v: 1 <= v <= 4096, "1 to 4096")
 _gigabytes = _number(float, "a number of GB", lambda v: math.isfinite(v) and v > 0, "GB > 0")
@@ -209,7 +211,7 @@ _BATCH_SETTINGS: list[tuple[tuple[str, ...], str, dict[str, Any]]] = [
     (("--lod",), "lod", dict(action="store_const", const=True, help="make each asset a chain of levels (bake lod)")),
     (("--lod-faces",), "lod_faces", dict(type=_list(_count), help="with --lod: the levels' face counts")),
     (("--lod-levels",), "lod_levels", dict(type=_threads, help="with --lod: this many levels, halving the faces")),
-    (("--lod-max-flip",), "lod_max_flip", dict(type=_fraction, help="with --lod: the mean FLIP bound (default 0.05)")),
+    (("--lod-max-flip",), "lod_max_flip", dict(type=_flip, help="with --lod: the mean FLIP bound (default 0.05)")),
     (("--screen-sizes",), "lod_screen_sizes", dict(type=_list(_size), help="with --lod: screen sizes in pixels")),
     (("--textures",), "lod_textures", dict(choices=("png", "ktx2"), help="with --lod: lod.glb's textures")),
     (("--up",), "lod_up", dict(choices=UP_AXES, help="with --lod: the renders' up axis (default y)")),
@@ -251,7 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
     _map_options(p)
     p.add_argument(
         "--max-flip",
-        type=_fraction,
+        type=_flip,
         default=None,
         help="choose the fewest faces whose normal-mapped render stays within this mean FLIP",
     )
@@ -271,7 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     chain.add_argument("--levels", type=_threads, default=None, help="this many levels, halving the faces")
     p.add_argument(
         "--max-flip",
-        type=_fraction,
+        type=_flip,
         default=0.05,
         help="the mean FLIP each level keeps to where it is shown (default 0.05); alone, it chooses the levels",
     )

@@ -51,6 +51,10 @@ def check_output(out: str | os.PathLike[str], marker: str | tuple[str, ...] = BA
                 f"{out}: the folder holds other files and no {' or '.join(markers)}, so it is not one of bake's: "
                 "name a new or empty folder (a bake replaces its folder as a whole)"
             )
+        # The old folder is moved aside as a whole: it must allow that (a rename into another
+        # folder rewrites its `..`), which a read-only or immutable folder does not.
+        if out.is_dir() and not out.is_symlink() and not os.access(out, os.W_OK):
+            raise BakeError(f"{out}: cannot replace it: the folder is read-only")
     _writable(out.parent, out)
     return out
 
@@ -79,10 +83,22 @@ def staging(out: Path, marker: str | tuple[str, ...] = BAKE_MARKERS) -> Iterator
         if out.exists() or out.is_symlink():
             # Two renames: the old folder moves aside, the new one takes its name.
             old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
-            os.replace(out, old / out.name)
-            os.rename(stage, out)
+            try:
+                os.replace(out, old / out.name)
+            except OSError as exc:
+                os.rmdir(old)
+                raise BakeError(f"{out}: cannot replace it: {exc.strerror or one_line(exc)}") from None
+            try:
+                os.rename(stage, out)
+            except OSError as exc:
+                os.replace(old / out.name, out)  # the old bake back in place
+                os.rmdir(old)
+                raise BakeError(f"{out}: cannot write it: {exc.strerror or one_line(exc)}") from None
             shutil.rmtree(old, ignore_errors=True)
         else:
-            os.rename(stage, out)
+            try:
+                os.rename(stage, out)
+            except OSError as exc:
+                raise BakeError(f"{out}: cannot write it: {exc.strerror or one_line(exc)}") from None
     finally:
         shutil.rmtree(stage, ignore_errors=True)

@@ -44,6 +44,8 @@ def load_mesh(path: str | os.PathLike[str]) -> Mesh:
 def read_mesh(path: str | os.PathLike[str]) -> tuple[Mesh, list[str]]:
     """`load_mesh`, with the reader's notes: what it merged (objects, glTF nodes) or ignored."""
     path = Path(path)
+    if path.is_dir():
+        raise MeshError(f"{path}: is a folder, not a mesh file")
     if not path.is_file():
         raise MeshError(f"{path}: no such file")
     read = READERS.get(path.suffix.lower())
