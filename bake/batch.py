@@ -18,7 +18,6 @@ import os
 import re
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -34,6 +33,8 @@ BATCH_SCHEMA = 1
 BATCH_REPORT = "batch.json"
 # Held (flock) while a batch writes into its folder; removed when it is done.
 LOCK_NAME = ".bake-batch.lock"
+# A chain's own files beside its level folders (bake.lod).
+CHAIN_FILES = ("lod.glb", "lod.json", "index.html", "flip.png")
 _PAIR = re.compile(r"^(?P<name>.+)_(?P<role>high|low)$", re.IGNORECASE)
 
 
@@ -45,20 +46,33 @@ class Job:
     settings: dict[str, Any] = field(default_factory=dict)  # BakeSettings fields
 
 
-def _mesh_files(patterns: list[str]) -> list[Path]:
+def _mesh_files(patterns: list[str], unmatched: list[str] | None = None) -> list[Path]:
+    """The mesh files `patterns` name: paths, globs, and folders (the meshes directly inside).
+    A glob or folder that gives none is added to `unmatched`."""
     found: list[Path] = []
     for pattern in patterns:
-        matches = sorted(glob.glob(pattern)) if any(c in pattern for c in "*?[") else [pattern]
-        found.extend(Path(m) for m in matches)
-    return [p for p in dict.fromkeys(found) if p.suffix.lower() in MESH_SUFFIXES or not p.exists()]
+        if os.path.isdir(pattern):
+            matches = [str(p) for p in sorted(Path(pattern).iterdir()) if p.is_file()]
+        elif any(c in pattern for c in "*?["):
+            matches = sorted(glob.glob(pattern))
+        else:
+            matches = [pattern]  # one named file: a missing one fails as that asset
+        meshes = [Path(m) for m in matches if Path(m).suffix.lower() in MESH_SUFFIXES or not Path(m).exists()]
+        if not meshes and unmatched is not None:
+            unmatched.append(pattern)
+        found.extend(meshes)
+    return list(dict.fromkeys(found))
 
 
-def discover(patterns: list[str], defaults: dict[str, Any] | None = None) -> list[Job]:
-    """Jobs for the meshes matching `patterns`: NAME_high with NAME_low pairs, others dense-only.
+def discover(
+    patterns: list[str], defaults: dict[str, Any] | None = None, unmatched: list[str] | None = None
+) -> list[Job]:
+    """Jobs for the meshes matching `patterns` (paths, globs, folders): NAME_high with NAME_low
+    pairs, others dense-only. A pattern that matches no mesh is added to `unmatched`.
 
     `defaults` are every job's settings (BakeSettings fields), checked as a config's are."""
     defaults = check_settings(defaults or {}, "`defaults`")
-    files = _mesh_files(patterns)
+    files = _mesh_files(patterns, unmatched)
     pairs: dict[str, dict[str, Path]] = {}
     single: list[Path] = []
     for path in files:
@@ -78,16 +92,19 @@ def discover(patterns: list[str], defaults: dict[str, Any] | None = None) -> lis
     return sorted(jobs, key=lambda j: j.name)
 
 
-def load_config(path: str | os.PathLike[str], command_line: dict[str, Any] | None = None) -> list[Job]:
+def load_config(
+    path: str | os.PathLike[str], command_line: dict[str, Any] | None = None, unmatched: list[str] | None = None
+) -> list[Job]:
     """Jobs from a TOML config (bake.config: checked whole, `FILE:LINE: ...` otherwise).
 
     `command_line` settings (BakeSettings fields) lie over the config's `[defaults]` and under
     each `[[asset]]`'s own. An `[[asset]]` whose dense mesh an `include` glob also finds
-    replaces the found job, so no mesh is baked twice.
+    replaces the found job, so no mesh is baked twice. An `include` pattern that matches no
+    mesh is added to `unmatched`.
     """
     assets, include, defaults = read_config(path, check_settings(command_line or {}, "the command line"))
     explicit = {os.path.realpath(a["dense"]) for a in assets}
-    jobs = [j for j in discover(include, defaults) if os.path.realpath(j.dense) not in explicit]
+    jobs = [j for j in discover(include, defaults, unmatched) if os.path.realpath(j.dense) not in explicit]
     jobs.extend(Job(a["name"], a["dense"], a["low"], a["settings"]) for a in assets)
     return sorted(jobs, key=lambda j: j.name)
 
@@ -105,24 +122,65 @@ def safe_output(out: Path, name: str) -> Path:
     return target
 
 
+def _files_match(recorded: list[dict[str, str]], dense: str) -> bool:
+    """Whether the files a bake read beside its dense mesh (materials, textures, buffers) are
+    still as they were."""
+    root = Path(dense).parent
+    return all(sha256(root / f["path"]) == f["sha256"] for f in recorded)
+
+
+def _outputs_present(folder: Path, manifest: dict[str, Any]) -> bool:
+    return all((folder / name).is_file() for name in manifest["outputs"])
+
+
 def _up_to_date(folder: Path, job: Job, settings_record: dict[str, Any], lod: dict[str, Any] | None) -> bool:
+    """Whether the folder holds a whole bake of the job's inputs (the mesh and every file read
+    beside it) with its settings: each output its manifest lists still there."""
     try:
         if lod is not None:
             chain = json.loads((folder / "lod.json").read_text())
-            return (chain["settings"], chain["lod_settings"], chain["dense_sha256"]) == (
+            if (chain["settings"], chain["lod_settings"], chain["dense_sha256"]) != (
                 settings_record,
                 lod,
                 sha256(job.dense),
+            ):
+                return False
+            if not _files_match(chain["dense_files"], job.dense):
+                return False
+            levels = [json.loads((folder / lv["folder"] / "manifest.json").read_text()) for lv in chain["levels"]]
+            return all((folder / name).is_file() for name in CHAIN_FILES) and all(
+                _outputs_present(folder / lv["folder"], m) for lv, m in zip(chain["levels"], levels, strict=True)
             )
         manifest = json.loads((folder / "manifest.json").read_text())
         if manifest["settings"] != settings_record:
             return False
         inputs = manifest["inputs"]
-        if inputs["dense"]["sha256"] != sha256(job.dense):
+        if inputs["dense"]["sha256"] != sha256(job.dense) or not _files_match(inputs["dense"]["files"], job.dense):
             return False
-        return job.low is None or inputs.get("low", {}).get("sha256") == sha256(job.low)
-    except (OSError, ValueError, KeyError):
+        if job.low is not None and inputs.get("low", {}).get("sha256") != sha256(job.low):
+            return False
+        return _outputs_present(folder, manifest)
+    except (OSError, ValueError, KeyError, TypeError):
         return False
+
+
+def _bake_figures(manifest: dict[str, Any]) -> dict[str, Any]:
+    """batch.json's figures and outputs of one bake, from its manifest."""
+    return {
+        "faces": manifest["low_poly"]["faces"],
+        "miss_fraction": manifest["rays"]["miss_fraction"],
+        "rays_per_second": manifest["rays"]["rays_per_second"],
+        "outputs": sorted(manifest["outputs"]),
+    }
+
+
+def _chain_figures(folder: Path, chain: dict[str, Any]) -> dict[str, Any]:
+    """batch.json's figures and outputs of one chain, from its lod.json."""
+    return {
+        "faces": [level["faces"] for level in chain["levels"]],
+        "switch_px": [level["switch_px"] for level in chain["levels"]],
+        "outputs": sorted(p.name for p in folder.iterdir() if not p.name.startswith(".")),
+    }
 
 
 def _lod_settings(job: Job) -> Any:
@@ -139,8 +197,9 @@ def _lod_settings(job: Job) -> Any:
     return lod
 
 
-def _bake_one(job: Job, out: str, force: bool) -> dict[str, Any]:
-    """One asset, in a worker process: its record for batch.json, never an exception."""
+def _bake_one(job: Job, out: str, force: bool, on_stage: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """One asset, in a worker process: its record for batch.json, never an exception.
+    `on_stage` hears each stage's name as it starts."""
     from bake._malloc import keep_freed_memory
     from bake.lod import make_chain
     from bake.manifest import settings_record
@@ -154,8 +213,10 @@ def _bake_one(job: Job, out: str, force: bool) -> dict[str, Any]:
     stage = {"name": "setup"}
 
     def progress(name: str, done: int, total: int) -> None:
-        if done == 0:
+        if done == 0 and name != stage["name"]:
             stage["name"] = name
+            if on_stage is not None:
+                on_stage(name)
 
     try:
         folder = safe_output(Path(out), job.name)
@@ -169,8 +230,14 @@ def _bake_one(job: Job, out: str, force: bool) -> dict[str, Any]:
             record["lod_settings"] = lod_record
         if not force and _up_to_date(folder, job, record["settings"], lod_record):
             record.update(status="skipped", reason="inputs and settings match the existing outputs")
+            if lod is not None:
+                record.update(_chain_figures(folder, json.loads((folder / "lod.json").read_text())))
+            else:
+                record.update(_bake_figures(json.loads((folder / "manifest.json").read_text())))
         elif lod is not None:
             stage["name"] = "lod"
+            if on_stage is not None:
+                on_stage("lod")
             chain = make_chain(
                 job.dense,
                 folder,
@@ -182,28 +249,22 @@ def _bake_one(job: Job, out: str, force: bool) -> dict[str, Any]:
                 up=lod.up,
                 textures=lod.textures,
             )
-            record.update(
-                status="ok",
-                faces=[level["faces"] for level in chain["levels"]],
-                switch_px=[level["switch_px"] for level in chain["levels"]],
-                outputs=sorted(["lod.glb", "lod.json", "index.html", *(lv["folder"] for lv in chain["levels"])]),
-            )
+            record.update(status="ok", **_chain_figures(folder, chain))
         else:
             result = (
                 bake_onto(job.dense, job.low, folder, settings, progress=progress)
                 if job.low
                 else run(job.dense, folder, settings, progress=progress)
             )
-            m = result.manifest
-            record.update(
-                status="ok",
-                faces=m["low_poly"]["faces"],
-                miss_fraction=m["rays"]["miss_fraction"],
-                rays_per_second=m["rays"]["rays_per_second"],
-                outputs=sorted(m["outputs"]),
-            )
+            record.update(status="ok", **_bake_figures(result.manifest))
     except (BakeError, ValueError, TypeError) as exc:
         record.update(status="failed", stage=stage["name"], reason=" ".join(str(exc).split())[:500])
+    except OSError as exc:  # the system's refusal (a full disk, a vanished file): this asset's alone
+        where = f"{exc.filename}: " if exc.filename else ""
+        record.update(status="failed", stage=stage["name"], reason=f"{where}{exc.strerror or exc}"[:500])
+    except Exception as exc:  # noqa: BLE001  a fault of bake's own: this asset fails, the batch goes on
+        text = f"internal error, {type(exc).__name__}: {' '.join(str(exc).split())}"
+        record.update(status="failed", stage=stage["name"], reason=text[:500])
     record["seconds"] = round(time.perf_counter() - start, 3)
     return record
 
@@ -270,12 +331,38 @@ def _largest_first(jobs: list[Job]) -> list[Job]:
     return sorted(jobs, key=lambda j: -(size(j.dense) + size(j.low)))
 
 
+def _serve(conn: Any) -> None:
+    """A worker process: jobs from `conn` one at a time until None; for each, every stage's name
+    as it starts, then the job's record."""
+    while (task := conn.recv()) is not None:
+        job, out, force = task
+        conn.send(_bake_one(job, out, force, on_stage=lambda name: conn.send(("stage", name))))
+    conn.close()
+
+
+def _died(job: Job, exitcode: int | None, stage: str) -> dict[str, Any]:
+    """The record of a job whose process ended without one (killed, or crashed in native code)."""
+    import signal
+
+    if exitcode is not None and exitcode < 0:
+        name = signal.Signals(-exitcode).name if -exitcode in signal.valid_signals() else f"signal {-exitcode}"
+        why = f"its process was killed by {name}" + (
+            " (the system's out-of-memory killer sends it; see `max_memory`)" if -exitcode == signal.SIGKILL else ""
+        )
+    else:
+        why = f"its process ended with exit code {exitcode} and no result"
+    return {"name": job.name, "dense": job.dense, "low": job.low, "status": "failed", "stage": stage, "reason": why}
+
+
 def _local(jobs: list[Job], out: Path, force: bool, workers: int) -> Iterator[dict[str, Any]]:
+    """Records as the jobs finish, each job in a process of its own (at most `workers` at a
+    time): a process the system kills (out of memory) fails its job alone, and the batch goes on."""
     import multiprocessing
+    from multiprocessing.connection import wait
 
     from bake import _forksafe
 
-    context: multiprocessing.context.BaseContext
+    context: Any
     if _forksafe.started():
         # Forked workers would hang on this process's image or ray thread pools: start them
         # from a fresh server process instead (slower to start, about half a second each).
@@ -285,10 +372,50 @@ def _local(jobs: list[Job], out: Path, force: bool, workers: int) -> Iterator[di
     else:
         _warm_up()
         context = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=context) as pool:
-        futures = [pool.submit(_bake_one, job, str(out), force) for job in _largest_first(jobs)]
-        for future in as_completed(futures):
-            yield future.result()
+    waiting = _largest_first(jobs)[::-1]  # popped from the end: the largest first
+    idle: list[tuple[Any, Any]] = []  # (process, connection) with no job
+    busy: dict[Any, tuple[Any, Job, list[str]]] = {}  # connection -> process, its job, its stage
+
+    def start() -> tuple[Any, Any]:
+        mine, theirs = context.Pipe()
+        process = context.Process(target=_serve, args=(theirs,), daemon=True)
+        process.start()
+        theirs.close()  # the worker's end: when it exits, `mine` reads end-of-file
+        return process, mine
+
+    try:
+        while waiting or busy:
+            while waiting and len(busy) < max(1, workers):
+                process, free = idle.pop() if idle else start()
+                job = waiting.pop()
+                free.send((job, str(out), force))
+                busy[free] = (process, job, ["setup"])
+            for ready in wait(list(busy)):
+                conn: Any = ready  # a Connection: `wait` gives back what it was given
+                process, job, stage = busy[conn]
+                message: Any
+                try:
+                    message = conn.recv()
+                except EOFError:  # the worker died in the job
+                    del busy[conn]
+                    conn.close()
+                    process.join()
+                    yield _died(job, process.exitcode, stage[0])
+                    continue
+                if isinstance(message, tuple):
+                    stage[0] = message[1]
+                    continue
+                del busy[conn]
+                idle.append((process, conn))
+                yield message
+    finally:
+        for _, conn in idle:
+            conn.send(None)
+        for process, _, _ in busy.values():
+            process.terminate()
+        for process, conn in [*idle, *((p, c) for c, (p, _, _) in busy.items())]:
+            process.join()
+            conn.close()
 
 
 def run_batch(
@@ -299,9 +426,11 @@ def run_batch(
     force: bool = False,
     report: Callable[[dict[str, Any], int, int], None] | None = None,
     scheduler: str | None = None,
+    unmatched: list[str] | None = None,
 ) -> dict[str, Any]:
     """Bake every job in `workers` local processes, or on the existing Dask cluster at `scheduler`
-    (tcp://HOST:PORT; Dask is the engine, bake writes no scheduler); write and return batch.json."""
+    (tcp://HOST:PORT; Dask is the engine, bake writes no scheduler); write and return batch.json.
+    `unmatched`: the patterns that found no mesh (`discover`), listed in batch.json."""
     out = Path(out)
     names = [j.name for j in jobs]
     duplicates = sorted({n for n in names if names.count(n) > 1})
@@ -314,7 +443,7 @@ def run_batch(
     except OSError as exc:
         raise BakeError(f"{out}: cannot make the output folder: {exc.strerror or exc}") from None
     with _exclusive(out):
-        return _run_locked(jobs, out, workers, force, report, scheduler)
+        return _run_locked(jobs, out, workers, force, report, scheduler, list(unmatched or []))
 
 
 @contextmanager
@@ -352,6 +481,7 @@ def _run_locked(
     force: bool,
     report: Callable[[dict[str, Any], int, int], None] | None,
     scheduler: str | None,
+    unmatched: list[str],
 ) -> dict[str, Any]:
     _clean_partials(out)
     start = time.perf_counter()
@@ -373,6 +503,7 @@ def _run_locked(
         "seconds": round(time.perf_counter() - start, 3),
         "assets": records,
         "jobs": [asdict(j) for j in jobs],
+        "unmatched": unmatched,  # the patterns (globs, folders) that found no mesh
     }
     write_text(out / BATCH_REPORT, json.dumps(summary, indent=2, default=list) + "\n")
     return summary

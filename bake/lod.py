@@ -393,7 +393,7 @@ def make_chain(
     from bake.appearance import keeping_textures
     from bake.asset import alpha_mode, glb_texture_files
     from bake.io.gltf import LodLevel, write_lod_glb
-    from bake.manifest import settings_record
+    from bake.manifest import settings_record, side_records
     from bake.maps import low_poly_tangents
     from bake.metrics import deviation, gpu_bytes
 
@@ -503,6 +503,8 @@ def make_chain(
             "schema": LOD_SCHEMA,
             "dense": str(dense_path),
             "dense_sha256": sha256(dense_path),
+            # Its materials, textures and buffers, where it has files of those.
+            "dense_files": side_records(dense_path, dense),
             "dense_faces": total,
             "max_flip": max_flip,
             "screen_sizes": sizes,

@@ -14,13 +14,21 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from bake import __version__
-from bake.io import sha256
+from bake.io import sha256, side_files
 from bake.mesh import Cleaning, Mesh, Topology, bounds, topology
 
 if TYPE_CHECKING:
     from bake.settings import BakeSettings
 
-__all__ = ["MANIFEST_SCHEMA", "versions", "manifest_text", "TANGENT_CONVENTION", "input_record", "settings_record"]
+__all__ = [
+    "MANIFEST_SCHEMA",
+    "versions",
+    "manifest_text",
+    "TANGENT_CONVENTION",
+    "input_record",
+    "settings_record",
+    "side_records",
+]
 
 MANIFEST_SCHEMA = 1
 
@@ -52,8 +60,15 @@ def input_record(path: Path, mesh: Mesh, cleaning: Cleaning) -> dict[str, Any]:
     # the GIL): a textured 10M-face OBJ's record 1.51 -> 0.89-0.94 s (checksum 0.51 s, topology 0.94).
     with ThreadPoolExecutor(1) as pool:
         checksum = pool.submit(sha256, path)
+        beside = pool.submit(side_records, path, mesh)
         shape = topology(mesh)
-        return _record(path, mesh, cleaning, checksum.result(), shape)
+        return _record(path, mesh, cleaning, checksum.result(), shape) | {"files": beside.result()}
+
+
+def side_records(path: Path, mesh: Mesh) -> list[dict[str, str]]:
+    """The other files the mesh was read from (its materials, textures, buffers), relative to
+    its folder, with their checksums: a batch rebakes when one of them changes."""
+    return [{"path": str(f), "sha256": sha256(path.parent / f)} for f in side_files(path, mesh)]
 
 
 def _record(path: Path, mesh: Mesh, cleaning: Cleaning, checksum: str, shape: Topology) -> dict[str, Any]:

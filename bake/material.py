@@ -49,6 +49,7 @@ class Material:
     textures: Mapping[str, Any] = field(default_factory=dict, compare=False)
     # slot -> why bake cannot read that part of the material faithfully (a bake of it is refused).
     unread: Mapping[str, str] = field(default_factory=dict)
+    library: Path | None = None  # the MTL file it came from, for an OBJ's
 
     @property
     def base_color_texture(self) -> Path | None:

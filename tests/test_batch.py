@@ -361,6 +361,99 @@ print(sorted(a["status"] for a in report["assets"]))
     assert done.stdout.strip() == "['ok', 'ok']"
 
 
+def test_a_worker_the_system_kills_fails_its_asset_alone(tmp_path):
+    # The out-of-memory killer's SIGKILL in one asset's process used to break the whole pool:
+    # a traceback, no batch.json, the other assets never tried. Each asset now has a process
+    # of its own; the killed one is failed with the signal and its stage, the others baked.
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    for name, faces in (("a", 6000), ("b", 7000), ("c", 8000)):
+        write_obj(inputs / f"torus_{name}.obj", shapes.bumpy_torus(faces=faces))
+    script = f"""
+import os, signal
+import bake.batch
+from bake.batch import discover, run_batch
+
+bake_one = bake.batch._bake_one
+
+def killed_in_b(job, out, force, on_stage=None):
+    if job.name == "torus_b":
+        on_stage("rays")
+        os.kill(os.getpid(), signal.SIGKILL)
+    return bake_one(job, out, force, on_stage)
+
+bake.batch._bake_one = killed_in_b  # the workers fork from here
+jobs = discover([{str(inputs / "*.obj")!r}], dict(faces=300, size_px=64, samples=1, padding_px=2))
+report = run_batch(jobs, {str(tmp_path / "out")!r}, workers=2)
+print(report["counts"])
+"""
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run(
+        [sys.executable, "-c", script], cwd=root, capture_output=True, text=True, timeout=180, check=False
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "{'ok': 2, 'skipped': 0, 'failed': 1}"
+    report = json.loads((tmp_path / "out" / "batch.json").read_text())
+    failed = next(a for a in report["assets"] if a["status"] == "failed")
+    assert failed["name"] == "torus_b" and failed["stage"] == "rays"
+    assert failed["reason"].startswith("its process was killed by SIGKILL"), failed["reason"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["batch.json", "torus_a", "torus_c"]
+
+
+def test_a_changed_texture_or_a_lost_output_is_baked_again(tmp_path):
+    # The skip looked at the OBJ and the settings only: a repainted texture kept its stale
+    # base_color.png, and a deleted map stayed missing while its manifest listed it.
+    import numpy as np
+    from conftest import textured_torus
+
+    from bake.io import write_png8_srgb
+
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    textured_torus(inputs, faces=6000, texture_px=8)
+    (inputs / "textured.obj").rename(inputs / "ring.obj")  # its mtllib line names textured.mtl
+    (inputs / "colour.png").rename(inputs / "paint.png")
+    (inputs / "textured.mtl").write_text("newmtl skin\nmap_Kd paint.png\n")
+    args = ["batch", "--out", str(tmp_path / "out"), str(inputs / "*.obj"), *FAST, "--quiet", "--faces", "300"]
+    args += ["--size", "64", "--samples", "1"]
+
+    def status() -> dict:
+        assert main(args) == 0
+        return json.loads((tmp_path / "out" / "batch.json").read_text())["assets"][0]
+
+    first = status()
+    manifest = json.loads((tmp_path / "out" / "ring" / "manifest.json").read_text())
+    assert {f["path"] for f in manifest["inputs"]["dense"]["files"]} == {"textured.mtl", "paint.png"}
+    assert first["status"] == "ok" and "base_color.png" in first["outputs"]
+    again = status()
+    # Skipped, with the figures and outputs of the bake it kept.
+    assert again["status"] == "skipped"
+    assert {k: again[k] for k in ("faces", "outputs")} == {k: first[k] for k in ("faces", "outputs")}
+    write_png8_srgb(inputs / "paint.png", np.full((8, 8, 3), 0.75, np.float32))
+    assert status()["status"] == "ok"
+    (inputs / "textured.mtl").write_text("newmtl skin\nKd 1 0 0\nmap_Kd paint.png\n")
+    assert status()["status"] == "ok"
+    assert status()["status"] == "skipped"
+    (tmp_path / "out" / "ring" / "normal_ts.png").unlink()
+    assert status()["status"] == "ok" and (tmp_path / "out" / "ring" / "normal_ts.png").is_file()
+
+
+def test_a_folder_is_its_meshes_and_a_pattern_that_finds_none_is_said(tmp_path, capsys):
+    # A folder was "no meshes found", and a mistyped glob beside a good one passed without a word.
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    write_obj(inputs / "torus_a.obj", shapes.bumpy_torus(faces=6000))
+    (inputs / "readme.txt").write_text("not a mesh")
+    typo = str(tmp_path / "nomatch" / "*.obj")
+    out = tmp_path / "out"
+    args = ["batch", "--out", str(out), str(inputs), typo, *FAST, "--faces", "300", "--size", "64", "--samples", "1"]
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert f"bake: note: {typo}: matches no mesh" in err
+    report = json.loads((out / "batch.json").read_text())
+    assert [a["name"] for a in report["assets"]] == ["torus_a"] and report["unmatched"] == [typo]
+
+
 def test_a_config_can_turn_the_fit_off(tmp_path):
     from bake.batch import load_config
 

@@ -303,6 +303,43 @@ def test_an_output_that_cannot_be_written_is_refused_before_the_first_stage(
     assert (tmp_path / "a-file").read_text() == "x"
 
 
+def test_a_bake_folder_that_cannot_be_replaced_is_refused_in_one_line_and_kept(
+    torus_obj, tmp_path, capsys, monkeypatch
+):
+    import os
+
+    out = tmp_path / "out"
+    assert _run("run", torus_obj, "--faces", "300", *_fast(out), "--maps", "normal_os", "--quiet") == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def unchanged() -> None:
+        assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+        assert [p.name for p in tmp_path.iterdir()] == ["out"]  # no staging or moved-aside folder left
+
+    # A folder that does not let itself be moved (read-only for its user, immutable for root):
+    # refused before the first stage.
+    real_access = os.access
+    monkeypatch.setattr(os, "access", lambda path, mode, **kw: False if Path(path) == out else real_access(path, mode))
+    assert _run("run", torus_obj, "--faces", "300", *_fast(out), "--quiet") == 3
+    err = capsys.readouterr().err.strip()
+    assert err == f"bake: error: {out}: cannot replace it: the folder is read-only", err
+    unchanged()
+    monkeypatch.setattr(os, "access", real_access)
+    # One that refuses only at the end: the old bake stays whole, and the error is one line.
+    real_replace = os.replace
+
+    def refuse(a, b):
+        if Path(a) == out:
+            raise PermissionError(1, "Operation not permitted", str(a), None, str(b))
+        real_replace(a, b)
+
+    monkeypatch.setattr(os, "replace", refuse)
+    assert _run("run", torus_obj, "--faces", "300", *_fast(out), "--quiet") == 3
+    err = capsys.readouterr().err.strip()
+    assert err == f"bake: error: {out}: cannot replace it: Operation not permitted", err
+    unchanged()
+
+
 def test_simplify_and_unwrap_refuse_a_suffix_they_do_not_write(torus_obj, tmp_path, capsys):
     # `-o low.ply` used to get OBJ text, and the next step failed with "Not a ply file!".
     for command in (["simplify", torus_obj, "--faces", "300"], ["unwrap", torus_obj]):

@@ -618,9 +618,10 @@ def _batch(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
     from bake.batch import config_out, discover, load_config, run_batch
 
+    unmatched: list[str] = []
     if len(args.inputs) == 1 and args.inputs[0].endswith(".toml"):
         config = Path(args.inputs[0])
-        jobs = load_config(config, _batch_command_line(args))
+        jobs = load_config(config, _batch_command_line(args), unmatched)
         if args.out is None:
             out = config_out(config)
             if out is None:
@@ -629,9 +630,10 @@ def _batch(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     else:
         if args.out is None:
             parser.error("--out is required with meshes or globs")
-        jobs = discover(args.inputs, _batch_command_line(args))
+        jobs = discover(args.inputs, _batch_command_line(args), unmatched)
     if not jobs:
         raise BakeError(f"{' '.join(args.inputs)}: no meshes found")
+    _notes([f"{pattern}: matches no mesh" for pattern in unmatched])
 
     from bake.cli.progress import BatchProgress
 
@@ -645,7 +647,13 @@ def _batch(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     )
     with progress:
         summary = run_batch(
-            jobs, args.out, workers=args.jobs, force=args.force, report=progress.update, scheduler=args.scheduler
+            jobs,
+            args.out,
+            workers=args.jobs,
+            force=args.force,
+            report=progress.update,
+            scheduler=args.scheduler,
+            unmatched=unmatched,
         )
     if args.json:
         print(json.dumps(summary, indent=2, default=list))

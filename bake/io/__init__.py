@@ -25,7 +25,7 @@ from bake.io.images import (
     write_png8_srgb,
     write_png16,
 )
-from bake.io.meshes import MESH_SUFFIXES, READERS, as_read, load_clean, load_mesh, write_obj
+from bake.io.meshes import MESH_SUFFIXES, READERS, as_read, load_clean, load_mesh, side_files, write_obj
 
 __all__ = [
     "MESH_SUFFIXES",
@@ -34,6 +34,7 @@ __all__ = [
     "load_mesh",
     "load_clean",
     "as_read",
+    "side_files",
     "write_obj",
     "write_png16",
     "write_png8_srgb",

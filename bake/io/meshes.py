@@ -25,7 +25,7 @@ from bake.io.stl import read_stl
 from bake.material import Material
 from bake.mesh import Cleaning, Mesh, clean, validate
 
-__all__ = ["READERS", "MESH_SUFFIXES", "load_mesh", "read_mesh", "load_clean", "as_read", "write_obj"]
+__all__ = ["READERS", "MESH_SUFFIXES", "load_mesh", "read_mesh", "load_clean", "as_read", "write_obj", "side_files"]
 
 T = TypeVar("T")
 
@@ -53,6 +53,28 @@ def read_mesh(path: str | os.PathLike[str]) -> tuple[Mesh, list[str]]:
         raise MeshError(f"{path}: unsupported mesh format {path.suffix!r} (expected one of {', '.join(MESH_SUFFIXES)})")
     mesh, notes = read(path)
     return validate(mesh, str(path)), notes
+
+
+def side_files(path: Path, mesh: Mesh) -> list[Path]:
+    """The files besides `path` that `mesh` was read from, relative to its folder: an OBJ's
+    material libraries and their textures, a .gltf's buffers and images (a GLB, PLY, STL or OFF
+    holds all it has)."""
+    import json
+    from urllib.parse import unquote
+
+    found: set[Path] = set()
+    for material in mesh.materials:
+        found.update(t for t in material.textures.values() if isinstance(t, Path))
+        if material.library is not None:
+            found.add(material.library)
+    if path.suffix.lower() == ".gltf":  # its JSON was checked whole when the mesh was read
+        document = json.loads(path.read_text(encoding="utf-8"))
+        for item in [*document.get("buffers", []), *document.get("images", [])]:
+            uri = item.get("uri")
+            if isinstance(uri, str) and uri[:5].lower() != "data:":
+                found.add(path.parent / unquote(uri))
+    root = path.parent.resolve()
+    return sorted({Path(os.path.relpath(f.resolve(), root)) for f in found})
 
 
 def load_clean(path: Path) -> tuple[Mesh, Cleaning]:

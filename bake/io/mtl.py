@@ -102,6 +102,7 @@ def read_mtl(path: Path, root: Path, where: str) -> tuple[dict[str, Material], l
             emissive=(float(glow[0]), float(glow[1]), float(glow[2])),
             normal_scale=scale,
             textures={slot: fields[slot] for slot in TEXTURES.values() if slot in fields},
+            library=path,
         )
     read = "Kd, Ke, d, map_Kd, map_Ke, map_d, norm and map_Bump"
     notes = [f"{path}: {', '.join(sorted(ignored))} not read (only {read} are)"] if ignored else []
