@@ -426,10 +426,25 @@ def make_chain(
         (stage / "images").mkdir()
         records = []
         lod_levels = []
+        notes: list[str] = []
+        dropped: list[dict[str, Any]] = []
         for i, count in enumerate(chain):
             at = [s for s in sizes if shown[s] == count]
             if not at and i:  # never the coarsest within the bound anywhere: not worth shipping
+                own = [v for (f, _, _), v in measure.flips.items() if f == count]
+                why = (
+                    f"shown at no screen size: wherever it meets max_flip {max_flip:g}, a coarser level does too"
+                    if any(v <= max_flip for v in own)
+                    else f"over max_flip {max_flip:g} wherever it was measured (mean FLIP {min(own):.4f} at best)"
+                )
+                dropped.append({"faces": count, "reason": why})
+                notes.append(f"the {count:,}-face level is left out of the chain, {why}")
                 continue
+            if not at:
+                notes.append(
+                    f"the {count:,}-face level is kept for screens above {sizes[0]} px only: a coarser level "
+                    f"meets max_flip {max_flip:g} at every size measured"
+                )
             texture_px = texture_size(max(at) if at else sizes[0], settings.size_px)
             switch = min(at) if at else sizes[0]
             # The level as shipped, from its measured bake (the same low-poly, atlas and normal
@@ -438,6 +453,13 @@ def make_chain(
             # tried on a thread beside the measurements: 138.7 s against 143.2 s on the armadillo
             # (within this machine's noise), 2.3 GB at the peak instead of 1.75.
             flips = {str(s): round(measure.flip(count, s, texture_px), 6) for s in sizes}
+            over = [s for s in at if flips[str(s)] > max_flip]
+            if over:
+                notes.append(
+                    f"the {count:,}-face level is shown at {', '.join(map(str, over))} px over max_flip "
+                    f"{max_flip:g} (mean FLIP {', '.join(f'{flips[str(s)]:.4f}' for s in over)}): no level "
+                    "of the chain is within it there"
+                )
             # Named for the faces it has (the simplifier may stop a face or two short of the
             # count), or for the count too where two counts gave as many faces.
             drawn = measure.faces_drawn(count)
@@ -458,6 +480,7 @@ def make_chain(
                     # POSITION, NORMAL, TEXCOORD_0 and TANGENT: 48 bytes a vertex, as in bake compare
                     "gpu_bytes": gpu_bytes(low.vertex_count, low.face_count, attributes_bytes=48),
                     "shown_at_px": at,
+                    "over_max_flip_px": over,  # sizes it is shown at but above the bound (no level meets it)
                     "switch_px": switch,
                     "screen_coverage": None,  # set below, once the last level is known
                     "texture_px": texture_px,
@@ -513,6 +536,8 @@ def make_chain(
             + (", the level's KTX2 normal and base colour maps decoded as BC7" if textures == "ktx2" else ""),
             "screen_coverage": f"switch_px / {sizes[0]} (the largest screen size)",
             "levels": records,
+            "dropped_levels": dropped,  # levels asked for or measured that no screen size shows
+            "notes": notes,
             # The faces drawn: the simplifier may stop a face or two short of a level's count.
             "triangles_shown": {str(s): measure.faces_drawn(shown[s]) for s in sizes},
             # What made the chain, so that a batch can tell an up-to-date one (bake.batch).

@@ -105,6 +105,27 @@ def test_the_armadillo_chain_at_the_default_sizes_meets_the_lod_issues_numbers(t
     assert sum(ours[str(s)] < halving[str(s)] for s in sizes) * 2 > len(sizes)
 
 
+def test_levels_left_out_or_over_the_bound_are_said(chain, tmp_path, capsys):
+    # A given level that no size showed vanished from lod.json without a word, and one shown
+    # above the bound (no level of the chain within it) was not flagged.
+    dense, _, _ = chain
+    args = ["--screen-sizes", "64,32", "--max-flip", "0.02", "--size", "128", "--samples", "1", "--maps", "normal_ts"]
+    args += ["--up", "z", "--quiet"]
+    assert main(["lod", str(dense), "--out", str(tmp_path / "a"), "--faces", "3000,30", *args]) == 0
+    record = json.loads((tmp_path / "a" / "lod.json").read_text())
+    assert [lv["faces"] for lv in record["levels"]] == [record["levels"][0]["faces"]] and len(record["levels"]) == 1
+    (left,) = record["dropped_levels"]
+    assert left["faces"] == 30 and left["reason"].startswith("over max_flip 0.02 wherever it was measured")
+    err = capsys.readouterr().err
+    assert "bake: note: the 30-face level is left out of the chain, over max_flip 0.02" in err
+    # 300 faces is too coarse for 0.02 at these sizes: shown where nothing is within it, and said.
+    assert main(["lod", str(dense), "--out", str(tmp_path / "b"), "--faces", "300", *args]) == 0
+    (level,) = json.loads((tmp_path / "b" / "lod.json").read_text())["levels"]
+    over = [s for s in level["shown_at_px"] if level["flip_mean"][str(s)] > 0.02]
+    assert over and level["over_max_flip_px"] == over
+    assert "no level of the chain is within it there" in capsys.readouterr().err
+
+
 def test_lod_glb_carries_the_chain_with_each_levels_own_frames(chain):
     _, out, record = chain
     data = (out / "lod.glb").read_bytes()

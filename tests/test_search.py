@@ -71,7 +71,17 @@ def test_the_search_shows_progress_and_its_usage_errors_are_run_s(tmp_path, toru
     import re
 
     assert "bake: search: 16 faces, failed: " in err  # too coarse to bake: said, and the search goes on
-    assert re.search(r"bake: search: [\d,]+ faces, mean FLIP 0\.\d+, deviation \S+: within the bounds", err), err
+    assert re.search(
+        r"bake: search: [\d,]+ faces( \(for [\d,]+\))?, mean FLIP 0\.\d+, deviation \S+: within the bounds", err
+    ), err
+    # Each line names the faces baked, and the count tried where the simplifier stopped short of it.
+    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    for tried in manifest["search"]["tried"]:
+        if "faces" in tried:
+            shown = f"{tried['faces']:,} faces"
+            if tried["faces"] != tried["target_faces"]:
+                shown += f" (for {tried['target_faces']:,})"
+            assert f"bake: search: {shown}, mean FLIP {tried['flip_mean']:.4f}" in err, (shown, err)
     # The count found is baked again with every map: its stages show after the search's lines.
     after = err[err.rindex("bake: search: ") :].splitlines()[1:]
     assert any(line.startswith("bake: rays ") for line in after), err

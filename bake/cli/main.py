@@ -454,7 +454,10 @@ def _tried(tried: dict[str, Any]) -> None:
         figures = f"mean FLIP {tried['flip_mean']:.4f}, deviation {tried['deviation']:.4g}: {verdict} the bounds"
     else:
         figures = f"failed: {_in_flags(tried['reason'])}"
-    print(f"bake: search: {tried['target_faces']:,} faces, {figures}", file=sys.stderr, flush=True)
+    # The faces baked: the simplifier may stop a face or two short of the count tried.
+    faces, target = tried.get("faces", tried["target_faces"]), tried["target_faces"]
+    count = f"{faces:,} faces" + (f" (for {target:,})" if faces != target else "")
+    print(f"bake: search: {count}, {figures}", file=sys.stderr, flush=True)
 
 
 def _level_done(level: dict[str, Any], done: int, total: int) -> None:
@@ -535,6 +538,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 textures=args.textures,
                 report=None if args.quiet else (lambda line: print(f"bake: {line}", file=sys.stderr, flush=True)),
             )
+            _notes(record["notes"])
             if not args.quiet:
                 for level in record["levels"]:
                     # The finest level is kept even where a coarser one meets the bound everywhere.
