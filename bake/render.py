@@ -46,13 +46,13 @@ from bake.appearance import sample_trilinear
 from bake.embree import PACKET, intersect_packet, packet_hit, packet_words, set_packet_ray
 from bake.errors import BakeError
 from bake.io import load_mesh
-from bake.maps import kind_of
+from bake.maps import kind_of, low_poly_tangents
 from bake.mesh import Mesh, bounds, diagonal, face_cross, with_smooth_normals
 from bake.names import FIRST_TILE, MAP_KINDS, MAP_NAMES, TECHNIQUES, UP_AXES
 from bake.parallel import default_threads, even_spans, run_spans
 from bake.raster import camera_samples
 from bake.raycast import THREAD_CHUNK, Scene, build_scene, cast
-from bake.tangents import CornerTangents, frame_at, mikktspace
+from bake.tangents import CornerTangents, frame_at
 
 __all__ = [
     "TECHNIQUES",
@@ -1168,10 +1168,9 @@ def load_relief_maps(folder: str | Path, names: Iterable[str] | None = None) -> 
     lo, hi = manifest.get("height_range") or (0.0, 0.0)
     dense_box = manifest["inputs"]["dense"].get("bounds")
     box = (np.array(dense_box[0]), np.array(dense_box[1])) if dense_box else bounds(low.positions)
-    f = low.faces
     assert low.normals is not None
-    tangents = mikktspace(low.positions[f], low.normals[f], low.uvs[f])
-    return ReliefMaps(low, tangents, images, (float(lo), float(hi)), box)
+    # The frames the bake used and low.glb ships.
+    return ReliefMaps(low, low_poly_tangents(low), images, (float(lo), float(hi)), box)
 
 
 def _decode_tiles(
@@ -1201,6 +1200,5 @@ def _decode_tiles(
 
 def with_low(maps: ReliefMaps, low: Mesh) -> ReliefMaps:
     """The same maps on another low-poly (tests)."""
-    f = low.faces
     assert low.uvs is not None and low.normals is not None
-    return replace(maps, low=low, tangents=mikktspace(low.positions[f], low.normals[f], low.uvs[f]))
+    return replace(maps, low=low, tangents=low_poly_tangents(low))

@@ -58,7 +58,7 @@ from bake._numba import numba
 from bake.errors import MeshError, UVError
 from bake.mesh import components
 
-__all__ = ["CornerTangents", "mikktspace", "frame_at"]
+__all__ = ["CornerTangents", "mikktspace", "frame_at", "with_unit_tangents"]
 
 # Blender's "not zero" test is |x| > FLT_MIN, the smallest normal float32.
 _FLT_MIN = np.float32(np.finfo(np.float32).tiny)
@@ -69,6 +69,23 @@ _ONE = np.float32(1.0)
 class CornerTangents:
     tangent: NDArray[np.float64]  # (F, 3, 3) unit tangent per corner (follows +u), ⟂ normal
     sign: NDArray[np.float64]  # (F, 3) +1 or -1; bitangent = sign * cross(normal, tangent)
+
+
+def with_unit_tangents(tangents: CornerTangents, corner_normals: NDArray[np.float64]) -> CornerTangents:
+    """`tangents` with each zero tangent (MikkTSpace gives one to a corner it cannot orient: its
+    group's sum vanishes, as where a corner's normal lies in its face's plane) replaced by a unit
+    vector perpendicular to the corner's normal, the others as they are. glTF wants unit
+    tangents, and a bake's frames must be the ones its low.glb ships: both take these."""
+    t = tangents.tangent
+    bad = ~(np.linalg.norm(t, axis=-1) > 1e-12)
+    if not bad.any():
+        return tangents
+    n = np.asarray(corner_normals, np.float64)[bad]
+    axis = np.where(np.abs(n[:, 0:1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    stand_in = np.cross(n, np.cross(axis, n))
+    t = t.copy()
+    t[bad] = stand_in / np.linalg.norm(stand_in, axis=1, keepdims=True)
+    return CornerTangents(t, tangents.sign)
 
 
 def mikktspace(corner_positions: ArrayLike, corner_normals: ArrayLike, corner_uvs: ArrayLike) -> CornerTangents:

@@ -97,6 +97,28 @@ def test_fandisk_sliver_corner_gets_zero_tangent() -> None:
     np.testing.assert_array_equal(tangent[1222], 0.0)
 
 
+def test_a_zero_tangent_gets_the_stand_in_the_glb_ships() -> None:
+    # A corner MikkTSpace cannot orient (here its normal lies along the face's u direction):
+    # the bake decoded it with a zero tangent while low.glb shipped a unit stand-in, 83° apart.
+    from bake.io.gltf import glb_vertices
+    from bake.maps import low_poly_tangents
+    from bake.mesh import Mesh
+
+    positions = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    normals = np.array([[1.0, 0, 0], [0, 0, 1], [0, 0, 1]])  # corner 0's normal is +u
+    low = Mesh(positions, np.array([[0, 1, 2]]), uvs=positions[:, :2].copy(), normals=normals)
+    raw = mikktspace(positions[None], normals[None], low.uvs[None])
+    assert np.linalg.norm(raw.tangent[0, 0]) == 0.0 and np.linalg.norm(raw.tangent[0, 1]) > 0.5
+    baked = low_poly_tangents(low)
+    t = baked.tangent[0]
+    np.testing.assert_allclose(np.linalg.norm(t, axis=1), 1.0, rtol=1e-12)
+    assert abs(float(t[0] @ normals[0])) < 1e-12  # ⟂ its normal
+    np.testing.assert_array_equal(t[1:], raw.tangent[0, 1:])  # the others as MikkTSpace gives them
+    _, faces, shipped = glb_vertices(low, baked)
+    np.testing.assert_allclose(shipped[faces[0], :3], t, atol=1e-15)
+    np.testing.assert_array_equal(shipped[faces[0], 3], baked.sign[0])
+
+
 # ---------------------------------------------------------------------------
 # Hand-built meshes
 

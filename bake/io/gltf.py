@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from bake.io.files import atomic_path
 from bake.mesh import Mesh
 from bake.names import FIRST_TILE
-from bake.tangents import CornerTangents
+from bake.tangents import CornerTangents, with_unit_tangents
 
 __all__ = ["write_glb", "write_tiled_glb", "write_lod_glb", "LodLevel", "glb_vertices"]
 
@@ -39,22 +39,16 @@ def glb_vertices(
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
     """Split vertices by tangent: (source vertex per new vertex, (F, 3) faces, (V', 4) tangents).
 
-    Zero tangents (MikkTSpace gives them to corners it cannot orient) become a unit vector
-    perpendicular to the normal, as glTF requires unit tangents.
+    Zero tangents (MikkTSpace gives them to corners it cannot orient) become the unit stand-in
+    of `with_unit_tangents`, as glTF requires unit tangents: `low_poly_tangents`, which the
+    bakes use, gives them already.
     """
     assert mesh.normals is not None
     corner_vertex = mesh.faces.reshape(-1)
-    t = tangents.tangent.reshape(-1, 3)
-    w = tangents.sign.reshape(-1)
-    length = np.linalg.norm(t, axis=1)
-    bad = ~(length > 1e-12)
-    if bad.any():
-        n = mesh.normals[corner_vertex[bad]]
-        axis = np.where(np.abs(n[:, 0:1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-        t = t.copy()
-        t[bad] = np.cross(n, np.cross(axis, n))
-        length = np.linalg.norm(t, axis=1)
-    t = t / length[:, None]
+    unit = with_unit_tangents(tangents, mesh.normals[mesh.faces])
+    t = unit.tangent.reshape(-1, 3)
+    w = unit.sign.reshape(-1)
+    t = t / np.linalg.norm(t, axis=1)[:, None]
     key = np.concatenate([corner_vertex[:, None].astype(np.float64), t, w[:, None]], axis=1)
     _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
     # Number the split vertices in order of first use, so the output follows the mesh's order.

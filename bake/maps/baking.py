@@ -45,7 +45,7 @@ from bake.mesh import Mesh, diagonal, edge_uses, face_cross, welded, with_smooth
 from bake.names import DEFAULT_MAPS, MAP_KINDS, MAP_NAMES
 from bake.parallel import default_threads, even_spans, run_spans
 from bake.raycast import Scene, closest
-from bake.tangents import CornerTangents, mikktspace
+from bake.tangents import CornerTangents, mikktspace, with_unit_tangents
 from bake.texels import TexelSamples
 
 __all__ = [
@@ -253,10 +253,11 @@ def _means(
 
 
 def low_poly_tangents(low: Mesh) -> CornerTangents:
-    """MikkTSpace corner tangents of a low-poly mesh with uvs and normals."""
+    """MikkTSpace corner tangents of a low-poly mesh with uvs and normals, each a unit vector
+    (`with_unit_tangents`: the stand-in low.glb ships where MikkTSpace gives none)."""
     assert low.uvs is not None and low.normals is not None
     f = low.faces
-    return mikktspace(low.positions[f], low.normals[f], low.uvs[f])
+    return with_unit_tangents(mikktspace(low.positions[f], low.normals[f], low.uvs[f]), low.normals[f])
 
 
 @numba.njit(nogil=True, cache=True, inline="always")
