@@ -4,7 +4,16 @@ A `BakeError` carries a one-line message for the user that names the file or
 argument, what was expected and what was found; the CLI prints it and exits 3.
 """
 
-__all__ = ["BakeError", "MeshError", "UVError", "MissError", "TearError", "DependencyError", "ConfigError"]
+__all__ = [
+    "BakeError",
+    "MeshError",
+    "UVError",
+    "MissError",
+    "TearError",
+    "DependencyError",
+    "ConfigError",
+    "MissingMapError",
+]
 
 
 class BakeError(Exception):
@@ -33,3 +42,11 @@ class DependencyError(BakeError, ImportError):
 
 class ConfigError(BakeError, ValueError):
     """A batch config that breaks its schema; its backticks name the file's own keys."""
+
+
+class MissingMapError(BakeError):
+    """A render technique needs a map the bake does not have: `map_name`."""
+
+    def __init__(self, message: str, map_name: str) -> None:
+        super().__init__(message)
+        self.map_name = map_name

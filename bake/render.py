@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 from bake._numba import numba
 from bake.appearance import sample_trilinear
 from bake.embree import PACKET, intersect_packet, packet_hit, packet_words, set_packet_ray
-from bake.errors import BakeError
+from bake.errors import BakeError, MissingMapError
 from bake.io import load_mesh
 from bake.maps import kind_of, low_poly_tangents
 from bake.mesh import Mesh, bounds, diagonal, face_cross, with_smooth_normals
@@ -893,7 +893,7 @@ def _tangent_offset_to_uv(frame_: _Frame, offset: NDArray[np.float64]) -> NDArra
 def _need(maps: ReliefMaps, name: str) -> NDArray[np.float32]:
     image = getattr(maps, name)
     if image is None:
-        raise BakeError(f"the bake has no {name} map (bake it with `maps` including {name})")
+        raise MissingMapError(f"the bake has no {name} map (bake it with `maps` including {name})", name)
     return np.asarray(image)
 
 

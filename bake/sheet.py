@@ -36,13 +36,15 @@ def write_sheet(
     columns = len(panels) + 1
     # Square panels PANEL_IN inches a side, packed with room for their two-line titles and the
     # colour bar at the right: matplotlib's default margins left the panels a third of the sheet.
-    width, height = PANEL_IN * columns + 0.7, 2 * PANEL_IN + 1.15
+    # Each line of the title past its first takes 0.17 inch more at the top.
+    more = 0.17 * title.count("\n")
+    width, height = PANEL_IN * columns + 0.7, 2 * PANEL_IN + 1.15 + more
     fig, axes = plt.subplots(2, columns, figsize=(width, height), dpi=150)
     fig.subplots_adjust(
         left=0.1 / width,
         right=1.0 - 0.6 / width,
         bottom=0.05 / height,
-        top=1.0 - 0.7 / height,
+        top=1.0 - (0.7 + more) / height,
         wspace=0.05,
         hspace=0.2,
     )

@@ -10,7 +10,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
-from bake.errors import BakeError
+from bake.errors import BakeError, MissingMapError
 from bake.io import check_file_output, load_clean, load_mesh, write_obj
 from bake.mesh import bounds, topology, with_smooth_normals
 from bake.settings import target_faces
@@ -118,8 +118,13 @@ def render_file(
         dense = load_mesh(dense_input_path(manifest))
         reference = render(dense, camera, lights, samples=samples, shadows=shadows)
         panels = []
+        missing: dict[str, list[str]] = {}  # technique -> why not drawn
         for name in TECHNIQUES:
-            r = render_relief(relief, name, camera, lights, samples=samples, shadows=shadows)
+            try:
+                r = render_relief(relief, name, camera, lights, samples=samples, shadows=shadows)
+            except MissingMapError as exc:  # the sheet shows what the bake can draw
+                missing.setdefault(exc.map_name, []).append(name)
+                continue
             panels.append((name, r.rgb, r.mask))
         from bake.sheet import write_sheet
 
@@ -127,6 +132,8 @@ def render_file(
             f"{Path(manifest['inputs']['dense']['path']).name}: {manifest['inputs']['dense']['faces']:,} faces -> "
             f"{manifest['low_poly']['faces']:,} faces, rendered at {size_px} px"
         )
+        if missing:
+            title += "\nnot drawn: " + "; ".join(f"{', '.join(t)} (no {m} map)" for m, t in missing.items())
         own = any("normal" in m.textures for m in dense.materials)
         label = "dense (its normal maps)" if own else "dense (vertex normals)"
         return write_sheet(out, reference.rgb, reference.mask, panels, title=title, reference_label=label)
@@ -141,6 +148,9 @@ def render_file(
         if not mesh_path.is_dir() and folder is not None and mesh_path.resolve() != (folder / "low.obj").resolve():
             relief = with_low(relief, with_smooth_normals(check_uvs(load_mesh(mesh_path), str(mesh_path))))
         camera = frame(*relief.bounds, azimuth_deg=view[0], elevation_deg=view[1], size_px=size_px, up=up)
-        image = render_relief(relief, technique, camera, lights, samples=samples, shadows=shadows)
+        try:
+            image = render_relief(relief, technique, camera, lights, samples=samples, shadows=shadows)
+        except MissingMapError as exc:
+            raise MissingMapError(f"{folder}: `technique` {technique}: {exc}", exc.map_name) from None
     write_png8_srgb(out, image.rgb)
     return {"coverage": float(image.mask.mean())}

@@ -378,6 +378,21 @@ def test_render_a_bake_and_its_sheet(torus_obj, tmp_path, capsys):
     assert "normal_ts" in out and "displace" in out
 
 
+def test_a_sheet_draws_what_a_bake_of_fewer_maps_can(torus_obj, tmp_path, capsys):
+    # A bake of normal_ts alone made `--grid` fail outright on the first technique it lacked.
+    bake = tmp_path / "bake"
+    assert _run("run", torus_obj, "--faces", "600", *_fast(bake), "--maps", "normal_ts", "--quiet") == 0
+    args = ["--size", "64", "--up", "z"]
+    assert _run("render", bake, "--grid", "--out", tmp_path / "sheet.png", *args) == 0
+    out = capsys.readouterr().out
+    assert "vertex" in out and "normal_ts" in out and "pom" not in out and "normal_os" not in out
+    assert read_image(tmp_path / "sheet.png").shape[1] < 4 * 2.2 * 150  # three columns, not eight
+    # One technique alone is still refused, naming the folder and the map.
+    assert _run("render", bake, "--technique", "pom", "--out", tmp_path / "pom.png", *args) == 3
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"bake: error: {bake}: --technique pom: the bake has no height map"), err
+
+
 def test_render_refuses_a_technique_without_maps(torus_obj, tmp_path, capsys):
     assert _run("render", torus_obj, "--technique", "bump", "--out", tmp_path / "x.png") == 3
     err = capsys.readouterr().err.strip()
