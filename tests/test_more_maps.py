@@ -131,6 +131,36 @@ def test_bent_normal_of_an_open_plane_is_its_normal():
     assert maps.covered.all() and error.max() < 1.0
 
 
+def test_texels_over_a_hole_take_the_low_polys_normal_and_point():
+    # Over a hole in the dense mesh every ray misses: normal_os and bent_normal held the zero
+    # vector there (a NaN in a shader once normalised), where normal_ts holds the flat normal.
+    dense = shapes.plane(cells=16)
+    centre = dense.positions[dense.faces].mean(axis=1)
+    hole = (np.abs(centre[:, 0] - 0.5) < 0.25) & (np.abs(centre[:, 1] - 0.5) < 0.25)
+    dense = Mesh(dense.positions, dense.faces[~hole], uvs=dense.uvs)
+    low = with_smooth_normals(shapes.plane(cells=2))
+    samples = texel_samples(low, size_px=32, samples=4)
+    maps = bake_maps(
+        build_scene(dense),
+        low,
+        samples,
+        max_front=0.01,
+        max_back=0.01,
+        maps=("normal_os", "bent_normal", "position", "normal_ts"),
+        ao_rays=16,
+        ao_distance=0.5,
+    )
+    missed = maps.in_atlas & ~maps.covered
+    assert missed.sum() >= 10 * 10  # the hole's 16 x 16 texels, less their edges
+    up = np.array([0.0, 0.0, 1.0], np.float32)
+    for name in ("normal_os", "bent_normal", "normal_ts"):
+        np.testing.assert_allclose(getattr(maps, name)[missed], np.broadcast_to(up, (missed.sum(), 3)), atol=1e-6)
+    # The texel centres on the low-poly (uvs = (x, y), row 0 at v = 1).
+    rows, columns = np.nonzero(missed)
+    expected = np.stack([(columns + 0.5) / 32, 1.0 - (rows + 0.5) / 32, np.zeros(len(rows))], axis=1)
+    np.testing.assert_allclose(maps.position[missed], expected, atol=1e-6)
+
+
 WALL_HEIGHT = 1.5
 
 

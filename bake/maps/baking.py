@@ -252,6 +252,30 @@ def _means(
                 out[t, k] = sums[i, k] / n
 
 
+def _fill_from_low(
+    chunk: Chunk,
+    missed: NDArray[np.bool_],
+    where: NDArray[np.int64],
+    from_low: dict[str, str],
+    images: dict[str, NDArray[np.float32]],
+) -> None:
+    """Texels of the chunk that no ray covered (`missed`, by slot; `where` in the image): the mean
+    of their samples' low-poly normals (renormalised) or points, into the maps that ask for one."""
+    inside = missed[chunk.texel]
+    order = np.cumsum(missed) - 1  # slot -> row among the missed
+    rows = order[chunk.texel[inside]]
+    count = np.bincount(rows, minlength=len(where)).astype(np.float64)[:, None]
+    for source in set(from_low.values()):
+        values = (chunk.normal if source == "normal" else chunk.point)[inside]
+        mean = np.stack([np.bincount(rows, values[:, k], minlength=len(where)) for k in range(3)], axis=1) / count
+        if source == "normal":
+            length = np.linalg.norm(mean, axis=1, keepdims=True)
+            mean = np.divide(mean, length, out=np.zeros_like(mean), where=length > 0.0)
+        for name, wanted in from_low.items():
+            if wanted == source:
+                images[name][where] = mean
+
+
 def low_poly_tangents(low: Mesh) -> CornerTangents:
     """MikkTSpace corner tangents of a low-poly mesh with uvs and normals, each a unit vector
     (`with_unit_tangents`: the stand-in low.glb ships where MikkTSpace gives none)."""
@@ -873,10 +897,15 @@ def bake_maps(
             sums = np.zeros((local, kind.channels))
             kind.accumulate(chunk, sums)
             _means(base, chunk_texels, hits, sums, kind.unit, fills[kind.name], images[kind.name])
+        missed_texels = hits == 0
+        if from_low and missed_texels.any():  # a hole in the dense mesh, say: the low-poly's own values
+            _fill_from_low(chunk, missed_texels, base + chunk_texels[missed_texels], from_low, images)
         if keep_hit_points:
             sums = np.zeros((local, 3))
             _hit_point_sums(slot, traced.face, traced.point, traced.normal, traced.signed, sums)
             _means(base, chunk_texels, hits, sums, False, np.zeros(3), points)
+
+    from_low = {k.name: k.fill_from for k in kinds if k.fill_from is not None}
 
     # Chunks of whole texel rows, about CHUNK samples each: no two threads add to one texel.
     chunks = _row_chunks(samples.row_start, CHUNK)
@@ -902,7 +931,7 @@ def bake_maps(
     covered = hits_per_texel > 0
     uncovered = ~covered
     # Images start at zero: only the fill's other channels need writing (+Z of normal_ts).
-    filled = [k.name for k in kinds if any(value != 0.0 for value in k.fill)]
+    filled = [k.name for k in kinds if any(value != 0.0 for value in k.fill) and k.fill_from is None]
     if filled:
         run_spans(
             lambda a, b: [_fill_empty(a, b, hits_per_texel, fills[name], images[name]) for name in filled],

@@ -95,6 +95,7 @@ KIND = MapKind(
     name="bent_normal",
     channels=3,
     fill=(0.0, 0.0, 0.0),
+    fill_from="normal",
     unit=True,
     accumulate=_accumulate,
     encode=_encode,

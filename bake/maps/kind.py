@@ -118,6 +118,10 @@ class MapKind:
     # The image from a bake folder and its manifest, as baked (None when the folder lacks it).
     decode: Callable[[Path, dict[str, Any]], NDArray[np.float32] | None]
     needs_tangents: bool = False
+    # Texels whose samples all missed take their samples' low-poly value instead of `fill`: "normal"
+    # (the unit interpolated normal, as normal_ts's flat fill means) or "point" (the surface
+    # point, as height's 0 means); None: `fill`.
+    fill_from: str | None = None
     # It casts occlusion rays (`bake.maps.ao.occlusion_batches`): the bake builds their scene.
     occludes: bool = False
     # The dense materials' texture slots it reads (bake.material.TEXTURE_SLOTS): the driver loads

@@ -59,6 +59,7 @@ KIND = MapKind(
     name="normal_os",
     channels=3,
     fill=(0.0, 0.0, 0.0),
+    fill_from="normal",
     unit=True,
     accumulate=_accumulate,
     encode=_encode,

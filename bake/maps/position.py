@@ -66,6 +66,7 @@ KIND = MapKind(
     name="position",
     channels=3,
     fill=(0.0, 0.0, 0.0),
+    fill_from="point",
     unit=False,
     accumulate=_accumulate,
     encode=_encode,
