@@ -10,7 +10,7 @@ measured in the texture's texels, so a 4k source baked into a 1k map is averaged
 """
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,10 +19,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bake._numba import numba
-from bake.errors import MeshError
+from bake.errors import BakeError, MeshError
 from bake.material import SRGB_SLOTS, Material
 
-__all__ = ["Material", "Textures", "keeping_textures", "load_textures", "sample_trilinear", "srgb_to_linear"]
+__all__ = [
+    "Material",
+    "Textures",
+    "check_textures",
+    "keeping_textures",
+    "load_textures",
+    "sample_trilinear",
+    "srgb_to_linear",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -136,6 +144,21 @@ def keeping_textures() -> Iterator[None]:
     finally:
         if outermost:
             _KEPT = None
+
+
+def check_textures(materials: tuple[Material, ...], slots: Iterable[str]) -> None:
+    """Raise MeshError naming the first texture file of `slots` that cannot be an image
+    (`probe_image`): a bake refuses it before its first long stage, not after them."""
+    from bake.io.images import probe_image
+
+    wanted = set(slots)
+    files = sorted({t for m in materials for slot, t in m.textures.items() if slot in wanted and isinstance(t, Path)})
+    for path in files:
+        try:
+            probe_image(path)
+        except BakeError as exc:
+            reason = " ".join(str(exc).split()).removeprefix(f"{path}: ").removeprefix("cannot read image: ")
+            raise MeshError(f"{path}: cannot read the texture: {reason[:200]}") from None
 
 
 def load_textures(materials: tuple[Material, ...], slot: str = "base_color") -> Textures:

@@ -154,6 +154,14 @@ def _source(dense: Mesh, name: str) -> str:
     return " x ".join(parts)
 
 
+def _check_textures(dense: Mesh, maps: tuple[str, ...]) -> None:
+    """The texture files the maps will read open as images (`check_textures`): a broken one is
+    refused before the stages that take time, not after them."""
+    from bake.appearance import check_textures
+
+    check_textures(dense.materials, {slot for name in maps for slot in kind_of(name).slots})
+
+
 def resolve_maps(
     dense_path: Path, dense: Mesh, asked: tuple[str, ...] | None
 ) -> tuple[tuple[str, ...], dict[str, Any]]:
@@ -242,6 +250,7 @@ def run(
         dense, cleaning = load_clean(dense_path) if loaded is None else loaded
     maps, maps_record = resolve_maps(dense_path, dense, settings.maps)
     _check_memory(dense_path, dense, settings, maps, simplify=True)
+    _check_textures(dense, maps)
     # The input's record holds its checksum and topology (bodies, boundary edges): timed apart.
     with clock.stage("inputs"):
         inputs = {"dense": input_record(dense_path, dense, cleaning)}
@@ -336,6 +345,7 @@ def bake_onto(
         dense, dense_cleaning = load_clean(dense_path)
         maps, maps_record = resolve_maps(dense_path, dense, settings.maps)
         _check_memory(dense_path, dense, settings, maps, simplify=False)
+        _check_textures(dense, maps)
         low, low_cleaning = load_clean(low_path)
     with clock.stage("inputs"):
         inputs = {

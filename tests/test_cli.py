@@ -522,21 +522,32 @@ def test_the_memory_estimate_covers_what_a_bake_takes():
         assert measured <= estimate * 1.05 and estimate < 1.6 * measured, (faces, size, samples, estimate)
 
 
-@pytest.mark.parametrize("case", ["missing", "outside", "unreadable", "options"])
-def test_a_bad_texture_is_refused_in_one_line_with_nothing_written(tmp_path, capsys, case):
+@pytest.mark.parametrize("case", ["missing", "outside", "unreadable", "options", "cut-short"])
+def test_a_bad_texture_is_refused_in_one_line_with_nothing_written(tmp_path, capsys, monkeypatch, case):
+    import bake.pipeline
+
+    def no_stage(*args, **kwargs):
+        raise AssertionError("the dense mesh was simplified before its texture was checked")
+
+    monkeypatch.setattr(bake.pipeline, "simplify", no_stage)
     folder = tmp_path / "asset"
     folder.mkdir()
     torus = shapes.bumpy_torus(faces=2000)
     write_obj(folder / "m.obj", Mesh(torus.positions, torus.faces, uvs=torus.positions[:, :2] * 0.3 % 1))
     (folder / "m.obj").write_text("mtllib m.mtl\nusemtl a\n" + (folder / "m.obj").read_text())
     texture = {"missing": "gone.png", "outside": "../secret.png", "unreadable": "bad.png", "options": "-s 2 2 bad.png"}
+    texture["cut-short"] = "short.png"
     (folder / "m.mtl").write_text(f"newmtl a\nmap_Kd {texture[case]}\n")
     (folder / "bad.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really")
+    from bake.io import write_png8_srgb
+
+    write_png8_srgb(folder / "short.png", np.random.default_rng(0).random((64, 64, 3)).astype(np.float32))
+    (folder / "short.png").write_bytes((folder / "short.png").read_bytes()[:3000])  # a copy cut short
     (tmp_path / "secret.png").write_bytes(b"x")
     out = tmp_path / "out"
     assert _run("run", folder / "m.obj", *_fast(out), "--maps", "base_color") == 3
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("bake: error:")]
-    assert len(err) == 1 and ("m.mtl:2:" in err[0] or "bad.png" in err[0]), err
+    assert len(err) == 1 and ("m.mtl:2:" in err[0] or "bad.png" in err[0] or "short.png" in err[0]), err
     if case == "unreadable":  # the path and the reason, each once
         assert err[0].count("bad.png") == 1 and err[0].count("cannot read") == 1, err
     assert not out.exists() and not list(tmp_path.glob(".out*"))

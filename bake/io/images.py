@@ -21,6 +21,7 @@ from bake.errors import BakeError
 from bake.io.files import atomic_path
 
 __all__ = [
+    "probe_image",
     "write_png16",
     "write_png8_srgb",
     "write_png8_display",
@@ -310,3 +311,28 @@ def read_image(path: str | os.PathLike[str]) -> NDArray[np.float32]:
     if pixels is None:
         raise BakeError(f"{path}: cannot read image")
     return np.asarray(pixels, dtype=np.float32).reshape(inp.spec().height, inp.spec().width, -1)
+
+
+def probe_image(path: str | os.PathLike[str]) -> None:
+    """Raise BakeError where `path` cannot be an image bake reads: not there, or its header
+    unreadable, or (a PNG) its chunks broken. Cheap, so that a bake refuses a broken texture
+    before its long stages; a file whose pixel data is broken past its header is found when read."""
+    from bake import _forksafe
+    from bake.io.png import SIGNATURE, check_png
+
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            png = f.read(len(SIGNATURE)) == SIGNATURE
+    except OSError as exc:
+        raise BakeError(f"{path}: cannot read image: {exc.strerror or exc}") from None
+    if png:
+        check_png(path)
+        return
+    import OpenImageIO as oiio
+
+    _forksafe.mark("OpenImageIO")
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise BakeError(f"{path}: cannot read image: {oiio.geterror()}")
+    inp.close()

@@ -92,23 +92,22 @@ def _to_float(rows: NDArray[np.uint8], depth: int, out: NDArray[np.float32], fir
                     out[y, x, c] = np.float32((np.int64(rows[y, j]) << 8) | rows[y, j + 1]) * scale
 
 
-def read_png(path: Path) -> NDArray[np.float32] | None:
-    """(H, W, C) float32 of a plain PNG (see the module), as OpenImageIO reads it; None for any
-    other PNG (a palette, tRNS, interlacing, 1- to 4-bit samples) or a file that is not a PNG.
-    Raises BakeError where the file is a PNG but broken (a CRC, the zlib stream, a filter type)."""
+def _walk(path: Path, data: bytes) -> tuple[tuple[int, ...], list[bytes], bool]:
+    """A PNG's chunks from its signature to IEND: (IHDR's fields, the IDAT bodies, whether it is
+    plain: no PLTE or tRNS). Raises BakeError where the file is a PNG but broken (cut short, a
+    critical chunk's CRC wrong, no IHDR)."""
     from isal import isal_zlib
 
-    data = path.read_bytes()
-    if not data.startswith(SIGNATURE):
-        return None
-    at, header, idat = len(SIGNATURE), None, []
+    at, header, idat, plain = len(SIGNATURE), None, [], True
     while True:
         if at + 8 > len(data):
             raise BakeError(f"{path}: cannot read image: the file ends before its IEND chunk")
         length, kind = struct.unpack_from(">I4s", data, at)
         body = data[at + 8 : at + 8 + length]
         if at + 12 + length > len(data):
-            raise BakeError(f"{path}: cannot read image: the {kind!r} chunk runs past the end of the file")
+            raise BakeError(
+                f"{path}: cannot read image: its {kind.decode(errors='replace')} chunk runs past the end of the file"
+            )
         (crc,) = struct.unpack_from(">I", data, at + 8 + length)
         # As libpng does by default: a critical chunk's CRC must hold, an ancillary one's (a
         # lower-case first letter: text, gamma, ...) need not.
@@ -122,11 +121,34 @@ def read_png(path: Path) -> NDArray[np.float32] | None:
         elif kind == b"IDAT":
             idat.append(body)
         elif kind in (b"PLTE", b"tRNS"):
-            return None
+            plain = False
         elif kind == b"IEND":
             break
     if header is None:
         raise BakeError(f"{path}: cannot read image: no IHDR chunk")
+    return header, idat, plain
+
+
+def check_png(path: Path) -> None:
+    """Raise BakeError where `path` is a PNG whose chunks are broken (cut short, a critical CRC
+    wrong): what can be told without inflating it, a millisecond for a 4k texture."""
+    data = path.read_bytes()
+    if data.startswith(SIGNATURE):
+        _walk(path, data)
+
+
+def read_png(path: Path) -> NDArray[np.float32] | None:
+    """(H, W, C) float32 of a plain PNG (see the module), as OpenImageIO reads it; None for any
+    other PNG (a palette, tRNS, interlacing, 1- to 4-bit samples) or a file that is not a PNG.
+    Raises BakeError where the file is a PNG but broken (a CRC, the zlib stream, a filter type)."""
+    from isal import isal_zlib
+
+    data = path.read_bytes()
+    if not data.startswith(SIGNATURE):
+        return None
+    header, idat, plain = _walk(path, data)
+    if not plain:
+        return None
     width, height, depth, colour, _, _, interlace = header
     if colour not in CHANNELS or depth not in (8, 16) or interlace != 0 or not idat or not width or not height:
         return None  # OpenImageIO reads it, or says what is wrong with it
