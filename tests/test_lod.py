@@ -126,6 +126,14 @@ def test_levels_left_out_or_over_the_bound_are_said(chain, tmp_path, capsys):
     assert "no level of the chain is within it there" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("faces", ["100,,50", "100,", ","])
+def test_a_face_list_with_an_empty_item_is_refused(tmp_path, capsys, faces):
+    # "100,,50" was taken as 100,50.
+    with pytest.raises(SystemExit) as stop:
+        main(["lod", str(tmp_path / "any.obj"), "--out", str(tmp_path / "out"), "--faces", faces])
+    assert stop.value.code == 2 and "expected a comma-separated list" in capsys.readouterr().err
+
+
 def test_lod_glb_carries_the_chain_with_each_levels_own_frames(chain):
     _, out, record = chain
     data = (out / "lod.glb").read_bytes()

@@ -240,6 +240,8 @@ def test_a_finished_asset_packs_orm_and_carries_every_map(pbr_torus, tmp_path):
     assert {"normalTexture", "occlusionTexture", "emissiveTexture"} <= set(material)
     assert pbr["metallicRoughnessTexture"]["index"] == material["occlusionTexture"]["index"]  # the ORM, once
     assert len(document["images"]) == 4 and "alphaMode" not in material
+    orm_image = document["images"][document["textures"][material["occlusionTexture"]["index"]]["source"]]
+    assert orm_image["name"] == "orm"  # it was named metallic_roughness, the first slot it serves
     mtl = (out / "low.mtl").read_text()
     assert "map_Kd base_color.png" in mtl and "map_Ke emissive.png" in mtl and "norm normal_ts.png" in mtl
     assert (out / "low.obj").read_text().count("mtllib low.mtl") == 1

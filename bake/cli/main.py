@@ -83,10 +83,10 @@ def _list(item: Callable[[str], Any]) -> Callable[[str], tuple[Any, ...]]:
     """An argparse type for a comma-separated list of `item`s."""
 
     def parse(text: str) -> tuple[Any, ...]:
-        values = tuple(item(part) for part in text.split(",") if part.strip())
-        if not values:
+        parts = text.split(",")
+        if not text.strip() or any(not part.strip() for part in parts):
             raise argparse.ArgumentTypeError(f"expected a comma-separated list, found {text!r}")
-        return values
+        return tuple(item(part) for part in parts)
 
     return parse
 

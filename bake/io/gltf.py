@@ -168,8 +168,14 @@ class _Document:
     ) -> int:
         """Add the PBR material of `textures` (write_glb's slots), embedding its images; its index."""
 
+        # One ORM texture serving both slots (R occlusion, G roughness, B metallic) is named so.
+        packed = {"metallic_roughness", "occlusion"} <= set(textures) and (
+            textures["metallic_roughness"] == textures["occlusion"]
+        )
+
         def texture(slot: str) -> dict[str, int]:
-            return self.texture(textures[slot], image_prefix + IMAGE_NAMES.get(slot, slot))
+            name = "orm" if packed and slot in ("metallic_roughness", "occlusion") else IMAGE_NAMES.get(slot, slot)
+            return self.texture(textures[slot], image_prefix + name)
 
         pbr: dict[str, object] = {
             "baseColorFactor": [0.8, 0.8, 0.8, 1.0],
