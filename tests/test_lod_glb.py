@@ -191,9 +191,11 @@ def _hand_made() -> tuple[Mesh, CornerTangents]:
 
 # sha256 of low.glb as bake/io/gltf.py wrote it before write_lod_glb shared its document
 # building (checked then also on torus low-polys with every slot, MASK and BLEND: same bytes).
+# "every slot" since its ORM image is named orm, not metallic_roughness: the JSON, less the
+# images' names, and the BIN chunk compared equal to the earlier file's.
 HAND_MADE_GLB = {
     "normal only": "31b6002c27058402cfa88e7124d3d26811afe4893ad39164cbd27f111e1aec18",
-    "every slot": "824a15f4db5d6a59f90f01a1698ebe75791efce6fec3259da1606507a76aad7d",
+    "every slot": "f7c61e3218f99eeb3ccb888efc83111514c784205ee90e7042ad9b28d72d381c",
 }
 
 
