@@ -444,6 +444,20 @@ def test_topology_and_target_notes_reach_the_manifest(torus_obj, tmp_path, capsy
     assert "no more than the default target: kept whole" in err and "asked" not in err, err
 
 
+def test_low_obj_is_one_connected_surface_for_a_dcc_importer(torus_obj, tmp_path):
+    # low.obj had one v line a vertex, so an importer that makes a vertex of each v line (Blender)
+    # tore the closed low-poly along every UV seam. Its faces over the v lines must be closed.
+    out = tmp_path / "out"
+    assert _run("run", torus_obj, "--faces", "500", *_fast(out), "--quiet") == 0
+    lines = (out / "low.obj").read_text().splitlines()
+    faces = np.array([[int(c.split("/")[0]) for c in line.split()[1:]] for line in lines if line.startswith("f ")])
+    edges = np.sort(np.stack([faces, np.roll(faces, -1, axis=1)], axis=-1).reshape(-1, 2), axis=1)
+    _, uses = np.unique(edges, axis=0, return_counts=True)
+    assert (uses == 2).all()  # every edge between two faces: no boundary, no seam torn
+    low = load_mesh(out / "low.obj")
+    assert low.vertex_count > sum(line.startswith("v ") for line in lines)  # the seams live in the vt lines
+
+
 def test_merged_objects_are_said_on_stderr_and_in_the_manifest(tmp_path, capsys):
     # Two `o` objects and a missing mtllib were merged and passed without a word.
     a, b = shapes.bumpy_torus(faces=3000), shapes.uv_sphere(rings=12)

@@ -32,8 +32,15 @@ def test_obj_round_trip_is_exact(tmp_path):
     mesh = Mesh(sphere.positions, sphere.faces, sphere.uvs, smooth_normals(sphere.positions, sphere.faces))
     write_obj(tmp_path / "s.obj", mesh)
     back = load_mesh(tmp_path / "s.obj")
-    assert np.array_equal(back.positions, mesh.positions) and np.array_equal(back.uvs, mesh.uvs)
-    assert np.allclose(back.normals, mesh.normals, atol=1e-15)
+    # Every corner's values to the bit (vertices may come back in another order: the file shares
+    # one v line among the vertices at a point), as many vertices, the faces in their order.
+    assert back.vertex_count == mesh.vertex_count and back.face_count == mesh.face_count
+    assert np.array_equal(back.positions[back.faces], mesh.positions[mesh.faces])
+    assert np.array_equal(back.uvs[back.faces], mesh.uvs[mesh.faces])
+    assert np.allclose(back.normals[back.faces], mesh.normals[mesh.faces], atol=1e-15)
+    # The sphere's seam and poles are split in its uvs only: one v line a point.
+    points = [line for line in (tmp_path / "s.obj").read_text().splitlines() if line.startswith("v ")]
+    assert len(points) == len(np.unique(mesh.positions, axis=0)) < mesh.vertex_count
 
 
 @pytest.mark.parametrize("channels", [1, 3])

@@ -408,14 +408,28 @@ def write_obj(
     material: tuple[str, str] | None = None,
     face_material: tuple[list[str], NDArray[np.int64]] | None = None,
 ) -> None:
-    """OBJ with v, vt (if uvs), vn (if normals) and f lines, one index per vertex; with
-    `material` (library file, material name), an mtllib line and the faces in that material;
-    with `face_material` as well ((names, (F,) index into them)), each face in its own, a
-    usemtl line wherever the material changes.
+    """OBJ with v, vt (if uvs), vn (if normals) and f lines; with `material` (library file,
+    material name), an mtllib line and the faces in that material; with `face_material` as well
+    ((names, (F,) index into them)), each face in its own, a usemtl line wherever the material
+    changes.
 
-    Coordinates are written with 17 significant digits so that float64 survives the
-    round trip, and faces keep their order.
+    A vertex is one vt and one vn line; its position is one v line shared by every vertex at the
+    same point (vertices split at UV seams and hard edges), so that a DCC tool imports one
+    connected surface with its seams in the UVs and normals, as OBJ means them (one v line a
+    vertex made Blender's importer split the mesh at every seam). Coordinates are written with
+    17 significant digits so that float64 survives the round trip, and faces keep their order;
+    read back, the vertices may come in another order, each corner with its own values.
     """
+    split = mesh.uvs is not None or mesh.normals is not None
+    if split and mesh.vertex_count:
+        # Exactly equal positions share a v line, numbered in order of first use.
+        _, first, inverse = np.unique(mesh.positions, axis=0, return_index=True, return_inverse=True)
+        order = np.argsort(first, kind="stable")
+        rank = np.empty_like(order)
+        rank[order] = np.arange(len(order))
+        positions, point_of = mesh.positions[first[order]], rank[inverse.reshape(-1)]
+    else:
+        positions, point_of = mesh.positions, np.arange(mesh.vertex_count)
 
     def write(f: object) -> None:
         assert hasattr(f, "write")
@@ -423,17 +437,18 @@ def write_obj(
             f.write(f"# {line}\n")
         if material is not None:
             f.write(f"mtllib {material[0]}\n")
-        f.write("".join("v %.17g %.17g %.17g\n" % tuple(p) for p in mesh.positions.tolist()))
+        f.write("".join("v %.17g %.17g %.17g\n" % tuple(p) for p in positions.tolist()))
         if mesh.uvs is not None:
             f.write("".join("vt %.17g %.17g\n" % tuple(t) for t in mesh.uvs.tolist()))
         if mesh.normals is not None:
             f.write("".join("vn %.17g %.17g %.17g\n" % tuple(n) for n in mesh.normals.tolist()))
+        # Corners as (point, vertex) pairs: f point/vertex/vertex.
         if mesh.uvs is not None and mesh.normals is not None:
-            line = "f {0}/{0}/{0} {1}/{1}/{1} {2}/{2}/{2}\n"
+            line = "f {0}/{3}/{3} {1}/{4}/{4} {2}/{5}/{5}\n"
         elif mesh.uvs is not None:
-            line = "f {0}/{0} {1}/{1} {2}/{2}\n"
+            line = "f {0}/{3} {1}/{4} {2}/{5}\n"
         elif mesh.normals is not None:
-            line = "f {0}//{0} {1}//{1} {2}//{2}\n"
+            line = "f {0}//{3} {1}//{4} {2}//{5}\n"
         else:
             line = "f {0} {1} {2}\n"
         runs = [(0, mesh.face_count, 0)]
@@ -446,7 +461,8 @@ def write_obj(
             if material is not None:
                 name = material[1] if face_material is None else face_material[0][which]
                 f.write(f"usemtl {name}\n")
-            one = (mesh.faces[a:b] + 1).tolist()
+            faces = mesh.faces[a:b]
+            one = np.concatenate([point_of[faces] + 1, faces + 1], axis=1).tolist()
             f.write("".join(line.format(*t) for t in one))
 
     write_lines(path, write)
