@@ -388,7 +388,13 @@ def _local(jobs: list[Job], out: Path, force: bool, workers: int) -> Iterator[di
             while waiting and len(busy) < max(1, workers):
                 process, free = idle.pop() if idle else start()
                 job = waiting.pop()
-                free.send((job, str(out), force))
+                try:
+                    free.send((job, str(out), force))
+                except OSError:  # it died waiting: its job goes to the next one
+                    free.close()
+                    process.join()
+                    waiting.append(job)
+                    continue
                 busy[free] = (process, job, ["setup"])
             for ready in wait(list(busy)):
                 conn: Any = ready  # a Connection: `wait` gives back what it was given
@@ -396,7 +402,7 @@ def _local(jobs: list[Job], out: Path, force: bool, workers: int) -> Iterator[di
                 message: Any
                 try:
                     message = conn.recv()
-                except EOFError:  # the worker died in the job
+                except (EOFError, OSError):  # the worker died in the job (or starting up)
                     del busy[conn]
                     conn.close()
                     process.join()
@@ -410,7 +416,10 @@ def _local(jobs: list[Job], out: Path, force: bool, workers: int) -> Iterator[di
                 yield message
     finally:
         for _, conn in idle:
-            conn.send(None)
+            try:
+                conn.send(None)
+            except OSError:
+                pass  # already gone
         for process, _, _ in busy.values():
             process.terminate()
         for process, conn in [*idle, *((p, c) for c, (p, _, _) in busy.items())]:

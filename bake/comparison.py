@@ -54,6 +54,12 @@ class CompareSettings:
     up: str = "y"  # the mesh's up axis, which the views circle ("y" or "z")
 
 
+def _dense_attribute_bytes(dense: Any) -> int:
+    """The bytes a vertex of the dense mesh takes on the GPU, drawn as it is (float attributes)."""
+    normal_mapped = any("normal" in m.textures for m in dense.materials)
+    return 24 + 8 * (dense.uvs is not None) + 16 * normal_mapped + 4 * (dense.colors is not None)
+
+
 def _heat(error: NDArray[np.float32]) -> NDArray[np.float32]:
     """FLIP error in [0, 1] as magma's sRGB display colours."""
     import matplotlib
@@ -83,7 +89,11 @@ def compare_levels(
             "path": str(dense_path),
             "faces": dense.face_count,
             "vertices": dense.vertex_count,
-            "gpu_bytes": gpu_bytes(dense.vertex_count, dense.face_count, attributes_bytes=24),
+            # POSITION and NORMAL, with TEXCOORD_0 where it has uvs, TANGENT where its materials
+            # have normal maps, and COLOR_0 (8-bit RGBA) where it has vertex colours.
+            "gpu_bytes": gpu_bytes(
+                dense.vertex_count, dense.face_count, attributes_bytes=_dense_attribute_bytes(dense)
+            ),
             "topology": asdict(topology(dense)),
         },
         "settings": {**{k: getattr(settings, k) for k in CompareSettings.__slots__}, "views": views},
@@ -311,4 +321,5 @@ mesh is marked torn. This page holds its images; the PNG files beside it are the
 
 
 def _shape(topology: dict[str, int]) -> str:
-    return f"{topology['bodies']:,} bodies, {topology['boundary_edges']:,} boundary edges"
+    bodies, edges = topology["bodies"], topology["boundary_edges"]
+    return f"{bodies:,} {'body' if bodies == 1 else 'bodies'}, {edges:,} boundary {'edge' if edges == 1 else 'edges'}"

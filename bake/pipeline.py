@@ -473,7 +473,9 @@ def _bake_and_write(
         "maps": maps_record,
         "low_poly": {
             **low_info,
-            "notes": low_info["notes"] + _outside_notes(placed, tiles, low_name),
+            "notes": low_info["notes"]
+            + _outside_notes(placed, tiles, low_name)
+            + _overlap_notes(overlapping, maps.samples, low_name, maps.images),
             "faces": low.face_count,
             "vertices": low.vertex_count,
             "atlas_coverage": round(float(maps.in_atlas.mean()), 6),
@@ -565,6 +567,30 @@ def _tiles_record(placed: NDArray[np.int64], maps: Maps, tile_faces: list[NDArra
             if faces is not None
         ],
     }
+
+
+# Overlapping samples past this fraction are said: an atlas of bake's own leaves a few (16 of
+# 8.5M on the armadillo's 5,404-face level), uvs mirrored or stacked by hand leave many.
+OVERLAP_NOTE_FRACTION = 0.001
+# Maps whose texels hold object-space values: a face baked under another's texels gets that face's.
+OBJECT_SPACE_MAPS = ("normal_os", "position", "bent_normal")
+
+
+def _overlap_notes(overlapping: int, baked: int, low_name: str, images: dict[str, Any]) -> list[str]:
+    """A note for uvs where faces lie over each other (mirrored halves, stacked islands):
+    `overlapping` claims on texel samples past the first, of `baked` samples."""
+    if not baked or overlapping <= OVERLAP_NOTE_FRACTION * baked:
+        return []
+    note = (
+        f"{low_name}: overlapping or mirrored uvs: {overlapping:,} claims on texel samples by a face under "
+        f"another (of {baked:,} samples baked); each texel is baked from the first face over it"
+    )
+    wrong = [name for name in OBJECT_SPACE_MAPS if name in images]
+    if wrong:
+        verb = "holds" if len(wrong) == 1 else "hold"
+        note += f", so {', '.join(wrong)} {verb} that face's values on the faces under it"
+        note += " (normal_ts suits mirrored halves)"
+    return [note]
 
 
 def _outside_notes(tile: NDArray[np.int64], tiles: int, low_name: str) -> list[str]:

@@ -211,6 +211,25 @@ def test_low_poly_without_uvs_exits_3(torus_obj, tmp_path, capsys):
     assert _run("maps", torus_obj, low, *_fast(tmp_path / "out"), "--unwrap", "--quiet") == 0
 
 
+def test_overlapping_uvs_are_said(tmp_path, capsys):
+    # Mirrored or stacked uvs baked without a word: each texel holds the first face's values.
+    write_obj(tmp_path / "dense.obj", shapes.plane(cells=16))
+    quad = shapes.plane(cells=2)  # four quads; each gets the whole unit square
+    corners = quad.positions[quad.faces]  # (8, 3, 3)
+    centre = corners[..., :2].mean(axis=1, keepdims=True)
+    uvs = (corners[..., :2] - np.floor(centre * 2) / 2) * 2
+    soup = Mesh(corners.reshape(-1, 3), np.arange(24).reshape(-1, 3), uvs=uvs.reshape(-1, 2))
+    write_obj(tmp_path / "low.obj", soup)
+    args = ["maps", tmp_path / "dense.obj", tmp_path / "low.obj", *_fast(tmp_path / "out"), "--maps", "normal_os"]
+    assert _run(*args) == 0
+    err = capsys.readouterr().err
+    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    baked, extra = manifest["rays"]["samples"], manifest["low_poly"]["overlapping_samples"]
+    assert extra == 3 * baked  # four faces over each sample
+    said = f"overlapping or mirrored uvs: {extra:,} claims on texel samples by a face under another (of {baked:,}"
+    assert said in err and "so normal_os holds that face's values" in err, err
+
+
 def test_low_poly_far_from_the_dense_mesh_exits_3(torus_obj, tmp_path, capsys):
     far = shapes.uv_sphere(rings=12)
     low = tmp_path / "far.obj"
@@ -608,6 +627,10 @@ def test_glb_colour_that_cannot_be_read_refuses_a_base_color_bake(tmp_path, caps
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"bake: error: {path}: `base_color`: ") and "\n" not in err, err
     assert _run("run", path, "--out", tmp_path / "out", "--maps", "normal_ts", *args) == 0
+    # The default maps leave it out, and say so on stderr (it was said in the manifest only).
+    loud = [a for a in args if a != "--quiet"]
+    assert _run("run", path, "--out", tmp_path / "default", *loud) == 0
+    assert f"bake: note: {path}: `base_color` not baked: " in capsys.readouterr().err
 
 
 def test_eight_bit_normal_maps_are_dithered_and_their_error_is_measured(torus_obj, tmp_path):

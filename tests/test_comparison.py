@@ -44,6 +44,8 @@ def test_report_figures_match_a_separate_computation(report):
     assert level["faces"] == maps.low.face_count <= 400
     assert level["gpu_bytes"] == gpu_bytes(maps.low.vertex_count, maps.low.face_count, attributes_bytes=48)
     assert level["gpu_bytes"]["index_buffer"] == maps.low.face_count * 3 * 2  # 16-bit indices
+    # The dense torus as drawn: POSITION and NORMAL only (no uvs, colours or normal maps).
+    assert data["dense"]["gpu_bytes"]["vertex_buffer"] == 24 * data["dense"]["vertices"]
     # One RGBA8 texture of 256² for each map the level baked: the torus feeds the default four.
     baked = json.loads((out / level["folder"] / "manifest.json").read_text())["maps"]["baked"]
     assert sorted(baked) == ["ao", "height", "normal_os", "normal_ts"]

@@ -517,7 +517,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 result = bake_onto(args.dense, args.low, args.out, settings, progress=report)
             if not args.quiet:
                 m = result.manifest
-                _notes([n for record in m["inputs"].values() for n in record["notes"]] + m["low_poly"]["notes"])
+                inputs = [n for record in m["inputs"].values() for n in record["notes"]]
+                _notes(inputs + m["maps"]["notes"] + m["low_poly"]["notes"])
                 print(f"{result.out}: {', '.join(m['outputs'])}")
                 print(
                     f"  low-poly {m['low_poly']['faces']:,} faces, atlas coverage "
@@ -583,12 +584,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                     print(f"  {level['target_faces']:>9,} faces: failed: {level['reason']}")
                     continue
                 flips = ", ".join(f"{t} {v['flip_mean']:.4f}" for t, v in level["images"].items())
-                shape = level["topology"]
+                bodies, edges = level["topology"]["bodies"], level["topology"]["boundary_edges"]
                 torn = " TORN" if level["tears"] else ""
-                print(
-                    f"  {level['faces']:>9,} faces: mean FLIP {flips}; {shape['bodies']:,} bodies, "
-                    f"{shape['boundary_edges']:,} boundary edges{torn}"
-                )
+                shape = f"{bodies:,} {'body' if bodies == 1 else 'bodies'}, "
+                shape += f"{edges:,} boundary {'edge' if edges == 1 else 'edges'}"
+                print(f"  {level['faces']:>9,} faces: mean FLIP {flips}; {shape}{torn}")
             print(f"{args.out}: report.json, index.html")
         else:
             from bake.tools import render_file
