@@ -416,7 +416,16 @@ def _bake_and_write(
             raise BakeError(f"{low_name}: no face's uvs lie in UDIM tile {FIRST_TILE + k} (u from {k} to {k + 1})")
         if one.count == 0:
             where = f"UDIM tile {FIRST_TILE + k}" if tiles > 1 else "any UV face"
-            raise BakeError(f"{low_name}: no texel centre lies inside {where} at {settings.size_px} px")
+            assert low.uvs is not None
+            (u0, v0), (u1, v1) = low.uvs.min(axis=0), low.uvs.max(axis=0)
+            square = tiles == 1 and (u0 >= 1.0 or u1 <= 0.0 or v0 >= 1.0 or v1 <= 0.0)
+            why = (
+                f": every uv lies outside the unit square (u {u0:.3g} to {u1:.3g}, v {v0:.3g} to {v1:.3g}); "
+                "move them into [0, 1]"
+                if square
+                else ""
+            )
+            raise BakeError(f"{low_name}: no texel centre lies inside {where} at {settings.size_px} px{why}")
     if scene is None:
         with clock.stage("scene"):
             scene = build_scene(with_smooth_normals(dense))

@@ -230,6 +230,16 @@ def test_overlapping_uvs_are_said(tmp_path, capsys):
     assert said in err and "so normal_os holds that face's values" in err, err
 
 
+def test_uvs_all_outside_the_unit_square_are_said_so(tmp_path, capsys):
+    write_obj(tmp_path / "dense.obj", shapes.plane(cells=16))
+    low = shapes.plane(cells=2)
+    write_obj(tmp_path / "low.obj", Mesh(low.positions, low.faces, uvs=low.uvs + [1.0, 0.0]))  # tile 1002
+    assert _run("maps", tmp_path / "dense.obj", tmp_path / "low.obj", *_fast(tmp_path / "out")) == 3
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.endswith("every uv lies outside the unit square (u 1 to 2, v 0 to 1); move them into [0, 1]"), err
+    assert not (tmp_path / "out").exists()
+
+
 def test_low_poly_far_from_the_dense_mesh_exits_3(torus_obj, tmp_path, capsys):
     far = shapes.uv_sphere(rings=12)
     low = tmp_path / "far.obj"
