@@ -209,6 +209,41 @@ def _check_memory(
     )
 
 
+def hard_edges_without_seams(low: Mesh) -> int:
+    """The edges between two faces (welded by position) where the normals split but the uvs do
+    not: there one texel row serves two tangent frames, and a tangent-space map shows a line."""
+    if low.normals is None or low.uvs is None or low.face_count == 0:
+        return 0
+    _, point = np.unique(low.positions, axis=0, return_inverse=True)
+    point = point.reshape(-1)
+    a, b = low.faces.reshape(-1), np.roll(low.faces, -1, axis=1).reshape(-1)  # each face's edges
+    swap = point[a] > point[b]
+    a, b = np.where(swap, b, a), np.where(swap, a, b)  # ends ordered by point
+    order = np.lexsort((point[b], point[a]))
+    a, b = a[order], b[order]
+    pa, pb = point[a], point[b]
+    starts = np.flatnonzero(np.r_[True, (pa[1:] != pa[:-1]) | (pb[1:] != pb[:-1])])
+    runs = np.diff(np.r_[starts, len(a)])
+    first = starts[runs == 2]  # edges met by exactly two faces
+    x, y = first, first + 1  # the two faces' copies of one edge
+    normals_split = (low.normals[a[x]] != low.normals[a[y]]).any(axis=1) | (low.normals[b[x]] != low.normals[b[y]]).any(
+        axis=1
+    )
+    uvs_split = (low.uvs[a[x]] != low.uvs[a[y]]).any(axis=1) | (low.uvs[b[x]] != low.uvs[b[y]]).any(axis=1)
+    return int((normals_split & ~uvs_split).sum())
+
+
+def _hard_edge_notes(low: Mesh, low_path: Path) -> list[str]:
+    count = hard_edges_without_seams(low)
+    if not count:
+        return []
+    return [
+        f"{low_path}: {count:,} hard edges (split normals) have no uv seam: one texel serves both faces' tangent "
+        "frames there, so a tangent-space map shows a line along them; split the uvs at hard edges, or smooth "
+        "those normals"
+    ]
+
+
 def _gutter_notes(unwrapped: Unwrapped, settings: BakeSettings) -> list[str]:
     if unwrapped.gutter_px >= settings.padding_px:
         return []
@@ -369,7 +404,7 @@ def bake_onto(
         }
     else:
         low = check_uvs(low, str(low_path))
-        low_info = {"source": f"{low_path}, its own uvs", "notes": []}
+        low_info = {"source": f"{low_path}, its own uvs", "notes": _hard_edge_notes(low, low_path)}
     return _bake_and_write(
         "maps",
         dense,

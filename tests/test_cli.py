@@ -240,6 +240,50 @@ def test_uvs_all_outside_the_unit_square_are_said_so(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+def _ridge(cells: int, flat: bool) -> Mesh:
+    """Two planes meeting at a ridge along y (x = 0.5, z = 0.2), uvs = (x, y) unbroken across it;
+    with `flat`, each face's own normal (a hard edge at the ridge)."""
+    plane = shapes.plane(cells=cells)
+    x = plane.positions[:, 0]
+    positions = plane.positions + np.stack([0 * x, 0 * x, 0.4 * (0.5 - np.abs(x - 0.5))], axis=1)
+    mesh = Mesh(positions, plane.faces, uvs=plane.uvs)
+    if not flat:
+        return mesh
+    corners = positions[plane.faces]
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    return Mesh(
+        corners.reshape(-1, 3),
+        np.arange(3 * len(plane.faces)).reshape(-1, 3),
+        uvs=plane.uvs[plane.faces].reshape(-1, 2),
+        normals=np.repeat(normal, 3, axis=0),
+    )
+
+
+def test_hard_edges_without_uv_seams_are_said_and_rays_follow_averaged_normals(tmp_path, capsys):
+    from bake.maps.baking import ray_mesh
+    from bake.pipeline import hard_edges_without_seams
+
+    low = _ridge(2, flat=True)
+    # The ridge's two edges split the normals and not the uvs; the quads' diagonals split neither.
+    assert hard_edges_without_seams(low) == 2
+    rays = ray_mesh(low)
+    ridge = np.isclose(low.positions[:, 0], 0.5)
+    np.testing.assert_allclose(rays.normals[ridge], np.broadcast_to([0.0, 0.0, 1.0], (ridge.sum(), 3)), atol=1e-12)
+    np.testing.assert_array_equal(rays.normals[~ridge], low.normals[~ridge])  # no split there: as given
+    smooth = _ridge(2, flat=False)
+    from bake.mesh import with_smooth_normals
+
+    smooth = with_smooth_normals(smooth)
+    assert ray_mesh(smooth) is smooth and hard_edges_without_seams(smooth) == 0
+    write_obj(tmp_path / "dense.obj", _ridge(32, flat=False))
+    write_obj(tmp_path / "low.obj", low)
+    args = ["maps", tmp_path / "dense.obj", tmp_path / "low.obj", *_fast(tmp_path / "out"), "--maps", "normal_ts"]
+    assert _run(*args) == 0
+    err = capsys.readouterr().err
+    assert "2 hard edges (split normals) have no uv seam" in err, err
+
+
 def test_low_poly_far_from_the_dense_mesh_exits_3(torus_obj, tmp_path, capsys):
     far = shapes.uv_sphere(rings=12)
     low = tmp_path / "far.obj"

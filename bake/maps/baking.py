@@ -266,7 +266,12 @@ def _fill_from_low(
     rows = order[chunk.texel[inside]]
     count = np.bincount(rows, minlength=len(where)).astype(np.float64)[:, None]
     for source in set(from_low.values()):
-        values = (chunk.normal if source == "normal" else chunk.point)[inside]
+        if source == "normal":  # the low-poly's own (shading) normal; its rays may follow another
+            assert chunk.low.normals is not None
+            corners = chunk.low.normals[chunk.low.faces[chunk.low_face[inside]]]  # (R', 3, 3)
+            values = np.einsum("rc,rck->rk", chunk.barycentric[inside], corners)
+        else:
+            values = chunk.point[inside]
         mean = np.stack([np.bincount(rows, values[:, k], minlength=len(where)) for k in range(3)], axis=1) / count
         if source == "normal":
             length = np.linalg.norm(mean, axis=1, keepdims=True)
@@ -274,6 +279,34 @@ def _fill_from_low(
         for name, wanted in from_low.items():
             if wanted == source:
                 images[name][where] = mean
+
+
+def ray_mesh(low: Mesh) -> Mesh:
+    """`low` with the normals its rays follow: where vertices at one point have different normals
+    (hard edges), each takes their normalised mean, as bakers cast along averaged normals
+    (Substance's default, Marmoset's cage): rays along split normals leave a wedge of the dense
+    surface unsampled at every hard edge and, beside it, reach far surfaces on their retry. Where
+    no point's normals differ, `low` itself (the maps are the same to the bit). The maps are still
+    encoded in `low`'s own normals and tangent frames."""
+    assert low.normals is not None
+    if low.vertex_count == 0:
+        return low
+    _, group = np.unique(low.positions, axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    # Each distinct normal at a point counted once (a flat-shaded soup has a vertex a corner).
+    distinct = np.unique(np.c_[group.astype(np.float64), low.normals], axis=0)
+    at, values = distinct[:, 0].astype(np.int64), distinct[:, 1:]
+    points = int(group.max()) + 1
+    count = np.bincount(at, minlength=points).astype(np.float64)
+    mean = np.stack([np.bincount(at, values[:, k], minlength=points) for k in range(3)], axis=1) / count[:, None]
+    split = count[group] > 1
+    if not split.any():
+        return low
+    length = np.linalg.norm(mean, axis=1)
+    usable = split & (length[group] > 1e-9)  # normals that cancel keep their own
+    normals = low.normals.copy()
+    normals[usable] = mean[group[usable]] / length[group[usable], None]
+    return replace(low, normals=normals)
 
 
 def low_poly_tangents(low: Mesh) -> CornerTangents:
@@ -850,6 +883,8 @@ def bake_maps(
     nearest = None if retry_distance is None else _Nearest(scene, max(max_front, max_back))
     backface_only = sparse_zeros(texels, np.bool_)  # texels with a sample that met only back faces
 
+    rays = ray_mesh(low)
+
     def work(a: int, b: int) -> None:
         """Texel rows a to b: their samples gathered here, their texels' means written."""
         texel, face, bary = samples.rows(a, b)
@@ -857,7 +892,7 @@ def bake_maps(
         slot, chunk_texels = _texel_slots(texel - base)
         traced = _trace(
             scene,
-            low,
+            rays,
             face,
             bary,
             max_front,
