@@ -111,21 +111,25 @@ def test_thickness_of_an_open_sheet_is_the_diagonal_and_its_png_is_normalised(tm
     assert np.array_equal(kind.decode(tmp_path, {}), image)
 
 
-def test_bent_normal_of_an_open_plane_is_its_normal():
-    # Every ray is open: the mean of 256 stratified cosine-weighted directions per sample.
-    dense = shapes.plane(cells=4)
-    low = shapes.plane(cells=2)
+def _onto_plane(dense: Mesh, maps: tuple[str, ...], ao_rays: int, ao_distance: float) -> Any:
+    """`dense` baked onto the unit square (two by two cells) at 32 px, 4 samples a texel."""
+    low = with_smooth_normals(shapes.plane(cells=2))
     samples = texel_samples(low, size_px=32, samples=4)
-    maps = bake_maps(
+    return bake_maps(
         build_scene(dense),
         low,
         samples,
         max_front=0.01,
         max_back=0.01,
-        maps=("bent_normal",),
-        ao_rays=256,
-        ao_distance=1.0,
+        maps=maps,
+        ao_rays=ao_rays,
+        ao_distance=ao_distance,
     )
+
+
+def test_bent_normal_of_an_open_plane_is_its_normal():
+    # Every ray is open: the mean of 256 stratified cosine-weighted directions per sample.
+    maps = _onto_plane(shapes.plane(cells=4), ("bent_normal",), ao_rays=256, ao_distance=1.0)
     error = angle_deg(maps.bent_normal[maps.covered], np.array([0.0, 0.0, 1.0]))
     print(f"open plane bent normal: p50 {np.median(error):.3f}, max {error.max():.3f} deg from the normal")
     assert maps.covered.all() and error.max() < 1.0
@@ -138,18 +142,7 @@ def test_texels_over_a_hole_take_the_low_polys_normal_and_point():
     centre = dense.positions[dense.faces].mean(axis=1)
     hole = (np.abs(centre[:, 0] - 0.5) < 0.25) & (np.abs(centre[:, 1] - 0.5) < 0.25)
     dense = Mesh(dense.positions, dense.faces[~hole], uvs=dense.uvs)
-    low = with_smooth_normals(shapes.plane(cells=2))
-    samples = texel_samples(low, size_px=32, samples=4)
-    maps = bake_maps(
-        build_scene(dense),
-        low,
-        samples,
-        max_front=0.01,
-        max_back=0.01,
-        maps=("normal_os", "bent_normal", "position", "normal_ts"),
-        ao_rays=16,
-        ao_distance=0.5,
-    )
+    maps = _onto_plane(dense, ("normal_os", "bent_normal", "position", "normal_ts"), ao_rays=16, ao_distance=0.5)
     missed = maps.in_atlas & ~maps.covered
     assert missed.sum() >= 10 * 10  # the hole's 16 x 16 texels, less their edges
     up = np.array([0.0, 0.0, 1.0], np.float32)
