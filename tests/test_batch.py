@@ -165,8 +165,19 @@ def test_a_batch_killed_at_random_moments_finishes_with_identical_outputs(tmp_pa
     assert subprocess.run(clean, cwd=Path(__file__).resolve().parents[1]).returncode == 0
     killed, reference = _outputs(tmp_path / "killed"), _outputs(tmp_path / "clean")
     assert killed.keys() == reference.keys() and len(killed) == 4 * 8  # eight files per asset (low.mtl with them)
-    assert all(killed[k] == reference[k] for k in reference)
+    # Named where they differ (CI once saw a difference this assert did not say; it has not
+    # come back in runs here, with the machine loaded or not).
+    differ = [k for k in reference if killed[k] != reference[k]]
+    assert not differ, (differ, [_first_difference(killed[k], reference[k]) for k in differ])
     assert not list((tmp_path / "killed").glob(".*"))
+
+
+def _first_difference(a: bytes, b: bytes) -> str:
+    """Where two outputs part: the byte, and the text around it for JSON."""
+    at = next((i for i, (x, y) in enumerate(zip(a, b, strict=False)) if x != y), min(len(a), len(b)))
+    if a[:1] == b"{":
+        return f"byte {at}: {a[max(0, at - 80) : at + 80]!r} | {b[max(0, at - 80) : at + 80]!r}"
+    return f"byte {at} of {len(a)} and {len(b)}"
 
 
 def _free_port() -> int:
