@@ -396,6 +396,7 @@ def make_chain(
     from bake.manifest import settings_record, side_records
     from bake.maps import low_poly_tangents
     from bake.metrics import deviation, gpu_bytes
+    from bake.pipeline import check_textures_for
 
     settings.check()
     if settings.tiles > 1:
@@ -413,6 +414,7 @@ def make_chain(
     # Textures decoded once, and the renders' temporaries kept in the heap for the next render.
     with keeping_textures(), from_the_heap(), staging(out) as stage:
         measure = _Measure(dense_path, dense, settings, stage / ".work", up, loaded, textures=textures, report=report)
+        check_textures_for(loaded[0], measure.shipped_maps)  # once, before the first bake
         ladder = halving_ladder(total)
         if faces is not None:
             chain = sorted({min(int(f), total) for f in faces}, reverse=True)

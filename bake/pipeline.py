@@ -154,7 +154,7 @@ def _source(dense: Mesh, name: str) -> str:
     return " x ".join(parts)
 
 
-def _check_textures(dense: Mesh, maps: tuple[str, ...]) -> None:
+def check_textures_for(dense: Mesh, maps: tuple[str, ...]) -> None:
     """The texture files the maps will read open as images (`check_textures`): a broken one is
     refused before the stages that take time, not after them."""
     from bake.appearance import check_textures
@@ -285,7 +285,8 @@ def run(
         dense, cleaning = load_clean(dense_path) if loaded is None else loaded
     maps, maps_record = resolve_maps(dense_path, dense, settings.maps)
     _check_memory(dense_path, dense, settings, maps, simplify=True)
-    _check_textures(dense, maps)
+    if loaded is None:  # a caller that loaded the mesh for many bakes (bake lod) checks them once
+        check_textures_for(dense, maps)
     # The input's record holds its checksum and topology (bodies, boundary edges): timed apart.
     with clock.stage("inputs"):
         inputs = {"dense": input_record(dense_path, dense, cleaning)}
@@ -380,7 +381,7 @@ def bake_onto(
         dense, dense_cleaning = load_clean(dense_path)
         maps, maps_record = resolve_maps(dense_path, dense, settings.maps)
         _check_memory(dense_path, dense, settings, maps, simplify=False)
-        _check_textures(dense, maps)
+        check_textures_for(dense, maps)
         low, low_cleaning = load_clean(low_path)
     with clock.stage("inputs"):
         inputs = {

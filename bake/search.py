@@ -22,7 +22,7 @@ from bake.io import as_read, load_clean, load_mesh, staging, write_text
 from bake.manifest import manifest_text
 from bake.mesh import Cleaning, Mesh, bounds, with_smooth_normals
 from bake.metrics import flip_mean
-from bake.pipeline import Progress, Reuse, resolve_maps, run
+from bake.pipeline import Progress, Reuse, check_textures_for, resolve_maps, run
 from bake.render import frame, light_for_view, light_from, load_relief_maps, render, render_relief, views_around
 from bake.settings import BakeSettings
 
@@ -114,6 +114,9 @@ def search_faces(
     """
     dense_path = Path(dense_path)
     loaded = load_clean(dense_path) if loaded is None else loaded
+    # The textures the maps read, once for all the candidates (`run` leaves it to a caller that
+    # gives it the mesh loaded).
+    check_textures_for(loaded[0], resolve_maps(Path(dense_path), loaded[0], settings.maps)[0])
     dense = with_smooth_normals(as_read(dense_path, loaded))
     total = dense.face_count
     tried: list[dict[str, Any]] = []

@@ -640,6 +640,30 @@ def test_a_bad_texture_is_refused_in_one_line_with_nothing_written(tmp_path, cap
     assert not out.exists() and not list(tmp_path.glob(".out*"))
 
 
+@pytest.mark.parametrize("command", [["lod", "--levels", "2"], ["run", "--max-flip", "0.1"]])
+def test_a_chain_or_a_search_checks_its_textures_before_its_first_bake(tmp_path, capsys, monkeypatch, command):
+    import bake.pipeline
+    from bake.io import write_png8_srgb
+
+    def no_stage(*args, **kwargs):
+        raise AssertionError("the dense mesh was simplified before its texture was checked")
+
+    monkeypatch.setattr(bake.pipeline, "simplify", no_stage)
+    folder = tmp_path / "asset"
+    folder.mkdir()
+    torus = shapes.bumpy_torus(faces=2000)
+    write_obj(folder / "m.obj", Mesh(torus.positions, torus.faces, uvs=torus.positions[:, :2] * 0.3 % 1))
+    (folder / "m.obj").write_text("mtllib m.mtl\nusemtl a\n" + (folder / "m.obj").read_text())
+    (folder / "m.mtl").write_text("newmtl a\nmap_Kd short.png\n")
+    write_png8_srgb(folder / "short.png", np.random.default_rng(0).random((64, 64, 3)).astype(np.float32))
+    (folder / "short.png").write_bytes((folder / "short.png").read_bytes()[:3000])
+    name, *options = command
+    assert _run(name, folder / "m.obj", "--out", tmp_path / "out", *options, "--size", "64", "--samples", "1") == 3
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith(f"bake: error: {folder / 'short.png'}: cannot read the texture: "), err
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("change", ["texcoord", "transform"])
 def test_glb_colour_that_cannot_be_read_refuses_a_base_color_bake(tmp_path, capsys, change):
     # Never silently wrong: a texture on another UV set or moved by KHR_texture_transform refuses
