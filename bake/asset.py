@@ -27,6 +27,7 @@ __all__ = [
     "glb_texture_files",
     "glb_textures",
     "alpha_mode",
+    "double_sided",
     "has_mtl",
     "write_mtl",
     "MTL_NAME",
@@ -104,6 +105,12 @@ def alpha_mode(materials: tuple[Material, ...], has_alpha: bool) -> tuple[str, f
     if see_through and all(m.alpha_mode == "MASK" for m in see_through):
         return "MASK", see_through[0].alpha_cutoff
     return "BLEND", 0.5
+
+
+def double_sided(materials: tuple[Material, ...]) -> bool:
+    """low.glb's doubleSided: where any dense material is (an open surface, a plate, a leaf),
+    the one baked material draws both sides too."""
+    return any(m.double_sided for m in materials)
 
 
 # The maps low.mtl names, with its statements for each.

@@ -391,7 +391,7 @@ def make_chain(
     normal maps' angular error after decoding."""
     from bake._malloc import from_the_heap
     from bake.appearance import keeping_textures
-    from bake.asset import alpha_mode, glb_texture_files
+    from bake.asset import alpha_mode, double_sided, glb_texture_files
     from bake.io.gltf import LodLevel, write_lod_glb
     from bake.manifest import settings_record, side_records
     from bake.maps import low_poly_tangents
@@ -516,6 +516,7 @@ def make_chain(
                     coverage=switch / sizes[0],
                     alpha_mode=mode,
                     alpha_cutoff=cutoff,
+                    double_sided=double_sided(dense.materials),
                 )
             )
         # MSFT_screencoverage: each level from its switch size down; nothing is drawn below the

@@ -45,6 +45,7 @@ class Material:
     # d and texture alpha blend.
     alpha_mode: str = "BLEND"
     alpha_cutoff: float = 0.5
+    double_sided: bool = False  # glTF's doubleSided: both sides drawn (an open surface's back too)
     # slot -> texture (a Path, or the pixels a file embeds). Compared by identity, not by value.
     textures: Mapping[str, Any] = field(default_factory=dict, compare=False)
     # slot -> why bake cannot read that part of the material faithfully (a bake of it is refused).

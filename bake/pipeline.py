@@ -18,7 +18,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from bake.asset import MTL_NAME, alpha_mode, glb_textures, has_mtl, mtl_names, tile_file, write_mtl, write_orm
+from bake.asset import (
+    MTL_NAME,
+    alpha_mode,
+    double_sided,
+    glb_textures,
+    has_mtl,
+    mtl_names,
+    tile_file,
+    write_mtl,
+    write_orm,
+)
 from bake.errors import BakeError
 from bake.io import (
     check_output,
@@ -743,7 +753,7 @@ def _pad_and_write(
     if maps.normal_ts is not None and tangents is not None:
         has_alpha = any(o.name == tile_file("base_color.png", k) and o.record["channels"] == "RGBA" for k, o in written)
         mode, cutoff = alpha_mode(materials, has_alpha)
-        _write_glb(stage, low, tangents, maps, settings, face_tile, columns, mode, cutoff)
+        _write_glb(stage, low, tangents, maps, settings, face_tile, columns, mode, cutoff, double_sided(materials))
         files["low.glb"] = LOW_GLB if tiles == 1 else LOW_GLB_TILES
     for k, one in written:
         files[one.name] = one.record if k is None else {**one.record, "udim": FIRST_TILE + k}
@@ -764,9 +774,11 @@ def _write_glb(
     columns: list[slice],
     mode: str,
     cutoff: float,
+    both: bool,
 ) -> None:
     """low.glb, embedding the files written: with UDIM tiles (glTF has none), a primitive and
-    material per tile, drawing the faces `face_tile` puts in it."""
+    material per tile, drawing the faces `face_tile` puts in it. `mode` and `cutoff`: its
+    alphaMode and alphaCutoff; `both`: doubleSided."""
     which: list[int | None] = [None] if face_tile is None else list(range(len(columns)))
     from bake.io.gltf import write_glb, write_tiled_glb
 
@@ -789,7 +801,11 @@ def _write_glb(
         if settings.flip_green:
             png.unlink()
     if face_tile is None:
-        write_glb(stage / "low.glb", low, tangents, textures[0], alpha_mode=mode, alpha_cutoff=cutoff)
+        write_glb(
+            stage / "low.glb", low, tangents, textures[0], alpha_mode=mode, alpha_cutoff=cutoff, double_sided=both
+        )
     else:
         parts = [(np.flatnonzero(face_tile == k), t) for k, t in enumerate(textures)]
-        write_tiled_glb(stage / "low.glb", low, tangents, parts, alpha_mode=mode, alpha_cutoff=cutoff)
+        write_tiled_glb(
+            stage / "low.glb", low, tangents, parts, alpha_mode=mode, alpha_cutoff=cutoff, double_sided=both
+        )

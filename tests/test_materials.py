@@ -239,12 +239,26 @@ def test_a_finished_asset_packs_orm_and_carries_every_map(pbr_torus, tmp_path):
     assert {"baseColorTexture", "metallicRoughnessTexture"} <= set(pbr)
     assert {"normalTexture", "occlusionTexture", "emissiveTexture"} <= set(material)
     assert pbr["metallicRoughnessTexture"]["index"] == material["occlusionTexture"]["index"]  # the ORM, once
-    assert len(document["images"]) == 4 and "alphaMode" not in material
+    assert len(document["images"]) == 4 and "alphaMode" not in material and "doubleSided" not in material
     orm_image = document["images"][document["textures"][material["occlusionTexture"]["index"]]["source"]]
     assert orm_image["name"] == "orm"  # it was named metallic_roughness, the first slot it serves
     mtl = (out / "low.mtl").read_text()
     assert "map_Kd base_color.png" in mtl and "map_Ke emissive.png" in mtl and "norm normal_ts.png" in mtl
     assert (out / "low.obj").read_text().count("mtllib low.mtl") == 1
+
+
+def test_a_double_sided_dense_material_gives_a_double_sided_low_glb(pbr_torus, tmp_path):
+    """An open plate or leaf drawn from both sides in its own file is drawn so in low.glb too
+    (the NormalTangent scenes' materials are doubleSided; low.glb left it out)."""
+    dense = tmp_path / "both.glb"
+    dense.write_bytes(pbr_torus.read_bytes())
+    _patch_glb(dense, lambda document: document["materials"][0].update(doubleSided=True))
+    out = tmp_path / "out"
+    args = ["--faces", "800", "--size", "64", "--samples", "1", "--maps", "normal_ts,base_color", "--quiet"]
+    assert main(["run", str(dense), "--out", str(out), *args]) == 0
+    data = (out / "low.glb").read_bytes()
+    document = json.loads(data[20 : 20 + struct.unpack_from("<I", data, 12)[0]])
+    assert document["materials"][0]["doubleSided"] is True
 
 
 def test_maps_a_mesh_cannot_feed_are_refused_in_one_line(pbr_torus, tmp_path, capsys):

@@ -82,6 +82,7 @@ class LodLevel:
     coverage: float
     alpha_mode: str = "OPAQUE"
     alpha_cutoff: float = 0.5
+    double_sided: bool = False
 
 
 class _Document:
@@ -164,7 +165,14 @@ class _Document:
         return {"index": self.embedded[data], "texCoord": 0}
 
     def material(
-        self, textures: dict[str, bytes], *, name: str, image_prefix: str, alpha_mode: str, alpha_cutoff: float
+        self,
+        textures: dict[str, bytes],
+        *,
+        name: str,
+        image_prefix: str,
+        alpha_mode: str,
+        alpha_cutoff: float,
+        double_sided: bool = False,
     ) -> int:
         """Add the PBR material of `textures` (write_glb's slots), embedding its images; its index."""
 
@@ -183,6 +191,8 @@ class _Document:
             "roughnessFactor": 0.6,
         }
         material: dict[str, object] = {"name": name, "pbrMetallicRoughness": pbr}
+        if double_sided:
+            material["doubleSided"] = True
         material["normalTexture"] = texture("normal")
         if "base_color" in textures:
             pbr["baseColorFactor"] = [1.0, 1.0, 1.0, 1.0]
@@ -261,6 +271,7 @@ def write_glb(
     name: str = "low",
     alpha_mode: str = "OPAQUE",
     alpha_cutoff: float = 0.5,
+    double_sided: bool = False,
 ) -> None:
     """Write the low-poly and its maps as one binary glTF 2.0 file with one PBR material,
     atomically. `textures` holds PNG files by glTF slot (bake.material.TEXTURE_SLOTS): `normal`
@@ -270,7 +281,14 @@ def write_glb(
     dielectric where not."""
     document = _Document()
     mesh_index = document.mesh(mesh, tangents, name=name, material=0)
-    document.material(textures, name=f"{name}_baked", image_prefix="", alpha_mode=alpha_mode, alpha_cutoff=alpha_cutoff)
+    document.material(
+        textures,
+        name=f"{name}_baked",
+        image_prefix="",
+        alpha_mode=alpha_mode,
+        alpha_cutoff=alpha_cutoff,
+        double_sided=double_sided,
+    )
     document.write(path, [{"mesh": mesh_index, "name": name}], extensions_used=[])
 
 
@@ -283,6 +301,7 @@ def write_tiled_glb(
     name: str = "low",
     alpha_mode: str = "OPAQUE",
     alpha_cutoff: float = 0.5,
+    double_sided: bool = False,
 ) -> None:
     """`write_glb` for a low-poly whose uvs span UDIM tiles, which glTF does not have: one mesh
     with a primitive per tile, each tile's faces (`tiles[k]`: face ids and write_glb's textures)
@@ -300,6 +319,7 @@ def write_tiled_glb(
             image_prefix=f"{FIRST_TILE + k}_",
             alpha_mode=alpha_mode,
             alpha_cutoff=alpha_cutoff,
+            double_sided=double_sided,
         )
     document.meshes.append({"name": name, "primitives": primitives})
     document.write(path, [{"mesh": 0, "name": name}], extensions_used=[])
@@ -353,6 +373,7 @@ def write_lod_glb(path: str | os.PathLike[str], levels: list[LodLevel], *, name:
             image_prefix=f"{label}_",
             alpha_mode=level.alpha_mode,
             alpha_cutoff=level.alpha_cutoff,
+            double_sided=level.double_sided,
         )
         nodes.append({"mesh": mesh_index, "name": label})
     if len(levels) > 1:

@@ -336,6 +336,7 @@ def _pbr_material(found: object) -> Material | None:
         textures=textures,
         alpha_mode=mode,
         alpha_cutoff=0.5 if found.alphaCutoff is None else float(found.alphaCutoff),
+        double_sided=bool(found.doubleSided),
     )
 
 
