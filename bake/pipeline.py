@@ -714,11 +714,13 @@ def _pad_and_write(
         image = maps.images[name]
         for c, ring in zip(columns, rings, strict=True):
             if tiles == 1:
-                dilate(image, maps.covered, pad, renormalise=kind.unit, rings=ring, in_place=True)
+                dilate(image, maps.covered, pad, renormalise=kind.unit, labels=kind.labels, rings=ring, in_place=True)
             else:
                 part = np.ascontiguousarray(image[:, c])
                 covered = np.ascontiguousarray(maps.covered[:, c])
-                image[:, c] = dilate(part, covered, pad, renormalise=kind.unit, rings=ring, in_place=True)
+                image[:, c] = dilate(
+                    part, covered, pad, renormalise=kind.unit, labels=kind.labels, rings=ring, in_place=True
+                )
         written = []
         for output in kind.encode(image, maps.covered, options):
             for k, c in zip(which, columns, strict=True):

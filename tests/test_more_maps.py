@@ -12,6 +12,7 @@ from bake.io import read_image, to_srgb
 from bake.maps import bake_maps, kind_of
 from bake.maps.kind import Chunk, EncodeOptions
 from bake.maps.material_id import NO_MATERIAL, material_colour, material_colours
+from bake.maps.padding import dilate
 from bake.material import Material
 from bake.mesh import Mesh, diagonal, with_smooth_normals
 from bake.pipeline import _write_output, run
@@ -289,6 +290,38 @@ def test_material_id_gives_each_material_its_colour_whatever_the_order(tmp_path)
     # Without materials: one colour for all.
     plain = bake(replace(dense, face_material=None, materials=()))
     assert (_levels(plain) == NO_MATERIAL).all()
+
+
+def test_material_id_padding_copies_colours_never_blends_them(tmp_path, torus_obj):
+    # The torus's two halves in two materials, baked with padding: every texel the padding
+    # reaches holds one of the two colours (a mean of neighbours made colours of no material).
+    lines = torus_obj.read_text().splitlines()
+    faces = [i for i, line in enumerate(lines) if line.startswith("f ")]
+    lines.insert(faces[len(faces) // 2], "usemtl rubber")
+    lines.insert(faces[0], "usemtl steel")
+    (tmp_path / "two.obj").write_text("mtllib two.mtl\n" + "\n".join(lines) + "\n")
+    (tmp_path / "two.mtl").write_text("newmtl steel\nKd 0.5 0.5 0.5\nnewmtl rubber\nKd 0.2 0.2 0.2\n")
+    settings = BakeSettings(faces=500, size_px=128, samples=1, padding_px=6, maps=("normal_ts", "material_id"))
+    run(tmp_path / "two.obj", tmp_path / "out", settings)
+    levels = np.rint(read_image(tmp_path / "out" / "material_id.png") * 255).astype(int).reshape(-1, 3)
+    colours = {material_colour("steel"), material_colour("rubber")}
+    # The padding's texels: not black, and the normal map's padding says where the charts end.
+    painted = levels.any(axis=1)
+    assert painted.sum() > 1000 and {tuple(v) for v in levels[painted]} == colours
+
+
+def test_dilate_with_labels_takes_the_most_common_neighbour():
+    image = np.zeros((5, 5, 3), np.float32)
+    covered = np.zeros((5, 5), bool)
+    covered[1:4, 1] = True  # a column of three texels: two A above, one B below
+    image[1, 1] = image[2, 1] = (1.0, 0.0, 0.0)
+    image[3, 1] = (0.0, 0.0, 1.0)
+    out = dilate(image, covered, 1, labels=True)
+    assert tuple(out[2, 2]) == (1.0, 0.0, 0.0)  # two A neighbours and one B: A
+    assert tuple(out[4, 1]) == (0.0, 0.0, 1.0) and tuple(out[0, 1]) == (1.0, 0.0, 0.0)
+    values = {tuple(v) for v in out.reshape(-1, 3)}
+    assert values == {(1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, 0.0, 0.0)}  # never a blend
+    assert tuple(dilate(image, covered, 1)[2, 2]) != (1.0, 0.0, 0.0)  # the mean blends
 
 
 def test_the_new_maps_cope_with_a_chunk_that_traces_nothing():

@@ -1057,4 +1057,5 @@ def warm_up() -> None:
     _means(0, texels, hits, sums, False, np.zeros(3), np.zeros((64, 3)))
     _fill_empty(0, 64, np.zeros(64, np.int32), np.zeros(3), np.zeros((64, 3), np.float32))
     dilate(np.zeros((8, 8), np.float32), samples.covered, 1)
+    dilate(np.zeros((8, 8, 3), np.float32), samples.covered, 1, labels=True)
     surface_warm_up()

@@ -122,6 +122,9 @@ class MapKind:
     # (the unit interpolated normal, as normal_ts's flat fill means) or "point" (the surface
     # point, as height's 0 means); None: `fill`.
     fill_from: str | None = None
+    # Its texels are labels, never blends (material_id): the padding copies a neighbour's label
+    # (the most common among its filled neighbours) instead of their mean.
+    labels: bool = False
     # It casts occlusion rays (`bake.maps.ao.occlusion_batches`): the bake builds their scene.
     occludes: bool = False
     # The dense materials' texture slots it reads (bake.material.TEXTURE_SLOTS): the driver loads

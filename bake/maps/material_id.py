@@ -8,7 +8,9 @@ takes (their saturation is at least 0.5).
 
 A texel takes the colour of the material most of its hit samples landed on (a tie goes to the
 material whose name hashes lowest), never a blend: a mean of two materials' colours would read
-as a third material. The padding beyond the charts is the driver's, a mean of the neighbours.
+as a third material. The padding beyond the charts copies labels too (`MapKind.labels`): each
+padding texel takes the colour most of its filled neighbours have, so a mask made from the map
+holds at chart borders, in mip-maps and under bilinear filtering.
 
 Stored as `material_id.png`, 8-bit sRGB RGB (the colours are exact 8-bit sRGB levels); black
 beyond the padding.
@@ -142,4 +144,5 @@ KIND = MapKind(
     encode=_encode,
     decode=_decode,
     prepare=_prepare,
+    labels=True,
 )

@@ -105,6 +105,38 @@ def _fill_ring(
             image[y, x, ch] = values[k, ch]
 
 
+@numba.njit(nogil=True, cache=True)
+def _fill_ring_labels(image: NDArray[np.float32], filled: NDArray[np.bool_], indices: NDArray[np.int64]) -> None:
+    """Set each ring texel to the value most of its filled 8-neighbours hold (read before any
+    is written; a tie goes to the first met, rows top to bottom, each left to right)."""
+    h, w, c = image.shape
+    chosen = np.zeros(indices.shape[0], np.int64)  # the flat index of the neighbour it copies
+    for k in range(indices.shape[0]):
+        y, x = indices[k] // w, indices[k] % w
+        best, most = -1, 0
+        for dy in range(-1, 2):
+            for dx in range(-1, 2):
+                yy, xx = y + dy, x + dx
+                if not (0 <= yy < h and 0 <= xx < w and filled[yy, xx]):
+                    continue
+                same = 0  # the filled neighbours holding this one's value
+                for ey in range(-1, 2):
+                    for ex in range(-1, 2):
+                        y2, x2 = y + ey, x + ex
+                        if 0 <= y2 < h and 0 <= x2 < w and filled[y2, x2]:
+                            equal = True
+                            for ch in range(c):
+                                equal = equal and image[y2, x2, ch] == image[yy, xx, ch]
+                            same += equal
+                if same > most:
+                    best, most = yy * w + xx, same
+        chosen[k] = best
+    for k in range(indices.shape[0]):
+        y, x = indices[k] // w, indices[k] % w
+        for ch in range(c):
+            image[y, x, ch] = image[chosen[k] // w, chosen[k] % w, ch]
+
+
 # Rows per band of the distance transform, each band with `padding_px` rows either side.
 RING_BAND_ROWS = 256
 
@@ -131,20 +163,25 @@ def dilate(
     padding_px: int,
     *,
     renormalise: bool = False,
+    labels: bool = False,
     rings: list[NDArray[np.int64]] | None = None,
     in_place: bool = False,
 ) -> NDArray[np.float32]:
     """Grow `image` outward from `covered` texels by `padding_px` rings.
 
     Each ring takes the mean of its already-filled 8-neighbours, so values flow
-    outward from chart borders; texels further out keep their value. Pass the
-    `padding_rings` of `covered` to share them between maps; `in_place` pads a
-    float32 `image` itself instead of a copy.
+    outward from chart borders; texels further out keep their value. With `labels`
+    (a map of labels, material_id's) each takes instead the value most of those
+    neighbours hold, never a blend. Pass the `padding_rings` of `covered` to share
+    them between maps; `in_place` pads a float32 `image` itself instead of a copy.
     """
     img = image if in_place and image.dtype == np.float32 else np.array(image, dtype=np.float32, copy=True)
     view = img[:, :, None] if img.ndim == 2 else img
     filled = covered.copy()
     for indices in padding_rings(covered, padding_px) if rings is None else rings:
-        _fill_ring(view, filled, indices, renormalise)
+        if labels:
+            _fill_ring_labels(view, filled, indices)
+        else:
+            _fill_ring(view, filled, indices, renormalise)
         filled.ravel()[indices] = True
     return img
