@@ -16,6 +16,7 @@ import glob
 import json
 import os
 import re
+import signal
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -331,12 +332,53 @@ def _largest_first(jobs: list[Job]) -> list[Job]:
     return sorted(jobs, key=lambda j: -(size(j.dense) + size(j.low)))
 
 
+class _Stopped(BaseException):
+    """SIGTERM in a worker, raised where it is: the job's staging folder is removed on the way out."""
+
+
+_stop_asked: list[int] = []  # the signals heard: a raise in a __del__ or a callback is swallowed
+
+
+def _stopped(signum: int, frame: object) -> None:
+    _stop_asked.append(signum)
+    raise _Stopped()
+
+
+# prctl(2)'s PR_SET_PDEATHSIG: a signal to this process when the one that started it ends.
+PR_SET_PDEATHSIG = 1
+
+
+def _end_with_parent() -> None:
+    """Have Linux send this worker SIGTERM when the process that started it ends, however it ends:
+    a batch killed with SIGKILL (or by the out-of-memory killer) left its workers baking, then
+    waiting for work forever, holding the batch's lock so that no batch could run again there.
+    (A forked worker never reads end-of-file from its pipe: it holds a copy of the other end.)"""
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
+            return
+    except (OSError, AttributeError):  # not Linux: the pipe's end-of-file still ends a spawned one
+        return
+    if os.getppid() == 1:  # it ended before the call
+        raise _Stopped()
+
+
 def _serve(conn: Any) -> None:
     """A worker process: jobs from `conn` one at a time until None; for each, every stage's name
-    as it starts, then the job's record."""
-    while (task := conn.recv()) is not None:
-        job, out, force = task
-        conn.send(_bake_one(job, out, force, on_stage=lambda name: conn.send(("stage", name))))
+    as it starts, then the job's record. Ctrl-C, which a terminal sends the whole process group,
+    is left to the batch (it stops its workers); SIGTERM, from it or when it is gone, stops the
+    job with its staging folder removed."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _stopped)
+    try:
+        _end_with_parent()
+        while not _stop_asked and (task := conn.recv()) is not None:
+            job, out, force = task
+            conn.send(_bake_one(job, out, force, on_stage=lambda name: conn.send(("stage", name))))
+    except (_Stopped, EOFError, OSError):  # stopped, or the batch is gone: nothing to send to
+        pass
     conn.close()
 
 

@@ -631,3 +631,55 @@ def test_lod_settings_are_checked_and_a_chain_takes_no_low_poly(tmp_path, capsys
     assert failed["status"] == "failed" and "takes no low-poly" in failed["reason"]
     with pytest.raises(SystemExit):
         main(["batch", str(inputs / "pair_*.obj"), "--out", str(out), "--lod-faces", "300", "--lod-levels", "2"])
+
+
+def _in_session(leader: int) -> list[int]:
+    """The processes still alive in the session `leader` started (the batch and its workers)."""
+    alive = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # ended while read
+        if fields[0] != "Z" and int(fields[3]) == leader:  # state, ppid, pgrp, session: fields[3]
+            alive.append(int(stat.parent.name))
+    return alive
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc (Linux)")
+@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM])
+def test_a_batch_killed_alone_takes_its_workers_with_it(tmp_path, how):
+    # The batch killed, its workers not: they kept baking, then waited for work forever holding
+    # the folder's lock, and every later batch there was refused.
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    for i in range(3):
+        write_obj(inputs / f"t{i}.obj", shapes.bumpy_torus(faces=60_000 + 1000 * i))
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "bake.cli.main", "batch", "--out", str(out), str(inputs / "*.obj")]
+    command += ["--jobs", "2", "--maps", "normal_ts", "--size", "512", "--quiet"]
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.Popen(command, cwd=root, start_new_session=True, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while len(_in_session(proc.pid)) < 3 and time.monotonic() < deadline:
+            time.sleep(0.02)  # until both workers have started
+        time.sleep(0.5)  # into their first assets (each takes seconds)
+        os.kill(proc.pid, how)  # the batch alone, as the out-of-memory killer or `kill` would
+        # The workers hold stderr too: it ends when the last of them does.
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == -how
+        if how == signal.SIGTERM:
+            expected = "bake: stopped by SIGTERM; the assets done are kept: run it again to finish"
+            assert err.strip().splitlines() == [expected]
+        while (left := _in_session(proc.pid)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert left == []
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # whatever is left of it, should the test fail
+        except ProcessLookupError:
+            pass
+    assert subprocess.run(command, cwd=root).returncode == 0
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["t0", "t1", "t2"]
+    assert not list(out.rglob("*.partial"))

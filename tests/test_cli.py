@@ -1,6 +1,10 @@
 """The `bake` command: success, determinism, each bad-input path, exit codes, no partial output."""
 
 import json
+import signal
+import subprocess
+import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -730,3 +734,47 @@ def test_eight_bit_normal_maps_are_dithered_and_their_error_is_measured(torus_ob
     record = json.loads((narrow / "manifest.json").read_text())["outputs"]["normal_ts.png"]
     print(f"8-bit normal map: p50 {np.percentile(angle, 50):.3f} deg, p99 {np.percentile(angle, 99):.3f}; {record}")
     assert record["error_deg"]["p99"] < 1.0 and np.percentile(angle, 99) < 1.0
+
+
+@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGINT])
+def test_a_stopped_bake_says_so_in_one_line_and_leaves_no_staging_folder(tmp_path, how):
+    # SIGTERM killed it where it stood: a chain's `.OUT.*.partial` (made at its start) stayed
+    # behind for good; Ctrl-C printed a traceback.
+    dense = tmp_path / "dense.obj"
+    write_obj(dense, shapes.bumpy_torus(faces=20_000))
+    out = tmp_path / "chain"
+    command = [sys.executable, "-m", "bake.cli.main", "lod", str(dense), "--out", str(out), "--quiet"]
+    command += ["--faces", "2000,1000,500", "--screen-sizes", "512,256,128"]
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.Popen(command, cwd=root, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob(".chain.*.partial")) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.3)
+        proc.send_signal(how)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == -how
+    assert err.strip().splitlines() == [f"bake: stopped by {how.name}; nothing written"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dense.obj"]
+
+
+def test_a_full_disk_is_one_line_and_exit_code_4(torus_obj, tmp_path, capsys, monkeypatch):
+    # The system's refusal (ENOSPC) came out as a traceback and exit code 1.
+    import errno
+    import os
+
+    import bake.pipeline
+
+    def full(stage, output):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(stage / output.name))
+
+    monkeypatch.setattr(bake.pipeline, "_write_output", full)
+    out = tmp_path / "out"
+    args = ["run", str(torus_obj), "--out", str(out), "--faces", "300", "--size", "64", "--samples", "1", "--quiet"]
+    assert main([*args, "--maps", "normal_ts"]) == 4
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"bake: error: {out}: No space left on device (writing normal_ts.png)"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == []

@@ -1,7 +1,9 @@
 """`bake`: parse arguments, call bake.pipeline, map errors to exit codes.
 
 Exit codes: 0 success, 2 bad arguments, 3 bad input (a BakeError: one line,
-`bake: error: FILE: what is wrong`). A bug keeps its traceback.
+`bake: error: FILE: what is wrong`), 4 the system refused a write (a full disk: one line too).
+Ctrl-C and SIGTERM stop it with one line, every staging folder removed, and it ends by that
+signal, as a shell expects. A bug keeps its traceback.
 """
 
 import argparse
@@ -9,6 +11,7 @@ import atexit
 import math
 import os
 import re
+import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -23,6 +26,16 @@ if TYPE_CHECKING:
 
 EXIT_ARGUMENTS = 2
 EXIT_INPUT = 3
+EXIT_SYSTEM = 4
+
+
+class _Stopped(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread as Ctrl-C's KeyboardInterrupt is, so that the way out
+    removes every staging folder (a `bake run` killed while writing left its `.OUT.*.partial`)."""
+
+
+def _stop(signum: int, frame: object) -> None:
+    raise _Stopped()
 
 
 def _number(
@@ -613,6 +626,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BakeError as exc:
         print(f"bake: error: {_in_flags(str(exc))}", file=sys.stderr)
         return EXIT_INPUT
+    except OSError as exc:  # the system's own: a full disk, a folder removed while writing
+        out = getattr(args, "out", None) or getattr(args, "output", None)
+        file = f" (writing {os.path.basename(exc.filename)})" if out and exc.filename else ""
+        print(f"bake: error: {out or exc.filename or 'bake'}: {exc.strerror or exc}{file}", file=sys.stderr)
+        return EXIT_SYSTEM
+    except KeyboardInterrupt as exc:  # the staging folders are gone by now
+        stopped = signal.SIGTERM if isinstance(exc, _Stopped) else signal.SIGINT
+        kept = "the assets done are kept: run it again to finish" if args.command == "batch" else "nothing written"
+        print(f"bake: stopped by {stopped.name}; {kept}", file=sys.stderr)
+        return -stopped
     return 0
 
 
@@ -668,6 +691,7 @@ def _batch(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
 
 def entry() -> None:
+    signal.signal(signal.SIGTERM, _stop)
     code = main()
     # Every output is written, renamed and closed by now. The interpreter's own teardown of
     # numba, LLVM and Embree would take 0.15 s more (7 % of a 2048 px `bake maps`) and change
@@ -675,7 +699,10 @@ def entry() -> None:
     atexit._run_exitfuncs()
     sys.stdout.flush()
     sys.stderr.flush()
-    os._exit(code)
+    if code < 0:  # stopped by a signal: end by it (status 128 + n in a shell)
+        signal.signal(-code, signal.SIG_DFL)
+        os.kill(os.getpid(), -code)
+    os._exit(code if code >= 0 else 128 - code)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,9 @@ stage, and so does a folder that cannot be written.
 
 import os
 import shutil
+import signal
 import tempfile
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -35,6 +37,24 @@ def _writable(folder: Path, what: Path) -> None:
         os.rmdir(tempfile.mkdtemp(prefix=".bake-probe.", dir=ancestor))
     except OSError as exc:
         raise BakeError(f"{what}: cannot write there: {one_line(exc)}") from None
+
+
+@contextmanager
+def _signals_held() -> Iterator[None]:
+    """Ctrl-C and SIGTERM held back until the block ends, then raised as they would have been:
+    between the two renames of a replacement the bake folder has no name."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # only the main thread runs Python's signal handlers
+        return
+    caught: list[int] = []
+    kept = {s: signal.signal(s, lambda n, _: caught.append(n)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in kept.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+        if caught:
+            signal.raise_signal(caught[0])
 
 
 def check_output(out: str | os.PathLike[str], marker: str | tuple[str, ...] = BAKE_MARKERS) -> Path:
@@ -80,25 +100,34 @@ def staging(out: Path, marker: str | tuple[str, ...] = BAKE_MARKERS) -> Iterator
     try:
         yield stage
         check_output(out, marker)  # still ours: nothing else wrote there while the bake ran
-        if out.exists() or out.is_symlink():
-            # Two renames: the old folder moves aside, the new one takes its name.
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
-            try:
-                os.replace(out, old / out.name)
-            except OSError as exc:
-                os.rmdir(old)
-                raise BakeError(f"{out}: cannot replace it: {exc.strerror or one_line(exc)}") from None
-            try:
-                os.rename(stage, out)
-            except OSError as exc:
-                os.replace(old / out.name, out)  # the old bake back in place
-                os.rmdir(old)
-                raise BakeError(f"{out}: cannot write it: {exc.strerror or one_line(exc)}") from None
+        with _signals_held():
+            old = _replace(out, stage)
+        if old is not None:
             shutil.rmtree(old, ignore_errors=True)
-        else:
-            try:
-                os.rename(stage, out)
-            except OSError as exc:
-                raise BakeError(f"{out}: cannot write it: {exc.strerror or one_line(exc)}") from None
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+
+
+def _replace(out: Path, stage: Path) -> Path | None:
+    """`stage` renamed to `out`, an earlier `out` moved aside first: the folder it lies in now
+    (for the caller to remove), None where there was none."""
+    if out.exists() or out.is_symlink():
+        # Two renames: the old folder moves aside, the new one takes its name.
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
+        try:
+            os.replace(out, old / out.name)
+        except OSError as exc:
+            os.rmdir(old)
+            raise BakeError(f"{out}: cannot replace it: {exc.strerror or one_line(exc)}") from None
+        try:
+            os.rename(stage, out)
+        except OSError as exc:
+            os.replace(old / out.name, out)  # the old bake back in place
+            os.rmdir(old)
+            raise BakeError(f"{out}: cannot write it: {exc.strerror or one_line(exc)}") from None
+        return old
+    try:
+        os.rename(stage, out)
+    except OSError as exc:
+        raise BakeError(f"{out}: cannot write it: {exc.strerror or one_line(exc)}") from None
+    return None
