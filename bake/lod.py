@@ -434,11 +434,12 @@ def make_chain(
             at = [s for s in sizes if shown[s] == count]
             if not at and i:  # never the coarsest within the bound anywhere: not worth shipping
                 own = [v for (f, _, _), v in measure.flips.items() if f == count]
-                why = (
-                    f"shown at no screen size: wherever it meets max_flip {max_flip:g}, a coarser level does too"
-                    if any(v <= max_flip for v in own)
-                    else f"over max_flip {max_flip:g} wherever it was measured (mean FLIP {min(own):.4f} at best)"
-                )
+                if not own:  # a coarser level met the bound before the search came to it
+                    why = f"shown at no screen size: a coarser level meets max_flip {max_flip:g} at every size"
+                elif any(v <= max_flip for v in own):
+                    why = f"shown at no screen size: wherever it meets max_flip {max_flip:g}, a coarser level does too"
+                else:
+                    why = f"over max_flip {max_flip:g} wherever it was measured (mean FLIP {min(own):.4f} at best)"
                 dropped.append({"faces": count, "reason": why})
                 notes.append(f"the {count:,}-face level is left out of the chain, {why}")
                 continue
@@ -448,7 +449,9 @@ def make_chain(
                     f"meets max_flip {max_flip:g} at every size measured"
                 )
             texture_px = texture_size(max(at) if at else sizes[0], settings.size_px)
-            switch = min(at) if at else sizes[0]
+            # Where it takes over; a finest level no size shows does so above the largest size
+            # only (its coverage just above 1: the level shown at that size needs 1 itself).
+            switch = min(at) if at else sizes[0] + 1
             # The level as shipped, from its measured bake (the same low-poly, atlas and normal
             # map): its FLIP at every size and its render at the switch size; then baked again
             # with every map (ao and the like, which no render reads). The every-map bakes were
@@ -466,7 +469,7 @@ def make_chain(
             # count), or for the count too where two counts gave as many faces.
             drawn = measure.faces_drawn(count)
             name = f"level-{drawn}" if not (stage / f"level-{drawn}").exists() else f"level-{drawn}-{count}"
-            _switch_render(measure, count, switch, texture_px, stage / "images" / f"{name}.png")
+            _switch_render(measure, count, min(switch, sizes[0]), texture_px, stage / "images" / f"{name}.png")
             baked = measure.bake(count, texture_px, every_map=True)
             folder = stage / name
             baked.rename(folder)

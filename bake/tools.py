@@ -106,6 +106,7 @@ def render_file(
         with_low,
     )
 
+    out = check_file_output(out, (".png",))  # before any work
     mesh_path = Path(mesh_path)
     folder = Path(maps) if maps is not None else (mesh_path if mesh_path.is_dir() else None)
     relief = load_relief_maps(folder) if folder is not None else None
@@ -146,7 +147,13 @@ def render_file(
         if relief is None:
             raise BakeError(f"{mesh_path}: `technique` {technique} needs a bake folder (`maps`)")
         if not mesh_path.is_dir() and folder is not None and mesh_path.resolve() != (folder / "low.obj").resolve():
-            relief = with_low(relief, with_smooth_normals(check_uvs(load_mesh(mesh_path), str(mesh_path))))
+            low = load_mesh(mesh_path)
+            if low.uvs is None:
+                raise BakeError(
+                    f"{mesh_path}: the mesh has no texture coordinates: render the bake's own low-poly "
+                    f"(its folder, or {folder / 'low.obj'})"
+                )
+            relief = with_low(relief, with_smooth_normals(check_uvs(low, str(mesh_path))))
         camera = frame(*relief.bounds, azimuth_deg=view[0], elevation_deg=view[1], size_px=size_px, up=up)
         try:
             image = render_relief(relief, technique, camera, lights, samples=samples, shadows=shadows)

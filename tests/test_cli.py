@@ -477,6 +477,47 @@ def test_render_refuses_a_technique_without_maps(torus_obj, tmp_path, capsys):
     assert not (tmp_path / "x.png").exists()
 
 
+def test_render_checks_its_output_before_any_work(torus_obj, tmp_path, capsys):
+    # A folder, a path that cannot be written and a non-PNG name: tracebacks, or PNG bytes
+    # written under another suffix.
+    (tmp_path / "folder.png").mkdir()
+    for out, why in [
+        (tmp_path / "folder.png", "is a folder"),
+        (Path("/proc/nope.png"), "cannot write there"),
+        (tmp_path / "view.jpg", "writes .png files only"),
+    ]:
+        assert _run("render", torus_obj, "--out", out, "--size", "32") == 3
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"bake: error: {out}: ") and why in err and "\n" not in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["folder.png"]
+
+
+def test_render_of_a_mesh_without_uvs_over_a_bake_says_which_mesh_to_give(torus_obj, tmp_path, capsys):
+    bake = tmp_path / "bake"
+    assert _run("run", torus_obj, "--faces", "600", *_fast(bake), "--maps", "normal_ts", "--quiet") == 0
+    args = ["--maps", bake, "--technique", "normal_ts", "--out", tmp_path / "x.png", "--size", "32"]
+    assert _run("render", torus_obj, *args) == 3
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        f"bake: error: {torus_obj}: the mesh has no texture coordinates: render the bake's own low-poly "
+        f"(its folder, or {bake / 'low.obj'})"
+    )  # it said "--unwrap makes an atlas", which render does not have
+
+
+def test_lod_quiet_prints_nothing_not_even_notes(torus_obj, tmp_path, capsys):
+    args = ["--faces", "1200,600,300", "--screen-sizes", "128,64", "--size", "128", "--samples", "1", "--up", "z"]
+    assert _run("lod", torus_obj, "--out", tmp_path / "a", *args) == 0
+    assert "bake: note: " in capsys.readouterr().err  # the chain has notes to say
+    assert _run("lod", torus_obj, "--out", tmp_path / "b", *args, "--quiet") == 0
+    assert capsys.readouterr() == ("", "")
+    # The finest level, shown at no size, is drawn above the largest only: its coverage just
+    # above 1, as the next level shown at the largest size needs 1 (both 1: lod.glb refused).
+    levels = json.loads((tmp_path / "b" / "lod.json").read_text())["levels"]
+    assert levels[0]["shown_at_px"] == [] and levels[0]["switch_px"] == 129
+    coverage = [level["screen_coverage"] for level in levels]
+    assert coverage == sorted(coverage, reverse=True) and len(set(coverage)) == len(coverage)
+
+
 def test_a_torn_simplification_exits_3_unless_allowed(torus_obj, tmp_path, capsys, monkeypatch):
     # A simplifier that tears (as one that sees UV seams as cracks did): the guard must refuse
     # the result, whatever its error figures say, and --allow-tears must keep and flag it.
@@ -778,3 +819,15 @@ def test_a_full_disk_is_one_line_and_exit_code_4(torus_obj, tmp_path, capsys, mo
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"bake: error: {out}: No space left on device (writing normal_ts.png)"]
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_lod_leaves_out_a_given_level_no_size_needed_measuring(torus_obj, tmp_path, capsys):
+    # The coarsest level meets a loose bound everywhere, so the middle one is never measured:
+    # its note took the best of no figures (ValueError).
+    args = ["--faces", "1200,600,300", "--screen-sizes", "128,64", "--size", "128", "--samples", "1", "--up", "z"]
+    assert _run("lod", torus_obj, "--out", tmp_path / "c", *args, "--max-flip", "0.5") == 0
+    record = json.loads((tmp_path / "c" / "lod.json").read_text())
+    assert [level["target_faces"] for level in record["levels"]] == [1200, 300]
+    assert record["dropped_levels"] == [
+        {"faces": 600, "reason": "shown at no screen size: a coarser level meets max_flip 0.5 at every size"}
+    ]

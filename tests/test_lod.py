@@ -110,7 +110,7 @@ def test_levels_left_out_or_over_the_bound_are_said(chain, tmp_path, capsys):
     # above the bound (no level of the chain within it) was not flagged.
     dense, _, _ = chain
     args = ["--screen-sizes", "64,32", "--max-flip", "0.02", "--size", "128", "--samples", "1", "--maps", "normal_ts"]
-    args += ["--up", "z", "--quiet"]
+    args += ["--up", "z"]  # not --quiet, which says nothing but errors
     assert main(["lod", str(dense), "--out", str(tmp_path / "a"), "--faces", "3000,30", *args]) == 0
     record = json.loads((tmp_path / "a" / "lod.json").read_text())
     assert [lv["faces"] for lv in record["levels"]] == [record["levels"][0]["faces"]] and len(record["levels"]) == 1

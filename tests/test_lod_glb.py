@@ -159,7 +159,9 @@ def test_one_level_is_written_without_the_extension(chain, tmp_path):
         (lambda ls: [], "at least one level"),
         (lambda ls: [ls[0], ls[2], ls[1]], "levels[2].coverage"),
         (lambda ls: [ls[0], ls[0]], "levels[1].coverage"),
-        (lambda ls: [LodLevel(ls[0].mesh, ls[0].tangents, ls[0].textures, 1.5)], "in [0, 1]"),
+        # Above 1 is a level drawn only when the model spans more than the screen: allowed.
+        (lambda ls: [LodLevel(ls[0].mesh, ls[0].tangents, ls[0].textures, -0.5)], ">= 0"),
+        (lambda ls: [LodLevel(ls[0].mesh, ls[0].tangents, ls[0].textures, float("nan"))], ">= 0"),
         (lambda ls: [LodLevel(ls[0].mesh, ls[0].tangents, {}, 0.5)], "levels[0].textures"),
         (lambda ls: [LodLevel(ls[0].mesh, ls[0].tangents, ls[0].textures, 0.5, "CUT")], "alpha_mode"),
     ],

@@ -520,7 +520,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if not args.quiet:
                     search = m["search"]
                     print(
-                        f"{args.out}: {search['chosen_faces']:,} faces, mean FLIP {search['reached_flip_mean']:.4f}, "
+                        f"{args.out}: {m['low_poly']['faces']:,} faces, mean FLIP {search['reached_flip_mean']:.4f}, "
                         f"deviation {search['reached_deviation']:.4g} ({len(search['tried'])} counts tried)"
                     )
                 return 0
@@ -552,8 +552,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 textures=args.textures,
                 report=None if args.quiet else (lambda line: print(f"bake: {line}", file=sys.stderr, flush=True)),
             )
-            _notes(record["notes"])
             if not args.quiet:
+                _notes(record["notes"])
                 for level in record["levels"]:
                     # The finest level is kept even where a coarser one meets the bound everywhere.
                     at = level["shown_at_px"]

@@ -336,7 +336,8 @@ def write_lod_glb(path: str | os.PathLike[str], levels: list[LodLevel], *, name:
     Parameters
     ----------
     levels : list of LodLevel
-        At least one; coverages in [0, 1], strictly decreasing. A single level is written
+        At least one; coverages finite, at least 0 and strictly decreasing, 1 where the model
+        spans the screen (above 1: a level drawn only when it spans more). A single level is written
         without the extension (its `ids` would be empty, which the schema forbids).
     """
     # MSFT_lod, KhronosGroup/glTF extensions/2.0/Vendor/MSFT_lod (README.md and
@@ -351,8 +352,8 @@ def write_lod_glb(path: str | os.PathLike[str], levels: list[LodLevel], *, name:
         raise ValueError("`levels`: expected at least one level of detail, found none")
     coverage = [float(level.coverage) for level in levels]
     for i, level in enumerate(levels):
-        if not (math.isfinite(coverage[i]) and 0.0 <= coverage[i] <= 1.0):
-            raise ValueError(f"`levels[{i}].coverage`: expected a screen fraction in [0, 1], found {level.coverage}")
+        if not (math.isfinite(coverage[i]) and 0.0 <= coverage[i]):
+            raise ValueError(f"`levels[{i}].coverage`: expected a screen fraction >= 0, found {level.coverage}")
         if i > 0 and not coverage[i] < coverage[i - 1]:
             raise ValueError(
                 f"`levels[{i}].coverage`: expected less than level {i - 1}'s {coverage[i - 1]} "
