@@ -113,6 +113,10 @@ def double_sided(materials: tuple[Material, ...]) -> bool:
     return any(m.double_sided for m in materials)
 
 
+DIRECTX_NOTE = (
+    "normal_ts.png is baked -Y (DirectX); OBJ importers read +Y, so low.mtl leaves it out (low.glb embeds a +Y copy)"
+)
+
 # The maps low.mtl names, with its statements for each.
 MTL_MAPS = {
     "base_color": ["map_Kd base_color.png"],
@@ -132,16 +136,20 @@ def mtl_names(tiles: int) -> list[str]:
     return ["baked"] if tiles == 1 else [f"baked_{FIRST_TILE + k}" for k in range(tiles)]
 
 
-def write_mtl(stage: Path, maps: tuple[str, ...], tiles: int = 1) -> dict[str, Any]:
+def write_mtl(stage: Path, maps: tuple[str, ...], tiles: int = 1, *, flip_green: bool = False) -> dict[str, Any]:
     """low.mtl naming the baked maps an OBJ user expects (`has_mtl`), a material per UDIM tile;
-    returns its manifest record."""
+    returns its manifest record. With `flip_green` the normal map is DirectX's (-Y), which OBJ
+    importers (Blender's) would read as +Y, green inverted: low.mtl leaves it out and says so."""
+    named = [n for n in MTL_MAPS if n in maps and not (flip_green and n == "normal_ts")]
     lines = ["# bake: the low-poly's baked maps (low.obj's material)"]
+    if flip_green and "normal_ts" in maps:
+        lines.append(f"# {DIRECTX_NOTE}")
     for k, material in enumerate(mtl_names(tiles)):
         lines.append(f"newmtl {material}")
         lines.append("Kd 1 1 1" if "base_color" in maps else "Kd 0.8 0.8 0.8")
-        for name, statements in MTL_MAPS.items():
-            if name in maps:
-                file = f"{name}.png"
-                lines += [s.replace(file, tile_file(file, None if tiles == 1 else k)) for s in statements]
+        for name in named:
+            file = f"{name}.png"
+            lines += [s.replace(file, tile_file(file, None if tiles == 1 else k)) for s in MTL_MAPS[name]]
     write_text(stage / MTL_NAME, "\n".join(lines) + "\n")
-    return {"content": "low.obj's material: " + ", ".join(n for n in MTL_MAPS if n in maps)}
+    record = {"content": "low.obj's material: " + ", ".join(named)}
+    return record | ({"note": DIRECTX_NOTE} if flip_green and "normal_ts" in maps else {})

@@ -746,7 +746,7 @@ def _pad_and_write(
         obj.result()
     files: dict[str, Any] = {"low.obj": LOW_OBJ}
     if library is not None:
-        files[MTL_NAME] = write_mtl(stage, baked, tiles)
+        files[MTL_NAME] = write_mtl(stage, baked, tiles, flip_green=settings.flip_green)
     # The images are padded now.
     orm = [
         (k, write_orm(stage, {n: i[:, c] for n, i in maps.images.items()}, k))

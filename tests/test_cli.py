@@ -130,6 +130,12 @@ def test_maps_onto_an_artist_low_poly_and_flip_green(torus_obj, tmp_path):
     assert _run("maps", torus_obj, tmp_path / "low_uv.obj", *_fast(tmp_path / "dx"), "--flip-green", "--quiet") == 0
     gl, dx = read_image(tmp_path / "gl" / "normal_ts.png"), read_image(tmp_path / "dx" / "normal_ts.png")
     assert np.abs(gl[..., 1] + dx[..., 1] - 1.0).max() < 2e-5 and np.array_equal(gl[..., 0], dx[..., 0])
+    # low.mtl names the +Y map, and leaves the -Y one out, saying why (an OBJ importer reads +Y).
+    assert "norm normal_ts.png" in (tmp_path / "gl" / "low.mtl").read_text()
+    mtl = (tmp_path / "dx" / "low.mtl").read_text()
+    assert "normal_ts.png" not in mtl.replace("# normal_ts.png is baked -Y (DirectX)", "") and "-Y (DirectX)" in mtl
+    dx_manifest = json.loads((tmp_path / "dx" / "manifest.json").read_text())
+    assert "OBJ importers read +Y" in dx_manifest["outputs"]["low.mtl"]["note"]
     # The baked low.obj carries the uvs it was given.
     m = json.loads((tmp_path / "gl" / "manifest.json").read_text())
     assert m["inputs"]["low"]["has_uvs"] and m["command"] == "maps"

@@ -759,3 +759,25 @@ def test_mutated_pngs_read_or_are_refused_in_their_own_terms(tmp_path):
             assert image.dtype == np.float32 and image.ndim == 3
             outcomes["read"] += 1
     assert outcomes["read"] and outcomes["refused"], outcomes
+
+
+def test_a_texture_outside_the_mesh_folder_is_refused_and_a_link_there_said_so(tmp_path):
+    from bake.io import load_clean, write_png8_srgb
+
+    outside, folder = tmp_path / "library", tmp_path / "asset"
+    outside.mkdir()
+    folder.mkdir()
+    write_png8_srgb(outside / "skin.png", np.full((4, 4, 3), 0.5))
+    square = shapes.plane(cells=1)
+    write_obj(folder / "m.obj", square.__class__(square.positions, square.faces, uvs=square.positions[:, :2]))
+    text = (folder / "m.obj").read_text()
+    (folder / "m.obj").write_text("mtllib m.mtl\nusemtl a\n" + text)
+    (folder / "m.mtl").write_text("newmtl a\nmap_Kd ../library/skin.png\n")
+    with pytest.raises(MeshError, match=r"m.mtl:2: map_Kd '../library/skin.png' lies outside the mesh's folder"):
+        load_clean(folder / "m.obj")
+    # A link beside the mesh to a file elsewhere (a shared texture library) is refused too, said so.
+    (folder / "skin.png").symlink_to(outside / "skin.png")
+    (folder / "m.mtl").write_text("newmtl a\nmap_Kd skin.png\n")
+    expected = f"map_Kd 'skin.png' is a symbolic link to {outside / 'skin.png'}, outside the mesh's folder"
+    with pytest.raises(MeshError, match=expected.replace("(", r"\(").replace(")", r"\)")):
+        load_clean(folder / "m.obj")

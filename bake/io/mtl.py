@@ -6,6 +6,7 @@ Other statements (Ka, Ks, Ns, illum, ...) are not baked and are said in a note. 
 path resolves against the MTL's folder and must lie inside the OBJ's folder.
 """
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +43,11 @@ def _texture(at: str, key: str, rest: list[str], folder: Path, root: Path) -> tu
         raise MeshError(f"{at}: {key} options ({rest[0]}) are not supported: give the file alone")
     target = (folder / " ".join(rest)).resolve()
     if not target.is_relative_to(root.resolve()):
+        if Path(os.path.normpath(folder / " ".join(rest))).is_relative_to(os.path.normpath(root.absolute())):
+            raise MeshError(
+                f"{at}: {key} {' '.join(rest)!r} is a symbolic link to {target}, outside the mesh's folder: "
+                "not read (copy the file in)"
+            )
         raise MeshError(f"{at}: {key} {' '.join(rest)!r} lies outside the mesh's folder: not read")
     if not target.is_file():
         raise MeshError(f"{at}: {key} {' '.join(rest)!r}: no such file")
