@@ -486,7 +486,11 @@ def run_batch(
     names = [j.name for j in jobs]
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
-        raise BakeError(f"two assets would write to the same folder: {', '.join(duplicates)}")
+        same = [j.dense for j in jobs if j.name == duplicates[0]]
+        raise BakeError(
+            f"{same[0]} and {same[1]}: both would write to the same folder, {duplicates[0]} "
+            "(give them names of their own in a config)"
+        )
     if out.exists() and not out.is_dir():
         raise BakeError(f"{out}: exists and is not a folder")
     try:

@@ -113,7 +113,8 @@ def compare_levels(
         levels = settings.faces
         if settings.ratios is not None:
             levels = tuple(target_face_count(dense.face_count, ratio=r) for r in settings.ratios)
-        for faces in levels:
+        # Each count once, as given (300,300 baked level-300 twice and reported it twice).
+        for faces in dict.fromkeys(levels):
             level: dict[str, Any] = {"target_faces": faces}
             folder = f"level-{faces}"
             try:

@@ -13,6 +13,7 @@ __all__ = [
     "DependencyError",
     "ConfigError",
     "MissingMapError",
+    "SettingsError",
 ]
 
 
@@ -42,6 +43,10 @@ class DependencyError(BakeError, ImportError):
 
 class ConfigError(BakeError, ValueError):
     """A batch config that breaks its schema; its backticks name the file's own keys."""
+
+
+class SettingsError(BakeError, ValueError):
+    """A setting out of its range (`BakeSettings.check`); its backticks name the settings' fields."""
 
 
 class MissingMapError(BakeError):

@@ -100,8 +100,8 @@ def check_fits(
         have, what = max_memory_gb * 1e9, "that `max_memory_gb` allows"
     if have is not None and need > have:
         raise BakeError(
-            f"{name}: this bake needs about {need / 1e9:.1f} GB ({faces:,} dense faces, {size_px} px maps"
+            f"{name}: this bake needs about {need / 1e9:.2g} GB ({faces:,} dense faces, {size_px} px maps"
             f"{f' in {tiles} tiles' if tiles > 1 else ''}, "
-            f"{samples} samples per texel), more than the {have / 1e9:.1f} GB {what}: "
+            f"{samples} samples per texel), more than the {have / 1e9:.3g} GB {what}: "
             f"lower `size_px`{', `tiles`' if tiles > 1 else ''} or `samples`, or bake on a machine with more memory"
         )

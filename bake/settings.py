@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bake.errors import SettingsError
 from bake.names import MAP_NAMES, MAX_TILES
 from bake.parallel import default_threads
 from bake.simplify import target_face_count
@@ -46,30 +47,37 @@ class BakeSettings:
 
     def check(self) -> None:
         if self.faces is not None and self.ratio is not None:
-            raise ValueError("give `faces` or `ratio`, not both")
+            raise SettingsError("give `faces` or `ratio`, not both")
         if not 16 <= self.size_px <= 16384:
-            raise ValueError(f"`size_px`: expected 16 to 16384 px, found {self.size_px}")
-        samples_per_side(self.samples)
+            raise SettingsError(f"`size_px`: expected 16 to 16384 px, found {self.size_px}")
+        try:
+            samples_per_side(self.samples)
+        except ValueError as exc:
+            raise SettingsError(str(exc)) from None
         if not 1 <= self.tiles <= MAX_TILES:
-            raise ValueError(f"`tiles`: expected 1 to {MAX_TILES} UDIM tiles, found {self.tiles}")
+            raise SettingsError(f"`tiles`: expected 1 to {MAX_TILES} UDIM tiles, found {self.tiles}")
         if not 0 <= self.padding_px <= 256:
-            raise ValueError(f"`padding_px`: expected 0 to 256 px, found {self.padding_px}")
+            raise SettingsError(f"`padding_px`: expected 0 to 256 px, found {self.padding_px}")
+        if isinstance(self.maps, str):
+            raise SettingsError(f"`maps`: expected a tuple of map names, found the string {self.maps!r}")
+        if not (isinstance(self.threads, (int, np.integer)) and self.threads >= 1):
+            raise SettingsError(f"`threads`: expected at least 1, found {self.threads}")
         unknown = [m for m in self.maps or () if m not in MAP_NAMES]
         if unknown or self.maps == ():
-            raise ValueError(
+            raise SettingsError(
                 f"`maps`: expected a comma-separated subset of {','.join(MAP_NAMES)}, found {','.join(self.maps or ())}"
             )
         if self.normal_bits not in (8, 16):
-            raise ValueError(f"`normal_bits`: expected 8 or 16, found {self.normal_bits}")
+            raise SettingsError(f"`normal_bits`: expected 8 or 16, found {self.normal_bits}")
         if not 1 <= self.ao_rays <= 4096:
-            raise ValueError(f"`ao_rays`: expected 1 to 4096, found {self.ao_rays}")
+            raise SettingsError(f"`ao_rays`: expected 1 to 4096, found {self.ao_rays}")
         if self.ao_distance is not None and not (np.isfinite(self.ao_distance) and self.ao_distance > 0):
-            raise ValueError(f"`ao_distance`: expected a distance > 0, found {self.ao_distance}")
+            raise SettingsError(f"`ao_distance`: expected a distance > 0, found {self.ao_distance}")
         if self.max_memory_gb is not None and not (np.isfinite(self.max_memory_gb) and self.max_memory_gb > 0):
-            raise ValueError(f"`max_memory_gb`: expected GB > 0, found {self.max_memory_gb}")
+            raise SettingsError(f"`max_memory_gb`: expected GB > 0, found {self.max_memory_gb}")
         for name, value in (("`max_front`", self.max_front), ("`max_back`", self.max_back)):
             if value is not None and not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"{name}: expected a distance >= 0, found {value}")
+                raise SettingsError(f"{name}: expected a distance >= 0, found {value}")
 
 
 def target_faces(face_count: int, faces: int | None, ratio: float | None) -> int:

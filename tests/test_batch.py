@@ -683,3 +683,30 @@ def test_a_batch_killed_alone_takes_its_workers_with_it(tmp_path, how):
     assert subprocess.run(command, cwd=root).returncode == 0
     assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["t0", "t1", "t2"]
     assert not list(out.rglob("*.partial"))
+
+
+def test_two_meshes_of_one_name_are_refused_naming_both(tmp_path, capsys):
+    for folder in ("a", "b"):
+        (tmp_path / folder).mkdir()
+        write_obj(tmp_path / folder / "t.obj", shapes.bumpy_torus(faces=2000))
+    first, second = tmp_path / "a" / "t.obj", tmp_path / "b" / "t.obj"
+    assert main(["batch", "--out", str(tmp_path / "out"), str(first), str(second), "--quiet"]) == 3
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        f"bake: error: {first} and {second}: both would write to the same folder, t "
+        "(give them names of their own in a config)"
+    )  # it named the folder alone
+
+
+def test_a_quiet_batch_still_says_each_failed_asset(tmp_path, capsys):
+    # --quiet printed nothing at all: only the exit code told that an asset had failed.
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    write_obj(inputs / "good.obj", shapes.bumpy_torus(faces=2000))
+    (inputs / "nan.obj").write_text("v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n")
+    args = ["--faces", "300", "--size", "64", "--samples", "1", "--maps", "normal_ts", "--quiet"]
+    assert main(["batch", "--out", str(tmp_path / "out"), str(inputs / "*.obj"), *args]) == 1
+    out, err = capsys.readouterr()
+    assert out == ""
+    (line,) = err.strip().splitlines()
+    assert line.startswith(f"bake: error: {inputs / 'nan.obj'}: load: ") and "non-finite" in line

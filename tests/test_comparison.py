@@ -249,3 +249,11 @@ def test_ratios_choose_the_levels_from_the_dense_face_count(tmp_path):
     data = compare_levels(dense, tmp_path / "r", settings)
     assert [lv["target_faces"] for lv in data["levels"]] == [round(count * 0.1), round(count * 0.05)]
     assert all(abs(lv["faces"] - lv["target_faces"]) <= max(1, 0.01 * lv["target_faces"]) for lv in data["levels"])
+
+
+def test_a_count_given_twice_is_one_level(tmp_path):
+    dense = tmp_path / "torus.obj"
+    write_obj(dense, shapes.bumpy_torus(faces=4000))
+    settings = CompareSettings(faces=(300, 200, 300), size_px=64, render_px=32, views=1, techniques=("normal_ts",))
+    data = compare_levels(dense, tmp_path / "r", settings)
+    assert [lv["target_faces"] for lv in data["levels"]] == [300, 200]  # 300 was baked and reported twice

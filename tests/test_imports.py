@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import bake
 
 LIBRARY = Path(bake.__file__).parent
@@ -149,3 +151,21 @@ def test_python_api_bakes_a_mesh(tmp_path):
     result = bake.run(tmp_path / "torus.obj", tmp_path / "out", bake.BakeSettings(faces=300, size_px=64, samples=1))
     assert result.manifest["low_poly"]["faces"] == result.low.face_count
     assert (tmp_path / "out" / "manifest.json").is_file()
+
+
+@pytest.mark.parametrize(
+    ("fields", "words"),
+    [
+        ({"maps": "normal_ts"}, "`maps`: expected a tuple of map names, found the string 'normal_ts'"),
+        ({"threads": 0}, "`threads`: expected at least 1, found 0"),
+        ({"size_px": 8}, "`size_px`: expected 16 to 16384 px, found 8"),
+        ({"samples": 3}, "`samples`: expected a square number"),
+    ],
+)
+def test_python_api_settings_out_of_range_are_bake_errors(tmp_path, fields, words):
+    # They were ValueErrors, which the README's `except bake.BakeError` let through; a string of
+    # maps was read letter by letter ("found n,o,r,m,a,l,_,t,s"), and 0 threads ran.
+    with pytest.raises(bake.BakeError) as refused:
+        bake.run(tmp_path / "any.obj", tmp_path / "out", bake.BakeSettings(**fields))
+    assert str(refused.value).startswith(words) and isinstance(refused.value, ValueError)
+    assert not (tmp_path / "out").exists()

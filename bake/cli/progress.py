@@ -1,5 +1,6 @@
 """Progress of `bake batch`: a rich bar on a terminal, one line per asset otherwise."""
 
+import sys
 from typing import Any
 
 
@@ -52,3 +53,5 @@ class BatchProgress:
             self._progress.update(self._task, completed=done, status=self.status())
         elif not self.quiet:
             print(line, flush=True)
+        elif record["status"] == "failed":  # quiet says nothing but errors: a failed asset is one
+            print(f"bake: error: {record['dense']}: {record.get('stage')}: {record.get('reason')}", file=sys.stderr)
