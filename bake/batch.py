@@ -131,7 +131,12 @@ def _files_match(recorded: list[dict[str, str]], dense: str) -> bool:
 
 
 def _outputs_present(folder: Path, manifest: dict[str, Any]) -> bool:
-    return all((folder / name).is_file() for name in manifest["outputs"])
+    """Every output the manifest lists is there, of the size it gives (a file cut short is not)."""
+    for name, record in manifest["outputs"].items():
+        path = folder / name
+        if not path.is_file() or ("bytes" in record and path.stat().st_size != record["bytes"]):
+            return False
+    return True
 
 
 def _up_to_date(folder: Path, job: Job, settings_record: dict[str, Any], lod: dict[str, Any] | None) -> bool:

@@ -570,7 +570,12 @@ def _bake_and_write(
     }
     with staging(out) as stage:
         with clock.stage("write"):
-            manifest["outputs"] = _pad_and_write(stage, maps, low, tangents, settings, dense.materials)
+            outputs = _pad_and_write(stage, maps, low, tangents, settings, dense.materials)
+        # Each file's size, so that a pipeline (and a batch's skip) can tell a cut-short one.
+        manifest["outputs"] = {
+            name: record if name == "manifest.json" else {**record, "bytes": (stage / name).stat().st_size}
+            for name, record in outputs.items()
+        }
         manifest["seconds"] = dict(clock.seconds)
         write_text(stage / "manifest.json", manifest_text(manifest))
     return BakeResult(out=out, manifest=manifest, maps=maps, low=low)

@@ -447,6 +447,13 @@ def test_a_changed_texture_or_a_lost_output_is_baked_again(tmp_path):
     assert status()["status"] == "skipped"
     (tmp_path / "out" / "ring" / "normal_ts.png").unlink()
     assert status()["status"] == "ok" and (tmp_path / "out" / "ring" / "normal_ts.png").is_file()
+    # A file cut short (a full disk, a copy stopped midway) is as good as lost: the manifest
+    # gives each output's size.
+    manifest = json.loads((tmp_path / "out" / "ring" / "manifest.json").read_text())
+    png = tmp_path / "out" / "ring" / "base_color.png"
+    assert manifest["outputs"]["base_color.png"]["bytes"] == png.stat().st_size
+    os.truncate(png, 100)
+    assert status()["status"] == "ok" and png.stat().st_size == manifest["outputs"]["base_color.png"]["bytes"]
 
 
 def test_a_folder_is_its_meshes_and_a_pattern_that_finds_none_is_said(tmp_path, capsys):
