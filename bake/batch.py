@@ -24,14 +24,13 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from bake.config import LOD_FIELDS, check_settings, config_out, read_config
+from bake.config import BATCH_REPORT, LOD_FIELDS, check_settings, config_out, name_problem, read_config
 from bake.errors import BakeError
 from bake.io import MESH_SUFFIXES, sha256, write_text
 
 __all__ = ["Job", "BATCH_SCHEMA", "discover", "load_config", "config_out", "run_batch", "safe_output"]
 
 BATCH_SCHEMA = 1
-BATCH_REPORT = "batch.json"
 # Held (flock) while a batch writes into its folder; removed when it is done.
 LOCK_NAME = ".bake-batch.lock"
 # A chain's own files beside its level folders (bake.lod).
@@ -112,10 +111,8 @@ def load_config(
 
 def safe_output(out: Path, name: str) -> Path:
     """OUT/name, or BakeError if the name could write anywhere else."""
-    if not name or name in (".", "..") or "/" in name or "\\" in name or "\0" in name or name.startswith("."):
-        raise BakeError(f"asset name {name!r}: must be one plain file name (no '/', '..' or leading '.')")
-    if name.lower() == BATCH_REPORT:
-        raise BakeError(f"asset name {name!r}: is the batch's own report file")
+    if (why := name_problem(name)) is not None:
+        raise BakeError(f"asset name {name!r}: {why}")
     target = out / name
     root = out.resolve()
     if target.is_symlink() or target.resolve().parent != root:

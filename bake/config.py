@@ -37,7 +37,21 @@ from typing import Any
 from bake.errors import ConfigError
 from bake.names import MAP_NAMES, MAX_TILES
 
-__all__ = ["SETTINGS", "LOD_FIELDS", "read_config", "config_out", "check_settings", "layer"]
+__all__ = ["SETTINGS", "LOD_FIELDS", "read_config", "config_out", "check_settings", "layer", "name_problem"]
+
+# The batch's own report in OUT, which no asset's folder may take the name of.
+BATCH_REPORT = "batch.json"
+
+
+def name_problem(name: object) -> str | None:
+    """Why `name` cannot be an asset's folder in OUT (None where it can): one plain file name."""
+    if not isinstance(name, str):
+        return f"must be a string, found {name!r}"
+    if not name or name in (".", "..") or "/" in name or "\\" in name or "\0" in name or name.startswith("."):
+        return "must be one plain file name (no '/', '..' or leading '.')"
+    if name.lower() == BATCH_REPORT:
+        return "is the batch's own report file"
+    return None
 
 
 def _integer(low: int, high: float, unit: str) -> Callable[[Any], Any]:
@@ -293,6 +307,8 @@ def read_config(
         for key in ("name", "dense"):
             if key not in table:
                 raise ConfigError(f"{lines.where('asset', index)}: [[asset]] {index + 1} needs a `{key}`")
+        if (why := name_problem(table["name"])) is not None:
+            raise ConfigError(f"{lines.where('asset', index, 'name')}: `name` {table['name']!r} {why}")
         found.append(
             {
                 "name": table["name"],

@@ -84,14 +84,14 @@ def test_high_and_low_pair_up_and_a_changed_input_is_rebaked(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["../escape", "/abs", ".hidden", "a/b", "batch.json"])
-def test_names_that_would_write_outside_out_are_refused(tmp_path, name):
+def test_names_that_would_write_outside_out_are_refused(tmp_path, name, capsys):
+    # Refused with the config's check, before any job (it was found when the job ran).
     inputs = _assets(tmp_path / "in")
     config = _config(inputs, SMALL + f'[[asset]]\nname = "{name}"\ndense = "torus_a.obj"\n')
-    assert main(["batch", str(config), "--out", str(tmp_path / "out"), *FAST, "--quiet"]) == 1
-    report = json.loads((tmp_path / "out" / "batch.json").read_text())
-    assert report["assets"][0]["status"] == "failed" and "asset name" in report["assets"][0]["reason"]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["in", "out"]
-    assert [p.name for p in (tmp_path / "out").iterdir()] == ["batch.json"]
+    assert main(["batch", str(config), "--out", str(tmp_path / "out"), *FAST, "--quiet"]) == 3
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"bake: error: {config}:7: `name` {name!r} "), err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in"]
 
 
 def test_a_link_out_of_the_folder_is_refused(tmp_path):
