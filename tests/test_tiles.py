@@ -137,12 +137,11 @@ def test_run_writes_a_file_per_tile_and_map(tiled_run):
     assert sum(t["faces"] for t in low["tiles"]) == low["faces"]
     assert all(t["atlas_coverage"] > 0.3 for t in low["tiles"])
     assert manifest["outputs"]["normal_ts.1002.png"]["udim"] == 1002
-    # One encoding across the tiles: the height PNGs share their range.
-    records = [manifest["outputs"][f"height.{t}.png"] for t in TILES]
-    assert all(
-        {k: v for k, v in r.items() if k != "udim"} == {k: v for k, v in records[0].items() if k != "udim"}
-        for r in records
-    )
+    # One encoding across the tiles: the height PNGs share their range (their tile and size apart).
+    records = [
+        {k: v for k, v in manifest["outputs"][f"height.{t}.png"].items() if k not in ("udim", "bytes")} for t in TILES
+    ]
+    assert "range" in records[0] and all(r == records[0] for r in records)
     for t in TILES:
         assert read_image(out / f"normal_ts.{t}.png").shape == (128, 128, 3)
     # low.obj draws each tile in its own material, low.mtl names each tile's files.
