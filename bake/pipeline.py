@@ -476,11 +476,18 @@ def _bake_and_write(
         with clock.stage("scene"):
             scene = build_scene(with_smooth_normals(dense))
     deviation: Deviation | None = None
+    # Holes or open edges in the dense mesh: rays that pass them to a far wall are told apart.
+    open_surface = inputs["dense"]["topology"]["boundary_edges"] > 0
     front, back = settings.max_front, settings.max_back
     if front is None or back is None:
         with clock.stage("deviation"):
             deviation = measure_deviation(
-                scene, low, samples, threads=settings.threads, keep_backfaces=settings.keep_backfaces
+                scene,
+                low,
+                samples,
+                threads=settings.threads,
+                keep_backfaces=settings.keep_backfaces,
+                open_surface=open_surface,
             )
         front = deviation.max_distance if front is None else front
         back = deviation.max_distance if back is None else back
@@ -506,6 +513,7 @@ def _bake_and_write(
                     keep_backfaces=settings.keep_backfaces,
                     ao_rays=settings.ao_rays,
                     ao_distance=ao_distance,
+                    open_surface=open_surface,
                 )
                 for k, one in enumerate(samples)
             ]

@@ -638,3 +638,35 @@ def test_unit_pngs_read_back_as_numpy_normalises_them_to_the_bit(tmp_path):
             img[..., 1] *= -1.0
         expected = (img / np.maximum(np.linalg.norm(img, axis=2, keepdims=True), 1e-12)).astype(np.float32)
         assert np.array_equal(read_unit_png(tmp_path / "n.png", flip_green=flip), expected), flip
+
+
+def _sphere(subdivisions: int, radius: float = 1.0) -> Mesh:
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    return Mesh(np.asarray(sphere.vertices, np.float64), np.asarray(sphere.faces, np.int64))
+
+
+def test_rays_through_a_hole_in_the_dense_mesh_to_a_far_wall_are_misses(tmp_path):
+    # A shell with a hole over an inner ball, baked onto a closed sphere: the pilots over the
+    # hole met the ball a quarter of the radius in, the ray limit went to its cap, and those
+    # texels took the ball for their surface (the Stanford bunny's open base: 457 texels tilted
+    # more than 60 degrees, its height range blown to the limit).
+    from bake.pipeline import bake_onto
+    from bake.settings import BakeSettings
+
+    shell = _sphere(5)
+    centre = shell.positions[shell.faces].mean(axis=1)
+    cap = centre[:, 2] > np.cos(np.radians(10)) * np.linalg.norm(centre, axis=1)  # a 10-degree hole
+    ball = _sphere(4, radius=0.75)
+    faces = np.concatenate([shell.faces[~cap], ball.faces + shell.vertex_count])
+    write_obj(tmp_path / "dense.obj", Mesh(np.concatenate([shell.positions, ball.positions]), faces))
+    low = unwrap(_sphere(3), size_px=256).mesh
+    write_obj(tmp_path / "low.obj", low)
+    settings = BakeSettings(size_px=256, samples=1, maps=("normal_ts", "height"))
+    manifest = bake_onto(tmp_path / "dense.obj", tmp_path / "low.obj", tmp_path / "out", settings).manifest
+    rays = manifest["rays"]
+    assert rays["derived_from"]["through_holes"] > 0 and rays["found_on_retry"] == 0
+    low_end, high_end = manifest["height_range"]
+    assert low_end > -0.02 and high_end < 0.02  # the ball lies 0.25 in: no texel reaches it
+    assert rays["missed"] > 0  # the texels over the hole: the low-poly's own flat values

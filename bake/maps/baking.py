@@ -73,6 +73,12 @@ START_OFFSET = 1e-5
 # Every PILOT_STRIDE-th sample is traced without a distance limit to measure how
 # far the dense surface lies from the low-poly.
 PILOT_STRIDE = 128
+# On a dense mesh with holes, a pilot hit farther than this many times the pilots' 99th
+# percentile whose sample's nearest dense point lies on the border went in through a hole (or
+# beside an edge) to a far wall: it does not set the ray limit. The Stanford bunny at 1,000 faces:
+# 25 of 18,525 pilots lay beyond 5x the p99 (up to half the diagonal; the limit went to its cap
+# and 457 texels took the inside of the body for their normal); the armadillo, closed, 3.
+FAR_PILOT = 5.0
 
 Progress = Callable[[str, int, int], None]
 
@@ -88,6 +94,7 @@ class Deviation:
     p99: float  # 99th percentile of the nearest-hit distance
     max_distance: float  # the derived default for max_front and max_back
     retry_distance: float  # samples missing within max_distance are traced again up to this
+    through_holes: int = 0  # pilot hits left out: far, beside the border of a dense mesh with holes
 
 
 @dataclass(frozen=True, slots=True)
@@ -677,7 +684,11 @@ def _trace(
         second = _trace(scene, low, face[again], bary[again], retry, retry, offset, skip_backfaces=skip_backfaces)
         hit[again], signed[again], uv[again] = second.face, second.signed, second.uv
         backface_only[again] = second.backface_only
-        found_again = int((second.face >= 0).sum())
+        if nearest is not None:  # found past the limit beside a hole's rim: through the hole
+            found = again[second.face >= 0]
+            through = found[nearest.beside_border(point[found], np.abs(signed[found]))]
+            hit[through], signed[through] = -1, 0.0
+        found_again = int((hit[again] >= 0).sum())
     retried = int(missed) if retry is not None else 0
     by_nearest = 0
     if nearest is not None and missed:
@@ -689,8 +700,8 @@ class _Nearest:
     """The nearest-point fallback of one bake (see `_trace`): the ray limit it works within, and
     the dense mesh's border, found on first use (welded by position) and shared by the threads."""
 
-    def __init__(self, scene: Scene, limit: float) -> None:
-        self.scene, self.limit = scene, limit
+    def __init__(self, scene: Scene, limit: float, open_surface: bool = False) -> None:
+        self.scene, self.limit, self.open_surface = scene, limit, open_surface
         self._lock = threading.Lock()
         self._border: tuple[NDArray[np.bool_], NDArray[np.bool_]] | None = None
 
@@ -719,6 +730,16 @@ class _Nearest:
         backface_only[lost] = False
         return int(lost.size)
 
+    def beside_border(self, point: NDArray[np.float64], distance: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Whether each point's hit at `distance` along its normal lies beyond a hole of the
+        dense mesh: its nearest dense point is on the border (a hole's rim, an open edge), or
+        FAR_PILOT times nearer than the hit (the ray went in through a hole, past the wall beside
+        it, to a far one). All False on a closed mesh."""
+        if not self.open_surface or not len(point):
+            return np.zeros(len(point), np.bool_)
+        near = closest(self.scene, point, threads=1)
+        return self._on_border(near.face, near.barycentric) | (distance > FAR_PILOT * near.distance)
+
     def _on_border(self, face: NDArray[np.int64], barycentric: NDArray[np.float64]) -> NDArray[np.bool_]:
         """Whether each point (a dense face and its weights) lies on a boundary edge or vertex."""
         with self._lock:
@@ -745,13 +766,16 @@ def measure_deviation(
     *,
     threads: int | None = None,
     keep_backfaces: bool = False,
+    open_surface: bool = False,
 ) -> Deviation:
     """Trace every PILOT_STRIDE-th sample with no distance limit and summarise the distances;
     of each texture's samples in turn where given several (UDIM tiles), so all share the limit.
 
     The derived limit is twice the largest nearest-hit distance (margin for the samples
     not traced), at most a tenth of the dense mesh's diagonal, at least 1e-4 of it;
-    samples that miss within it are traced again up to a tenth of the diagonal.
+    samples that miss within it are traced again up to a tenth of the diagonal. With
+    `open_surface` (the dense mesh has boundary edges), hits beyond FAR_PILOT times the p99
+    whose sample's nearest dense point lies on the border went through a hole: left out.
     """
     low = with_smooth_normals(low)
     every = [samples] if isinstance(samples, TexelSamples) else list(samples)
@@ -771,6 +795,12 @@ def measure_deviation(
     )
     face, signed = traced.face, traced.signed
     hit = face >= 0
+    through = 0
+    if open_surface and hit.any():
+        p99 = float(np.percentile(np.abs(signed[hit]), 99))
+        far = np.flatnonzero(hit & (np.abs(signed) > FAR_PILOT * p99))
+        beside = far[_Nearest(scene, np.inf, open_surface=True).beside_border(traced.point[far], np.abs(signed[far]))]
+        hit[beside], through = False, int(beside.size)
     d = np.abs(signed[hit])
     front = signed[hit & (signed >= 0)] if hit.any() else np.zeros(0)
     back = -signed[hit & (signed < 0)] if hit.any() else np.zeros(0)
@@ -784,6 +814,7 @@ def measure_deviation(
         p99=float(np.percentile(d, 99)) if d.size else 0.0,
         max_distance=limit,
         retry_distance=0.1 * diag,
+        through_holes=through,
     )
 
 
@@ -820,6 +851,7 @@ def bake_maps(
     keep_backfaces: bool = False,
     ao_rays: int = 16,
     ao_distance: float | None = None,
+    open_surface: bool = False,
 ) -> Maps:
     """Cast the rays of every sample and accumulate the requested maps per texel.
 
@@ -844,6 +876,9 @@ def bake_maps(
     ao_rays, ao_distance : int, float
         For the `ao` map: occlusion rays per sample, and how far a surface still occludes
         (default `default_ao_distance`).
+    open_surface : bool
+        The dense mesh has holes or open edges (boundary edges): a sample found only on the
+        retry, whose nearest dense point lies on that border, is over a hole and stays a miss.
     """
     kinds = [kind_of(name) for name in maps]
     low = with_smooth_normals(low)
@@ -880,7 +915,7 @@ def bake_maps(
     retried: list[int] = []
     found_on_retry: list[int] = []
     found_by_nearest: list[int] = []
-    nearest = None if retry_distance is None else _Nearest(scene, max(max_front, max_back))
+    nearest = None if retry_distance is None else _Nearest(scene, max(max_front, max_back), open_surface)
     backface_only = sparse_zeros(texels, np.bool_)  # texels with a sample that met only back faces
 
     rays = ray_mesh(low)
