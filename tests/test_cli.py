@@ -837,3 +837,32 @@ def test_lod_leaves_out_a_given_level_no_size_needed_measuring(torus_obj, tmp_pa
     assert record["dropped_levels"] == [
         {"faces": 600, "reason": "shown at no screen size: a coarser level meets max_flip 0.5 at every size"}
     ]
+
+
+def test_a_bake_removes_the_staging_folders_of_killed_bakes_not_of_running_ones(torus_obj, tmp_path):
+    # A bake killed outright (SIGKILL, the out-of-memory killer) leaves its `.OUT.*.partial`:
+    # rebaking under the same killer filled the disk. The next bake into OUT removes those whose
+    # lock is free, and leaves a running bake's (its lock held) and a just-made one alone.
+    import fcntl
+    import os
+
+    from bake.io.folder import STAGE_LOCK
+
+    def stage(name: str, age_s: float) -> Path:
+        folder = tmp_path / f".out.{name}.partial"
+        folder.mkdir()
+        (folder / STAGE_LOCK).touch()
+        (folder / "normal_ts.png").write_bytes(b"half a file")
+        os.utime(folder, (time.time() - age_s, time.time() - age_s))
+        return folder
+
+    killed, running, young = stage("killed", 3600), stage("running", 3600), stage("young", 0)
+    held = os.open(running / STAGE_LOCK, os.O_RDWR)
+    fcntl.flock(held, fcntl.LOCK_EX)
+    try:
+        args = ["--faces", "300", "--size", "64", "--samples", "1", "--maps", "normal_ts", "--quiet"]
+        assert _run("run", torus_obj, "--out", tmp_path / "out", *args) == 0
+    finally:
+        os.close(held)
+    assert not killed.exists() and running.is_dir() and young.is_dir()
+    assert STAGE_LOCK not in {p.name for p in (tmp_path / "out").iterdir()}

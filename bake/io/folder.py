@@ -6,11 +6,13 @@ ones), and refuses a folder that holds other files: `check_output` says so befor
 stage, and so does a folder that cannot be written.
 """
 
+import fcntl
 import os
 import shutil
 import signal
 import tempfile
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -90,21 +92,60 @@ def check_file_output(path: str | os.PathLike[str], suffixes: tuple[str, ...]) -
     return path
 
 
+# Held (flock) in each staging folder while its bake runs: a folder whose lock is free belongs
+# to a bake that was killed (SIGKILL, the out-of-memory killer) before it could remove it.
+STAGE_LOCK = ".bake-stage.lock"
+# A staging folder this young may be one whose bake has not taken its lock yet: left alone.
+STALE_AFTER_S = 60.0
+
+
+def _remove_stale_stages(out: Path, own: Path) -> None:
+    """Remove the staging folders of `out` that killed bakes left behind (their lock is free):
+    a scan baked again and again under an out-of-memory killer filled the disk with them."""
+    for stage in out.parent.glob(f".{out.name}.*.partial"):
+        lock = stage / STAGE_LOCK
+        if stage == own or not lock.is_file():  # a bake of another version, or still starting
+            continue
+        try:
+            if time.time() - stage.stat().st_mtime < STALE_AFTER_S:
+                continue
+            fd = os.open(lock, os.O_RDWR)
+        except OSError:
+            continue  # gone already, or not ours to open
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            continue  # its bake is running (or the file system has no locks)
+        finally:
+            os.close(fd)
+        shutil.rmtree(stage, ignore_errors=True)
+
+
 @contextmanager
 def staging(out: Path, marker: str | tuple[str, ...] = BAKE_MARKERS) -> Iterator[Path]:
-    """A fresh folder beside `out`; it replaces `out` as a whole when the block succeeds."""
+    """A fresh folder beside `out`; it replaces `out` as a whole when the block succeeds. The
+    folder holds a lock while the bake runs, so that a later bake into `out` can remove the
+    staging folders of bakes killed outright (`_remove_stale_stages`)."""
     out = check_output(out, marker)
     out.parent.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
     os.chmod(stage, 0o777 & ~umask())
+    lock = os.open(stage / STAGE_LOCK, os.O_RDWR | os.O_CREAT, 0o644)
     try:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            _remove_stale_stages(out, stage)
+        except OSError:
+            pass  # a file system without locks: killed bakes' folders stay, as before
         yield stage
         check_output(out, marker)  # still ours: nothing else wrote there while the bake ran
+        os.unlink(stage / STAGE_LOCK)  # not an output; the fd keeps the lock until it closes
         with _signals_held():
             old = _replace(out, stage)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
     finally:
+        os.close(lock)
         shutil.rmtree(stage, ignore_errors=True)
 
 
