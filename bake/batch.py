@@ -357,13 +357,14 @@ def _end_with_parent() -> None:
     (A forked worker never reads end-of-file from its pipe: it holds a copy of the other end.)"""
     import ctypes
 
+    parent = os.getppid()  # not 1 by itself: a batch may be a container's first process
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         if libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
             return
     except (OSError, AttributeError):  # not Linux: the pipe's end-of-file still ends a spawned one
         return
-    if os.getppid() == 1:  # it ended before the call
+    if os.getppid() != parent:  # it ended before the call
         raise _Stopped()
 
 
