@@ -24,7 +24,15 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from bake.config import BATCH_REPORT, LOD_FIELDS, check_settings, config_out, name_problem, read_config
+from bake.config import (
+    BATCH_REPORT,
+    LOD_FIELDS,
+    check_settings,
+    config_out,
+    in_config_keys,
+    name_problem,
+    read_config,
+)
 from bake.errors import BakeError
 from bake.io import MESH_SUFFIXES, sha256, write_text
 
@@ -261,7 +269,8 @@ def _bake_one(job: Job, out: str, force: bool, on_stage: Callable[[str], None] |
             )
             record.update(status="ok", **_bake_figures(result.manifest))
     except (BakeError, ValueError, TypeError) as exc:
-        record.update(status="failed", stage=stage["name"], reason=" ".join(str(exc).split())[:500])
+        # In the config's terms (`size`, `max_memory`), not the library's (`size_px`).
+        record.update(status="failed", stage=stage["name"], reason=in_config_keys(" ".join(str(exc).split()))[:500])
     except OSError as exc:  # the system's refusal (a full disk, a vanished file): this asset's alone
         where = f"{exc.filename}: " if exc.filename else ""
         record.update(status="failed", stage=stage["name"], reason=f"{where}{exc.strerror or exc}"[:500])

@@ -37,7 +37,16 @@ from typing import Any
 from bake.errors import ConfigError
 from bake.names import MAP_NAMES, MAX_TILES
 
-__all__ = ["SETTINGS", "LOD_FIELDS", "read_config", "config_out", "check_settings", "layer", "name_problem"]
+__all__ = [
+    "SETTINGS",
+    "LOD_FIELDS",
+    "read_config",
+    "config_out",
+    "check_settings",
+    "layer",
+    "name_problem",
+    "in_config_keys",
+]
 
 # The batch's own report in OUT, which no asset's folder may take the name of.
 BATCH_REPORT = "batch.json"
@@ -149,6 +158,15 @@ SETTINGS: dict[str, tuple[str, Callable[[Any], Any]]] = {
     "textures": ("lod_textures", _one_of("png", "ktx2")),
     "up": ("lod_up", _one_of("y", "z")),
 }
+# A setting's key by its BakeSettings field, for messages in the config's own terms.
+KEY_OF_FIELD = {field: key for key, (field, _) in SETTINGS.items()}
+
+
+def in_config_keys(message: str) -> str:
+    """`message` with the backticked settings fields it names (`size_px`) as the config's keys."""
+    return re.sub(r"`(\w+)`", lambda m: f"`{KEY_OF_FIELD.get(m.group(1), m.group(1))}`", message)
+
+
 # The fields above that are not BakeSettings': the chain's.
 LOD_FIELDS = ("lod", "lod_faces", "lod_levels", "lod_max_flip", "lod_screen_sizes", "lod_textures", "lod_up")
 # Pairs of settings of which a layer gives one: a later layer's replaces an earlier one's other.

@@ -717,3 +717,16 @@ def test_a_quiet_batch_still_says_each_failed_asset(tmp_path, capsys):
     assert out == ""
     (line,) = err.strip().splitlines()
     assert line.startswith(f"bake: error: {inputs / 'nan.obj'}: load: ") and "non-finite" in line
+
+
+def test_a_failed_assets_reason_names_the_configs_keys(tmp_path):
+    # It named the library's fields ("that `max_memory_gb` allows: lower `size_px`").
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    write_obj(inputs / "t.obj", shapes.bumpy_torus(faces=2000))
+    config = _config(
+        inputs, 'include = ["*.obj"]\n' + SMALL.replace("[defaults]\n", "[defaults]\nmax_memory = 0.00001\n")
+    )
+    assert main(["batch", str(config), "--out", str(tmp_path / "out"), "--quiet"]) == 1
+    (asset,) = json.loads((tmp_path / "out" / "batch.json").read_text())["assets"]
+    assert asset["status"] == "failed" and "that `max_memory` allows: lower `size`" in asset["reason"], asset
