@@ -866,3 +866,11 @@ def test_a_bake_removes_the_staging_folders_of_killed_bakes_not_of_running_ones(
         os.close(held)
     assert not killed.exists() and running.is_dir() and young.is_dir()
     assert STAGE_LOCK not in {p.name for p in (tmp_path / "out").iterdir()}
+
+
+def test_compare_and_render_quiet_print_nothing(torus_obj, tmp_path, capsys):
+    args = ["--faces", "300", "--size", "64", "--render-size", "32", "--views", "1", "--quiet"]
+    assert _run("compare", torus_obj, "--out", tmp_path / "report", *args) == 0
+    assert _run("render", torus_obj, "--out", tmp_path / "view.png", "--size", "32", "--quiet") == 0
+    assert capsys.readouterr() == ("", "") and (tmp_path / "view.png").is_file()
+    assert (tmp_path / "report" / "report.json").is_file()

@@ -343,6 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--grid", action="store_true", help="one sheet: dense mesh, then every technique (MESH: a bake folder)"
     )
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
     p = sub.add_parser("batch", help="bake many assets in worker processes; resumable")
     p.set_defaults(command_parser=p)
@@ -372,6 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _fit_option(p)
     _up_option(p)
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return parser
 
 
@@ -590,9 +592,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     fit=args.fit,
                     up=args.up,
                 ),
-                _level_done,
+                None if args.quiet else _level_done,
             )
-            for level in summary["levels"]:
+            for level in [] if args.quiet else summary["levels"]:
                 if level["status"] != "ok":
                     print(f"  {level['target_faces']:>9,} faces: failed: {level['reason']}")
                     continue
@@ -602,7 +604,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 shape = f"{bodies:,} {'body' if bodies == 1 else 'bodies'}, "
                 shape += f"{edges:,} boundary {'edge' if edges == 1 else 'edges'}"
                 print(f"  {level['faces']:>9,} faces: mean FLIP {flips}; {shape}{torn}")
-            print(f"{args.out}: report.json, index.html")
+            if not args.quiet:
+                print(f"{args.out}: report.json, index.html")
         else:
             from bake.tools import render_file
 
@@ -619,7 +622,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 grid=args.grid,
                 up=args.up,
             )
-            print(f"{args.out}: " + ", ".join(f"{k} {v:.4f}" for k, v in figures.items()))
+            if not args.quiet:
+                print(f"{args.out}: " + ", ".join(f"{k} {v:.4f}" for k, v in figures.items()))
     except ConfigError as exc:  # in the config file's own keys
         print(f"bake: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
