@@ -169,3 +169,22 @@ def test_python_api_settings_out_of_range_are_bake_errors(tmp_path, fields, word
         bake.run(tmp_path / "any.obj", tmp_path / "out", bake.BakeSettings(**fields))
     assert str(refused.value).startswith(words) and isinstance(refused.value, ValueError)
     assert not (tmp_path / "out").exists()
+
+
+def test_numba_is_given_a_cache_folder_where_it_could_write_none(monkeypatch):
+    # A read-only install run by a user without a writable home: numba refused to load every
+    # kernel marked for caching ("cannot cache function ...: no locator available"), so bake
+    # did not start. bake then names a folder in the temporary directory.
+    import os
+    import tempfile
+
+    import bake._numba as module
+
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setattr(module.os, "access", lambda path, mode: False)
+    assert module._cache_dir() == str(Path(tempfile.gettempdir()) / f"bake-numba-cache-{os.getuid()}")
+    monkeypatch.setattr(module.os, "access", lambda path, mode: True)
+    assert module._cache_dir() is None  # beside the code, numba's own choice
+    monkeypatch.setenv("NUMBA_CACHE_DIR", "/anywhere")
+    monkeypatch.setattr(module.os, "access", lambda path, mode: False)
+    assert module._cache_dir() is None  # the user's choice stands
