@@ -660,6 +660,22 @@ def test_the_memory_estimate_covers_what_a_bake_takes():
         assert measured <= estimate * 1.05 and estimate < 1.6 * measured, (faces, size, samples, estimate)
 
 
+def _textured_asset(tmp_path: Path, texture: str) -> Path:
+    """tmp_path/asset/m.obj, a torus with uvs in material `a`, whose MTL reads `map_Kd texture`;
+    beside it short.png, a PNG cut short (a copy stopped midway)."""
+    from bake.io import write_png8_srgb
+
+    folder = tmp_path / "asset"
+    folder.mkdir()
+    torus = shapes.bumpy_torus(faces=2000)
+    write_obj(folder / "m.obj", Mesh(torus.positions, torus.faces, uvs=torus.positions[:, :2] * 0.3 % 1))
+    (folder / "m.obj").write_text("mtllib m.mtl\nusemtl a\n" + (folder / "m.obj").read_text())
+    (folder / "m.mtl").write_text(f"newmtl a\nmap_Kd {texture}\n")
+    write_png8_srgb(folder / "short.png", np.random.default_rng(0).random((64, 64, 3)).astype(np.float32))
+    (folder / "short.png").write_bytes((folder / "short.png").read_bytes()[:3000])
+    return folder / "m.obj"
+
+
 @pytest.mark.parametrize("case", ["missing", "outside", "unreadable", "options", "cut-short"])
 def test_a_bad_texture_is_refused_in_one_line_with_nothing_written(tmp_path, capsys, monkeypatch, case):
     import bake.pipeline
@@ -668,22 +684,13 @@ def test_a_bad_texture_is_refused_in_one_line_with_nothing_written(tmp_path, cap
         raise AssertionError("the dense mesh was simplified before its texture was checked")
 
     monkeypatch.setattr(bake.pipeline, "simplify", no_stage)
-    folder = tmp_path / "asset"
-    folder.mkdir()
-    torus = shapes.bumpy_torus(faces=2000)
-    write_obj(folder / "m.obj", Mesh(torus.positions, torus.faces, uvs=torus.positions[:, :2] * 0.3 % 1))
-    (folder / "m.obj").write_text("mtllib m.mtl\nusemtl a\n" + (folder / "m.obj").read_text())
     texture = {"missing": "gone.png", "outside": "../secret.png", "unreadable": "bad.png", "options": "-s 2 2 bad.png"}
     texture["cut-short"] = "short.png"
-    (folder / "m.mtl").write_text(f"newmtl a\nmap_Kd {texture[case]}\n")
-    (folder / "bad.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really")
-    from bake.io import write_png8_srgb
-
-    write_png8_srgb(folder / "short.png", np.random.default_rng(0).random((64, 64, 3)).astype(np.float32))
-    (folder / "short.png").write_bytes((folder / "short.png").read_bytes()[:3000])  # a copy cut short
+    mesh = _textured_asset(tmp_path, texture[case])
+    (mesh.parent / "bad.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really")
     (tmp_path / "secret.png").write_bytes(b"x")
     out = tmp_path / "out"
-    assert _run("run", folder / "m.obj", *_fast(out), "--maps", "base_color") == 3
+    assert _run("run", mesh, *_fast(out), "--maps", "base_color") == 3
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("bake: error:")]
     assert len(err) == 1 and ("m.mtl:2:" in err[0] or "bad.png" in err[0] or "short.png" in err[0]), err
     if case == "unreadable":  # the path and the reason, each once
@@ -694,24 +701,16 @@ def test_a_bad_texture_is_refused_in_one_line_with_nothing_written(tmp_path, cap
 @pytest.mark.parametrize("command", [["lod", "--levels", "2"], ["run", "--max-flip", "0.1"]])
 def test_a_chain_or_a_search_checks_its_textures_before_its_first_bake(tmp_path, capsys, monkeypatch, command):
     import bake.pipeline
-    from bake.io import write_png8_srgb
 
     def no_stage(*args, **kwargs):
         raise AssertionError("the dense mesh was simplified before its texture was checked")
 
     monkeypatch.setattr(bake.pipeline, "simplify", no_stage)
-    folder = tmp_path / "asset"
-    folder.mkdir()
-    torus = shapes.bumpy_torus(faces=2000)
-    write_obj(folder / "m.obj", Mesh(torus.positions, torus.faces, uvs=torus.positions[:, :2] * 0.3 % 1))
-    (folder / "m.obj").write_text("mtllib m.mtl\nusemtl a\n" + (folder / "m.obj").read_text())
-    (folder / "m.mtl").write_text("newmtl a\nmap_Kd short.png\n")
-    write_png8_srgb(folder / "short.png", np.random.default_rng(0).random((64, 64, 3)).astype(np.float32))
-    (folder / "short.png").write_bytes((folder / "short.png").read_bytes()[:3000])
+    mesh = _textured_asset(tmp_path, "short.png")
     name, *options = command
-    assert _run(name, folder / "m.obj", "--out", tmp_path / "out", *options, "--size", "64", "--samples", "1") == 3
+    assert _run(name, mesh, "--out", tmp_path / "out", *options, "--size", "64", "--samples", "1") == 3
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert err.startswith(f"bake: error: {folder / 'short.png'}: cannot read the texture: "), err
+    assert err.startswith(f"bake: error: {mesh.parent / 'short.png'}: cannot read the texture: "), err
     assert not (tmp_path / "out").exists()
 
 
